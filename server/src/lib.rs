@@ -1,0 +1,15 @@
+//! The `ispace` server and command-line tool: everything between files or HTTP and the
+//! numeric crates.
+//!
+//! This crate owns
+//! - [`sequence`]: recorded sequences in the EuRoC/ASL layout (reading, frame-set grouping,
+//!   ground truth, writing);
+//! - [`fixture`]: writing a synthetic [`fixtures::Scene`] as a sequence with its truth side
+//!   folder (`ispace fixture`);
+//! - the command line (`src/main.rs`).
+//!
+//! Pipeline orchestration, the tracker, storage and the HTTP API arrive here with their
+//! issues; the numerics stay in `segmentation` and `visualhull`.
+
+pub mod fixture;
+pub mod sequence;

@@ -1,0 +1,348 @@
+//! Recorded sequences in the EuRoC/ASL layout: reading, frame-set grouping, ground truth
+//! and writing.
+//!
+//! ```text
+//! <seq>/camN/sensor.yaml       the camera (see visualhull::sensor_yaml)
+//! <seq>/camN/data.csv          "#timestamp [ns],filename", one row per frame
+//! <seq>/camN/data/<ts>.png     8-bit RGB or grey (PNG or JPEG)
+//! <seq>/groundtruth/data.csv   optional, see GroundTruthRow
+//! ```
+//! A camera is any sub-folder holding a `sensor.yaml`; cameras are ordered by name with
+//! numbers compared as numbers (`cam2` before `cam10`). Opening a sequence reads the YAML
+//! and CSV files and checks that every frame file exists; frames are decoded only when
+//! asked for.
+
+mod error;
+mod frameset;
+mod groundtruth;
+mod writer;
+
+pub use error::SequenceError;
+pub use frameset::{FrameSetIndex, group_frame_sets};
+pub use groundtruth::{
+    GROUND_TRUTH_HEADER, GroundTruthRow, format_ground_truth, parse_ground_truth, read_ground_truth, write_ground_truth,
+};
+pub use writer::{FrameFormat, SequenceWriter, encode_image};
+
+use image::{DynamicImage, ImageBuffer, Luma};
+use rayon::prelude::*;
+use std::path::{Component, Path, PathBuf};
+use visualhull::CameraArray;
+use visualhull::sensor_yaml::{self, SensorConfig};
+
+/// A grey image with intensities in [0, 1] (BT.601 luma of RGB input).
+pub type LumaImage = ImageBuffer<Luma<f32>, Vec<f32>>;
+
+/// One row of a camera's `data.csv`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FrameRef {
+    /// Capture time (ns).
+    pub timestamp_ns: u64,
+    /// The frame file (the camera's `data/` folder joined with the row's file name).
+    pub file: PathBuf,
+    /// Line number of the row in `data.csv`, for error messages.
+    pub row: u64,
+}
+
+/// One camera of a sequence: its configuration and its frames in time order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraStream {
+    /// The folder name, which is the camera's id.
+    pub id: String,
+    /// The camera's folder.
+    pub dir: PathBuf,
+    /// Its `sensor.yaml`.
+    pub sensor: SensorConfig,
+    /// Its frames, timestamps strictly increasing.
+    pub frames: Vec<FrameRef>,
+}
+
+impl CameraStream {
+    /// Path of the camera's `data.csv`.
+    pub fn csv_path(&self) -> PathBuf {
+        self.dir.join("data.csv")
+    }
+}
+
+/// The decoded images of one frame-set; `images[c]` is `None` for a camera without a frame
+/// at this instant.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameSet {
+    /// The frame-set's time (ns).
+    pub timestamp_ns: u64,
+    /// Per camera, its luminance image.
+    pub images: Vec<Option<LumaImage>>,
+}
+
+/// An opened sequence.
+#[derive(Debug, Clone)]
+pub struct Sequence {
+    root: PathBuf,
+    streams: Vec<CameraStream>,
+    cameras: CameraArray,
+}
+
+/// Orders `cam2` before `cam10`: digit runs compare as numbers.
+fn natural_key(name: &str) -> Vec<(String, u128)> {
+    let mut key = Vec::new();
+    let mut text = String::new();
+    let mut chars = name.chars().peekable();
+    while let Some(&c) = chars.peek() {
+        if c.is_ascii_digit() {
+            let mut digits = String::new();
+            while let Some(&d) = chars.peek().filter(|d| d.is_ascii_digit()) {
+                digits.push(d);
+                chars.next();
+            }
+            key.push((std::mem::take(&mut text), digits.parse().unwrap_or(u128::MAX)));
+        } else {
+            text.push(c);
+            chars.next();
+        }
+    }
+    key.push((text, 0));
+    key
+}
+
+/// Whether a file name from `data.csv` stays inside the data folder.
+fn is_plain_relative(name: &str) -> bool {
+    let path = Path::new(name);
+    !name.is_empty() && path.components().all(|c| matches!(c, Component::Normal(_)))
+}
+
+fn read_stream(dir: &Path, id: String) -> Result<CameraStream, SequenceError> {
+    let sensor = sensor_yaml::read(&dir.join("sensor.yaml"))?;
+    let csv_path = dir.join("data.csv");
+    let text = std::fs::read_to_string(&csv_path).map_err(SequenceError::io(&csv_path))?;
+    let data_dir = dir.join("data");
+    let mut frames: Vec<FrameRef> = Vec::new();
+    for (row, record) in groundtruth::csv_records(&text) {
+        let bad = |problem: String| SequenceError::BadRow { path: csv_path.clone(), row, problem };
+        if record.len() != 2 {
+            return Err(bad(format!("expected 2 fields (timestamp, filename), found {}", record.len())));
+        }
+        let timestamp_ns = record[0].parse::<u64>().map_err(|e| bad(format!("timestamp {:?}: {e}", &record[0])))?;
+        let name = record[1];
+        if !is_plain_relative(name) {
+            return Err(SequenceError::UnsafeFileName { csv: csv_path.clone(), row, name: name.to_owned() });
+        }
+        if let Some(previous) = frames.last()
+            && timestamp_ns <= previous.timestamp_ns
+        {
+            return Err(SequenceError::TimestampOrder {
+                csv: csv_path.clone(),
+                row,
+                timestamp_ns,
+                previous_ns: previous.timestamp_ns,
+            });
+        }
+        let file = data_dir.join(name);
+        if !file.is_file() {
+            return Err(SequenceError::MissingFrame { csv: csv_path.clone(), row, file });
+        }
+        frames.push(FrameRef { timestamp_ns, file, row });
+    }
+    Ok(CameraStream { id, dir: dir.to_owned(), sensor, frames })
+}
+
+/// Decodes an image file to luminance in [0, 1].
+pub fn decode_luma(bytes: &[u8]) -> Result<LumaImage, String> {
+    let image = image::ImageReader::new(std::io::Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(|e| e.to_string())?
+        .decode()
+        .map_err(|e| e.to_string())?;
+    Ok(to_luma(&image))
+}
+
+/// Luminance of any decoded image: BT.601 weights on RGB, grey as it is, alpha ignored.
+pub fn to_luma(image: &DynamicImage) -> LumaImage {
+    const SCALE: f32 = 1.0 / 255.0;
+    let (w, h) = (image.width(), image.height());
+    let luma_rgb = |r: u8, g: u8, b: u8| (0.299 * f32::from(r) + 0.587 * f32::from(g) + 0.114 * f32::from(b)) * SCALE;
+    let data: Vec<f32> = match image {
+        DynamicImage::ImageLuma8(g) => g.as_raw().iter().map(|&v| f32::from(v) * SCALE).collect(),
+        DynamicImage::ImageLuma16(g) => g.as_raw().iter().map(|&v| f32::from(v) / 65535.0).collect(),
+        DynamicImage::ImageRgb8(rgb) => rgb.as_raw().chunks_exact(3).map(|p| luma_rgb(p[0], p[1], p[2])).collect(),
+        DynamicImage::ImageRgba8(rgba) => rgba.as_raw().chunks_exact(4).map(|p| luma_rgb(p[0], p[1], p[2])).collect(),
+        other => {
+            other.to_rgb32f().as_raw().chunks_exact(3).map(|p| 0.299 * p[0] + 0.587 * p[1] + 0.114 * p[2]).collect()
+        }
+    };
+    // The buffer has exactly w * h values by construction.
+    ImageBuffer::from_raw(w, h, data).unwrap_or_else(|| ImageBuffer::new(w, h))
+}
+
+impl Sequence {
+    /// Opens a sequence folder: reads every camera's `sensor.yaml` and `data.csv` and checks
+    /// that the frame files exist. Frames are not decoded.
+    pub fn open(root: &Path) -> Result<Self, SequenceError> {
+        let entries = std::fs::read_dir(root)
+            .map_err(|e| SequenceError::NotAFolder { path: root.to_owned(), reason: e.to_string() })?;
+        let mut dirs = Vec::new();
+        for entry in entries {
+            let entry = entry.map_err(SequenceError::io(root))?;
+            let path = entry.path();
+            if path.join("sensor.yaml").is_file() {
+                dirs.push((entry.file_name().to_string_lossy().into_owned(), path));
+            }
+        }
+        if dirs.is_empty() {
+            return Err(SequenceError::NoCameras { path: root.to_owned() });
+        }
+        dirs.sort_by_cached_key(|(name, _)| natural_key(name));
+        let streams = dirs.into_iter().map(|(id, dir)| read_stream(&dir, id)).collect::<Result<Vec<_>, _>>()?;
+        let cameras = CameraArray::new(streams.iter().map(|s| (s.id.clone(), s.sensor.camera.clone())))
+            .map_err(|e| SequenceError::NoCameras { path: root.join(e.to_string()) })?;
+        Ok(Self { root: root.to_owned(), streams, cameras })
+    }
+
+    /// The sequence folder.
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// The cameras, in sequence order.
+    pub fn cameras(&self) -> &CameraArray {
+        &self.cameras
+    }
+
+    /// The per-camera frame lists.
+    pub fn streams(&self) -> &[CameraStream] {
+        &self.streams
+    }
+
+    /// The nominal frame period (ns): from the fastest camera's `rate_hz`, else the median
+    /// spacing of the timestamps; `None` for a sequence with at most one frame per camera
+    /// and no rate.
+    pub fn frame_period_ns(&self) -> Option<u64> {
+        let from_rate = self
+            .streams
+            .iter()
+            .filter_map(|s| s.sensor.rate_hz)
+            .fold(None, |m: Option<f64>, r| Some(m.map_or(r, |m| m.max(r))));
+        if let Some(rate) = from_rate {
+            return Some((1e9 / rate).round() as u64);
+        }
+        let mut gaps: Vec<u64> = self
+            .streams
+            .iter()
+            .flat_map(|s| s.frames.windows(2).map(|w| w[1].timestamp_ns - w[0].timestamp_ns))
+            .collect();
+        if gaps.is_empty() {
+            return None;
+        }
+        let middle = gaps.len() / 2;
+        Some(*gaps.select_nth_unstable(middle).1)
+    }
+
+    /// The default grouping tolerance: half the frame period (0 when unknown, i.e. exact
+    /// timestamps only).
+    pub fn default_tolerance_ns(&self) -> u64 {
+        self.frame_period_ns().map_or(0, |p| p / 2)
+    }
+
+    /// Frame-sets with the default tolerance.
+    pub fn frame_sets(&self) -> Vec<FrameSetIndex> {
+        self.frame_sets_with_tolerance(self.default_tolerance_ns())
+    }
+
+    /// Frame-sets grouping frames whose timestamps lie within `tolerance_ns` of each other.
+    pub fn frame_sets_with_tolerance(&self, tolerance_ns: u64) -> Vec<FrameSetIndex> {
+        let timestamps: Vec<Vec<u64>> =
+            self.streams.iter().map(|s| s.frames.iter().map(|f| f.timestamp_ns).collect()).collect();
+        group_frame_sets(&timestamps, tolerance_ns)
+    }
+
+    /// Decodes one frame of camera `camera` to luminance, checking its size against
+    /// `sensor.yaml`.
+    pub fn load(&self, camera: usize, frame: &FrameRef) -> Result<LumaImage, SequenceError> {
+        let stream =
+            self.streams.get(camera).ok_or(SequenceError::NoSuchCamera { index: camera, count: self.streams.len() })?;
+        let csv = stream.csv_path();
+        let bytes = std::fs::read(&frame.file).map_err(SequenceError::io(&frame.file))?;
+        let image = decode_luma(&bytes).map_err(|message| SequenceError::Decode {
+            file: frame.file.clone(),
+            csv: csv.clone(),
+            row: frame.row,
+            message,
+        })?;
+        let expected = stream.sensor.camera.resolution();
+        if (image.width(), image.height()) != (expected.width, expected.height) {
+            return Err(SequenceError::ResolutionMismatch {
+                file: frame.file.clone(),
+                csv,
+                row: frame.row,
+                width: image.width(),
+                height: image.height(),
+                expected_width: expected.width,
+                expected_height: expected.height,
+            });
+        }
+        Ok(image)
+    }
+
+    /// Decodes the frames of one frame-set, cameras in parallel.
+    pub fn load_frame_set(&self, set: &FrameSetIndex) -> Result<FrameSet, SequenceError> {
+        let images = set
+            .frames
+            .par_iter()
+            .enumerate()
+            .map(|(camera, index)| match index {
+                Some(i) => {
+                    let frame = self
+                        .streams
+                        .get(camera)
+                        .and_then(|s| s.frames.get(*i))
+                        .ok_or(SequenceError::NoSuchCamera { index: camera, count: self.streams.len() })?;
+                    self.load(camera, frame).map(Some)
+                }
+                None => Ok(None),
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(FrameSet { timestamp_ns: set.timestamp_ns, images })
+    }
+
+    /// Path of the ground-truth file (which may not exist).
+    pub fn ground_truth_path(&self) -> PathBuf {
+        self.root.join("groundtruth").join("data.csv")
+    }
+
+    /// The ground truth, when the sequence has `groundtruth/data.csv`.
+    pub fn ground_truth(&self) -> Result<Option<Vec<GroundTruthRow>>, SequenceError> {
+        let path = self.ground_truth_path();
+        if !path.exists() {
+            return Ok(None);
+        }
+        read_ground_truth(&path).map(Some)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn natural_order_of_camera_names() {
+        let mut names = vec!["cam10", "cam2", "cam0", "left", "cam1"];
+        names.sort_by_cached_key(|n| natural_key(n));
+        assert_eq!(names, ["cam0", "cam1", "cam2", "cam10", "left"]);
+    }
+
+    #[test]
+    fn file_names_must_stay_inside_data() {
+        assert!(is_plain_relative("1403636579763555584.png"));
+        assert!(is_plain_relative("sub/1.png"));
+        for bad in ["../x.png", "/etc/passwd", "a/../../b", "", "./x/../../y"] {
+            assert!(!is_plain_relative(bad), "{bad}");
+        }
+    }
+
+    #[test]
+    fn luma_uses_bt601_weights() {
+        let rgb = image::RgbImage::from_raw(2, 1, vec![255, 0, 0, 0, 0, 255]).unwrap();
+        let luma = to_luma(&DynamicImage::ImageRgb8(rgb));
+        assert!((luma.as_raw()[0] - 0.299).abs() < 1e-6);
+        assert!((luma.as_raw()[1] - 0.114).abs() < 1e-6);
+    }
+}
