@@ -1,11 +1,19 @@
 //! Per-camera image analysis of the intelligent space (seed 001).
 //!
-//! This crate will own the background model (GPCA), image derivatives and pyramids, the
-//! multi-camera 3D brightness constraint, motion least squares, depth descent, level-set
-//! curve evolution and the greedy minimiser that ties them together. It depends on
+//! This crate owns the background model and the silhouettes it produces; later the image
+//! derivatives and pyramids, the multi-camera 3D brightness constraint, motion least
+//! squares, depth descent, level-set curve evolution and the greedy minimiser. It depends on
 //! `visualhull` for the camera geometry and is used by `server`.
 //!
-//! Nothing is implemented here yet: the stages arrive with the background-model and
-//! greedy-minimisation issues. The crate exists now so that the workspace layout, the
-//! dependency direction `server -> segmentation -> visualhull` and the build profile are
-//! fixed from the first commit.
+//! - [`glram`]: generalised PCA of image matrices (the GPCA of the seed).
+//! - [`background`]: [`BackgroundModel`] (GPCA with gain compensation, and the mean-image and
+//!   per-pixel Gaussian baselines), its training from empty or busy frames, and
+//!   [`Silhouette`] extraction with shadow suppression and morphological clean-up.
+
+pub mod background;
+pub mod glram;
+
+pub use background::{BackgroundMethod, BackgroundModel, BackgroundParams, Silhouette, TrainingMode};
+
+/// A grey image with intensities in [0, 1].
+pub type LumaImage = image::ImageBuffer<image::Luma<f32>, Vec<f32>>;

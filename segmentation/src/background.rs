@@ -1,0 +1,665 @@
+//! The per-camera background model and the silhouettes it yields (seed 001, "Initialisation").
+//!
+//! **Model.** GPCA (see [`crate::glram`]): a frame `A` is explained as
+//! `g (M + L Lᵀ (A/g - M) R Rᵀ)`, where `M` is the mean background, `L`, `R` the GLRAM bases
+//! of the training frames' variation, and `g` a global gain estimated robustly (median ratio
+//! to `M`). The gain term makes the mean image itself part of the linear model, which is what
+//! lets a global change of the lighting stay inside it: without it `(g - 1) M`, a full-rank
+//! textured image, is far outside any low-rank basis. Two baselines share everything else:
+//! the mean image with one global noise level, and a per-pixel Gaussian (mean and standard
+//! deviation per pixel); neither compensates gain, as their textbook forms do not.
+//!
+//! **Training.** The leading frames that do not change beyond the sensor noise (after gain
+//! normalisation) are taken as the empty space when there are at least
+//! [`BackgroundParams::min_empty_frames`] of them. Otherwise robots are assumed present from
+//! the start and the training is robust: a per-pixel temporal median of all training frames
+//! (a robot that keeps moving covers any pixel for less than half of them), then every
+//! training frame with its moving pixels replaced by the median.
+//!
+//! **Silhouettes.** Foreground where `|A - Â|` exceeds `k` times the per-pixel residual level
+//! learnt in training (never below the sensor noise measured from the data); candidates that
+//! are a darker copy of the background texture (ratio in a shadow band and high normalised
+//! cross-correlation) are shadows, not robots; then opening, closing, hole filling and removal
+//! of components too small to be a robot. Every size is relative to the image size, every
+//! level to the measured noise.
+
+use crate::LumaImage;
+use crate::glram::{self, Glram};
+use image::{GrayImage, Luma};
+use imageproc::distance_transform::Norm;
+use imageproc::region_labelling::{Connectivity, connected_components};
+use thiserror::Error;
+
+/// Why a background model cannot be trained or used.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+pub enum BackgroundError {
+    /// No training frames.
+    #[error("background training needs at least one frame")]
+    NoFrames,
+    /// Training frames of different sizes.
+    #[error("training frame {index} is {found:?}, the first is {expected:?}")]
+    SizeMismatch {
+        /// Index of the offending frame.
+        index: usize,
+        /// Its size.
+        found: (u32, u32),
+        /// The first frame's size.
+        expected: (u32, u32),
+    },
+}
+
+/// Which model explains the background.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum BackgroundMethod {
+    /// GPCA with gain compensation (the product's model).
+    Gpca,
+    /// Baseline: the mean image, one global noise level, no gain compensation.
+    MeanImage,
+    /// Baseline: per-pixel mean and standard deviation, no gain compensation.
+    Gaussian,
+}
+
+impl BackgroundMethod {
+    /// Every method, product first.
+    pub const ALL: [BackgroundMethod; 3] =
+        [BackgroundMethod::Gpca, BackgroundMethod::MeanImage, BackgroundMethod::Gaussian];
+
+    /// A short name for tables.
+    pub fn name(self) -> &'static str {
+        match self {
+            BackgroundMethod::Gpca => "gpca",
+            BackgroundMethod::MeanImage => "mean-image",
+            BackgroundMethod::Gaussian => "gaussian",
+        }
+    }
+}
+
+/// Knobs of the background model. Levels are in units of the measured noise, sizes relative
+/// to the image, so the defaults hold across cameras, resolutions and codecs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BackgroundParams {
+    /// The model.
+    pub method: BackgroundMethod,
+    /// GLRAM row rank l1.
+    pub row_rank: usize,
+    /// GLRAM column rank l2.
+    pub col_rank: usize,
+    /// GLRAM alternations.
+    pub rounds: usize,
+    /// Foreground threshold, in per-pixel residual standard deviations.
+    pub threshold_sigmas: f32,
+    /// Hysteresis: weaker candidates above this many sigmas count when connected to strong
+    /// ones (recovers robot pixels whose brightness is close to the floor's).
+    pub weak_threshold_sigmas: f32,
+    /// Leading static frames needed to train on the empty space.
+    pub min_empty_frames: usize,
+    /// Fraction of pixels allowed to change in a frame that still counts as static.
+    pub static_fraction: f32,
+    /// Shadow band: a shadowed pixel keeps between these fractions of the background.
+    pub shadow_ratio: (f32, f32),
+    /// Minimum normalised cross-correlation with the background texture for a shadow.
+    pub shadow_ncc: f32,
+    /// Running-average rate of the slow update of the mean, per frame (background pixels).
+    pub update_rate: f32,
+    /// Smallest silhouette component kept, as a fraction of the image area.
+    pub min_component_fraction: f32,
+}
+
+impl Default for BackgroundParams {
+    fn default() -> Self {
+        Self {
+            method: BackgroundMethod::Gpca,
+            row_rank: 8,
+            col_rank: 8,
+            rounds: 3,
+            threshold_sigmas: 4.0,
+            weak_threshold_sigmas: 2.5,
+            min_empty_frames: 5,
+            static_fraction: 0.001,
+            shadow_ratio: (0.25, 0.93),
+            shadow_ncc: 0.6,
+            update_rate: 0.02,
+            min_component_fraction: 4e-4,
+        }
+    }
+}
+
+impl BackgroundParams {
+    /// The same parameters with another method.
+    pub fn with_method(mut self, method: BackgroundMethod) -> Self {
+        self.method = method;
+        self
+    }
+}
+
+/// How a model was trained.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TrainingMode {
+    /// On this many leading frames detected as the empty space.
+    EmptyFrames(usize),
+    /// Robustly, on this many frames with moving pixels replaced by the temporal median.
+    Robust(usize),
+}
+
+/// One camera's foreground.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Silhouette {
+    /// 255 where a robot is, 0 elsewhere.
+    pub mask: GrayImage,
+    /// Fraction of the image that is foreground after clean-up.
+    pub foreground_fraction: f32,
+    /// Estimated global light gain relative to the model (1 for the baselines).
+    pub gain: f32,
+    /// Candidate pixels explained away as shadows.
+    pub shadow_pixels: usize,
+}
+
+/// A trained per-camera background model.
+#[derive(Debug, Clone)]
+pub struct BackgroundModel {
+    params: BackgroundParams,
+    width: u32,
+    height: u32,
+    mean: Vec<f32>,
+    basis: Option<Glram>,
+    sigma: Vec<f32>,
+    noise_sigma: f32,
+    training: TrainingMode,
+}
+
+/// Which frames of a sequence of `total` frames to train on: the first
+/// [`LEADING_TRAINING_FRAMES`] in a row (where an empty start shows itself), then frames
+/// spread evenly over the rest, [`MAX_TRAINING_FRAMES`] in all. Spreading matters for a
+/// robot present from the start: the temporal median needs every pixel to be free of robots
+/// in more than half of the frames, which a short window of a slow robot does not give.
+pub fn training_indices(total: usize) -> Vec<usize> {
+    let leading = total.min(LEADING_TRAINING_FRAMES);
+    let mut indices: Vec<usize> = (0..leading).collect();
+    let rest = total - leading;
+    let spread = MAX_TRAINING_FRAMES.saturating_sub(leading).min(rest);
+    for k in 0..spread {
+        indices.push(leading + (k * rest) / spread.max(1));
+    }
+    indices
+}
+
+/// Contiguous leading frames in [`training_indices`].
+pub const LEADING_TRAINING_FRAMES: usize = 12;
+
+/// Most frames [`training_indices`] selects (bounds memory: 60 grey 640x480 frames are 74 MB).
+pub const MAX_TRAINING_FRAMES: usize = 60;
+
+/// Noise floor: 8-bit quantisation (1/255/sqrt(12)) doubled, so clean renders still have a
+/// sane threshold.
+const MIN_NOISE: f32 = 2.0 / 255.0 / 3.464;
+
+/// Pixels below this level carry no usable ratio for gain estimation.
+const GAIN_MIN_LEVEL: f32 = 0.04;
+
+/// Subsampling stride of the gain estimate (the median of ~20 k ratios is plenty).
+const GAIN_STRIDE: usize = 4;
+
+fn median(values: &mut [f32]) -> Option<f32> {
+    if values.is_empty() {
+        return None;
+    }
+    let middle = values.len() / 2;
+    Some(*values.select_nth_unstable_by(middle, f32::total_cmp).1)
+}
+
+/// Robust global gain of `frame` relative to `reference`: the median ratio over pixels bright
+/// enough to have one. Robots are a minority of pixels, so they do not move the median.
+pub fn gain(frame: &[f32], reference: &[f32]) -> f32 {
+    let mut ratios: Vec<f32> = frame
+        .iter()
+        .zip(reference)
+        .step_by(GAIN_STRIDE)
+        .filter(|(_, r)| **r > GAIN_MIN_LEVEL)
+        .map(|(f, r)| f / r)
+        .collect();
+    median(&mut ratios).filter(|g| g.is_finite() && *g > 0.0).unwrap_or(1.0)
+}
+
+/// Sensor noise standard deviation from two frames of the same static scene: 1.4826 MAD of
+/// their difference over sqrt(2). Robust to the few pixels where something moved.
+pub fn noise_from_pair(a: &[f32], b: &[f32]) -> f32 {
+    let mut d: Vec<f32> = a.iter().zip(b).step_by(2).map(|(x, y)| (x - y).abs()).collect();
+    let mad = median(&mut d).unwrap_or(0.0);
+    (1.4826 * mad / std::f32::consts::SQRT_2).max(MIN_NOISE)
+}
+
+/// Whether a camera's frame is frozen: no pixel changed at all beyond a tenth of the noise
+/// on average (a live sensor always shows its noise).
+pub fn is_frozen(previous: &[f32], current: &[f32], noise_sigma: f32) -> bool {
+    let n = current.len().max(1) as f32;
+    let mean_change = previous.iter().zip(current).map(|(a, b)| (a - b).abs()).sum::<f32>() / n;
+    mean_change < 0.1 * noise_sigma
+}
+
+/// Box filter of radius `r` over a row-major image (separable, edge-clamped).
+fn box_blur(data: &[f32], width: usize, height: usize, r: usize) -> Vec<f32> {
+    let mut tmp = vec![0.0; data.len()];
+    for y in 0..height {
+        let row = &data[y * width..(y + 1) * width];
+        for x in 0..width {
+            let (lo, hi) = (x.saturating_sub(r), (x + r).min(width - 1));
+            tmp[y * width + x] = row[lo..=hi].iter().sum::<f32>() / (hi - lo + 1) as f32;
+        }
+    }
+    let mut out = vec![0.0; data.len()];
+    for x in 0..width {
+        for y in 0..height {
+            let (lo, hi) = (y.saturating_sub(r), (y + r).min(height - 1));
+            out[y * width + x] = (lo..=hi).map(|yy| tmp[yy * width + x]).sum::<f32>() / (hi - lo + 1) as f32;
+        }
+    }
+    out
+}
+
+impl BackgroundModel {
+    /// Trains a model on the first frames of one camera, deciding by itself whether they
+    /// show the empty space (see the module documentation).
+    pub fn train(frames: &[&LumaImage], params: BackgroundParams) -> Result<Self, BackgroundError> {
+        let first = frames.first().ok_or(BackgroundError::NoFrames)?;
+        let (width, height) = first.dimensions();
+        for (index, f) in frames.iter().enumerate() {
+            if f.dimensions() != (width, height) {
+                return Err(BackgroundError::SizeMismatch { index, found: f.dimensions(), expected: (width, height) });
+            }
+        }
+        let (w, h) = (width as usize, height as usize);
+        let pixels = w * h;
+        let reference = first.as_raw();
+        // Gain-normalised frames.
+        let normalised: Vec<Vec<f32>> = frames
+            .iter()
+            .map(|f| {
+                let g = gain(f.as_raw(), reference);
+                f.as_raw().iter().map(|v| v / g).collect()
+            })
+            .collect();
+        let noise_sigma =
+            if normalised.len() > 1 { noise_from_pair(&normalised[0], &normalised[1]) } else { MIN_NOISE };
+        let change_level = params.threshold_sigmas * std::f32::consts::SQRT_2 * noise_sigma;
+        let changed_fraction = |a: &[f32], b: &[f32]| {
+            a.iter().zip(b).filter(|(x, y)| (*x - *y).abs() > change_level).count() as f32 / pixels as f32
+        };
+        let mut static_prefix = 1;
+        while static_prefix < normalised.len()
+            && changed_fraction(&normalised[static_prefix], &normalised[0]) < params.static_fraction
+        {
+            static_prefix += 1;
+        }
+        let (training, mode): (Vec<Vec<f32>>, TrainingMode) = if static_prefix >= params.min_empty_frames {
+            (normalised[..static_prefix].to_vec(), TrainingMode::EmptyFrames(static_prefix))
+        } else {
+            let mut column = vec![0.0f32; normalised.len()];
+            let temporal_median: Vec<f32> = (0..pixels)
+                .map(|p| {
+                    for (c, f) in column.iter_mut().zip(&normalised) {
+                        *c = f[p];
+                    }
+                    median(&mut column).unwrap_or(0.0)
+                })
+                .collect();
+            // Moving pixels, generously: the weak threshold, dilated, so that no robot edge
+            // survives into the training frames (GLRAM would learn it as a "variation" and
+            // paint ghost robots into every reconstruction).
+            let weak_level = params.weak_threshold_sigmas * std::f32::consts::SQRT_2 * noise_sigma;
+            let radius = (morphology_radius(w.min(h)) * 3) as u8;
+            let inpainted = normalised
+                .iter()
+                .map(|f| {
+                    let moving = GrayImage::from_fn(width, height, |x, y| {
+                        let i = y as usize * w + x as usize;
+                        Luma([if (f[i] - temporal_median[i]).abs() > weak_level { 255 } else { 0 }])
+                    });
+                    let moving = imageproc::morphology::dilate(&moving, Norm::LInf, radius);
+                    f.iter()
+                        .zip(&temporal_median)
+                        .zip(moving.as_raw())
+                        .map(|((v, m), busy)| if *busy != 0 { *m } else { *v })
+                        .collect()
+                })
+                .collect();
+            (inpainted, TrainingMode::Robust(normalised.len()))
+        };
+        let n = training.len() as f32;
+        let mut mean = vec![0.0f32; pixels];
+        for f in &training {
+            for (m, v) in mean.iter_mut().zip(f) {
+                *m += v / n;
+            }
+        }
+        let centred: Vec<Vec<f32>> =
+            training.iter().map(|f| f.iter().zip(&mean).map(|(v, m)| v - m).collect()).collect();
+        let basis = (params.method == BackgroundMethod::Gpca && centred.len() > 1).then(|| {
+            let refs: Vec<&[f32]> = centred.iter().map(Vec::as_slice).collect();
+            glram::fit(&refs, h, w, params.row_rank, params.col_rank, params.rounds)
+        });
+        // Residual level per pixel from the training frames.
+        let mut sum_sq = vec![0.0f32; pixels];
+        let mut projected = vec![0.0f32; pixels];
+        for d in &centred {
+            match &basis {
+                Some(b) => b.project(d, h, w, &mut projected),
+                None => projected.fill(0.0),
+            }
+            for ((s, v), p) in sum_sq.iter_mut().zip(d).zip(&projected) {
+                *s += (v - p) * (v - p);
+            }
+        }
+        let denominator = (n - 1.0).max(1.0);
+        let per_pixel: Vec<f32> = sum_sq.iter().map(|s| (s / denominator).sqrt()).collect();
+        let sigma = match params.method {
+            BackgroundMethod::MeanImage => vec![noise_sigma; pixels],
+            BackgroundMethod::Gaussian => per_pixel.iter().map(|s| s.max(MIN_NOISE)).collect(),
+            // A few training frames give a noisy per-pixel level: smooth it, and never go
+            // below the measured sensor noise.
+            BackgroundMethod::Gpca => {
+                let radius = (w.min(h) / 120).max(1);
+                box_blur(&per_pixel, w, h, radius).into_iter().map(|s| s.max(noise_sigma)).collect()
+            }
+        };
+        Ok(Self { params, width, height, mean, basis, sigma, noise_sigma, training: mode })
+    }
+
+    /// How the model was trained.
+    pub fn training(&self) -> TrainingMode {
+        self.training
+    }
+
+    /// The sensor noise measured in training (fraction of full scale).
+    pub fn noise_sigma(&self) -> f32 {
+        self.noise_sigma
+    }
+
+    /// The parameters.
+    pub fn params(&self) -> &BackgroundParams {
+        &self.params
+    }
+
+    /// The image size the model was trained on.
+    pub fn dimensions(&self) -> (u32, u32) {
+        (self.width, self.height)
+    }
+
+    /// The expected background for `frame` and the estimated gain.
+    pub fn expected(&self, frame: &LumaImage) -> (Vec<f32>, f32) {
+        let (w, h) = (self.width as usize, self.height as usize);
+        match (&self.basis, self.params.method) {
+            (Some(basis), BackgroundMethod::Gpca) => {
+                let g = gain(frame.as_raw(), &self.mean);
+                let centred: Vec<f32> = frame.as_raw().iter().zip(&self.mean).map(|(v, m)| v / g - m).collect();
+                let mut projected = vec![0.0; centred.len()];
+                basis.project(&centred, h, w, &mut projected);
+                (projected.iter().zip(&self.mean).map(|(p, m)| g * (m + p)).collect(), g)
+            }
+            (None, BackgroundMethod::Gpca) => {
+                let g = gain(frame.as_raw(), &self.mean);
+                (self.mean.iter().map(|m| g * m).collect(), g)
+            }
+            _ => (self.mean.clone(), 1.0),
+        }
+    }
+
+    /// The silhouette of the robots in `frame`. A frame of another size gives an error.
+    pub fn segment(&self, frame: &LumaImage) -> Result<Silhouette, BackgroundError> {
+        if frame.dimensions() != (self.width, self.height) {
+            return Err(BackgroundError::SizeMismatch {
+                index: 0,
+                found: frame.dimensions(),
+                expected: (self.width, self.height),
+            });
+        }
+        let (w, h) = (self.width as usize, self.height as usize);
+        let (expected, g) = self.expected(frame);
+        let a = frame.as_raw();
+        let (strong, weak) = (self.params.threshold_sigmas, self.params.weak_threshold_sigmas);
+        // 0: background, WEAK: weak candidate, 255: strong candidate.
+        const WEAK: u8 = 1;
+        let mut candidate = GrayImage::new(self.width, self.height);
+        let mut shadow_pixels = 0;
+        let (lo, hi) = self.params.shadow_ratio;
+        let mut seeds = Vec::new();
+        for (i, out) in candidate.as_mut().iter_mut().enumerate() {
+            let residual = a[i] - expected[i];
+            let level = residual.abs() / (g * self.sigma[i]);
+            if level <= weak {
+                continue;
+            }
+            let ratio = a[i] / expected[i].max(1e-4);
+            if residual < 0.0 && ratio >= lo && ratio <= hi && ncc(a, &expected, w, h, i) >= self.params.shadow_ncc {
+                shadow_pixels += 1;
+                continue;
+            }
+            if level > strong {
+                *out = 255;
+                seeds.push(i);
+            } else {
+                *out = WEAK;
+            }
+        }
+        // Grow the strong candidates through 8-connected weak ones.
+        let data = candidate.as_mut();
+        while let Some(i) = seeds.pop() {
+            let (x, y) = (i % w, i / w);
+            for (dx, dy) in [(-1i64, -1i64), (0, -1), (1, -1), (-1, 0), (1, 0), (-1, 1), (0, 1), (1, 1)] {
+                let (nx, ny) = (x as i64 + dx, y as i64 + dy);
+                if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
+                    continue;
+                }
+                let j = ny as usize * w + nx as usize;
+                if data[j] == WEAK {
+                    data[j] = 255;
+                    seeds.push(j);
+                }
+            }
+        }
+        for v in data.iter_mut() {
+            if *v == WEAK {
+                *v = 0;
+            }
+        }
+        let mask = clean_up(candidate, w.min(h), self.params.min_component_fraction);
+        let foreground = mask.as_raw().iter().filter(|v| **v != 0).count();
+        Ok(Silhouette { foreground_fraction: foreground as f32 / (w * h) as f32, mask, gain: g, shadow_pixels })
+    }
+
+    /// Slow update of the mean on pixels outside the silhouette (dilated by the clean-up
+    /// radius), so gradual changes of the room are absorbed but robots are not.
+    pub fn update(&mut self, frame: &LumaImage, silhouette: &Silhouette) {
+        if frame.dimensions() != (self.width, self.height) || silhouette.mask.dimensions() != frame.dimensions() {
+            return;
+        }
+        let radius = morphology_radius(self.width.min(self.height) as usize) * 2;
+        let guard = imageproc::morphology::dilate(&silhouette.mask, Norm::LInf, radius as u8);
+        let rate = self.params.update_rate;
+        let g = silhouette.gain;
+        for ((m, v), busy) in self.mean.iter_mut().zip(frame.as_raw()).zip(guard.as_raw()) {
+            if *busy == 0 {
+                *m += rate * (v / g - *m);
+            }
+        }
+    }
+}
+
+/// Normalised cross-correlation of a 5x5 window of `a` and `b` around pixel `i`.
+fn ncc(a: &[f32], b: &[f32], w: usize, h: usize, i: usize) -> f32 {
+    const R: usize = 2;
+    let (x, y) = (i % w, i / w);
+    let (x0, x1, y0, y1) = (x.saturating_sub(R), (x + R).min(w - 1), y.saturating_sub(R), (y + R).min(h - 1));
+    let (mut sa, mut sb, mut saa, mut sbb, mut sab, mut n) = (0.0f32, 0.0f32, 0.0f32, 0.0f32, 0.0f32, 0.0f32);
+    for yy in y0..=y1 {
+        for xx in x0..=x1 {
+            let (p, q) = (a[yy * w + xx], b[yy * w + xx]);
+            sa += p;
+            sb += q;
+            saa += p * p;
+            sbb += q * q;
+            sab += p * q;
+            n += 1.0;
+        }
+    }
+    let cov = sab - sa * sb / n;
+    let var = (saa - sa * sa / n) * (sbb - sb * sb / n);
+    if var <= 1e-12 { 0.0 } else { cov / var.sqrt() }
+}
+
+/// Radius (px) of the morphological clean-up: 1 px per 240 px of the smaller image side.
+fn morphology_radius(min_side: usize) -> usize {
+    (min_side / 240).max(1)
+}
+
+/// Opening (speckle), closing (gaps), hole filling, and removal of small components.
+fn clean_up(mask: GrayImage, min_side: usize, min_component_fraction: f32) -> GrayImage {
+    let r = morphology_radius(min_side) as u8;
+    let opened = imageproc::morphology::open(&mask, Norm::LInf, r);
+    let closed = imageproc::morphology::close(&opened, Norm::LInf, r.saturating_mul(2));
+    let (w, h) = closed.dimensions();
+    // Holes: background regions not connected to the border.
+    let inverted = GrayImage::from_fn(w, h, |x, y| Luma([255 - closed.get_pixel(x, y).0[0]]));
+    let labels = connected_components(&inverted, Connectivity::Four, Luma([0u8]));
+    let mut touches_border = vec![false; 1];
+    let mut mark = |label: u32| {
+        let l = label as usize;
+        if touches_border.len() <= l {
+            touches_border.resize(l + 1, false);
+        }
+        touches_border[l] = true;
+    };
+    for x in 0..w {
+        mark(labels.get_pixel(x, 0).0[0]);
+        mark(labels.get_pixel(x, h - 1).0[0]);
+    }
+    for y in 0..h {
+        mark(labels.get_pixel(0, y).0[0]);
+        mark(labels.get_pixel(w - 1, y).0[0]);
+    }
+    let filled = GrayImage::from_fn(w, h, |x, y| {
+        let l = labels.get_pixel(x, y).0[0] as usize;
+        let hole = l != 0 && !touches_border.get(l).copied().unwrap_or(false);
+        if hole || closed.get_pixel(x, y).0[0] != 0 { Luma([255]) } else { Luma([0]) }
+    });
+    // Small components.
+    let labels = connected_components(&filled, Connectivity::Eight, Luma([0u8]));
+    let mut areas: Vec<usize> = Vec::new();
+    for l in labels.as_raw() {
+        let l = *l as usize;
+        if areas.len() <= l {
+            areas.resize(l + 1, 0);
+        }
+        areas[l] += 1;
+    }
+    let min_area = (min_component_fraction * (w * h) as f32).ceil() as usize;
+    GrayImage::from_fn(w, h, |x, y| {
+        let l = labels.get_pixel(x, y).0[0] as usize;
+        if l != 0 && areas[l] >= min_area { Luma([255]) } else { Luma([0]) }
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn image(w: u32, h: u32, f: impl Fn(u32, u32) -> f32) -> LumaImage {
+        LumaImage::from_fn(w, h, |x, y| Luma([f(x, y)]))
+    }
+
+    fn texture(x: u32, y: u32) -> f32 {
+        0.4 + 0.2 * ((x as f32 * 0.37).sin() * (y as f32 * 0.23).cos())
+    }
+
+    fn noisy(base: &LumaImage, seed: u32, sigma: f32) -> LumaImage {
+        image(base.width(), base.height(), |x, y| {
+            let h = (x.wrapping_mul(73_856_093) ^ y.wrapping_mul(19_349_663) ^ seed.wrapping_mul(83_492_791)) % 10_007;
+            base.get_pixel(x, y).0[0] + sigma * ((h as f32 / 10_007.0) - 0.5) * 3.46
+        })
+    }
+
+    #[test]
+    fn gain_ignores_a_minority_of_changed_pixels() {
+        let reference: Vec<f32> = (0..10_000).map(|i| 0.2 + (i % 17) as f32 * 0.03).collect();
+        let mut frame: Vec<f32> = reference.iter().map(|v| v * 1.25).collect();
+        for v in frame.iter_mut().take(2_000) {
+            *v = 0.95;
+        }
+        assert!((gain(&frame, &reference) - 1.25).abs() < 1e-3);
+    }
+
+    #[test]
+    fn empty_start_is_detected_and_a_square_is_found_under_a_gain_change() {
+        let base = image(96, 72, texture);
+        let frames: Vec<LumaImage> = (0..8).map(|i| noisy(&base, i, 0.01)).collect();
+        let refs: Vec<&LumaImage> = frames.iter().collect();
+        let model = BackgroundModel::train(&refs, BackgroundParams::default()).unwrap();
+        assert_eq!(model.training(), TrainingMode::EmptyFrames(8));
+        assert!((model.noise_sigma() - 0.01).abs() < 0.003, "noise {}", model.noise_sigma());
+        // A bright 20x20 square, with the whole room 25 % brighter.
+        let busy = image(96, 72, |x, y| {
+            let v = base.get_pixel(x, y).0[0] * 1.25;
+            if (30..50).contains(&x) && (20..40).contains(&y) { 0.95 } else { v }
+        });
+        let s = model.segment(&noisy(&busy, 99, 0.01)).unwrap();
+        assert!((s.gain - 1.25).abs() < 0.01);
+        let inside = (30..50)
+            .flat_map(|x| (20..40).map(move |y| (x, y)))
+            .filter(|&(x, y)| s.mask.get_pixel(x, y).0[0] != 0)
+            .count();
+        let outside = s.mask.as_raw().iter().filter(|v| **v != 0).count() - inside;
+        assert!(inside >= 390 && outside <= 10, "inside {inside}/400, outside {outside}");
+    }
+
+    #[test]
+    fn a_darker_copy_of_the_texture_is_a_shadow() {
+        let base = image(96, 72, texture);
+        let frames: Vec<LumaImage> = (0..6).map(|i| noisy(&base, i, 0.005)).collect();
+        let model = BackgroundModel::train(&frames.iter().collect::<Vec<_>>(), BackgroundParams::default()).unwrap();
+        let shadowed = image(96, 72, |x, y| {
+            let v = base.get_pixel(x, y).0[0];
+            if (10..40).contains(&x) && (10..40).contains(&y) { 0.5 * v } else { v }
+        });
+        let s = model.segment(&noisy(&shadowed, 50, 0.005)).unwrap();
+        // Windows straddling the shadow's edge correlate poorly; the clean-up removes those.
+        assert!(s.shadow_pixels > 700, "{} of 900 shadow pixels explained", s.shadow_pixels);
+        assert!(s.foreground_fraction < 0.01, "shadow taken as foreground: {}", s.foreground_fraction);
+    }
+
+    #[test]
+    fn robust_training_when_something_moves_from_the_first_frame() {
+        let base = image(96, 72, texture);
+        let frames: Vec<LumaImage> = (0..15)
+            .map(|i| {
+                let x0 = 5 * i;
+                let moving = image(96, 72, |x, y| {
+                    if (x0..x0 + 10).contains(&x) && (30..40).contains(&y) { 0.9 } else { base.get_pixel(x, y).0[0] }
+                });
+                noisy(&moving, i, 0.01)
+            })
+            .collect();
+        let model = BackgroundModel::train(&frames.iter().collect::<Vec<_>>(), BackgroundParams::default()).unwrap();
+        assert_eq!(model.training(), TrainingMode::Robust(15));
+        // The empty room is background everywhere: the moving square was not learnt.
+        let s = model.segment(&noisy(&base, 77, 0.01)).unwrap();
+        assert!(s.foreground_fraction < 0.002, "{}", s.foreground_fraction);
+    }
+
+    #[test]
+    fn training_frames_lead_then_spread() {
+        assert_eq!(training_indices(5), vec![0, 1, 2, 3, 4]);
+        let long = training_indices(1000);
+        assert_eq!(long.len(), MAX_TRAINING_FRAMES);
+        assert_eq!(&long[..LEADING_TRAINING_FRAMES], &(0..LEADING_TRAINING_FRAMES).collect::<Vec<_>>()[..]);
+        assert!(long.windows(2).all(|w| w[0] < w[1]) && *long.last().unwrap() > 900);
+    }
+
+    #[test]
+    fn frozen_and_mismatched_frames() {
+        let base = image(32, 24, texture);
+        assert!(is_frozen(base.as_raw(), base.as_raw(), 0.01));
+        assert!(!is_frozen(base.as_raw(), noisy(&base, 3, 0.01).as_raw(), 0.01));
+        let model = BackgroundModel::train(&[&base], BackgroundParams::default()).unwrap();
+        assert!(matches!(model.segment(&image(31, 24, texture)), Err(BackgroundError::SizeMismatch { .. })));
+        assert_eq!(BackgroundModel::train(&[], BackgroundParams::default()).err(), Some(BackgroundError::NoFrames));
+    }
+}
