@@ -5,9 +5,10 @@ use clap::{Parser, Subcommand, ValueEnum};
 use fixtures::{Preset, Scene, SceneConfig};
 use indicatif::{ProgressBar, ProgressStyle};
 use ispace::fixture::write_fixture;
-use ispace::sequence::FrameFormat;
-use std::path::PathBuf;
-use std::time::Instant;
+use ispace::hull::{HullJson, HullRun, run_hull};
+use ispace::sequence::{FrameFormat, Sequence};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 use visualhull::Resolution;
 
 #[derive(Parser)]
@@ -21,6 +22,28 @@ struct Cli {
 enum Command {
     /// Render a synthetic scene with known ground truth as an ASL sequence.
     Fixture(FixtureArgs),
+    /// Find robot candidates per frame-set: background models, silhouettes, visual hull.
+    Hull(HullArgs),
+    /// Time the pipeline stages on a sequence and print figures.
+    Bench(BenchArgs),
+}
+
+#[derive(clap::Args)]
+struct HullArgs {
+    /// The ASL sequence folder.
+    sequence: PathBuf,
+    /// Where to write the candidates (JSON).
+    #[arg(long, default_value = "hull.json")]
+    out: PathBuf,
+    /// Write per-camera silhouettes, candidate labels and depth maps as PNG here.
+    #[arg(long)]
+    debug_dir: Option<PathBuf>,
+}
+
+#[derive(clap::Args)]
+struct BenchArgs {
+    /// The ASL sequence folder.
+    sequence: PathBuf,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -109,10 +132,106 @@ fn fixture(args: FixtureArgs) -> Result<()> {
     Ok(())
 }
 
+/// Runs the hull stage with a progress bar.
+fn hull_run(sequence_dir: &Path, debug_dir: Option<&Path>) -> Result<(Sequence, HullRun)> {
+    let sequence = Sequence::open(sequence_dir)?;
+    let total = sequence.frame_sets().len();
+    let bar = progress_bar(total as u64, "hull");
+    let run = run_hull(&sequence, debug_dir, &|done| bar.set_position(done as u64))?;
+    bar.finish_and_clear();
+    for warning in &run.warnings {
+        eprintln!("warning: {warning}");
+    }
+    Ok((sequence, run))
+}
+
+/// Writes a file through a temporary sibling and a rename: never half a result.
+fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
+    let temporary = path.with_extension("partial");
+    std::fs::write(&temporary, bytes).with_context(|| format!("writing {}", temporary.display()))?;
+    std::fs::rename(&temporary, path).with_context(|| format!("writing {}", path.display()))
+}
+
+fn print_training(sequence: &Sequence, run: &HullRun) {
+    for (id, mode) in sequence.cameras().ids().iter().zip(&run.training) {
+        let how = match mode {
+            segmentation::TrainingMode::EmptyFrames(n) => format!("{n} leading frames of the empty space"),
+            segmentation::TrainingMode::Robust(n) => format!("{n} frames, robust (robots present from the start)"),
+        };
+        println!("  {id}: background trained on {how}");
+    }
+}
+
+fn hull(args: HullArgs) -> Result<()> {
+    let (sequence, run) = hull_run(&args.sequence, args.debug_dir.as_deref())?;
+    let json = serde_json::to_vec_pretty(&HullJson { frames: run.frames.clone() })?;
+    write_atomically(&args.out, &json)?;
+    let found: usize = run.frames.iter().map(|f| f.candidates.len()).sum();
+    println!("{} frame-sets, {found} candidates -> {}", run.frames.len(), args.out.display());
+    print_training(&sequence, &run);
+    if let Some(scores) = &run.scores {
+        println!("against ground truth: {}", scores.summary());
+    }
+    if let Some(median) = ispace::evaluate::median_of(&run.depth_errors_m) {
+        println!("depth initialisation: median |error| {:.1} mm inside the true masks", median * 1e3);
+    }
+    if let Some(f) = run.silhouette_f_measure() {
+        println!("silhouettes: F-measure {f:.3} against the true masks");
+    }
+    Ok(())
+}
+
+fn bench(args: BenchArgs) -> Result<()> {
+    let started = Instant::now();
+    let (sequence, run) = hull_run(&args.sequence, None)?;
+    let wall = started.elapsed();
+    let n = run.times.len().max(1) as f64;
+    let ms = |d: Duration| d.as_secs_f64() * 1e3;
+    let mean = |f: &dyn Fn(&(Duration, ispace::hull::StageTimes)) -> Duration| {
+        run.times.iter().map(|t| ms(f(t))).sum::<f64>() / n
+    };
+    let (decode, background, hull, depth) =
+        (mean(&|t| t.0), mean(&|t| t.1.background), mean(&|t| t.1.hull), mean(&|t| t.1.depth));
+    let camera = &sequence.cameras().cameras()[0];
+    println!(
+        "{} frame-sets x {} cameras at {}x{} on {} cores",
+        run.times.len(),
+        sequence.cameras().len(),
+        camera.resolution().width,
+        camera.resolution().height,
+        std::thread::available_parallelism().map_or(1, |p| p.get())
+    );
+    println!("set-up (training + voxel tables): {:.0} ms", ms(run.setup));
+    if let Some(grid) = &run.grid {
+        println!("voxel grid: {grid}");
+    }
+    println!(
+        "per frame-set, mean: decode {decode:.2} ms, background {background:.2} ms, hull {hull:.2} ms, depth init {depth:.2} ms"
+    );
+    println!(
+        "background + hull + depth init: {:.2} ms per frame-set; end to end {:.1} frame-sets/s ({:.2} s wall)",
+        background + hull + depth,
+        n / wall.as_secs_f64(),
+        wall.as_secs_f64()
+    );
+    if let Some(scores) = &run.scores {
+        println!("against ground truth: {}", scores.summary());
+    }
+    if let Some(median) = ispace::evaluate::median_of(&run.depth_errors_m) {
+        println!("depth initialisation: median |error| {:.1} mm inside the true masks", median * 1e3);
+    }
+    if let Some(f) = run.silhouette_f_measure() {
+        println!("silhouettes: F-measure {f:.3} against the true masks");
+    }
+    Ok(())
+}
+
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Fixture(args) => fixture(args),
+        Command::Hull(args) => hull(args),
+        Command::Bench(args) => bench(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

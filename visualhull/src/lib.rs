@@ -9,9 +9,12 @@
 //! - [`sensor_yaml`]: reading and writing EuRoC/ASL `sensor.yaml`, with validation errors that
 //!   name the file and the field.
 //!
-//! Later stages (voxel occupancy grid, robot components, depth initialisation, landmark
-//! calibration) build on these types and live here too, because they are pure geometry over
-//! the camera array.
+//! - [`hull`]: the voxel grid over the covered floor ([`hull::GridSpec`]), the voxel-to-pixel
+//!   tables precomputed once per camera array ([`hull::VoxelTables`]), carving the
+//!   [`hull::OccupancyGrid`], its 26-connected robot candidates, and depth initialisation
+//!   by z-buffering the candidates into each camera.
+//!
+//! Landmark calibration joins later: it is pure geometry over the camera array too.
 //!
 //! Conventions (see `shared/design/README.md`): SI units, world Z up with the floor at z = 0,
 //! camera axes x right, y down, z forward; a pixel coordinate is measured from the centre of
@@ -36,6 +39,7 @@
 
 mod array;
 mod camera;
+pub mod hull;
 pub mod sensor_yaml;
 
 pub use array::{ArrayError, CameraArray};

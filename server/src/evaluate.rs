@@ -1,0 +1,144 @@
+//! Scoring results against ground truth: position errors, detections, depth errors.
+
+use crate::sequence::GroundTruthRow;
+use nalgebra::Point3;
+
+/// A candidate farther than this (XY, m) from a true robot does not count as finding it:
+/// about half a robot's length.
+pub const MATCH_GATE_M: f64 = 0.25;
+
+/// Running scores of robot positions against ground truth.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PositionScores {
+    /// Frame-sets that have at least one true robot.
+    pub frames_with_robots: usize,
+    /// Of those, frame-sets where every true robot was matched.
+    pub frames_all_found: usize,
+    /// XY error of every matched robot (m).
+    pub xy_errors_m: Vec<f64>,
+    /// 3-D error of every matched robot (m).
+    pub xyz_errors_m: Vec<f64>,
+    /// True robots without a match.
+    pub missed: usize,
+    /// Estimates without a true robot.
+    pub false_positives: usize,
+}
+
+fn median(values: &[f64]) -> Option<f64> {
+    if values.is_empty() {
+        return None;
+    }
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    Some(v[v.len() / 2])
+}
+
+impl PositionScores {
+    /// Adds one frame-set: estimates are matched greedily to the nearest true robot (XY)
+    /// within [`MATCH_GATE_M`], closest pairs first.
+    pub fn add(&mut self, estimates: &[Point3<f64>], truth: &[GroundTruthRow]) {
+        let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
+        for (e, p) in estimates.iter().enumerate() {
+            for (t, row) in truth.iter().enumerate() {
+                let d = ((p.x - row.position_m[0]).powi(2) + (p.y - row.position_m[1]).powi(2)).sqrt();
+                if d <= MATCH_GATE_M {
+                    pairs.push((d, e, t));
+                }
+            }
+        }
+        pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let (mut used_e, mut used_t) = (vec![false; estimates.len()], vec![false; truth.len()]);
+        for (d, e, t) in pairs {
+            if used_e[e] || used_t[t] {
+                continue;
+            }
+            used_e[e] = true;
+            used_t[t] = true;
+            self.xy_errors_m.push(d);
+            let p = &estimates[e];
+            let q = truth[t].position_m;
+            self.xyz_errors_m.push(((p.x - q[0]).powi(2) + (p.y - q[1]).powi(2) + (p.z - q[2]).powi(2)).sqrt());
+        }
+        let missed = used_t.iter().filter(|u| !**u).count();
+        self.missed += missed;
+        self.false_positives += used_e.iter().filter(|u| !**u).count();
+        if !truth.is_empty() {
+            self.frames_with_robots += 1;
+            self.frames_all_found += usize::from(missed == 0);
+        }
+    }
+
+    /// Median XY error (m).
+    pub fn median_xy_m(&self) -> Option<f64> {
+        median(&self.xy_errors_m)
+    }
+
+    /// Median 3-D error (m).
+    pub fn median_xyz_m(&self) -> Option<f64> {
+        median(&self.xyz_errors_m)
+    }
+
+    /// Fraction of robot frame-sets in which every robot was found.
+    pub fn all_found_fraction(&self) -> f64 {
+        if self.frames_with_robots == 0 { 1.0 } else { self.frames_all_found as f64 / self.frames_with_robots as f64 }
+    }
+
+    /// One line for people.
+    pub fn summary(&self) -> String {
+        let mm = |v: Option<f64>| v.map_or_else(|| "n/a".to_owned(), |m| format!("{:.1} mm", m * 1e3));
+        format!(
+            "all robots found in {}/{} frame-sets ({:.1} %), median error {} XY, {} 3D, {} missed, {} false",
+            self.frames_all_found,
+            self.frames_with_robots,
+            100.0 * self.all_found_fraction(),
+            mm(self.median_xy_m()),
+            mm(self.median_xyz_m()),
+            self.missed,
+            self.false_positives
+        )
+    }
+}
+
+/// Absolute depth errors (m) inside a true robot mask where an estimate exists.
+pub fn depth_errors(estimate: &[f32], truth: &[f32], truth_mask: &[u8]) -> Vec<f64> {
+    estimate
+        .iter()
+        .zip(truth)
+        .zip(truth_mask)
+        .filter(|((e, t), m)| **m != 0 && **e > 0.0 && **t > 0.0)
+        .map(|((e, t), _)| f64::from((e - t).abs()))
+        .collect()
+}
+
+/// Median of a list of errors.
+pub fn median_of(values: &[f64]) -> Option<f64> {
+    median(values)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(x: f64, y: f64) -> GroundTruthRow {
+        GroundTruthRow {
+            timestamp_ns: 0,
+            robot: 1,
+            position_m: [x, y, 0.15],
+            yaw_rad: 0.0,
+            velocity_m_s: [0.0; 3],
+            angular_velocity_rad_s: [0.0; 3],
+        }
+    }
+
+    #[test]
+    fn greedy_matching_counts_misses_and_false_positives() {
+        let mut scores = PositionScores::default();
+        scores.add(&[Point3::new(0.01, 0.0, 0.15), Point3::new(2.0, 2.0, 0.1)], &[row(0.0, 0.0), row(1.0, 0.0)]);
+        assert_eq!(scores.xy_errors_m.len(), 1);
+        assert!((scores.xy_errors_m[0] - 0.01).abs() < 1e-12);
+        assert_eq!((scores.missed, scores.false_positives, scores.frames_all_found), (1, 1, 0));
+        scores.add(&[], &[]);
+        assert_eq!(scores.frames_with_robots, 1);
+        assert_eq!(depth_errors(&[1.0, 0.0, 2.5], &[1.1, 1.0, 2.0], &[1, 1, 0]).len(), 1);
+    }
+}

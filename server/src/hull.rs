@@ -1,0 +1,445 @@
+//! The initialisation stage of the pipeline: background models -> silhouettes -> visual hull
+//! -> robot candidates -> initial masks and depth, per frame-set (`ispace hull`).
+//!
+//! Cameras are independent until the carving, so segmentation runs per camera in parallel.
+//! A camera whose silhouette is degenerate (nearly all foreground, or an implausible light
+//! gain: covered, blinded, lights off) or whose frame is frozen is left out of the carving
+//! for that frame-set, so one bad camera cannot empty the grid.
+
+use crate::sequence::{FrameSet, LumaImage, Sequence, SequenceError};
+use rayon::prelude::*;
+use segmentation::background::{is_frozen, training_indices};
+use segmentation::{BackgroundModel, BackgroundParams, Silhouette};
+use std::time::{Duration, Instant};
+use thiserror::Error;
+use visualhull::CameraArray;
+use visualhull::hull::{CandidateProjection, GridSpec, HullParams, RobotCandidate, VoxelTables};
+
+/// Foreground fraction above which a silhouette is degenerate.
+pub const DEGENERATE_FRACTION: f32 = 0.5;
+
+/// Light gains outside this range mean the camera no longer sees the trained scene.
+pub const PLAUSIBLE_GAIN: (f32, f32) = (0.25, 4.0);
+
+/// Why the hull stage cannot start.
+#[derive(Debug, Error)]
+pub enum HullError {
+    /// Reading the sequence failed.
+    #[error(transparent)]
+    Sequence(#[from] SequenceError),
+    /// A camera has no frames to learn its background from.
+    #[error("camera {0} has no frames to train its background model on")]
+    NoTrainingFrames(String),
+    /// A background model could not be trained.
+    #[error("camera {camera}: {source}")]
+    Background {
+        /// The camera id.
+        camera: String,
+        /// What went wrong.
+        source: segmentation::background::BackgroundError,
+    },
+    /// No floor area is seen by enough cameras to carve.
+    #[error("no floor area is seen by {0} or more cameras: nothing to carve")]
+    NoCoverage(usize),
+}
+
+/// What one camera contributed to a frame-set.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum CameraStatus {
+    /// Used in the carving.
+    Used,
+    /// No frame in this frame-set.
+    Missing,
+    /// Left out: the silhouette covers this fraction of the image, or the gain is implausible.
+    Degenerate {
+        /// Foreground fraction.
+        fraction: f32,
+        /// Estimated light gain.
+        gain: f32,
+    },
+    /// Left out: the frame did not change at all since the previous one.
+    Frozen,
+}
+
+/// Wall-clock time of each stage for one frame-set.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StageTimes {
+    /// Background model and silhouette clean-up, all cameras.
+    pub background: Duration,
+    /// Carving and components.
+    pub hull: Duration,
+    /// Initial masks and depth maps.
+    pub depth: Duration,
+}
+
+/// The result of one frame-set.
+#[derive(Debug, Clone)]
+pub struct HullFrame {
+    /// The frame-set's time (ns).
+    pub timestamp_ns: u64,
+    /// Robot candidates, largest first.
+    pub candidates: Vec<RobotCandidate>,
+    /// Per camera, its contribution.
+    pub status: Vec<CameraStatus>,
+    /// Per camera, its silhouette (when it had a frame).
+    pub silhouettes: Vec<Option<Silhouette>>,
+    /// Per used camera, which candidate each pixel shows and its initial depth.
+    pub projections: Vec<Option<CandidateProjection>>,
+    /// Time per stage.
+    pub times: StageTimes,
+}
+
+/// Trained state of the stage: one background model per camera and the voxel tables.
+pub struct HullStage {
+    models: Vec<BackgroundModel>,
+    tables: VoxelTables,
+    previous: Vec<Option<LumaImage>>,
+}
+
+impl HullStage {
+    /// Trains the background models of every camera on its first frames (see
+    /// [`training_indices`]) and precomputes the voxel tables over the covered floor.
+    pub fn train(sequence: &Sequence, background: &BackgroundParams, hull: HullParams) -> Result<Self, HullError> {
+        let models = sequence
+            .streams()
+            .par_iter()
+            .enumerate()
+            .map(|(c, stream)| {
+                if stream.frames.is_empty() {
+                    return Err(HullError::NoTrainingFrames(stream.id.clone()));
+                }
+                let frames = training_indices(stream.frames.len())
+                    .into_iter()
+                    .map(|i| sequence.load(c, &stream.frames[i]))
+                    .collect::<Result<Vec<_>, _>>()?;
+                let refs: Vec<&LumaImage> = frames.iter().collect();
+                BackgroundModel::train(&refs, background.clone())
+                    .map_err(|source| HullError::Background { camera: stream.id.clone(), source })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Self::with_models(sequence.cameras().clone(), models, hull)
+    }
+
+    /// Builds the stage from trained models (one per camera, in array order).
+    pub fn with_models(
+        cameras: CameraArray,
+        models: Vec<BackgroundModel>,
+        hull: HullParams,
+    ) -> Result<Self, HullError> {
+        let min_views = hull.min_views;
+        let spec = GridSpec::covering(&cameras, &hull).ok_or(HullError::NoCoverage(min_views))?;
+        let tables = VoxelTables::new(&cameras, spec, hull);
+        let previous = vec![None; cameras.len()];
+        Ok(Self { models, tables, previous })
+    }
+
+    /// The background models, per camera.
+    pub fn models(&self) -> &[BackgroundModel] {
+        &self.models
+    }
+
+    /// The voxel tables.
+    pub fn tables(&self) -> &VoxelTables {
+        &self.tables
+    }
+
+    /// Processes one frame-set: silhouettes, carving, candidates, initial masks and depth.
+    pub fn process(&mut self, set: &FrameSet) -> HullFrame {
+        let started = Instant::now();
+        let results: Vec<(Option<Silhouette>, CameraStatus)> = set
+            .images
+            .par_iter()
+            .zip(self.models.par_iter())
+            .zip(self.previous.par_iter())
+            .map(|((image, model), previous)| {
+                let Some(image) = image else { return (None, CameraStatus::Missing) };
+                let Ok(silhouette) = model.segment(image) else { return (None, CameraStatus::Missing) };
+                let frozen =
+                    previous.as_ref().is_some_and(|p| is_frozen(p.as_raw(), image.as_raw(), model.noise_sigma()));
+                let implausible = !(PLAUSIBLE_GAIN.0..=PLAUSIBLE_GAIN.1).contains(&silhouette.gain);
+                let status = if frozen {
+                    CameraStatus::Frozen
+                } else if silhouette.foreground_fraction > DEGENERATE_FRACTION || implausible {
+                    CameraStatus::Degenerate { fraction: silhouette.foreground_fraction, gain: silhouette.gain }
+                } else {
+                    CameraStatus::Used
+                };
+                (Some(silhouette), status)
+            })
+            .collect();
+        let (silhouettes, status): (Vec<Option<Silhouette>>, Vec<CameraStatus>) = results.into_iter().unzip();
+        let background_done = Instant::now();
+
+        let used: Vec<Option<&image::GrayImage>> = silhouettes
+            .iter()
+            .zip(&status)
+            .map(|(s, st)| s.as_ref().filter(|_| *st == CameraStatus::Used).map(|s| &s.mask))
+            .collect();
+        let grid = self.tables.carve(&used);
+        let candidates = grid.components(self.tables.params().min_volume_m3);
+        let hull_done = Instant::now();
+
+        let tables = &self.tables;
+        let projections: Vec<Option<CandidateProjection>> = used
+            .par_iter()
+            .enumerate()
+            .map(|(c, mask)| mask.map(|m| tables.project_candidates(c, &candidates, m)))
+            .collect();
+        let depth_done = Instant::now();
+
+        // Slow background update on cameras that were used, then remember the frames.
+        for ((model, image), (silhouette, st)) in
+            self.models.iter_mut().zip(&set.images).zip(silhouettes.iter().zip(&status))
+        {
+            if let (Some(image), Some(silhouette), CameraStatus::Used) = (image, silhouette, st) {
+                model.update(image, silhouette);
+            }
+        }
+        for (previous, image) in self.previous.iter_mut().zip(&set.images) {
+            if let Some(image) = image {
+                *previous = Some(image.clone());
+            }
+        }
+        HullFrame {
+            timestamp_ns: set.timestamp_ns,
+            candidates,
+            status,
+            silhouettes,
+            projections,
+            times: StageTimes {
+                background: background_done - started,
+                hull: hull_done - background_done,
+                depth: depth_done - hull_done,
+            },
+        }
+    }
+}
+
+/// A candidate as written to `hull.json`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CandidateJson {
+    /// Centroid of the component (m).
+    pub centroid: [f64; 3],
+    /// Minimum corner of its bounding box (m).
+    pub bbox_min: [f64; 3],
+    /// Maximum corner (m).
+    pub bbox_max: [f64; 3],
+    /// Occupied volume (m³).
+    pub volume_m3: f64,
+}
+
+/// One frame-set in `hull.json`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct HullFrameJson {
+    /// The frame-set's time (ns).
+    pub timestamp_ns: u64,
+    /// Robot candidates, largest first.
+    pub candidates: Vec<CandidateJson>,
+    /// Cameras left out of the carving (degenerate or frozen), by id.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub excluded_cameras: Vec<String>,
+}
+
+/// The whole of `hull.json`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct HullJson {
+    /// Per frame-set, in time order.
+    pub frames: Vec<HullFrameJson>,
+}
+
+impl HullFrame {
+    /// The JSON form of this frame-set.
+    pub fn to_json(&self, cameras: &CameraArray) -> HullFrameJson {
+        HullFrameJson {
+            timestamp_ns: self.timestamp_ns,
+            candidates: self
+                .candidates
+                .iter()
+                .map(|c| CandidateJson {
+                    centroid: c.centroid_m.coords.into(),
+                    bbox_min: c.bbox_min_m.coords.into(),
+                    bbox_max: c.bbox_max_m.coords.into(),
+                    volume_m3: c.volume_m3,
+                })
+                .collect(),
+            excluded_cameras: self
+                .status
+                .iter()
+                .zip(cameras.ids())
+                .filter(|(s, _)| matches!(s, CameraStatus::Degenerate { .. } | CameraStatus::Frozen))
+                .map(|(_, id)| id.clone())
+                .collect(),
+        }
+    }
+
+    /// Writes, per camera, the silhouette, the candidate labels and the initial depth as
+    /// 8-bit PNGs for a person to look at: `<dir>/<camera>/<timestamp>_{silhouette,candidates,depth}.png`.
+    pub fn write_debug(&self, dir: &std::path::Path, cameras: &CameraArray) -> Result<(), SequenceError> {
+        use crate::sequence::{FrameFormat, encode_image};
+        for (c, id) in cameras.ids().iter().enumerate() {
+            let folder = dir.join(id);
+            std::fs::create_dir_all(&folder).map_err(SequenceError::io(&folder))?;
+            let ts = self.timestamp_ns;
+            if let Some(s) = &self.silhouettes[c] {
+                encode_image(&folder.join(format!("{ts}_silhouette.png")), &s.mask, FrameFormat::Png)?;
+            }
+            if let Some(p) = &self.projections[c] {
+                const PALETTE: [[u8; 3]; 6] =
+                    [[230, 60, 50], [60, 120, 230], [60, 200, 90], [230, 190, 40], [180, 70, 200], [40, 200, 200]];
+                let labels = image::RgbImage::from_fn(p.labels.width(), p.labels.height(), |x, y| {
+                    match p.labels.get_pixel(x, y).0[0] {
+                        0 => image::Rgb([0, 0, 0]),
+                        l => image::Rgb(PALETTE[(usize::from(l) - 1) % PALETTE.len()]),
+                    }
+                });
+                encode_image(&folder.join(format!("{ts}_candidates.png")), &labels, FrameFormat::Png)?;
+                let values = p.depth.as_raw().iter().filter(|d| **d > 0.0);
+                let (lo, hi) = values.fold((f32::INFINITY, 0.0f32), |(lo, hi), d| (lo.min(*d), hi.max(*d)));
+                let depth = image::GrayImage::from_fn(p.depth.width(), p.depth.height(), |x, y| {
+                    let d = p.depth.get_pixel(x, y).0[0];
+                    // Near is bright; 0 where there is no depth.
+                    image::Luma([if d > 0.0 { (255.0 - 200.0 * (d - lo) / (hi - lo).max(1e-3)) as u8 } else { 0 }])
+                });
+                encode_image(&folder.join(format!("{ts}_depth.png")), &depth, FrameFormat::Png)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Everything a run over a sequence produced, for the command line and the benchmarks.
+pub struct HullRun {
+    /// Per frame-set output.
+    pub frames: Vec<HullFrameJson>,
+    /// Position scores, when the sequence has ground truth.
+    pub scores: Option<crate::evaluate::PositionScores>,
+    /// Depth-initialisation errors inside the true masks (m), when the sequence is a fixture.
+    pub depth_errors_m: Vec<f64>,
+    /// Silhouette pixel counts against the true masks (true positives, false positives,
+    /// false negatives) over frame-sets with robots, when the sequence is a fixture.
+    pub silhouette_counts: [usize; 3],
+    /// Decode time and stage times per frame-set.
+    pub times: Vec<(Duration, StageTimes)>,
+    /// Training and table set-up time.
+    pub setup: Duration,
+    /// How each camera's background was trained.
+    pub training: Vec<segmentation::TrainingMode>,
+    /// Human-readable warnings (cameras left out and back in).
+    pub warnings: Vec<String>,
+    /// The voxel grid, for people: bounds, size and table memory.
+    pub grid: Option<String>,
+}
+
+impl HullRun {
+    /// Silhouette F-measure against the true masks, when there were any.
+    pub fn silhouette_f_measure(&self) -> Option<f64> {
+        let [tp, fp, fneg] = self.silhouette_counts.map(|c| c as f64);
+        (tp + fp + fneg > 0.0).then(|| 2.0 * tp / (2.0 * tp + fp + fneg))
+    }
+}
+
+/// Runs the hull stage over a whole sequence. `progress` is called after every frame-set.
+pub fn run_hull(
+    sequence: &Sequence,
+    debug_dir: Option<&std::path::Path>,
+    progress: &dyn Fn(usize),
+) -> Result<HullRun, HullError> {
+    let setup_started = Instant::now();
+    let mut stage = HullStage::train(sequence, &BackgroundParams::default(), HullParams::default())?;
+    let setup = setup_started.elapsed();
+    let spec = stage.tables().spec();
+    let dims = spec.dims();
+    let grid = Some(format!(
+        "{}x{}x{} voxels of {:.0} mm from ({:.2}, {:.2}, {:.2}) m, tables {:.0} MB",
+        dims[0],
+        dims[1],
+        dims[2],
+        spec.cell_m * 1e3,
+        spec.origin_m.x,
+        spec.origin_m.y,
+        spec.origin_m.z,
+        stage.tables().memory_bytes() as f64 / 1e6
+    ));
+    let truth = sequence.ground_truth()?;
+    let fixture_truth = crate::fixture::truth_dir(sequence.root()).is_dir();
+    let cameras = sequence.cameras().clone();
+    let mut scores = truth.as_ref().map(|_| crate::evaluate::PositionScores::default());
+    let mut depth_errors_m = Vec::new();
+    let mut silhouette_counts = [0usize; 3];
+    let mut frames = Vec::new();
+    let mut times = Vec::new();
+    let mut warnings = Vec::new();
+    let mut last_status = vec![CameraStatus::Used; cameras.len()];
+    for (k, index) in sequence.frame_sets().iter().enumerate() {
+        let decode_started = Instant::now();
+        let set = sequence.load_frame_set(index)?;
+        let decode = decode_started.elapsed();
+        let frame = stage.process(&set);
+        for (c, status) in frame.status.iter().enumerate() {
+            let was_out = matches!(last_status[c], CameraStatus::Degenerate { .. } | CameraStatus::Frozen);
+            let is_out = matches!(status, CameraStatus::Degenerate { .. } | CameraStatus::Frozen);
+            if is_out != was_out {
+                let id = &cameras.ids()[c];
+                warnings.push(match status {
+                    CameraStatus::Degenerate { fraction, gain } => format!(
+                        "t={} ns: camera {id} left out: {:.0} % foreground, light gain {gain:.2}",
+                        frame.timestamp_ns,
+                        fraction * 100.0
+                    ),
+                    CameraStatus::Frozen => format!("t={} ns: camera {id} left out: frame frozen", frame.timestamp_ns),
+                    _ => format!("t={} ns: camera {id} back in use", frame.timestamp_ns),
+                });
+            }
+            if *status != CameraStatus::Missing {
+                last_status[c] = *status;
+            }
+        }
+        if let (Some(scores), Some(truth)) = (scores.as_mut(), truth.as_ref()) {
+            let rows: Vec<_> = truth
+                .iter()
+                .filter(|r| r.timestamp_ns.abs_diff(frame.timestamp_ns) <= sequence.default_tolerance_ns())
+                .copied()
+                .collect();
+            let estimates: Vec<_> = frame.candidates.iter().map(|c| c.centroid_m).collect();
+            scores.add(&estimates, &rows);
+        }
+        if fixture_truth {
+            for (c, projection) in frame.projections.iter().enumerate() {
+                let (Some(projection), Some(i)) = (projection, index.frames[c]) else { continue };
+                let id = &cameras.ids()[c];
+                let ts = sequence.streams()[c].frames[i].timestamp_ns;
+                let (Ok(mask), Ok(depth)) = (
+                    crate::fixture::read_truth_mask(&crate::fixture::truth_mask_path(sequence.root(), id, ts)),
+                    crate::fixture::read_truth_depth(&crate::fixture::truth_depth_path(sequence.root(), id, ts)),
+                ) else {
+                    continue;
+                };
+                depth_errors_m.extend(crate::evaluate::depth_errors(
+                    projection.depth.as_raw(),
+                    depth.as_raw(),
+                    mask.as_raw(),
+                ));
+                if let Some(silhouette) = &frame.silhouettes[c]
+                    && mask.as_raw().iter().any(|m| *m != 0)
+                {
+                    for (found, truth) in silhouette.mask.as_raw().iter().zip(mask.as_raw()) {
+                        match (*found != 0, *truth != 0) {
+                            (true, true) => silhouette_counts[0] += 1,
+                            (true, false) => silhouette_counts[1] += 1,
+                            (false, true) => silhouette_counts[2] += 1,
+                            _ => {}
+                        }
+                    }
+                }
+            }
+        }
+        if let Some(dir) = debug_dir {
+            frame.write_debug(dir, &cameras)?;
+        }
+        frames.push(frame.to_json(&cameras));
+        times.push((decode, frame.times));
+        progress(k + 1);
+    }
+    let training = stage.models().iter().map(BackgroundModel::training).collect();
+    Ok(HullRun { frames, scores, depth_errors_m, silhouette_counts, times, setup, training, warnings, grid })
+}

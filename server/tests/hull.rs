@@ -1,0 +1,134 @@
+//! The hull stage on rendered fixtures: robots found where they are, nothing in the empty
+//! room, and bad cameras left out instead of emptying the grid.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly by design
+
+use fixtures::{EMPTY_FRAMES, Preset, Scene, SceneConfig};
+use ispace::evaluate::median_of;
+use ispace::fixture::write_fixture;
+use ispace::hull::{HullJson, run_hull};
+use ispace::sequence::{FrameFormat, Sequence};
+use std::path::{Path, PathBuf};
+use visualhull::Resolution;
+
+/// At 320x240 a pixel is about 1.6 cm on the floor, twice as coarse as at 640x480: allow
+/// more than the 640x480 figures (15 mm XY, 3 cm depth; `ispace bench` measures those).
+const MAX_MEDIAN_XY_M: f64 = 0.025;
+const MAX_MEDIAN_DEPTH_M: f64 = 0.045;
+
+fn fixture(preset: Preset, frames: usize, format: FrameFormat) -> (tempfile::TempDir, PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let config = SceneConfig { frames, resolution: Resolution { width: 320, height: 240 }, ..SceneConfig::default() };
+    let scene = Scene::preset(preset, &config).unwrap();
+    let path = write_fixture(&scene, &dir.path().join("seq"), format, &|_| {}).unwrap();
+    (dir, path)
+}
+
+fn frame_files(path: &Path, camera: &str) -> Vec<PathBuf> {
+    let sequence = Sequence::open(path).unwrap();
+    let c = sequence.cameras().index_of(camera).unwrap();
+    sequence.streams()[c].frames.iter().map(|f| f.file.clone()).collect()
+}
+
+#[test]
+fn single_robot_found_where_it_is_and_nothing_in_the_empty_room() {
+    let (_dir, path) = fixture(Preset::Single, 30, FrameFormat::Png);
+    let sequence = Sequence::open(&path).unwrap();
+    let run = run_hull(&sequence, None, &|_| {}).unwrap();
+    assert!(matches!(run.training[0], segmentation::TrainingMode::EmptyFrames(n) if n >= 5));
+    for frame in &run.frames[..EMPTY_FRAMES] {
+        assert!(frame.candidates.is_empty(), "candidates in the empty room at {}", frame.timestamp_ns);
+    }
+    let scores = run.scores.unwrap();
+    assert_eq!(scores.frames_all_found, scores.frames_with_robots, "{}", scores.summary());
+    assert_eq!(scores.false_positives, 0, "{}", scores.summary());
+    assert!(scores.median_xy_m().unwrap() <= MAX_MEDIAN_XY_M, "{}", scores.summary());
+    let f = run.silhouette_f_measure().unwrap();
+    assert!(f >= 0.9, "silhouette F-measure {f}");
+    let depth = median_of(&run.depth_errors_m).unwrap();
+    assert!(depth <= MAX_MEDIAN_DEPTH_M, "median depth error {depth} m");
+    assert!(run.warnings.is_empty(), "{:?}", run.warnings);
+}
+
+#[test]
+fn robots_present_from_the_start_on_jpeg_frames() {
+    // The robust training needs a recording long enough for the robot to leave every pixel
+    // for more than half of it: the default 70 frames.
+    let (_dir, path) = fixture(Preset::NoEmptyStart, 70, FrameFormat::Jpeg);
+    let run = run_hull(&Sequence::open(&path).unwrap(), None, &|_| {}).unwrap();
+    assert!(matches!(run.training[0], segmentation::TrainingMode::Robust(_)));
+    let scores = run.scores.unwrap();
+    assert!(scores.all_found_fraction() >= 0.9, "{}", scores.summary());
+    assert!(scores.median_xy_m().unwrap() <= MAX_MEDIAN_XY_M, "{}", scores.summary());
+}
+
+#[test]
+fn a_blinded_and_a_frozen_camera_are_left_out_and_a_dropped_frame_is_tolerated() {
+    let (_dir, path) = fixture(Preset::Single, 30, FrameFormat::Png);
+    // cam1 is covered by something white from frame 18 on; cam2 freezes at frame 20.
+    for file in &frame_files(&path, "cam1")[18..] {
+        image::RgbImage::from_pixel(320, 240, image::Rgb([250, 250, 250])).save(file).unwrap();
+    }
+    let cam2 = frame_files(&path, "cam2");
+    for file in &cam2[21..] {
+        std::fs::copy(&cam2[20], file).unwrap();
+    }
+    // cam3 drops frame 25.
+    let cam3 = frame_files(&path, "cam3");
+    std::fs::remove_file(&cam3[25]).unwrap();
+    let csv = path.join("cam3/data.csv");
+    let name = cam3[25].file_name().unwrap().to_string_lossy().into_owned();
+    let text = std::fs::read_to_string(&csv).unwrap();
+    std::fs::write(&csv, text.lines().filter(|l| !l.ends_with(&name)).map(|l| format!("{l}\n")).collect::<String>())
+        .unwrap();
+
+    let run = run_hull(&Sequence::open(&path).unwrap(), None, &|_| {}).unwrap();
+    assert_eq!(run.frames.len(), 30, "the frame-set without cam3 is still there");
+    assert!(run.warnings.iter().any(|w| w.contains("cam1") && w.contains("foreground")), "{:?}", run.warnings);
+    assert!(run.warnings.iter().any(|w| w.contains("cam2") && w.contains("frozen")), "{:?}", run.warnings);
+    for frame in &run.frames[21..] {
+        assert!(
+            frame.excluded_cameras.contains(&"cam1".to_owned()) && frame.excluded_cameras.contains(&"cam2".to_owned())
+        );
+    }
+    // With two of four cameras left out the robot is still found from the remaining two
+    // views, except in the frame-set where cam3 dropped its frame and one view is left.
+    let scores = run.scores.unwrap();
+    assert!(scores.missed <= 1, "{}", scores.summary());
+    assert!(scores.median_xy_m().unwrap() <= 2.0 * MAX_MEDIAN_XY_M, "{}", scores.summary());
+}
+
+#[test]
+fn hull_command_writes_the_candidates_json() {
+    let (dir, path) = fixture(Preset::TwoRobots, 14, FrameFormat::Png);
+    let out = dir.path().join("hull.json");
+    let debug = dir.path().join("debug");
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_ispace"))
+        .arg("hull")
+        .arg(&path)
+        .arg("--out")
+        .arg(&out)
+        .arg("--debug-dir")
+        .arg(&debug)
+        .output()
+        .unwrap();
+    assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(stdout.contains("against ground truth"), "{stdout}");
+    let json: HullJson = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    assert_eq!(json.frames.len(), 14);
+    let last = json.frames.last().unwrap();
+    assert_eq!(last.candidates.len(), 2, "both robots at the last frame-set");
+    for c in &last.candidates {
+        assert!(c.volume_m3 > 0.02 && c.bbox_min[2] < 0.05 && c.centroid[2] > 0.05);
+    }
+    let ts = last.timestamp_ns;
+    for kind in ["silhouette", "candidates", "depth"] {
+        assert!(debug.join("cam0").join(format!("{ts}_{kind}.png")).is_file(), "{kind} debug image");
+    }
+    // A missing sequence is an error naming it, not a panic.
+    let missing =
+        std::process::Command::new(env!("CARGO_BIN_EXE_ispace")).args(["hull", "/nonexistent/seq"]).output().unwrap();
+    assert!(!missing.status.success());
+    assert!(String::from_utf8_lossy(&missing.stderr).contains("/nonexistent/seq"));
+}

@@ -1,0 +1,906 @@
+//! Visual hull (Laurentini) on a voxel grid, robot candidates, and depth initialisation.
+//!
+//! The cameras are fixed, so each voxel's pixel in each camera is computed once
+//! ([`VoxelTables`]). Voxels are stored block-major (blocks of 4x4x4), and every block's
+//! image rectangle per camera is kept too: a frame first tests each block against the
+//! silhouettes' integral images, and only blocks that can hold an occupied voxel are carved
+//! voxel by voxel. A voxel is occupied when it falls inside the silhouette of every camera
+//! that sees it, with one miss tolerated when 4 or more cameras see it; 26-connected
+//! components above a minimum volume are the robot candidates.
+
+use crate::{Camera, CameraArray};
+use image::{GrayImage, ImageBuffer, Luma};
+use nalgebra::{Point2, Point3, Vector3};
+use rayon::prelude::*;
+
+/// Voxels per block edge.
+const BLOCK: usize = 4;
+const BLOCK_VOXELS: usize = BLOCK * BLOCK * BLOCK;
+/// Table entry of a voxel a camera does not see.
+const NOT_SEEN: u32 = u32::MAX;
+/// Spacing of the floor samples that find the covered floor area (m).
+const COVERAGE_STEP_M: f64 = 0.05;
+
+/// A depth map: camera-frame Z (m) per pixel, 0 where there is none.
+pub type DepthMap = ImageBuffer<Luma<f32>, Vec<f32>>;
+
+/// Knobs of the carving.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HullParams {
+    /// Voxel edge (m).
+    pub cell_m: f64,
+    /// Height of the carved space above the floor (m).
+    pub height_m: f64,
+    /// A voxel seen by fewer cameras is never occupied: two views carve only a wedge. Capped
+    /// at the number of cameras present in the frame-set (but at least 2), so a small space
+    /// or one with cameras left out still carves.
+    pub min_views: usize,
+    /// From this many views on, one camera may miss a voxel without carving it away...
+    pub tolerate_miss_from: usize,
+    /// ...provided the voxel falls within this many pixels of that camera's silhouette: the
+    /// tolerance is for silhouette edge errors. A camera that clearly sees background there
+    /// always carves (tolerating any miss makes the hull of 4 views as fat as that of 3, and
+    /// doubles the depth-initialisation error on the fixtures).
+    pub miss_band_px: u8,
+    /// Smallest component kept as a robot candidate (m³).
+    pub min_volume_m3: f64,
+}
+
+impl Default for HullParams {
+    fn default() -> Self {
+        Self { cell_m: 0.02, height_m: 1.0, min_views: 3, tolerate_miss_from: 4, miss_band_px: 1, min_volume_m3: 0.004 }
+    }
+}
+
+impl HullParams {
+    fn allowed_misses(&self, views: usize) -> usize {
+        usize::from(views >= self.tolerate_miss_from)
+    }
+}
+
+/// The voxel grid: an axis-aligned box of whole blocks.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GridSpec {
+    /// Minimum corner (m).
+    pub origin_m: Point3<f64>,
+    /// Voxel edge (m).
+    pub cell_m: f64,
+    /// Number of blocks along x, y, z.
+    pub blocks: [usize; 3],
+}
+
+impl GridSpec {
+    /// The grid over the floor area seen by at least `min_views` cameras (the default
+    /// bounds), from the floor up to `height_m`.
+    pub fn covering(cameras: &CameraArray, params: &HullParams) -> Option<Self> {
+        let centres: Vec<Point3<f64>> = cameras.cameras().iter().map(Camera::centre_in_world).collect();
+        let (mut lo, mut hi) =
+            (Point2::new(f64::INFINITY, f64::INFINITY), Point2::new(f64::NEG_INFINITY, f64::NEG_INFINITY));
+        for c in &centres {
+            lo = lo.inf(&c.xy());
+            hi = hi.sup(&c.xy());
+        }
+        // Cameras on one side of the room look across it: search well beyond their span.
+        let reach = (hi - lo).norm().max(1.0);
+        let (lo, hi) = (lo - Vector3::repeat(reach).xy(), hi + Vector3::repeat(reach).xy());
+        let needed = params.min_views.min(cameras.len()).max(1);
+        let (mut found_lo, mut found_hi) = (lo, lo);
+        let mut any = false;
+        let steps_x = ((hi.x - lo.x) / COVERAGE_STEP_M).ceil() as usize;
+        let steps_y = ((hi.y - lo.y) / COVERAGE_STEP_M).ceil() as usize;
+        for i in 0..=steps_x {
+            for j in 0..=steps_y {
+                let p = Point3::new(lo.x + i as f64 * COVERAGE_STEP_M, lo.y + j as f64 * COVERAGE_STEP_M, 0.0);
+                let views =
+                    cameras.cameras().iter().filter(|c| c.project(&p).is_some_and(|px| c.contains(&px))).count();
+                if views >= needed {
+                    if any {
+                        found_lo = found_lo.inf(&p.xy());
+                        found_hi = found_hi.sup(&p.xy());
+                    } else {
+                        (found_lo, found_hi, any) = (p.xy(), p.xy(), true);
+                    }
+                }
+            }
+        }
+        if !any {
+            return None;
+        }
+        Some(Self::from_bounds(
+            Point3::new(found_lo.x, found_lo.y, 0.0),
+            Point3::new(found_hi.x, found_hi.y, params.height_m),
+            params.cell_m,
+        ))
+    }
+
+    /// The smallest grid of whole blocks containing the box `[min, max]`.
+    pub fn from_bounds(min: Point3<f64>, max: Point3<f64>, cell_m: f64) -> Self {
+        let block_m = cell_m * BLOCK as f64;
+        let blocks = [0, 1, 2].map(|a| (((max[a] - min[a]) / block_m).ceil() as usize).max(1));
+        Self { origin_m: min, cell_m, blocks }
+    }
+
+    /// Voxels along x, y, z.
+    pub fn dims(&self) -> [usize; 3] {
+        self.blocks.map(|b| b * BLOCK)
+    }
+
+    /// Total number of voxels.
+    pub fn voxel_count(&self) -> usize {
+        self.blocks.iter().product::<usize>() * BLOCK_VOXELS
+    }
+
+    /// The grid coordinates of a (block-major) voxel id.
+    pub fn coords(&self, id: u32) -> [usize; 3] {
+        let id = id as usize;
+        let (block, local) = (id / BLOCK_VOXELS, id % BLOCK_VOXELS);
+        let [bx, by, _] = self.blocks;
+        let (bxi, byi, bzi) = (block % bx, (block / bx) % by, block / (bx * by));
+        [bxi * BLOCK + local % BLOCK, byi * BLOCK + (local / BLOCK) % BLOCK, bzi * BLOCK + local / (BLOCK * BLOCK)]
+    }
+
+    /// The block-major id of grid coordinates.
+    pub fn id(&self, [x, y, z]: [usize; 3]) -> u32 {
+        let [bx, by, _] = self.blocks;
+        let block = ((z / BLOCK) * by + y / BLOCK) * bx + x / BLOCK;
+        let local = ((z % BLOCK) * BLOCK + y % BLOCK) * BLOCK + x % BLOCK;
+        (block * BLOCK_VOXELS + local) as u32
+    }
+
+    /// Centre of a voxel (m).
+    pub fn centre(&self, id: u32) -> Point3<f64> {
+        let c = self.coords(id);
+        self.origin_m + Vector3::new(c[0] as f64 + 0.5, c[1] as f64 + 0.5, c[2] as f64 + 0.5) * self.cell_m
+    }
+}
+
+/// Inclusive pixel rectangle of a block in one camera; `x0 > x1` when the camera does not see
+/// the whole block.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct BlockRect {
+    x0: u16,
+    y0: u16,
+    x1: u16,
+    y1: u16,
+}
+
+const UNSEEN_RECT: BlockRect = BlockRect { x0: 1, y0: 0, x1: 0, y1: 0 };
+
+/// Per camera, the pixel of every voxel and the rectangle of every block, computed once per
+/// camera array.
+#[derive(Debug, Clone)]
+pub struct VoxelTables {
+    spec: GridSpec,
+    params: HullParams,
+    cameras: CameraArray,
+    pixels: Vec<Vec<u32>>,
+    rects: Vec<Vec<BlockRect>>,
+    /// Per camera, the world direction of every pixel's ray (NaN where there is none).
+    rays: Vec<Vec<[f32; 3]>>,
+}
+
+impl VoxelTables {
+    /// Precomputes the tables (parallel over blocks). Memory: 4 bytes per voxel and camera.
+    pub fn new(cameras: &CameraArray, spec: GridSpec, params: HullParams) -> Self {
+        let blocks = spec.blocks.iter().product::<usize>();
+        let per_camera = |camera: &Camera| -> (Vec<u32>, Vec<BlockRect>) {
+            let width = camera.resolution().width;
+            let pixel_of = |p: &Point3<f64>| -> Option<(f64, f64)> {
+                camera.project(p).filter(|px| camera.contains(px)).map(|px| (px.x, px.y))
+            };
+            let results: Vec<(Vec<u32>, BlockRect)> = (0..blocks)
+                .into_par_iter()
+                .map(|b| {
+                    let first = (b * BLOCK_VOXELS) as u32;
+                    let pixels: Vec<u32> = (first..first + BLOCK_VOXELS as u32)
+                        .map(|id| match pixel_of(&spec.centre(id)) {
+                            Some((u, v)) => v.round() as u32 * width + u.round() as u32,
+                            None => NOT_SEEN,
+                        })
+                        .collect();
+                    // The block's rectangle from its corners and edge midpoints (edges bow
+                    // under distortion); unseen unless the whole block is in the image.
+                    let corner = spec.centre(first) - Vector3::repeat(0.5 * spec.cell_m);
+                    let size = spec.cell_m * BLOCK as f64;
+                    let (mut lo, mut hi) = ((f64::INFINITY, f64::INFINITY), (f64::NEG_INFINITY, f64::NEG_INFINITY));
+                    let mut whole = true;
+                    for i in 0..27 {
+                        let offset = Vector3::new((i % 3) as f64, ((i / 3) % 3) as f64, (i / 9) as f64) * (0.5 * size);
+                        match pixel_of(&(corner + offset)) {
+                            Some((u, v)) => {
+                                lo = (lo.0.min(u), lo.1.min(v));
+                                hi = (hi.0.max(u), hi.1.max(v));
+                            }
+                            None => whole = false,
+                        }
+                    }
+                    let rect = if whole {
+                        let r = camera.resolution();
+                        let clamp = |v: f64, max: u32| v.clamp(0.0, f64::from(max - 1)) as u16;
+                        BlockRect {
+                            x0: clamp((lo.0 - 1.0).floor(), r.width),
+                            y0: clamp((lo.1 - 1.0).floor(), r.height),
+                            x1: clamp((hi.0 + 1.0).ceil(), r.width),
+                            y1: clamp((hi.1 + 1.0).ceil(), r.height),
+                        }
+                    } else {
+                        UNSEEN_RECT
+                    };
+                    (pixels, rect)
+                })
+                .collect();
+            let mut pixels = Vec::with_capacity(blocks * BLOCK_VOXELS);
+            let mut rects = Vec::with_capacity(blocks);
+            for (p, r) in results {
+                pixels.extend(p);
+                rects.push(r);
+            }
+            (pixels, rects)
+        };
+        let (pixels, rects) = cameras.cameras().iter().map(per_camera).unzip();
+        let rays = cameras
+            .cameras()
+            .iter()
+            .map(|camera| {
+                let r = camera.resolution();
+                (0..r.pixel_count())
+                    .into_par_iter()
+                    .map(|i| {
+                        let pixel = Point2::new((i % r.width as usize) as f64, (i / r.width as usize) as f64);
+                        camera.ray_in_world(&pixel).map_or([f32::NAN; 3], |(_, d)| [d.x as f32, d.y as f32, d.z as f32])
+                    })
+                    .collect()
+            })
+            .collect();
+        Self { spec, params, cameras: cameras.clone(), pixels, rects, rays }
+    }
+
+    /// The grid.
+    pub fn spec(&self) -> &GridSpec {
+        &self.spec
+    }
+
+    /// The carving parameters.
+    pub fn params(&self) -> &HullParams {
+        &self.params
+    }
+
+    /// The cameras the tables were computed for.
+    pub fn cameras(&self) -> &CameraArray {
+        &self.cameras
+    }
+
+    /// Table memory in bytes.
+    pub fn memory_bytes(&self) -> usize {
+        self.pixels.iter().map(|p| p.len() * 4).sum::<usize>()
+            + self.rects.iter().map(|r| r.len() * 8).sum::<usize>()
+            + self.rays.iter().map(|r| r.len() * 12).sum::<usize>()
+    }
+
+    /// Carves the occupancy grid from one frame-set's silhouettes (`None`: camera absent or
+    /// left out). Silhouettes are 8-bit masks, non-zero for foreground, of each camera's size.
+    pub fn carve(&self, silhouettes: &[Option<&GrayImage>]) -> OccupancyGrid {
+        let silhouettes: Vec<Option<&GrayImage>> = silhouettes
+            .iter()
+            .zip(self.cameras.cameras())
+            .map(|(s, c)| s.filter(|m| m.dimensions() == (c.resolution().width, c.resolution().height)))
+            .collect();
+        // Where a miss may be tolerated: the silhouette grown by the band.
+        let bands: Vec<Option<GrayImage>> = silhouettes
+            .par_iter()
+            .map(|s| {
+                s.map(|m| {
+                    imageproc::morphology::dilate(
+                        m,
+                        imageproc::distance_transform::Norm::LInf,
+                        self.params.miss_band_px,
+                    )
+                })
+            })
+            .collect();
+        let integrals: Vec<Option<Integral>> = bands.iter().map(|b| b.as_ref().map(Integral::new)).collect();
+        let silhouettes = &silhouettes;
+        let bands = &bands;
+        let present = integrals.iter().filter(|i| i.is_some()).count();
+        let max_misses = self.params.allowed_misses(present);
+        // With cameras left out, carve with those that remain (two at least: one view cannot
+        // localise anything) rather than return an empty grid.
+        let needed = self.params.min_views.min(present).max(2).min(self.cameras.len());
+        let blocks = self.spec.blocks.iter().product::<usize>();
+        let integrals = &integrals;
+        let occupied: Vec<u32> = (0..blocks)
+            .into_par_iter()
+            .flat_map_iter(|b| {
+                // Conservative block test: enough cameras may see foreground in it, and not
+                // too many cameras see it whole without any foreground.
+                let (mut possible, mut certain_misses) = (0, 0);
+                for (c, integral) in integrals.iter().enumerate() {
+                    let Some(integral) = integral else { continue };
+                    let rect = self.rects[c][b];
+                    if rect.x0 > rect.x1 {
+                        possible += 1; // partly outside: decided voxel by voxel
+                    } else if integral.sum(rect) > 0 {
+                        possible += 1;
+                    } else {
+                        certain_misses += 1;
+                    }
+                }
+                let block_viable = possible >= needed && certain_misses <= max_misses;
+                let first = b * BLOCK_VOXELS;
+                (first..first + BLOCK_VOXELS).filter(move |_| block_viable).filter_map(move |v| {
+                    let (mut views, mut misses) = (0usize, 0usize);
+                    for (c, s) in silhouettes.iter().enumerate() {
+                        let (Some(mask), Some(band)) = (s, &bands[c]) else { continue };
+                        let pixel = self.pixels[c][v];
+                        if pixel == NOT_SEEN {
+                            continue;
+                        }
+                        views += 1;
+                        if mask.as_raw()[pixel as usize] == 0 {
+                            if band.as_raw()[pixel as usize] == 0 {
+                                return None; // clearly background in this camera
+                            }
+                            misses += 1;
+                        }
+                    }
+                    (views >= needed && misses <= self.params.allowed_misses(views)).then_some(v as u32)
+                })
+            })
+            .collect();
+        OccupancyGrid { spec: self.spec.clone(), occupied }
+    }
+}
+
+/// Summed-area table of a mask (counts of foreground pixels).
+struct Integral {
+    width: usize,
+    sums: Vec<u32>,
+}
+
+impl Integral {
+    fn new(mask: &GrayImage) -> Self {
+        let (w, h) = (mask.width() as usize, mask.height() as usize);
+        let mut sums = vec![0u32; (w + 1) * (h + 1)];
+        for y in 0..h {
+            let mut row = 0u32;
+            for x in 0..w {
+                row += u32::from(mask.as_raw()[y * w + x] != 0);
+                sums[(y + 1) * (w + 1) + x + 1] = sums[y * (w + 1) + x + 1] + row;
+            }
+        }
+        Self { width: w + 1, sums }
+    }
+
+    fn sum(&self, r: BlockRect) -> u32 {
+        let at = |x: u16, y: u16| self.sums[usize::from(y) * self.width + usize::from(x)];
+        let (x0, y0, x1, y1) = (r.x0, r.y0, r.x1 + 1, r.y1 + 1);
+        at(x1, y1) + at(x0, y0) - at(x0, y1) - at(x1, y0)
+    }
+}
+
+/// The occupied voxels of one frame-set.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OccupancyGrid {
+    spec: GridSpec,
+    occupied: Vec<u32>,
+}
+
+/// A connected component of the hull: a robot candidate.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotCandidate {
+    /// Mean of the voxel centres (m).
+    pub centroid_m: Point3<f64>,
+    /// Minimum corner of the voxels' bounding box (m).
+    pub bbox_min_m: Point3<f64>,
+    /// Maximum corner (m).
+    pub bbox_max_m: Point3<f64>,
+    /// Occupied volume (m³).
+    pub volume_m3: f64,
+    /// Its voxels (block-major ids).
+    pub voxels: Vec<u32>,
+}
+
+impl OccupancyGrid {
+    /// The grid.
+    pub fn spec(&self) -> &GridSpec {
+        &self.spec
+    }
+
+    /// Occupied voxel ids.
+    pub fn occupied(&self) -> &[u32] {
+        &self.occupied
+    }
+
+    /// Occupied volume (m³).
+    pub fn volume_m3(&self) -> f64 {
+        self.occupied.len() as f64 * self.spec.cell_m.powi(3)
+    }
+
+    /// 26-connected components of at least `min_volume_m3`, largest first.
+    pub fn components(&self, min_volume_m3: f64) -> Vec<RobotCandidate> {
+        let n = self.spec.voxel_count();
+        let mut pending = vec![0u64; n.div_ceil(64)];
+        for &v in &self.occupied {
+            pending[v as usize / 64] |= 1 << (v % 64);
+        }
+        let dims = self.spec.dims();
+        let cell_volume = self.spec.cell_m.powi(3);
+        let mut out = Vec::new();
+        let mut stack = Vec::new();
+        for &seed in &self.occupied {
+            if pending[seed as usize / 64] & (1 << (seed % 64)) == 0 {
+                continue;
+            }
+            pending[seed as usize / 64] &= !(1 << (seed % 64));
+            stack.push(seed);
+            let mut voxels = Vec::new();
+            while let Some(v) = stack.pop() {
+                voxels.push(v);
+                let [x, y, z] = self.spec.coords(v);
+                for dz in -1i64..=1 {
+                    for dy in -1i64..=1 {
+                        for dx in -1i64..=1 {
+                            let (nx, ny, nz) = (x as i64 + dx, y as i64 + dy, z as i64 + dz);
+                            if nx < 0
+                                || ny < 0
+                                || nz < 0
+                                || nx >= dims[0] as i64
+                                || ny >= dims[1] as i64
+                                || nz >= dims[2] as i64
+                            {
+                                continue;
+                            }
+                            let id = self.spec.id([nx as usize, ny as usize, nz as usize]);
+                            let (word, bit) = (id as usize / 64, 1u64 << (id % 64));
+                            if pending[word] & bit != 0 {
+                                pending[word] &= !bit;
+                                stack.push(id);
+                            }
+                        }
+                    }
+                }
+            }
+            if (voxels.len() as f64) * cell_volume < min_volume_m3 {
+                continue;
+            }
+            for part in split_by_height(&self.spec, voxels, min_volume_m3) {
+                out.push(self.candidate(part));
+            }
+        }
+        out.sort_by(|a, b| b.volume_m3.total_cmp(&a.volume_m3));
+        out
+    }
+
+    fn candidate(&self, voxels: Vec<u32>) -> RobotCandidate {
+        {
+            let volume_m3 = voxels.len() as f64 * self.spec.cell_m.powi(3);
+            let half = Vector3::repeat(0.5 * self.spec.cell_m);
+            let (mut lo, mut hi, mut sum) = (
+                Point3::new(f64::INFINITY, f64::INFINITY, f64::INFINITY),
+                Point3::new(f64::NEG_INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY),
+                Vector3::zeros(),
+            );
+            for &v in &voxels {
+                let c = self.spec.centre(v);
+                lo = lo.inf(&(c - half));
+                hi = hi.sup(&(c + half));
+                sum += c.coords;
+            }
+            RobotCandidate {
+                centroid_m: Point3::from(sum / voxels.len() as f64),
+                bbox_min_m: lo,
+                bbox_max_m: hi,
+                volume_m3,
+                voxels,
+            }
+        }
+    }
+}
+
+/// Fraction of a component's height that its cores must reach: robots standing side by side
+/// are joined, if at all, by a low bridge (cameras 30-40 degrees up cannot see down into a
+/// narrow gap, so every silhouette merges there near the floor).
+const CORE_HEIGHT_FRACTION: f64 = 0.7;
+
+/// Splits a component whose height map has two or more separate tall cores, each with at
+/// least `min_volume_m3` of voxels under it; every voxel goes to the nearest core (XY,
+/// 8-connected growth over the component's columns). A single robot has one core and is
+/// returned whole.
+fn split_by_height(spec: &GridSpec, voxels: Vec<u32>, min_volume_m3: f64) -> Vec<Vec<u32>> {
+    let coords: Vec<[usize; 3]> = voxels.iter().map(|&v| spec.coords(v)).collect();
+    let (x0, y0) = (coords.iter().map(|c| c[0]).min().unwrap_or(0), coords.iter().map(|c| c[1]).min().unwrap_or(0));
+    let (x1, y1) = (coords.iter().map(|c| c[0]).max().unwrap_or(0), coords.iter().map(|c| c[1]).max().unwrap_or(0));
+    let (w, h) = (x1 - x0 + 1, y1 - y0 + 1);
+    let (z0, z1) = (coords.iter().map(|c| c[2]).min().unwrap_or(0), coords.iter().map(|c| c[2]).max().unwrap_or(0));
+    let mut top = vec![None::<usize>; w * h];
+    let mut count = vec![0usize; w * h];
+    for c in &coords {
+        let i = (c[1] - y0) * w + (c[0] - x0);
+        top[i] = Some(top[i].map_or(c[2], |t: usize| t.max(c[2])));
+        count[i] += 1;
+    }
+    let threshold = z0 as f64 + CORE_HEIGHT_FRACTION * (z1 - z0) as f64;
+    // 8-connected cores of tall columns.
+    let mut core = vec![0usize; w * h]; // 0: none, k: core k
+    let mut cores = 0;
+    let neighbours = |i: usize| {
+        let (x, y) = ((i % w) as i64, (i / w) as i64);
+        [(-1i64, -1i64), (0, -1), (1, -1), (-1, 0), (1, 0), (-1, 1), (0, 1), (1, 1)].into_iter().filter_map(
+            move |(dx, dy)| {
+                let (nx, ny) = (x + dx, y + dy);
+                (nx >= 0 && ny >= 0 && nx < w as i64 && ny < h as i64).then(|| ny as usize * w + nx as usize)
+            },
+        )
+    };
+    for start in 0..w * h {
+        if core[start] != 0 || top[start].is_none_or(|t| (t as f64) < threshold) {
+            continue;
+        }
+        cores += 1;
+        core[start] = cores;
+        let mut stack = vec![start];
+        while let Some(i) = stack.pop() {
+            for j in neighbours(i) {
+                if core[j] == 0 && top[j].is_some_and(|t| t as f64 >= threshold) {
+                    core[j] = cores;
+                    stack.push(j);
+                }
+            }
+        }
+    }
+    if cores < 2 {
+        return vec![voxels];
+    }
+    // Grow the cores over all columns, breadth first, so each column joins its nearest core.
+    let mut owner = core.clone();
+    let mut frontier: std::collections::VecDeque<usize> = (0..w * h).filter(|&i| owner[i] != 0).collect();
+    while let Some(i) = frontier.pop_front() {
+        for j in neighbours(i) {
+            if owner[j] == 0 && top[j].is_some() {
+                owner[j] = owner[i];
+                frontier.push_back(j);
+            }
+        }
+    }
+    let cell_volume = spec.cell_m.powi(3);
+    let mut parts = vec![Vec::new(); cores];
+    for (v, c) in voxels.iter().zip(&coords) {
+        let k = owner[(c[1] - y0) * w + (c[0] - x0)];
+        if k > 0 {
+            parts[k - 1].push(*v);
+        }
+    }
+    // Cores too small to be a robot (a bump on one robot) do not split it.
+    if parts.iter().filter(|p| p.len() as f64 * cell_volume >= min_volume_m3).count() < 2 {
+        return vec![voxels];
+    }
+    let (mut kept, small): (Vec<Vec<u32>>, Vec<Vec<u32>>) =
+        parts.into_iter().partition(|p| p.len() as f64 * cell_volume >= min_volume_m3);
+    // Give the voxels of small parts back to the largest part.
+    if let Some(largest) = kept.iter_mut().max_by_key(|p| p.len()) {
+        for p in small {
+            largest.extend(p);
+        }
+    }
+    kept
+}
+
+/// One camera's view of the candidates: which candidate each pixel shows (index + 1, 0 for
+/// none) and its initial depth.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CandidateProjection {
+    /// Per pixel, 1 + the index of the nearest candidate covering it inside the silhouette.
+    pub labels: GrayImage,
+    /// Camera-frame depth (m) of that candidate's first voxel along the ray (its centre); 0 elsewhere.
+    pub depth: DepthMap,
+}
+
+impl CandidateProjection {
+    /// The initial mask of candidate `index` (255 inside).
+    pub fn mask(&self, index: usize) -> GrayImage {
+        let label = (index + 1).min(255) as u8;
+        GrayImage::from_fn(self.labels.width(), self.labels.height(), |x, y| {
+            Luma([if self.labels.get_pixel(x, y).0[0] == label { 255 } else { 0 }])
+        })
+    }
+}
+
+impl VoxelTables {
+    /// Depth initialisation (seed 001): for every silhouette pixel of camera `camera`, the
+    /// depth of the first candidate voxel along its ray (a z-buffer over the candidates'
+    /// voxels, evaluated exactly per pixel by marching the ray through the labelled grid in
+    /// quarter-voxel steps). The nearest candidate owns the pixel, so a robot in front owns
+    /// the pixels it hides. Pixels of the silhouette that no candidate explains stay 0.
+    pub fn project_candidates(
+        &self,
+        camera: usize,
+        candidates: &[RobotCandidate],
+        silhouette: &GrayImage,
+    ) -> CandidateProjection {
+        let cam = &self.cameras.cameras()[camera];
+        let r = cam.resolution();
+        let mut labels = GrayImage::new(r.width, r.height);
+        let mut depth = DepthMap::new(r.width, r.height);
+        if silhouette.dimensions() != (r.width, r.height) || candidates.is_empty() {
+            return CandidateProjection { labels, depth };
+        }
+        let spec = &self.spec;
+        // Dense labels of the candidates' voxels (1 + index), for the marching.
+        let mut volume = vec![0u8; spec.voxel_count()];
+        for (k, c) in candidates.iter().enumerate().take(254) {
+            for &v in &c.voxels {
+                volume[v as usize] = (k + 1) as u8;
+            }
+        }
+        let origin = cam.centre_in_world();
+        let rays = &self.rays[camera];
+        for (k, c) in candidates.iter().enumerate().take(254) {
+            // Pixels whose rays can meet the candidate: the image rectangle of its box.
+            let corners: Vec<Point2<f64>> = (0..8)
+                .filter_map(|i| {
+                    let p = Point3::new(
+                        if i & 1 == 0 { c.bbox_min_m.x } else { c.bbox_max_m.x },
+                        if i & 2 == 0 { c.bbox_min_m.y } else { c.bbox_max_m.y },
+                        if i & 4 == 0 { c.bbox_min_m.z } else { c.bbox_max_m.z },
+                    );
+                    cam.project(&p)
+                })
+                .collect();
+            let (x0, x1, y0, y1) = if corners.len() == 8 {
+                let clamp = |v: f64, max: u32| v.clamp(0.0, f64::from(max - 1)) as u32;
+                (
+                    clamp(corners.iter().map(|p| p.x).fold(f64::INFINITY, f64::min).floor() - 2.0, r.width),
+                    clamp(corners.iter().map(|p| p.x).fold(f64::NEG_INFINITY, f64::max).ceil() + 2.0, r.width),
+                    clamp(corners.iter().map(|p| p.y).fold(f64::INFINITY, f64::min).floor() - 2.0, r.height),
+                    clamp(corners.iter().map(|p| p.y).fold(f64::NEG_INFINITY, f64::max).ceil() + 2.0, r.height),
+                )
+            } else {
+                (0, r.width - 1, 0, r.height - 1)
+            };
+            let label = (k + 1) as u8;
+            for y in y0..=y1 {
+                for x in x0..=x1 {
+                    let i = (y * r.width + x) as usize;
+                    if silhouette.as_raw()[i] == 0 || !rays[i][0].is_finite() {
+                        continue;
+                    }
+                    let d = Vector3::new(f64::from(rays[i][0]), f64::from(rays[i][1]), f64::from(rays[i][2]));
+                    let Some((t0, t1)) = slab(&origin, &d, &c.bbox_min_m, &c.bbox_max_m) else { continue };
+                    if let Some(id) = first_voxel(spec, &volume, label, &origin, &d, t0, t1) {
+                        // The z-buffer value is the hit voxel's centre depth, as the seed's
+                        // "nearest depth of the component's voxels".
+                        let z = (cam.camera_from_world() * spec.centre(id)).z as f32;
+                        let current = depth.as_raw()[i];
+                        if current == 0.0 || z < current {
+                            depth.as_mut()[i] = z;
+                            labels.as_mut()[i] = label;
+                        }
+                    }
+                }
+            }
+        }
+        CandidateProjection { labels, depth }
+    }
+}
+
+/// The first voxel labelled `label` along the ray between `t0` and `t1`, by exact grid
+/// traversal (Amanatides & Woo 1987): every voxel the ray passes through is visited once, in
+/// order, so a ray that only clips a voxel's corner still finds it.
+fn first_voxel(
+    spec: &GridSpec,
+    volume: &[u8],
+    label: u8,
+    origin: &Point3<f64>,
+    d: &Vector3<f64>,
+    t0: f64,
+    t1: f64,
+) -> Option<u32> {
+    let dims = spec.dims();
+    let start = origin + d * (t0 + 1e-9);
+    let q = (start - spec.origin_m) / spec.cell_m;
+    let mut cell = [0i64; 3];
+    let (mut t_max, mut t_delta, mut step) = ([f64::INFINITY; 3], [f64::INFINITY; 3], [0i64; 3]);
+    for a in 0..3 {
+        cell[a] = (q[a].floor() as i64).clamp(0, dims[a] as i64 - 1);
+        if d[a] > 0.0 {
+            step[a] = 1;
+            t_delta[a] = spec.cell_m / d[a];
+            t_max[a] = t0 + ((cell[a] + 1) as f64 - q[a]) * t_delta[a];
+        } else if d[a] < 0.0 {
+            step[a] = -1;
+            t_delta[a] = -spec.cell_m / d[a];
+            t_max[a] = t0 + (q[a] - cell[a] as f64) * t_delta[a];
+        }
+    }
+    loop {
+        let id = spec.id(cell.map(|c| c as usize));
+        if volume[id as usize] == label {
+            return Some(id);
+        }
+        let a = if t_max[0] < t_max[1] {
+            if t_max[0] < t_max[2] { 0 } else { 2 }
+        } else if t_max[1] < t_max[2] {
+            1
+        } else {
+            2
+        };
+        if t_max[a] > t1 {
+            return None;
+        }
+        cell[a] += step[a];
+        if cell[a] < 0 || cell[a] >= dims[a] as i64 {
+            return None;
+        }
+        t_max[a] += t_delta[a];
+    }
+}
+
+/// Entry and exit distances of a ray through an axis-aligned box.
+fn slab(origin: &Point3<f64>, d: &Vector3<f64>, lo: &Point3<f64>, hi: &Point3<f64>) -> Option<(f64, f64)> {
+    let (mut t0, mut t1) = (0.0f64, f64::INFINITY);
+    for a in 0..3 {
+        if d[a].abs() < 1e-12 {
+            if origin[a] < lo[a] || origin[a] > hi[a] {
+                return None;
+            }
+            continue;
+        }
+        let (u, v) = ((lo[a] - origin[a]) / d[a], (hi[a] - origin[a]) / d[a]);
+        t0 = t0.max(u.min(v));
+        t1 = t1.min(u.max(v));
+    }
+    (t0 <= t1).then_some((t0, t1))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Distortion, Intrinsics, Resolution, look_at};
+
+    fn ring(n: usize) -> CameraArray {
+        CameraArray::new((0..n).map(|i| {
+            let a = std::f64::consts::FRAC_PI_4 + std::f64::consts::TAU * i as f64 / n as f64;
+            let eye =
+                Point3::new(2.9 * a.cos() * std::f64::consts::SQRT_2, 2.9 * a.sin() * std::f64::consts::SQRT_2, 2.8);
+            let pose = look_at(&eye, &Point3::new(0.0, 0.0, 0.2), &Vector3::z()).unwrap();
+            let camera = Camera::new(
+                Intrinsics { fu: 220.0, fv: 220.0, cu: 159.5, cv: 119.5 },
+                Distortion { k1: -0.05, ..Distortion::none() },
+                Resolution { width: 320, height: 240 },
+                pose,
+            )
+            .unwrap();
+            (format!("cam{i}"), camera)
+        }))
+        .unwrap()
+    }
+
+    fn inside(p: &Point3<f64>, lo: &Point3<f64>, hi: &Point3<f64>) -> bool {
+        (0..3).all(|a| p[a] >= lo[a] && p[a] <= hi[a])
+    }
+
+    /// Silhouettes of an analytic box, drawn by testing each pixel's ray against it.
+    fn box_silhouettes(cameras: &CameraArray, lo: Point3<f64>, hi: Point3<f64>) -> Vec<GrayImage> {
+        cameras
+            .cameras()
+            .iter()
+            .map(|c| {
+                let r = c.resolution();
+                GrayImage::from_fn(r.width, r.height, |x, y| {
+                    let (o, d) = c.ray_in_world(&Point2::new(f64::from(x), f64::from(y))).unwrap();
+                    // Slab test.
+                    let (mut t0, mut t1) = (0.0f64, f64::INFINITY);
+                    for a in 0..3 {
+                        let (u, v) = ((lo[a] - o[a]) / d[a], (hi[a] - o[a]) / d[a]);
+                        t0 = t0.max(u.min(v));
+                        t1 = t1.min(u.max(v));
+                    }
+                    Luma([if t0 <= t1 { 255 } else { 0 }])
+                })
+            })
+            .collect()
+    }
+
+    #[test]
+    fn block_major_ids_round_trip() {
+        let spec = GridSpec::from_bounds(Point3::new(-1.0, -1.0, 0.0), Point3::new(1.0, 0.5, 0.3), 0.05);
+        assert_eq!(spec.dims(), [40, 32, 8]);
+        for id in (0..spec.voxel_count() as u32).step_by(97) {
+            assert_eq!(spec.id(spec.coords(id)), id);
+        }
+    }
+
+    #[test]
+    fn carving_an_analytic_box_contains_it_and_stays_close() {
+        let cameras = ring(4);
+        // The strict hull (no tolerated miss): this checks the geometry, not the tolerance.
+        let params = HullParams { cell_m: 0.02, miss_band_px: 0, ..HullParams::default() };
+        let spec = GridSpec::from_bounds(Point3::new(-1.0, -1.0, 0.0), Point3::new(1.0, 1.0, 0.6), params.cell_m);
+        let tables = VoxelTables::new(&cameras, spec.clone(), params);
+        let (lo, hi) = (Point3::new(0.1, -0.3, 0.0), Point3::new(0.55, 0.05, 0.3));
+        let masks = box_silhouettes(&cameras, lo, hi);
+        let grid = tables.carve(&masks.iter().map(Some).collect::<Vec<_>>());
+        let components = grid.components(0.004);
+        assert_eq!(components.len(), 1);
+        let c = &components[0];
+        // Every voxel whose centre is inside the box survives (the hull contains the object);
+        // centres within a pixel footprint (here one cell) of a face may round to a pixel
+        // just outside the sampled silhouette.
+        let dims = spec.dims();
+        let margin = Vector3::repeat(0.02);
+        let mut inside_count = 0;
+        for id in 0..spec.voxel_count() as u32 {
+            let p = spec.centre(id);
+            if inside(&p, &(lo + margin), &(hi - margin)) {
+                inside_count += 1;
+                assert!(grid.occupied().contains(&id), "voxel {:?} of the box carved away", spec.coords(id));
+            }
+        }
+        assert!(inside_count > 0 && dims[2] > 0);
+        let true_volume = (hi - lo).iter().product::<f64>();
+        assert!(
+            c.volume_m3 >= 0.9 * true_volume && c.volume_m3 < 2.0 * true_volume,
+            "volume {} vs {true_volume}",
+            c.volume_m3
+        );
+        let centre = nalgebra::center(&lo, &hi);
+        assert!((c.centroid_m.xy() - centre.xy()).norm() < 0.015, "centroid {} vs {centre}", c.centroid_m);
+        // Depth initialisation: inside the box's silhouette, near its true surface.
+        let projection = tables.project_candidates(0, &components, &masks[0]);
+        let covered = projection.labels.as_raw().iter().filter(|l| **l == 1).count();
+        let silhouette = masks[0].as_raw().iter().filter(|m| **m != 0).count();
+        assert!(covered as f64 >= 0.95 * silhouette as f64, "{covered} of {silhouette} pixels labelled");
+        // Each depth is that of the first hull voxel along the pixel's ray, found here
+        // independently with a 0.2 mm step; and the hull contains the box, so no depth lies
+        // behind the box's surface by more than a voxel. (Four diagonal views of an
+        // axis-aligned box carve a diamond of twice its footprint, so the depth may well lie
+        // in front of the box by several centimetres.)
+        let camera = &cameras.cameras()[0];
+        let axis = camera.world_from_camera().rotation * Vector3::z();
+        let occupied: std::collections::HashSet<u32> = c.voxels.iter().copied().collect();
+        let (mut agree, mut total) = (0, 0);
+        for (i, d) in projection.depth.as_raw().iter().enumerate().filter(|(_, d)| **d > 0.0) {
+            let pixel = Point2::new((i % 320) as f64, (i / 320) as f64);
+            let (o, dir) = camera.ray_in_world(&pixel).unwrap();
+            let first = (0..40_000).map(|k| o + dir.into_inner() * (2.0 + 0.0002 * k as f64)).find_map(|p| {
+                let q = (p - spec.origin_m) / spec.cell_m;
+                let g = [q.x.floor(), q.y.floor(), q.z.floor()];
+                let inside = g.iter().zip(dims).all(|(v, n)| *v >= 0.0 && (*v as usize) < n);
+                inside.then(|| spec.id(g.map(|v| v as usize))).filter(|id| occupied.contains(id))
+            });
+            total += 1;
+            if let Some(id) = first {
+                let expected = (camera.camera_from_world() * spec.centre(id)).z;
+                agree += usize::from((f64::from(*d) - expected).abs() < 1e-4);
+            }
+            if let Some((t0, _)) = slab(&o, &dir, &lo, &hi) {
+                assert!(f64::from(*d) - t0 * dir.dot(&axis) < 0.02 * 3f64.sqrt(), "a depth behind the box surface");
+            }
+        }
+        assert!(agree as f64 >= 0.99 * total as f64, "{agree} of {total} depths are the first voxel on the ray");
+    }
+
+    #[test]
+    fn empty_space_and_a_missing_camera() {
+        let cameras = ring(4);
+        let params = HullParams::default();
+        let spec = GridSpec::from_bounds(Point3::new(-1.0, -1.0, 0.0), Point3::new(1.0, 1.0, 0.6), params.cell_m);
+        let tables = VoxelTables::new(&cameras, spec, params);
+        let empty: Vec<GrayImage> = (0..4).map(|_| GrayImage::new(320, 240)).collect();
+        assert!(tables.carve(&empty.iter().map(Some).collect::<Vec<_>>()).occupied().is_empty());
+        // With three cameras present no miss is tolerated, and the box is still found.
+        let masks = box_silhouettes(&cameras, Point3::new(-0.2, -0.2, 0.0), Point3::new(0.2, 0.2, 0.3));
+        let three: Vec<Option<&GrayImage>> = vec![Some(&masks[0]), None, Some(&masks[2]), Some(&masks[3])];
+        assert_eq!(tables.carve(&three).components(0.004).len(), 1);
+    }
+
+    #[test]
+    fn coverage_grid_spans_the_commonly_seen_floor() {
+        let cameras = ring(4);
+        let spec = GridSpec::covering(&cameras, &HullParams::default()).unwrap();
+        assert!(spec.origin_m.x < -1.0 && spec.origin_m.y < -1.0);
+        let dims = spec.dims();
+        assert!(spec.origin_m.x + dims[0] as f64 * spec.cell_m > 1.0);
+        assert!((dims[2] as f64 * spec.cell_m - 1.0).abs() < 0.08 + 1e-9);
+    }
+}
