@@ -511,10 +511,85 @@ fn morphology_radius(min_side: usize) -> usize {
     (min_side / 240).max(1)
 }
 
-/// Opening (speckle), closing (gaps), hole filling, and removal of small components.
+/// Bounding box `(x0, y0, x1, y1)` of the pixels that survive an erosion by a
+/// `(2r+1)²` square: only they (dilated back) can survive the opening. Separable running
+/// counts, O(pixels) on bytes.
+/// Inclusive pixel box `(x0, y0, x1, y1)`.
+type PixelBox = (usize, usize, usize, usize);
+
+fn erosion_survivors_bbox(mask: &GrayImage, r: usize) -> (Vec<bool>, Option<PixelBox>) {
+    let (w, h) = (mask.width() as usize, mask.height() as usize);
+    let data = mask.as_raw();
+    // Windows are clipped at the image border (outside counts as foreground), as imageproc's
+    // erosion does.
+    let all_set = |prefix: &[u32], i: usize, n: usize| {
+        let (lo, hi) = (i.saturating_sub(r), (i + r).min(n - 1));
+        (prefix[hi + 1] - prefix[lo]) as usize == hi - lo + 1
+    };
+    let mut horizontal = vec![false; w * h];
+    let mut prefix = vec![0u32; w.max(h) + 1];
+    for y in 0..h {
+        for x in 0..w {
+            prefix[x + 1] = prefix[x] + u32::from(data[y * w + x] != 0);
+        }
+        for x in 0..w {
+            horizontal[y * w + x] = all_set(&prefix, x, w);
+        }
+    }
+    let mut bbox: Option<PixelBox> = None;
+    let mut eroded = vec![false; w * h];
+    for x in 0..w {
+        for y in 0..h {
+            prefix[y + 1] = prefix[y] + u32::from(horizontal[y * w + x]);
+        }
+        for y in 0..h {
+            if all_set(&prefix, y, h) {
+                eroded[y * w + x] = true;
+                bbox = Some(match bbox {
+                    None => (x, y, x, y),
+                    Some((x0, y0, x1, y1)) => (x0.min(x), y0.min(y), x1.max(x), y1.max(y)),
+                });
+            }
+        }
+    }
+    (eroded, bbox)
+}
+
+/// Opening (speckle), closing (gaps), hole filling, and removal of small components, on the
+/// part of the image where anything can survive the opening (robots are a small part of a
+/// frame: this is what makes the clean-up cheap).
 fn clean_up(mask: GrayImage, min_side: usize, min_component_fraction: f32) -> GrayImage {
-    let r = morphology_radius(min_side) as u8;
-    let opened = imageproc::morphology::open(&mask, Norm::LInf, r);
+    let (w, h) = (mask.width() as usize, mask.height() as usize);
+    let r = morphology_radius(min_side);
+    let (eroded, bbox) = erosion_survivors_bbox(&mask, r);
+    let Some((x0, y0, x1, y1)) = bbox else {
+        return GrayImage::new(mask.width(), mask.height());
+    };
+    // The opening dilates the survivors by r, the closing by 2r more; with one more pixel
+    // of margin the crop's edge is background after every step, so no operation sees it.
+    let margin = 3 * r + 2;
+    let (cx0, cy0) = (x0.saturating_sub(margin), y0.saturating_sub(margin));
+    let (cx1, cy1) = ((x1 + margin).min(w - 1), (y1 + margin).min(h - 1));
+    let (cw, ch) = (cx1 - cx0 + 1, cy1 - cy0 + 1);
+    let survivors = GrayImage::from_fn(cw as u32, ch as u32, |x, y| {
+        Luma([if eroded[(cy0 + y as usize) * w + cx0 + x as usize] { 255 } else { 0 }])
+    });
+    let opened = imageproc::morphology::dilate(&survivors, Norm::LInf, r as u8);
+    let min_area = (min_component_fraction * (w * h) as f32).ceil() as usize;
+    let cleaned = close_fill_and_filter(opened, r as u8, min_area);
+    let mut out = GrayImage::new(mask.width(), mask.height());
+    image::imageops::replace(&mut out, &cleaned, cx0 as i64, cy0 as i64);
+    out
+}
+
+/// The clean-up on a whole image: the obvious version, kept as the reference of the fast one.
+#[cfg(test)]
+fn clean_up_region(mask: GrayImage, r: u8, min_area: usize) -> GrayImage {
+    close_fill_and_filter(imageproc::morphology::open(&mask, Norm::LInf, r), r, min_area)
+}
+
+/// Closing (gaps), hole filling and removal of small components of an opened mask.
+fn close_fill_and_filter(opened: GrayImage, r: u8, min_area: usize) -> GrayImage {
     let closed = imageproc::morphology::close(&opened, Norm::LInf, r.saturating_mul(2));
     let (w, h) = closed.dimensions();
     // Holes: background regions not connected to the border.
@@ -551,7 +626,6 @@ fn clean_up(mask: GrayImage, min_side: usize, min_component_fraction: f32) -> Gr
         }
         areas[l] += 1;
     }
-    let min_area = (min_component_fraction * (w * h) as f32).ceil() as usize;
     GrayImage::from_fn(w, h, |x, y| {
         let l = labels.get_pixel(x, y).0[0] as usize;
         if l != 0 && areas[l] >= min_area { Luma([255]) } else { Luma([0]) }
@@ -642,6 +716,41 @@ mod tests {
         // The empty room is background everywhere: the moving square was not learnt.
         let s = model.segment(&noisy(&base, 77, 0.01)).unwrap();
         assert!(s.foreground_fraction < 0.002, "{}", s.foreground_fraction);
+    }
+
+    proptest::proptest! {
+        /// The cropped clean-up equals the whole-image one (its slow twin) on random blobs,
+        /// holes and speckle.
+        #[test]
+        fn cropped_clean_up_equals_the_whole_image_one(
+            blobs in proptest::collection::vec((0u32..150, 0u32..110, 1u32..40, 1u32..30), 0..5),
+            holes in proptest::collection::vec((0u32..150, 0u32..110, 1u32..6), 0..4),
+            speckle in proptest::collection::vec((0u32..160, 0u32..120), 0..60),
+        ) {
+            let mut mask = GrayImage::new(160, 120);
+            for (x, y, w, h) in blobs {
+                for yy in y..(y + h).min(120) {
+                    for xx in x..(x + w).min(160) {
+                        mask.put_pixel(xx, yy, Luma([255]));
+                    }
+                }
+            }
+            for (x, y, s) in holes {
+                for yy in y..(y + s).min(120) {
+                    for xx in x..(x + s).min(160) {
+                        mask.put_pixel(xx, yy, Luma([0]));
+                    }
+                }
+            }
+            for (x, y) in speckle {
+                mask.put_pixel(x, y, Luma([255]));
+            }
+            let min_area = (4e-4f32 * 160.0 * 120.0).ceil() as usize;
+            let whole = clean_up_region(mask.clone(), morphology_radius(120) as u8, min_area);
+            let cropped = clean_up(mask, 120, 4e-4);
+            let differing = cropped.as_raw().iter().zip(whole.as_raw()).filter(|(a, b)| a != b).count();
+            proptest::prop_assert!(differing == 0, "{} pixels differ", differing);
+        }
     }
 
     #[test]

@@ -39,12 +39,12 @@ fn single_robot_found_where_it_is_and_nothing_in_the_empty_room() {
     for frame in &run.frames[..EMPTY_FRAMES] {
         assert!(frame.candidates.is_empty(), "candidates in the empty room at {}", frame.timestamp_ns);
     }
-    let scores = run.scores.unwrap();
+    let f = run.silhouette_f_measure().unwrap();
+    assert!(f >= 0.9, "silhouette F-measure {f}");
+    let scores = run.scores.as_ref().unwrap();
     assert_eq!(scores.frames_all_found, scores.frames_with_robots, "{}", scores.summary());
     assert_eq!(scores.false_positives, 0, "{}", scores.summary());
     assert!(scores.median_xy_m().unwrap() <= MAX_MEDIAN_XY_M, "{}", scores.summary());
-    let f = run.silhouette_f_measure().unwrap();
-    assert!(f >= 0.9, "silhouette F-measure {f}");
     let depth = median_of(&run.depth_errors_m).unwrap();
     assert!(depth <= MAX_MEDIAN_DEPTH_M, "median depth error {depth} m");
     assert!(run.warnings.is_empty(), "{:?}", run.warnings);

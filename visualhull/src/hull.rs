@@ -285,22 +285,9 @@ impl VoxelTables {
             .zip(self.cameras.cameras())
             .map(|(s, c)| s.filter(|m| m.dimensions() == (c.resolution().width, c.resolution().height)))
             .collect();
-        // Where a miss may be tolerated: the silhouette grown by the band.
-        let bands: Vec<Option<GrayImage>> = silhouettes
-            .par_iter()
-            .map(|s| {
-                s.map(|m| {
-                    imageproc::morphology::dilate(
-                        m,
-                        imageproc::distance_transform::Norm::LInf,
-                        self.params.miss_band_px,
-                    )
-                })
-            })
-            .collect();
-        let integrals: Vec<Option<Integral>> = bands.iter().map(|b| b.as_ref().map(Integral::new)).collect();
+        let integrals: Vec<Option<Integral>> = silhouettes.iter().map(|s| s.map(Integral::new)).collect();
         let silhouettes = &silhouettes;
-        let bands = &bands;
+        let band = i64::from(self.params.miss_band_px);
         let present = integrals.iter().filter(|i| i.is_some()).count();
         let max_misses = self.params.allowed_misses(present);
         // With cameras left out, carve with those that remain (two at least: one view cannot
@@ -319,7 +306,7 @@ impl VoxelTables {
                     let rect = self.rects[c][b];
                     if rect.x0 > rect.x1 {
                         possible += 1; // partly outside: decided voxel by voxel
-                    } else if integral.sum(rect) > 0 {
+                    } else if integral.sum(rect.grown(band as u16, integral)) > 0 {
                         possible += 1;
                     } else {
                         certain_misses += 1;
@@ -330,14 +317,14 @@ impl VoxelTables {
                 (first..first + BLOCK_VOXELS).filter(move |_| block_viable).filter_map(move |v| {
                     let (mut views, mut misses) = (0usize, 0usize);
                     for (c, s) in silhouettes.iter().enumerate() {
-                        let (Some(mask), Some(band)) = (s, &bands[c]) else { continue };
+                        let Some(mask) = s else { continue };
                         let pixel = self.pixels[c][v];
                         if pixel == NOT_SEEN {
                             continue;
                         }
                         views += 1;
                         if mask.as_raw()[pixel as usize] == 0 {
-                            if band.as_raw()[pixel as usize] == 0 {
+                            if !near_foreground(mask, pixel, band) {
                                 return None; // clearly background in this camera
                             }
                             misses += 1;
@@ -348,6 +335,33 @@ impl VoxelTables {
             })
             .collect();
         OccupancyGrid { spec: self.spec.clone(), occupied }
+    }
+}
+
+/// Whether any pixel within `band` (L-infinity) of `pixel` is foreground.
+fn near_foreground(mask: &GrayImage, pixel: u32, band: i64) -> bool {
+    let (w, h) = (i64::from(mask.width()), i64::from(mask.height()));
+    let (x, y) = (i64::from(pixel) % w, i64::from(pixel) / w);
+    for yy in (y - band).max(0)..=(y + band).min(h - 1) {
+        for xx in (x - band).max(0)..=(x + band).min(w - 1) {
+            if mask.as_raw()[(yy * w + xx) as usize] != 0 {
+                return true;
+            }
+        }
+    }
+    false
+}
+
+impl BlockRect {
+    /// The rectangle grown by `by` pixels, clipped to the integral's image.
+    fn grown(self, by: u16, integral: &Integral) -> Self {
+        let (max_x, max_y) = ((integral.width - 2) as u16, (integral.sums.len() / integral.width - 2) as u16);
+        Self {
+            x0: self.x0.saturating_sub(by),
+            y0: self.y0.saturating_sub(by),
+            x1: (self.x1 + by).min(max_x),
+            y1: (self.y1 + by).min(max_y),
+        }
     }
 }
 
