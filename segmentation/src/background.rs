@@ -154,6 +154,24 @@ pub struct Silhouette {
     pub shadow_pixels: usize,
 }
 
+/// Reusable buffers of [`BackgroundModel::segment_with`]. Keeping one per camera avoids
+/// allocating (and page-faulting in) several megabytes per frame.
+#[derive(Debug, Default, Clone)]
+pub struct SegmentScratch {
+    centred: Vec<f32>,
+    expected: Vec<f32>,
+    candidate: Vec<u8>,
+    erosion: ErosionScratch,
+}
+
+#[derive(Debug, Default, Clone)]
+struct ErosionScratch {
+    horizontal: Vec<bool>,
+    eroded: Vec<bool>,
+    prefix: Vec<u32>,
+    counts: Vec<u32>,
+}
+
 /// A trained per-camera background model.
 #[derive(Debug, Clone)]
 pub struct BackgroundModel {
@@ -162,7 +180,8 @@ pub struct BackgroundModel {
     height: u32,
     mean: Vec<f32>,
     basis: Option<Glram>,
-    sigma: Vec<f32>,
+    /// 1 / (per-pixel residual sigma): the threshold test multiplies instead of dividing.
+    inv_sigma: Vec<f32>,
     noise_sigma: f32,
     training: TrainingMode,
 }
@@ -196,8 +215,10 @@ const MIN_NOISE: f32 = 2.0 / 255.0 / 3.464;
 /// Pixels below this level carry no usable ratio for gain estimation.
 const GAIN_MIN_LEVEL: f32 = 0.04;
 
-/// Subsampling stride of the gain estimate (the median of ~20 k ratios is plenty).
-const GAIN_STRIDE: usize = 4;
+/// Subsampling stride of the gain estimate: a median of 1/7 of the pixels (44 k at 640x480,
+/// 11 k at 320x240) is exact to well below the noise; 7 is odd so the samples do not line up
+/// with image columns.
+const GAIN_STRIDE: usize = 7;
 
 fn median(values: &mut [f32]) -> Option<f32> {
     if values.is_empty() {
@@ -361,7 +382,8 @@ impl BackgroundModel {
                 box_blur(&per_pixel, w, h, radius).into_iter().map(|s| s.max(noise_sigma)).collect()
             }
         };
-        Ok(Self { params, width, height, mean, basis, sigma, noise_sigma, training: mode })
+        let inv_sigma = sigma.iter().map(|s| 1.0 / s).collect();
+        Ok(Self { params, width, height, mean, basis, inv_sigma, noise_sigma, training: mode })
     }
 
     /// How the model was trained.
@@ -386,25 +408,49 @@ impl BackgroundModel {
 
     /// The expected background for `frame` and the estimated gain.
     pub fn expected(&self, frame: &LumaImage) -> (Vec<f32>, f32) {
+        let mut scratch = SegmentScratch::default();
+        let g = self.expected_into(frame, &mut scratch);
+        (scratch.expected, g)
+    }
+
+    /// The expected background into `scratch.expected`; returns the gain.
+    fn expected_into(&self, frame: &LumaImage, scratch: &mut SegmentScratch) -> f32 {
         let (w, h) = (self.width as usize, self.height as usize);
+        let a = frame.as_raw();
+        scratch.expected.resize(a.len(), 0.0);
         match (&self.basis, self.params.method) {
             (Some(basis), BackgroundMethod::Gpca) => {
-                let g = gain(frame.as_raw(), &self.mean);
-                let centred: Vec<f32> = frame.as_raw().iter().zip(&self.mean).map(|(v, m)| v / g - m).collect();
-                let mut projected = vec![0.0; centred.len()];
-                basis.project(&centred, h, w, &mut projected);
-                (projected.iter().zip(&self.mean).map(|(p, m)| g * (m + p)).collect(), g)
+                let g = gain(a, &self.mean);
+                let inv_g = 1.0 / g;
+                scratch.centred.clear();
+                scratch.centred.extend(a.iter().zip(&self.mean).map(|(v, m)| v * inv_g - m));
+                basis.project(&scratch.centred, h, w, &mut scratch.expected);
+                for (e, m) in scratch.expected.iter_mut().zip(&self.mean) {
+                    *e = g * (m + *e);
+                }
+                g
             }
             (None, BackgroundMethod::Gpca) => {
-                let g = gain(frame.as_raw(), &self.mean);
-                (self.mean.iter().map(|m| g * m).collect(), g)
+                let g = gain(a, &self.mean);
+                for (e, m) in scratch.expected.iter_mut().zip(&self.mean) {
+                    *e = g * m;
+                }
+                g
             }
-            _ => (self.mean.clone(), 1.0),
+            _ => {
+                scratch.expected.copy_from_slice(&self.mean);
+                1.0
+            }
         }
     }
 
     /// The silhouette of the robots in `frame`. A frame of another size gives an error.
     pub fn segment(&self, frame: &LumaImage) -> Result<Silhouette, BackgroundError> {
+        self.segment_with(frame, &mut SegmentScratch::default())
+    }
+
+    /// [`Self::segment`] with reusable buffers.
+    pub fn segment_with(&self, frame: &LumaImage, scratch: &mut SegmentScratch) -> Result<Silhouette, BackgroundError> {
         if frame.dimensions() != (self.width, self.height) {
             return Err(BackgroundError::SizeMismatch {
                 index: 0,
@@ -413,23 +459,27 @@ impl BackgroundModel {
             });
         }
         let (w, h) = (self.width as usize, self.height as usize);
-        let (expected, g) = self.expected(frame);
+        let g = self.expected_into(frame, scratch);
+        let expected = &scratch.expected;
+        let inv_g = 1.0 / g;
         let a = frame.as_raw();
         let (strong, weak) = (self.params.threshold_sigmas, self.params.weak_threshold_sigmas);
         // 0: background, WEAK: weak candidate, 255: strong candidate.
         const WEAK: u8 = 1;
-        let mut candidate = GrayImage::new(self.width, self.height);
+        let candidate = &mut scratch.candidate;
+        candidate.clear();
+        candidate.resize(w * h, 0);
         let mut shadow_pixels = 0;
         let (lo, hi) = self.params.shadow_ratio;
         let mut seeds = Vec::new();
-        for (i, out) in candidate.as_mut().iter_mut().enumerate() {
+        for (i, out) in candidate.iter_mut().enumerate() {
             let residual = a[i] - expected[i];
-            let level = residual.abs() / (g * self.sigma[i]);
+            let level = residual.abs() * self.inv_sigma[i] * inv_g;
             if level <= weak {
                 continue;
             }
             let ratio = a[i] / expected[i].max(1e-4);
-            if residual < 0.0 && ratio >= lo && ratio <= hi && ncc(a, &expected, w, h, i) >= self.params.shadow_ncc {
+            if residual < 0.0 && ratio >= lo && ratio <= hi && ncc(a, expected, w, h, i) >= self.params.shadow_ncc {
                 shadow_pixels += 1;
                 continue;
             }
@@ -441,7 +491,7 @@ impl BackgroundModel {
             }
         }
         // Grow the strong candidates through 8-connected weak ones.
-        let data = candidate.as_mut();
+        let data = candidate.as_mut_slice();
         while let Some(i) = seeds.pop() {
             let (x, y) = (i % w, i / w);
             for (dx, dy) in [(-1i64, -1i64), (0, -1), (1, -1), (-1, 0), (1, 0), (-1, 1), (0, 1), (1, 1)] {
@@ -461,7 +511,7 @@ impl BackgroundModel {
                 *v = 0;
             }
         }
-        let mask = clean_up(candidate, w.min(h), self.params.min_component_fraction);
+        let mask = clean_up(candidate, w, h, self.params.min_component_fraction, &mut scratch.erosion);
         let foreground = mask.as_raw().iter().filter(|v| **v != 0).count();
         Ok(Silhouette { foreground_fraction: foreground as f32 / (w * h) as f32, mask, gain: g, shadow_pixels })
     }
@@ -472,12 +522,46 @@ impl BackgroundModel {
         if frame.dimensions() != (self.width, self.height) || silhouette.mask.dimensions() != frame.dimensions() {
             return;
         }
-        let radius = morphology_radius(self.width.min(self.height) as usize) * 2;
-        let guard = imageproc::morphology::dilate(&silhouette.mask, Norm::LInf, radius as u8);
+        let (w, h) = (self.width as usize, self.height as usize);
+        let radius = morphology_radius(w.min(h)) * 2;
+        // Guard band around the robots: the silhouette dilated by `radius`, computed on the
+        // silhouette's bounding box only.
+        let mask = silhouette.mask.as_raw();
+        let (mut x0, mut y0, mut x1, mut y1) = (w, h, 0, 0);
+        for (i, v) in mask.iter().enumerate() {
+            if *v != 0 {
+                let (x, y) = (i % w, i / w);
+                (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+            }
+        }
+        let guard = (x0 <= x1).then(|| {
+            let (gx0, gy0) = (x0.saturating_sub(radius), y0.saturating_sub(radius));
+            let (gx1, gy1) = ((x1 + radius).min(w - 1), (y1 + radius).min(h - 1));
+            let crop = image::imageops::crop_imm(
+                &silhouette.mask,
+                gx0 as u32,
+                gy0 as u32,
+                (gx1 - gx0 + 1) as u32,
+                (gy1 - gy0 + 1) as u32,
+            )
+            .to_image();
+            (gx0, gy0, imageproc::morphology::dilate(&crop, Norm::LInf, radius as u8))
+        });
         let rate = self.params.update_rate;
         let g = silhouette.gain;
-        for ((m, v), busy) in self.mean.iter_mut().zip(frame.as_raw()).zip(guard.as_raw()) {
-            if *busy == 0 {
+        let Some((gx0, gy0, guard)) = guard else {
+            for (m, v) in self.mean.iter_mut().zip(frame.as_raw()) {
+                *m += rate * (v / g - *m);
+            }
+            return;
+        };
+        let (gw, gh) = (guard.width() as usize, guard.height() as usize);
+        for (y, (means, values)) in self.mean.chunks_exact_mut(w).zip(frame.as_raw().chunks_exact(w)).enumerate() {
+            let guarded = y >= gy0 && y < gy0 + gh;
+            for (x, (m, v)) in means.iter_mut().zip(values).enumerate() {
+                if guarded && x >= gx0 && x < gx0 + gw && guard.as_raw()[(y - gy0) * gw + (x - gx0)] != 0 {
+                    continue;
+                }
                 *m += rate * (v / g - *m);
             }
         }
@@ -517,33 +601,51 @@ fn morphology_radius(min_side: usize) -> usize {
 /// Inclusive pixel box `(x0, y0, x1, y1)`.
 type PixelBox = (usize, usize, usize, usize);
 
-fn erosion_survivors_bbox(mask: &GrayImage, r: usize) -> (Vec<bool>, Option<PixelBox>) {
-    let (w, h) = (mask.width() as usize, mask.height() as usize);
-    let data = mask.as_raw();
+fn erosion_survivors_bbox(data: &[u8], w: usize, h: usize, r: usize, scratch: &mut ErosionScratch) -> Option<PixelBox> {
     // Windows are clipped at the image border (outside counts as foreground), as imageproc's
     // erosion does.
     let all_set = |prefix: &[u32], i: usize, n: usize| {
         let (lo, hi) = (i.saturating_sub(r), (i + r).min(n - 1));
         (prefix[hi + 1] - prefix[lo]) as usize == hi - lo + 1
     };
-    let mut horizontal = vec![false; w * h];
-    let mut prefix = vec![0u32; w.max(h) + 1];
+    let ErosionScratch { horizontal, eroded, prefix, counts } = scratch;
+    horizontal.clear();
+    horizontal.resize(w * h, false);
+    prefix.clear();
+    prefix.resize(w + 1, 0);
     for y in 0..h {
         for x in 0..w {
             prefix[x + 1] = prefix[x] + u32::from(data[y * w + x] != 0);
         }
         for x in 0..w {
-            horizontal[y * w + x] = all_set(&prefix, x, w);
+            horizontal[y * w + x] = all_set(prefix, x, w);
         }
     }
+    // Vertical: a sliding window over rows, per-column counts of horizontal survivors
+    // (row-major, so the pass streams through memory).
     let mut bbox: Option<PixelBox> = None;
-    let mut eroded = vec![false; w * h];
-    for x in 0..w {
-        for y in 0..h {
-            prefix[y + 1] = prefix[y] + u32::from(horizontal[y * w + x]);
+    eroded.clear();
+    eroded.resize(w * h, false);
+    counts.clear();
+    counts.resize(w, 0);
+    let add_row = |counts: &mut [u32], y: usize, sign: i32| {
+        for (c, v) in counts.iter_mut().zip(&horizontal[y * w..(y + 1) * w]) {
+            *c = (*c as i32 + sign * i32::from(*v)) as u32;
         }
-        for y in 0..h {
-            if all_set(&prefix, y, h) {
+    };
+    for y in 0..r.min(h) {
+        add_row(counts, y, 1);
+    }
+    for y in 0..h {
+        if y + r < h {
+            add_row(counts, y + r, 1);
+        }
+        if y > r {
+            add_row(counts, y - r - 1, -1);
+        }
+        let window = ((y + r).min(h - 1) - y.saturating_sub(r) + 1) as u32;
+        for x in 0..w {
+            if counts[x] == window {
                 eroded[y * w + x] = true;
                 bbox = Some(match bbox {
                     None => (x, y, x, y),
@@ -552,18 +654,18 @@ fn erosion_survivors_bbox(mask: &GrayImage, r: usize) -> (Vec<bool>, Option<Pixe
             }
         }
     }
-    (eroded, bbox)
+    bbox
 }
 
 /// Opening (speckle), closing (gaps), hole filling, and removal of small components, on the
 /// part of the image where anything can survive the opening (robots are a small part of a
 /// frame: this is what makes the clean-up cheap).
-fn clean_up(mask: GrayImage, min_side: usize, min_component_fraction: f32) -> GrayImage {
-    let (w, h) = (mask.width() as usize, mask.height() as usize);
-    let r = morphology_radius(min_side);
-    let (eroded, bbox) = erosion_survivors_bbox(&mask, r);
+fn clean_up(mask: &[u8], w: usize, h: usize, min_component_fraction: f32, scratch: &mut ErosionScratch) -> GrayImage {
+    let r = morphology_radius(w.min(h));
+    let bbox = erosion_survivors_bbox(mask, w, h, r, scratch);
+    let eroded = &scratch.eroded;
     let Some((x0, y0, x1, y1)) = bbox else {
-        return GrayImage::new(mask.width(), mask.height());
+        return GrayImage::new(w as u32, h as u32);
     };
     // The opening dilates the survivors by r, the closing by 2r more; with one more pixel
     // of margin the crop's edge is background after every step, so no operation sees it.
@@ -577,7 +679,7 @@ fn clean_up(mask: GrayImage, min_side: usize, min_component_fraction: f32) -> Gr
     let opened = imageproc::morphology::dilate(&survivors, Norm::LInf, r as u8);
     let min_area = (min_component_fraction * (w * h) as f32).ceil() as usize;
     let cleaned = close_fill_and_filter(opened, r as u8, min_area);
-    let mut out = GrayImage::new(mask.width(), mask.height());
+    let mut out = GrayImage::new(w as u32, h as u32);
     image::imageops::replace(&mut out, &cleaned, cx0 as i64, cy0 as i64);
     out
 }
@@ -747,7 +849,7 @@ mod tests {
             }
             let min_area = (4e-4f32 * 160.0 * 120.0).ceil() as usize;
             let whole = clean_up_region(mask.clone(), morphology_radius(120) as u8, min_area);
-            let cropped = clean_up(mask, 120, 4e-4);
+            let cropped = clean_up(mask.as_raw(), 160, 120, 4e-4, &mut ErosionScratch::default());
             let differing = cropped.as_raw().iter().zip(whole.as_raw()).filter(|(a, b)| a != b).count();
             proptest::prop_assert!(differing == 0, "{} pixels differ", differing);
         }

@@ -7,7 +7,7 @@
 //! c x n·l1), so their top eigenvectors come from the small `Bᵀ B` instead of an r x r or
 //! c x c eigenproblem: training a 640x480 model takes milliseconds, not seconds.
 
-use nalgebra::{DMatrix, DMatrixView};
+use nalgebra::{DMatrix, DMatrixView, DMatrixViewMut};
 
 /// Relative eigenvalue below which a direction counts as absent (rank deficiency).
 const RANK_EPS: f64 = 1e-10;
@@ -87,8 +87,9 @@ impl Glram {
         let dt = transposed_view(frame, rows, cols);
         let q = self.right.transpose() * dt * &self.left; // (Lᵀ D R)ᵀ, l2 x l1
         let w = &self.right * q; // c x l1
-        let reconstruction_t = w * self.left.transpose(); // c x r, column-major = row-major r x c
-        out.copy_from_slice(reconstruction_t.as_slice());
+        // Written straight into `out`: c x r column-major is r x c row-major.
+        let mut reconstruction_t = DMatrixViewMut::from_slice(out, cols, rows);
+        reconstruction_t.gemm(1.0, &w, &self.left.transpose(), 0.0);
     }
 }
 

@@ -13,7 +13,7 @@
 pub mod background;
 pub mod glram;
 
-pub use background::{BackgroundMethod, BackgroundModel, BackgroundParams, Silhouette, TrainingMode};
+pub use background::{BackgroundMethod, BackgroundModel, BackgroundParams, SegmentScratch, Silhouette, TrainingMode};
 
 /// A grey image with intensities in [0, 1].
 pub type LumaImage = image::ImageBuffer<image::Luma<f32>, Vec<f32>>;

@@ -9,7 +9,7 @@
 use crate::sequence::{FrameSet, LumaImage, Sequence, SequenceError};
 use rayon::prelude::*;
 use segmentation::background::{is_frozen, training_indices};
-use segmentation::{BackgroundModel, BackgroundParams, Silhouette};
+use segmentation::{BackgroundModel, BackgroundParams, SegmentScratch, Silhouette};
 use std::time::{Duration, Instant};
 use thiserror::Error;
 use visualhull::CameraArray;
@@ -92,6 +92,7 @@ pub struct HullFrame {
 /// Trained state of the stage: one background model per camera and the voxel tables.
 pub struct HullStage {
     models: Vec<BackgroundModel>,
+    scratch: Vec<SegmentScratch>,
     tables: VoxelTables,
     previous: Vec<Option<LumaImage>>,
 }
@@ -130,7 +131,8 @@ impl HullStage {
         let spec = GridSpec::covering(&cameras, &hull).ok_or(HullError::NoCoverage(min_views))?;
         let tables = VoxelTables::new(&cameras, spec, hull);
         let previous = vec![None; cameras.len()];
-        Ok(Self { models, tables, previous })
+        let scratch = vec![SegmentScratch::default(); models.len()];
+        Ok(Self { models, scratch, tables, previous })
     }
 
     /// The background models, per camera.
@@ -151,9 +153,10 @@ impl HullStage {
             .par_iter()
             .zip(self.models.par_iter())
             .zip(self.previous.par_iter())
-            .map(|((image, model), previous)| {
+            .zip(self.scratch.par_iter_mut())
+            .map(|(((image, model), previous), scratch)| {
                 let Some(image) = image else { return (None, CameraStatus::Missing) };
-                let Ok(silhouette) = model.segment(image) else { return (None, CameraStatus::Missing) };
+                let Ok(silhouette) = model.segment_with(image, scratch) else { return (None, CameraStatus::Missing) };
                 let frozen =
                     previous.as_ref().is_some_and(|p| is_frozen(p.as_raw(), image.as_raw(), model.noise_sigma()));
                 let implausible = !(PLAUSIBLE_GAIN.0..=PLAUSIBLE_GAIN.1).contains(&silhouette.gain);
@@ -187,19 +190,25 @@ impl HullStage {
             .collect();
         let depth_done = Instant::now();
 
-        // Slow background update on cameras that were used, then remember the frames.
-        for ((model, image), (silhouette, st)) in
-            self.models.iter_mut().zip(&set.images).zip(silhouettes.iter().zip(&status))
-        {
-            if let (Some(image), Some(silhouette), CameraStatus::Used) = (image, silhouette, st) {
-                model.update(image, silhouette);
-            }
-        }
-        for (previous, image) in self.previous.iter_mut().zip(&set.images) {
-            if let Some(image) = image {
-                *previous = Some(image.clone());
-            }
-        }
+        // Slow background update on the cameras that were used, and the frames remembered
+        // for the frozen-camera test: part of the background model's cost.
+        self.models
+            .par_iter_mut()
+            .zip(self.previous.par_iter_mut())
+            .zip(set.images.par_iter())
+            .zip(silhouettes.par_iter().zip(status.par_iter()))
+            .for_each(|(((model, previous), image), (silhouette, st))| {
+                if let (Some(image), Some(silhouette), CameraStatus::Used) = (image, silhouette, st) {
+                    model.update(image, silhouette);
+                }
+                if let Some(image) = image {
+                    match previous {
+                        Some(p) if p.dimensions() == image.dimensions() => p.copy_from_slice(image.as_raw()),
+                        _ => *previous = Some(image.clone()),
+                    }
+                }
+            });
+        let update_time = depth_done.elapsed();
         HullFrame {
             timestamp_ns: set.timestamp_ns,
             candidates,
@@ -207,7 +216,7 @@ impl HullStage {
             silhouettes,
             projections,
             times: StageTimes {
-                background: background_done - started,
+                background: background_done - started + update_time,
                 hull: hull_done - background_done,
                 depth: depth_done - hull_done,
             },

@@ -154,17 +154,19 @@ impl GridSpec {
     }
 }
 
-/// Inclusive pixel rectangle of a block in one camera; `x0 > x1` when the camera does not see
-/// the whole block.
+/// Inclusive pixel rectangle covering a block's image in one camera, clipped to the image;
+/// `x0 > x1` when the camera does not see the block at all. `whole` when the entire block
+/// is inside the image.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 struct BlockRect {
     x0: u16,
     y0: u16,
     x1: u16,
     y1: u16,
+    whole: bool,
 }
 
-const UNSEEN_RECT: BlockRect = BlockRect { x0: 1, y0: 0, x1: 0, y1: 0 };
+const UNSEEN_RECT: BlockRect = BlockRect { x0: 1, y0: 0, x1: 0, y1: 0, whole: false };
 
 /// Per camera, the pixel of every voxel and the rectangle of every block, computed once per
 /// camera array.
@@ -198,33 +200,41 @@ impl VoxelTables {
                             None => NOT_SEEN,
                         })
                         .collect();
-                    // The block's rectangle from its corners and edge midpoints (edges bow
-                    // under distortion); unseen unless the whole block is in the image.
+                    // The block's image from its corners, edge and face midpoints (edges bow
+                    // under distortion), clipped to the image.
                     let corner = spec.centre(first) - Vector3::repeat(0.5 * spec.cell_m);
                     let size = spec.cell_m * BLOCK as f64;
                     let (mut lo, mut hi) = ((f64::INFINITY, f64::INFINITY), (f64::NEG_INFINITY, f64::NEG_INFINITY));
-                    let mut whole = true;
+                    let (mut whole, mut behind) = (true, false);
                     for i in 0..27 {
                         let offset = Vector3::new((i % 3) as f64, ((i / 3) % 3) as f64, (i / 9) as f64) * (0.5 * size);
-                        match pixel_of(&(corner + offset)) {
-                            Some((u, v)) => {
-                                lo = (lo.0.min(u), lo.1.min(v));
-                                hi = (hi.0.max(u), hi.1.max(v));
+                        match camera.project(&(corner + offset)) {
+                            Some(px) => {
+                                whole &= camera.contains(&px);
+                                lo = (lo.0.min(px.x), lo.1.min(px.y));
+                                hi = (hi.0.max(px.x), hi.1.max(px.y));
                             }
-                            None => whole = false,
+                            None => behind = true,
                         }
                     }
-                    let rect = if whole {
-                        let r = camera.resolution();
-                        let clamp = |v: f64, max: u32| v.clamp(0.0, f64::from(max - 1)) as u16;
-                        BlockRect {
-                            x0: clamp((lo.0 - 1.0).floor(), r.width),
-                            y0: clamp((lo.1 - 1.0).floor(), r.height),
-                            x1: clamp((hi.0 + 1.0).ceil(), r.width),
-                            y1: clamp((hi.1 + 1.0).ceil(), r.height),
-                        }
-                    } else {
+                    let r = camera.resolution();
+                    let (max_x, max_y) = (f64::from(r.width - 1), f64::from(r.height - 1));
+                    let off_image = hi.0 + 1.0 < 0.0 || hi.1 + 1.0 < 0.0 || lo.0 - 1.0 > max_x || lo.1 - 1.0 > max_y;
+                    let rect = if behind {
+                        // Part of the block is behind the camera: no safe rectangle; its
+                        // voxels are decided one by one.
+                        BlockRect { x0: 0, y0: 0, x1: max_x as u16, y1: max_y as u16, whole: false }
+                    } else if off_image {
                         UNSEEN_RECT
+                    } else {
+                        let clamp = |v: f64, max: f64| v.clamp(0.0, max) as u16;
+                        BlockRect {
+                            x0: clamp((lo.0 - 1.0).floor(), max_x),
+                            y0: clamp((lo.1 - 1.0).floor(), max_y),
+                            x1: clamp((hi.0 + 1.0).ceil(), max_x),
+                            y1: clamp((hi.1 + 1.0).ceil(), max_y),
+                            whole,
+                        }
                     };
                     (pixels, rect)
                 })
@@ -285,7 +295,7 @@ impl VoxelTables {
             .zip(self.cameras.cameras())
             .map(|(s, c)| s.filter(|m| m.dimensions() == (c.resolution().width, c.resolution().height)))
             .collect();
-        let integrals: Vec<Option<Integral>> = silhouettes.iter().map(|s| s.map(Integral::new)).collect();
+        let integrals: Vec<Option<Integral>> = silhouettes.par_iter().map(|s| s.map(Integral::new)).collect();
         let silhouettes = &silhouettes;
         let band = i64::from(self.params.miss_band_px);
         let present = integrals.iter().filter(|i| i.is_some()).count();
@@ -305,14 +315,17 @@ impl VoxelTables {
                     let Some(integral) = integral else { continue };
                     let rect = self.rects[c][b];
                     if rect.x0 > rect.x1 {
-                        possible += 1; // partly outside: decided voxel by voxel
-                    } else if integral.sum(rect.grown(band as u16, integral)) > 0 {
+                        continue; // the camera does not see this block
+                    }
+                    if integral.sum(rect.grown(band as u16, integral)) > 0 {
                         possible += 1;
-                    } else {
+                    } else if rect.whole {
                         certain_misses += 1;
                     }
+                    // A partly visible block without foreground in view: its visible voxels
+                    // miss this camera, the others are not seen by it; neither counts here.
                 }
-                let block_viable = possible >= needed && certain_misses <= max_misses;
+                let block_viable = possible >= needed.saturating_sub(max_misses) && certain_misses <= max_misses;
                 let first = b * BLOCK_VOXELS;
                 (first..first + BLOCK_VOXELS).filter(move |_| block_viable).filter_map(move |v| {
                     let (mut views, mut misses) = (0usize, 0usize);
@@ -361,6 +374,7 @@ impl BlockRect {
             y0: self.y0.saturating_sub(by),
             x1: (self.x1 + by).min(max_x),
             y1: (self.y1 + by).min(max_y),
+            whole: self.whole,
         }
     }
 }
