@@ -337,6 +337,9 @@ pub struct HullRun {
     pub warnings: Vec<String>,
     /// The voxel grid, for people: bounds, size and table memory.
     pub grid: Option<String>,
+    /// On a fixture, the depth errors of the hull of the true masks (see
+    /// [`true_mask_hull_depth_errors`]).
+    pub depth_floor_errors_m: Vec<f64>,
 }
 
 impl HullRun {
@@ -450,5 +453,57 @@ pub fn run_hull(
         progress(k + 1);
     }
     let training = stage.models().iter().map(BackgroundModel::training).collect();
-    Ok(HullRun { frames, scores, depth_errors_m, silhouette_counts, times, setup, training, warnings, grid })
+    // Every third frame-set is plenty for a median.
+    let depth_floor_errors_m =
+        if fixture_truth { true_mask_hull_depth_errors(sequence, stage.tables(), 3)? } else { Vec::new() };
+    Ok(HullRun {
+        frames,
+        scores,
+        depth_errors_m,
+        silhouette_counts,
+        times,
+        setup,
+        training,
+        warnings,
+        grid,
+        depth_floor_errors_m,
+    })
+}
+
+/// The floor of the depth initialisation on a fixture: depth errors (m) of the visual hull
+/// carved from the *true* masks (perfect silhouettes) with the same tables, on every
+/// `step`-th frame-set. What the pipeline reaches beyond this is silhouette error; this
+/// itself is the phantom volume of the cameras' hull.
+pub fn true_mask_hull_depth_errors(
+    sequence: &Sequence,
+    tables: &VoxelTables,
+    step: usize,
+) -> Result<Vec<f64>, SequenceError> {
+    use crate::fixture::{read_truth_depth, read_truth_mask, truth_depth_path, truth_mask_path};
+    let root = sequence.root();
+    let ids = sequence.cameras().ids();
+    let mut errors = Vec::new();
+    for set in sequence.frame_sets().iter().step_by(step.max(1)) {
+        let masks = ids
+            .iter()
+            .map(|id| {
+                read_truth_mask(&truth_mask_path(root, id, set.timestamp_ns)).map(|m| {
+                    image::GrayImage::from_fn(m.width(), m.height(), |x, y| {
+                        image::Luma([if m.get_pixel(x, y).0[0] != 0 { 255 } else { 0 }])
+                    })
+                })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        if masks.iter().all(|m| m.as_raw().iter().all(|v| *v == 0)) {
+            continue;
+        }
+        let grid = tables.carve(&masks.iter().map(Some).collect::<Vec<_>>());
+        let candidates = grid.components(tables.params().min_volume_m3);
+        for (c, id) in ids.iter().enumerate() {
+            let projection = tables.project_candidates(c, &candidates, &masks[c]);
+            let truth = read_truth_depth(&truth_depth_path(root, id, set.timestamp_ns))?;
+            errors.extend(crate::evaluate::depth_errors(projection.depth.as_raw(), truth.as_raw(), masks[c].as_raw()));
+        }
+    }
+    Ok(errors)
 }

@@ -173,7 +173,9 @@ fn hull(args: HullArgs) -> Result<()> {
         println!("against ground truth: {}", scores.summary());
     }
     if let Some(median) = ispace::evaluate::median_of(&run.depth_errors_m) {
-        println!("depth initialisation: median |error| {:.1} mm inside the true masks", median * 1e3);
+        let floor = ispace::evaluate::median_of(&run.depth_floor_errors_m)
+            .map_or_else(String::new, |f| format!(" (the hull of the true masks: {:.1} mm)", f * 1e3));
+        println!("depth initialisation: median |error| {:.1} mm inside the true masks{floor}", median * 1e3);
     }
     if let Some(f) = run.silhouette_f_measure() {
         println!("silhouettes: F-measure {f:.3} against the true masks");
@@ -218,7 +220,9 @@ fn bench(args: BenchArgs) -> Result<()> {
         println!("against ground truth: {}", scores.summary());
     }
     if let Some(median) = ispace::evaluate::median_of(&run.depth_errors_m) {
-        println!("depth initialisation: median |error| {:.1} mm inside the true masks", median * 1e3);
+        let floor = ispace::evaluate::median_of(&run.depth_floor_errors_m)
+            .map_or_else(String::new, |f| format!(" (the hull of the true masks: {:.1} mm)", f * 1e3));
+        println!("depth initialisation: median |error| {:.1} mm inside the true masks{floor}", median * 1e3);
     }
     if let Some(f) = run.silhouette_f_measure() {
         println!("silhouettes: F-measure {f:.3} against the true masks");

@@ -15,6 +15,8 @@ use visualhull::Resolution;
 /// more than the 640x480 figures (15 mm XY, 3 cm depth; `ispace bench` measures those).
 const MAX_MEDIAN_XY_M: f64 = 0.025;
 const MAX_MEDIAN_DEPTH_M: f64 = 0.045;
+/// How far the depth initialisation may be above that of the hull of the true masks.
+const DEPTH_ABOVE_FLOOR_M: f64 = 0.012;
 
 fn fixture(preset: Preset, frames: usize, format: FrameFormat) -> (tempfile::TempDir, PathBuf) {
     let dir = tempfile::tempdir().unwrap();
@@ -47,6 +49,9 @@ fn single_robot_found_where_it_is_and_nothing_in_the_empty_room() {
     assert!(scores.median_xy_m().unwrap() <= MAX_MEDIAN_XY_M, "{}", scores.summary());
     let depth = median_of(&run.depth_errors_m).unwrap();
     assert!(depth <= MAX_MEDIAN_DEPTH_M, "median depth error {depth} m");
+    // Close to what perfect silhouettes would give: the rest is the cameras' phantom volume.
+    let floor = median_of(&run.depth_floor_errors_m).unwrap();
+    assert!(depth <= floor + DEPTH_ABOVE_FLOOR_M, "median depth error {depth} m, true-mask hull {floor} m");
     assert!(run.warnings.is_empty(), "{:?}", run.warnings);
 }
 
