@@ -331,6 +331,8 @@ pub struct HullRun {
     pub times: Vec<(Duration, StageTimes)>,
     /// Training and table set-up time.
     pub setup: Duration,
+    /// Decoding and processing of all frame-sets (no scoring, no debug output).
+    pub processing: Duration,
     /// How each camera's background was trained.
     pub training: Vec<segmentation::TrainingMode>,
     /// Human-readable warnings (cameras left out and back in).
@@ -378,6 +380,7 @@ pub fn run_hull(
     let mut scores = truth.as_ref().map(|_| crate::evaluate::PositionScores::default());
     let mut depth_errors_m = Vec::new();
     let mut silhouette_counts = [0usize; 3];
+    let mut processing = Duration::ZERO;
     let mut frames = Vec::new();
     let mut times = Vec::new();
     let mut warnings = Vec::new();
@@ -387,6 +390,7 @@ pub fn run_hull(
         let set = sequence.load_frame_set(index)?;
         let decode = decode_started.elapsed();
         let frame = stage.process(&set);
+        processing += decode_started.elapsed();
         for (c, status) in frame.status.iter().enumerate() {
             let was_out = matches!(last_status[c], CameraStatus::Degenerate { .. } | CameraStatus::Frozen);
             let is_out = matches!(status, CameraStatus::Degenerate { .. } | CameraStatus::Frozen);
@@ -463,6 +467,7 @@ pub fn run_hull(
         silhouette_counts,
         times,
         setup,
+        processing,
         training,
         warnings,
         grid,

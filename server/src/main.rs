@@ -162,13 +162,8 @@ fn print_training(sequence: &Sequence, run: &HullRun) {
     }
 }
 
-fn hull(args: HullArgs) -> Result<()> {
-    let (sequence, run) = hull_run(&args.sequence, args.debug_dir.as_deref())?;
-    let json = serde_json::to_vec_pretty(&HullJson { frames: run.frames.clone() })?;
-    write_atomically(&args.out, &json)?;
-    let found: usize = run.frames.iter().map(|f| f.candidates.len()).sum();
-    println!("{} frame-sets, {found} candidates -> {}", run.frames.len(), args.out.display());
-    print_training(&sequence, &run);
+/// The figures against ground truth, when the sequence has it.
+fn print_scores(run: &HullRun) {
     if let Some(scores) = &run.scores {
         println!("against ground truth: {}", scores.summary());
     }
@@ -180,13 +175,23 @@ fn hull(args: HullArgs) -> Result<()> {
     if let Some(f) = run.silhouette_f_measure() {
         println!("silhouettes: F-measure {f:.3} against the true masks");
     }
+}
+
+fn hull(args: HullArgs) -> Result<()> {
+    let (sequence, run) = hull_run(&args.sequence, args.debug_dir.as_deref())?;
+    let json = serde_json::to_vec_pretty(&HullJson { frames: run.frames.clone() })?;
+    write_atomically(&args.out, &json)?;
+    let found: usize = run.frames.iter().map(|f| f.candidates.len()).sum();
+    println!("{} frame-sets, {found} candidates -> {}", run.frames.len(), args.out.display());
+    print_training(&sequence, &run);
+    print_scores(&run);
     Ok(())
 }
 
 fn bench(args: BenchArgs) -> Result<()> {
-    let started = Instant::now();
     let (sequence, run) = hull_run(&args.sequence, None)?;
-    let wall = started.elapsed();
+    // Pipeline work only: set-up, decoding and processing, not the scoring against truth.
+    let wall = run.setup + run.processing;
     let n = run.times.len().max(1) as f64;
     let ms = |d: Duration| d.as_secs_f64() * 1e3;
     let mean = |f: &dyn Fn(&(Duration, ispace::hull::StageTimes)) -> Duration| {
@@ -211,22 +216,12 @@ fn bench(args: BenchArgs) -> Result<()> {
         "per frame-set, mean: decode {decode:.2} ms, background {background:.2} ms, hull {hull:.2} ms, depth init {depth:.2} ms"
     );
     println!(
-        "background + hull + depth init: {:.2} ms per frame-set; end to end {:.1} frame-sets/s ({:.2} s wall)",
+        "background + hull + depth init: {:.2} ms per frame-set; set-up, decode and processing {:.1} frame-sets/s ({:.2} s)",
         background + hull + depth,
         n / wall.as_secs_f64(),
         wall.as_secs_f64()
     );
-    if let Some(scores) = &run.scores {
-        println!("against ground truth: {}", scores.summary());
-    }
-    if let Some(median) = ispace::evaluate::median_of(&run.depth_errors_m) {
-        let floor = ispace::evaluate::median_of(&run.depth_floor_errors_m)
-            .map_or_else(String::new, |f| format!(" (the hull of the true masks: {:.1} mm)", f * 1e3));
-        println!("depth initialisation: median |error| {:.1} mm inside the true masks{floor}", median * 1e3);
-    }
-    if let Some(f) = run.silhouette_f_measure() {
-        println!("silhouettes: F-measure {f:.3} against the true masks");
-    }
+    print_scores(&run);
     Ok(())
 }
 
