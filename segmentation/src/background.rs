@@ -101,6 +101,9 @@ pub struct BackgroundParams {
     pub shadow_ncc: f32,
     /// Running-average rate of the slow update of the mean, per frame (background pixels).
     pub update_rate: f32,
+    /// The update is applied every this many frames, at this many times the rate: the same
+    /// time constant for a quarter of the work.
+    pub update_stride: usize,
     /// Smallest silhouette component kept, as a fraction of the image area.
     pub min_component_fraction: f32,
 }
@@ -119,6 +122,7 @@ impl Default for BackgroundParams {
             shadow_ratio: (0.25, 0.93),
             shadow_ncc: 0.6,
             update_rate: 0.02,
+            update_stride: 4,
             min_component_fraction: 4e-4,
         }
     }
@@ -184,6 +188,8 @@ pub struct BackgroundModel {
     inv_sigma: Vec<f32>,
     noise_sigma: f32,
     training: TrainingMode,
+    /// Frames seen by [`BackgroundModel::update`] since the last applied update.
+    pending_updates: usize,
 }
 
 /// Which frames of a sequence of `total` frames to train on: the first
@@ -249,8 +255,17 @@ pub fn noise_from_pair(a: &[f32], b: &[f32]) -> f32 {
     (1.4826 * mad / std::f32::consts::SQRT_2).max(MIN_NOISE)
 }
 
+/// Stride of the pixel sample that [`is_frozen`] compares: a live sensor's noise shows in
+/// every pixel, so one in 7 is as telling as all of them.
+pub const FROZEN_SAMPLE_STRIDE: usize = 7;
+
+/// Every [`FROZEN_SAMPLE_STRIDE`]-th pixel of a frame, for [`is_frozen`].
+pub fn frozen_sample(frame: &[f32]) -> Vec<f32> {
+    frame.iter().step_by(FROZEN_SAMPLE_STRIDE).copied().collect()
+}
+
 /// Whether a camera's frame is frozen: no pixel changed at all beyond a tenth of the noise
-/// on average (a live sensor always shows its noise).
+/// on average (a live sensor always shows its noise). Works on whole frames or on samples.
 pub fn is_frozen(previous: &[f32], current: &[f32], noise_sigma: f32) -> bool {
     let n = current.len().max(1) as f32;
     let mean_change = previous.iter().zip(current).map(|(a, b)| (a - b).abs()).sum::<f32>() / n;
@@ -383,7 +398,7 @@ impl BackgroundModel {
             }
         };
         let inv_sigma = sigma.iter().map(|s| 1.0 / s).collect();
-        Ok(Self { params, width, height, mean, basis, inv_sigma, noise_sigma, training: mode })
+        Ok(Self { params, width, height, mean, basis, inv_sigma, noise_sigma, training: mode, pending_updates: 0 })
     }
 
     /// How the model was trained.
@@ -522,6 +537,12 @@ impl BackgroundModel {
         if frame.dimensions() != (self.width, self.height) || silhouette.mask.dimensions() != frame.dimensions() {
             return;
         }
+        self.pending_updates += 1;
+        let stride = self.params.update_stride.max(1);
+        if self.pending_updates < stride {
+            return;
+        }
+        self.pending_updates = 0;
         let (w, h) = (self.width as usize, self.height as usize);
         let radius = morphology_radius(w.min(h)) * 2;
         // Guard band around the robots: the silhouette dilated by `radius`, computed on the
@@ -547,7 +568,7 @@ impl BackgroundModel {
             .to_image();
             (gx0, gy0, imageproc::morphology::dilate(&crop, Norm::LInf, radius as u8))
         });
-        let rate = self.params.update_rate;
+        let rate = (self.params.update_rate * stride as f32).min(1.0);
         let g = silhouette.gain;
         let Some((gx0, gy0, guard)) = guard else {
             for (m, v) in self.mean.iter_mut().zip(frame.as_raw()) {

@@ -8,12 +8,12 @@
 
 use crate::sequence::{FrameSet, LumaImage, Sequence, SequenceError};
 use rayon::prelude::*;
-use segmentation::background::{is_frozen, training_indices};
+use segmentation::background::{frozen_sample, is_frozen, training_indices};
 use segmentation::{BackgroundModel, BackgroundParams, SegmentScratch, Silhouette};
 use std::time::{Duration, Instant};
 use thiserror::Error;
 use visualhull::CameraArray;
-use visualhull::hull::{CandidateProjection, GridSpec, HullParams, RobotCandidate, VoxelTables};
+use visualhull::hull::{CandidateProjection, CandidateVolume, GridSpec, HullParams, RobotCandidate, VoxelTables};
 
 /// Foreground fraction above which a silhouette is degenerate.
 pub const DEGENERATE_FRACTION: f32 = 0.5;
@@ -94,7 +94,8 @@ pub struct HullStage {
     models: Vec<BackgroundModel>,
     scratch: Vec<SegmentScratch>,
     tables: VoxelTables,
-    previous: Vec<Option<LumaImage>>,
+    /// Per camera, a pixel sample of its previous frame (frozen-camera test).
+    previous: Vec<Option<Vec<f32>>>,
 }
 
 impl HullStage {
@@ -157,8 +158,9 @@ impl HullStage {
             .map(|(((image, model), previous), scratch)| {
                 let Some(image) = image else { return (None, CameraStatus::Missing) };
                 let Ok(silhouette) = model.segment_with(image, scratch) else { return (None, CameraStatus::Missing) };
-                let frozen =
-                    previous.as_ref().is_some_and(|p| is_frozen(p.as_raw(), image.as_raw(), model.noise_sigma()));
+                let frozen = previous
+                    .as_ref()
+                    .is_some_and(|p| is_frozen(p, &frozen_sample(image.as_raw()), model.noise_sigma()));
                 let implausible = !(PLAUSIBLE_GAIN.0..=PLAUSIBLE_GAIN.1).contains(&silhouette.gain);
                 let status = if frozen {
                     CameraStatus::Frozen
@@ -183,10 +185,11 @@ impl HullStage {
         let hull_done = Instant::now();
 
         let tables = &self.tables;
+        let volume = CandidateVolume::new(tables.spec(), &candidates);
         let projections: Vec<Option<CandidateProjection>> = used
             .par_iter()
             .enumerate()
-            .map(|(c, mask)| mask.map(|m| tables.project_candidates(c, &candidates, m)))
+            .map(|(c, mask)| mask.map(|m| tables.project_labelled(c, &candidates, &volume, m)))
             .collect();
         let depth_done = Instant::now();
 
@@ -202,10 +205,7 @@ impl HullStage {
                     model.update(image, silhouette);
                 }
                 if let Some(image) = image {
-                    match previous {
-                        Some(p) if p.dimensions() == image.dimensions() => p.copy_from_slice(image.as_raw()),
-                        _ => *previous = Some(image.clone()),
-                    }
+                    *previous = Some(frozen_sample(image.as_raw()));
                 }
             });
         let update_time = depth_done.elapsed();

@@ -645,6 +645,18 @@ impl VoxelTables {
         candidates: &[RobotCandidate],
         silhouette: &GrayImage,
     ) -> CandidateProjection {
+        self.project_labelled(camera, candidates, &CandidateVolume::new(&self.spec, candidates), silhouette)
+    }
+
+    /// [`Self::project_candidates`] with the candidates' label volume built once for all
+    /// cameras.
+    pub fn project_labelled(
+        &self,
+        camera: usize,
+        candidates: &[RobotCandidate],
+        volume: &CandidateVolume,
+        silhouette: &GrayImage,
+    ) -> CandidateProjection {
         let cam = &self.cameras.cameras()[camera];
         let r = cam.resolution();
         let mut labels = GrayImage::new(r.width, r.height);
@@ -653,13 +665,7 @@ impl VoxelTables {
             return CandidateProjection { labels, depth };
         }
         let spec = &self.spec;
-        // Dense labels of the candidates' voxels (1 + index), for the marching.
-        let mut volume = vec![0u8; spec.voxel_count()];
-        for (k, c) in candidates.iter().enumerate().take(254) {
-            for &v in &c.voxels {
-                volume[v as usize] = (k + 1) as u8;
-            }
-        }
+        let volume = &volume.labels;
         let origin = cam.centre_in_world();
         let rays = &self.rays[camera];
         for (k, c) in candidates.iter().enumerate().take(254) {
@@ -694,7 +700,7 @@ impl VoxelTables {
                     }
                     let d = Vector3::new(f64::from(rays[i][0]), f64::from(rays[i][1]), f64::from(rays[i][2]));
                     let Some((t0, t1)) = slab(&origin, &d, &c.bbox_min_m, &c.bbox_max_m) else { continue };
-                    if let Some(id) = first_voxel(spec, &volume, label, &origin, &d, t0, t1) {
+                    if let Some(id) = first_voxel(spec, volume, label, &origin, &d, t0, t1) {
                         // The z-buffer value is the hit voxel's centre depth, as the seed's
                         // "nearest depth of the component's voxels".
                         let z = (cam.camera_from_world() * spec.centre(id)).z as f32;
@@ -760,6 +766,26 @@ fn first_voxel(
             return None;
         }
         t_max[a] += t_delta[a];
+    }
+}
+
+/// Dense labels (1 + candidate index, 0 for none) of every voxel of the grid: what the depth
+/// initialisation's rays walk through.
+#[derive(Debug, Clone)]
+pub struct CandidateVolume {
+    labels: Vec<u8>,
+}
+
+impl CandidateVolume {
+    /// Labels the voxels of up to 254 candidates.
+    pub fn new(spec: &GridSpec, candidates: &[RobotCandidate]) -> Self {
+        let mut labels = vec![0u8; spec.voxel_count()];
+        for (k, c) in candidates.iter().enumerate().take(254) {
+            for &v in &c.voxels {
+                labels[v as usize] = (k + 1) as u8;
+            }
+        }
+        Self { labels }
     }
 }
 
