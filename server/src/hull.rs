@@ -96,30 +96,45 @@ pub struct HullStage {
     tables: VoxelTables,
     /// Per camera, a pixel sample of its previous frame (frozen-camera test).
     previous: Vec<Option<Vec<f32>>>,
+    /// Problems met while training.
+    warnings: Vec<String>,
 }
 
 impl HullStage {
     /// Trains the background models of every camera on its first frames (see
     /// [`training_indices`]) and precomputes the voxel tables over the covered floor.
     pub fn train(sequence: &Sequence, background: &BackgroundParams, hull: HullParams) -> Result<Self, HullError> {
-        let models = sequence
+        let trained = sequence
             .streams()
             .par_iter()
             .enumerate()
             .map(|(c, stream)| {
-                if stream.frames.is_empty() {
+                // Unreadable training frames are skipped (and reported), not fatal.
+                let (mut frames, mut skipped) = (Vec::new(), Vec::new());
+                for i in training_indices(stream.frames.len()) {
+                    match sequence.load(c, &stream.frames[i]) {
+                        Ok(frame) => frames.push(frame),
+                        Err(e) => skipped.push(format!("training frame left out: {e}")),
+                    }
+                }
+                if frames.is_empty() {
                     return Err(HullError::NoTrainingFrames(stream.id.clone()));
                 }
-                let frames = training_indices(stream.frames.len())
-                    .into_iter()
-                    .map(|i| sequence.load(c, &stream.frames[i]))
-                    .collect::<Result<Vec<_>, _>>()?;
                 let refs: Vec<&LumaImage> = frames.iter().collect();
-                BackgroundModel::train(&refs, background.clone())
-                    .map_err(|source| HullError::Background { camera: stream.id.clone(), source })
+                let model = BackgroundModel::train(&refs, background.clone())
+                    .map_err(|source| HullError::Background { camera: stream.id.clone(), source })?;
+                Ok((model, skipped))
             })
             .collect::<Result<Vec<_>, _>>()?;
-        Self::with_models(sequence.cameras().clone(), models, hull)
+        let (models, skipped): (Vec<_>, Vec<_>) = trained.into_iter().unzip();
+        let mut stage = Self::with_models(sequence.cameras().clone(), models, hull)?;
+        stage.warnings = skipped.into_iter().flatten().collect();
+        Ok(stage)
+    }
+
+    /// Problems met while training (frames left out).
+    pub fn training_warnings(&self) -> &[String] {
+        &self.warnings
     }
 
     /// Builds the stage from trained models (one per camera, in array order).
@@ -133,7 +148,7 @@ impl HullStage {
         let tables = VoxelTables::new(&cameras, spec, hull);
         let previous = vec![None; cameras.len()];
         let scratch = vec![SegmentScratch::default(); models.len()];
-        Ok(Self { models, scratch, tables, previous })
+        Ok(Self { models, scratch, tables, previous, warnings: Vec::new() })
     }
 
     /// The background models, per camera.
@@ -383,12 +398,15 @@ pub fn run_hull(
     let mut processing = Duration::ZERO;
     let mut frames = Vec::new();
     let mut times = Vec::new();
-    let mut warnings = Vec::new();
+    let mut warnings = stage.training_warnings().to_vec();
     let mut last_status = vec![CameraStatus::Used; cameras.len()];
     for (k, index) in sequence.frame_sets().iter().enumerate() {
         let decode_started = Instant::now();
-        let set = sequence.load_frame_set(index)?;
+        let (set, unreadable) = sequence.load_frame_set_lenient(index);
         let decode = decode_started.elapsed();
+        for error in unreadable {
+            warnings.push(format!("t={} ns: frame left out: {error}", index.timestamp_ns));
+        }
         let frame = stage.process(&set);
         processing += decode_started.elapsed();
         for (c, status) in frame.status.iter().enumerate() {

@@ -68,7 +68,7 @@ fn robots_present_from_the_start_on_jpeg_frames() {
 }
 
 #[test]
-fn a_blinded_and_a_frozen_camera_are_left_out_and_a_dropped_frame_is_tolerated() {
+fn a_blinded_and_a_frozen_camera_a_corrupt_and_a_dropped_frame() {
     let (_dir, path) = fixture(Preset::Single, 30, FrameFormat::Png);
     // cam1 is covered by something white from frame 18 on; cam2 freezes at frame 20.
     for file in &frame_files(&path, "cam1")[18..] {
@@ -78,6 +78,9 @@ fn a_blinded_and_a_frozen_camera_are_left_out_and_a_dropped_frame_is_tolerated()
     for file in &cam2[21..] {
         std::fs::copy(&cam2[20], file).unwrap();
     }
+    // cam0's frame 15 is corrupt: that view is lost, with a warning naming the file.
+    let cam0 = frame_files(&path, "cam0");
+    std::fs::write(&cam0[15], b"\x89PNG truncated").unwrap();
     // cam3 drops frame 25.
     let cam3 = frame_files(&path, "cam3");
     std::fs::remove_file(&cam3[25]).unwrap();
@@ -91,6 +94,8 @@ fn a_blinded_and_a_frozen_camera_are_left_out_and_a_dropped_frame_is_tolerated()
     assert_eq!(run.frames.len(), 30, "the frame-set without cam3 is still there");
     assert!(run.warnings.iter().any(|w| w.contains("cam1") && w.contains("foreground")), "{:?}", run.warnings);
     assert!(run.warnings.iter().any(|w| w.contains("cam2") && w.contains("frozen")), "{:?}", run.warnings);
+    let corrupt = cam0[15].display().to_string();
+    assert!(run.warnings.iter().any(|w| w.contains(&corrupt) && w.contains("decode")), "{:?}", run.warnings);
     for frame in &run.frames[21..] {
         assert!(
             frame.excluded_cameras.contains(&"cam1".to_owned()) && frame.excluded_cameras.contains(&"cam2".to_owned())

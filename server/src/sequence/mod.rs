@@ -303,6 +303,35 @@ impl Sequence {
         Ok(FrameSet { timestamp_ns: set.timestamp_ns, images })
     }
 
+    /// Decodes the frames of one frame-set, cameras in parallel, leaving out (and returning
+    /// the error of) any frame that cannot be read, so one corrupt file costs one camera's
+    /// view of one instant rather than the whole run.
+    pub fn load_frame_set_lenient(&self, set: &FrameSetIndex) -> (FrameSet, Vec<SequenceError>) {
+        let results: Vec<Result<Option<LumaImage>, SequenceError>> = set
+            .frames
+            .par_iter()
+            .enumerate()
+            .map(|(camera, index)| match index {
+                Some(i) => match self.streams.get(camera).and_then(|s| s.frames.get(*i)) {
+                    Some(frame) => self.load(camera, frame).map(Some),
+                    None => Err(SequenceError::NoSuchCamera { index: camera, count: self.streams.len() }),
+                },
+                None => Ok(None),
+            })
+            .collect();
+        let mut errors = Vec::new();
+        let images = results
+            .into_iter()
+            .map(|r| {
+                r.unwrap_or_else(|e| {
+                    errors.push(e);
+                    None
+                })
+            })
+            .collect();
+        (FrameSet { timestamp_ns: set.timestamp_ns, images }, errors)
+    }
+
     /// Path of the ground-truth file (which may not exist).
     pub fn ground_truth_path(&self) -> PathBuf {
         self.root.join("groundtruth").join("data.csv")
