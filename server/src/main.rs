@@ -26,6 +26,20 @@ enum Command {
     Hull(HullArgs),
     /// Time the pipeline stages on a sequence and print figures.
     Bench(BenchArgs),
+    /// Compute a fixed camera's pose from landmarks with known world positions.
+    Calibrate(CalibrateArgs),
+}
+
+#[derive(clap::Args)]
+struct CalibrateArgs {
+    /// Landmarks: {"landmarks": [{"name": "L0", "world": [x, y, z], "pixel": [u, v]}]} (m, px).
+    landmarks: PathBuf,
+    /// The camera's sensor.yaml, for its intrinsics and distortion.
+    #[arg(long)]
+    camera: PathBuf,
+    /// Where to write the sensor.yaml with the calibrated T_BS (may be the input file).
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(clap::Args)]
@@ -225,12 +239,68 @@ fn bench(args: BenchArgs) -> Result<()> {
     Ok(())
 }
 
+fn calibrate(args: CalibrateArgs) -> Result<()> {
+    use visualhull::calibration::{Landmark, estimate_pose};
+    #[derive(serde::Deserialize)]
+    struct LandmarkJson {
+        name: Option<String>,
+        world: [f64; 3],
+        pixel: [f64; 2],
+    }
+    #[derive(serde::Deserialize)]
+    struct LandmarksJson {
+        landmarks: Vec<LandmarkJson>,
+    }
+    let text =
+        std::fs::read_to_string(&args.landmarks).with_context(|| format!("reading {}", args.landmarks.display()))?;
+    let input: LandmarksJson =
+        serde_json::from_str(&text).with_context(|| format!("{}: not a landmarks file", args.landmarks.display()))?;
+    let mut sensor = visualhull::sensor_yaml::read(&args.camera)?;
+    let landmarks: Vec<Landmark> =
+        input.landmarks.iter().map(|l| Landmark { world: l.world.into(), pixel: l.pixel.into() }).collect();
+    let estimate = estimate_pose(&sensor.camera, &landmarks).map_err(|e| {
+        let named = |i: usize| input.landmarks.get(i).and_then(|l| l.name.clone()).unwrap_or_else(|| format!("#{i}"));
+        let detail = match &e {
+            visualhull::calibration::CalibrationError::BehindCamera { indices } => {
+                format!(" ({})", indices.iter().map(|i| named(*i)).collect::<Vec<_>>().join(", "))
+            }
+            _ => String::new(),
+        };
+        anyhow::anyhow!("{}: {e}{detail}", args.landmarks.display())
+    })?;
+    let camera = &sensor.camera;
+    sensor.camera = visualhull::Camera::new(
+        *camera.intrinsics(),
+        *camera.distortion(),
+        camera.resolution(),
+        estimate.world_from_camera,
+    )?;
+    visualhull::sensor_yaml::write(&args.out, &sensor)?;
+    let c = estimate.world_from_camera.translation.vector;
+    let sd = |i: usize| estimate.covariance[(i, i)].sqrt();
+    println!(
+        "{} landmarks: RMS reprojection error {:.3} px; camera centre ({:.4}, {:.4}, {:.4}) m +/- ({:.1}, {:.1}, {:.1}) mm, rotation +/- {:.2} mrad -> {}",
+        landmarks.len(),
+        estimate.rms_px,
+        c.x,
+        c.y,
+        c.z,
+        sd(3) * 1e3,
+        sd(4) * 1e3,
+        sd(5) * 1e3,
+        (sd(0).powi(2) + sd(1).powi(2) + sd(2).powi(2)).sqrt() * 1e3,
+        args.out.display()
+    );
+    Ok(())
+}
+
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Fixture(args) => fixture(args),
         Command::Hull(args) => hull(args),
         Command::Bench(args) => bench(args),
+        Command::Calibrate(args) => calibrate(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

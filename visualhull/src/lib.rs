@@ -14,7 +14,10 @@
 //!   [`hull::OccupancyGrid`], its 26-connected robot candidates, and depth initialisation
 //!   by z-buffering the candidates into each camera.
 //!
-//! Landmark calibration joins later: it is pure geometry over the camera array too.
+//! - [`calibration`]: a camera's pose from landmarks in one frame (seed 000: the Ito-Ishii
+//!   linear solution, projected onto SO(3), refined by Levenberg-Marquardt with a covariance);
+//! - [`lm`]: the small dense Levenberg-Marquardt solver it uses, with the shared
+//!   central-difference Jacobian check.
 //!
 //! Conventions (see `shared/design/README.md`): SI units, world Z up with the floor at z = 0,
 //! camera axes x right, y down, z forward; a pixel coordinate is measured from the centre of
@@ -38,8 +41,10 @@
 //! ```
 
 mod array;
+pub mod calibration;
 mod camera;
 pub mod hull;
+pub mod lm;
 pub mod sensor_yaml;
 
 pub use array::{ArrayError, CameraArray};
