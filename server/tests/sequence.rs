@@ -256,6 +256,19 @@ mod bad_input {
     }
 
     #[test]
+    fn a_camera_folder_that_is_no_valid_id() {
+        let (_dir, path, scene) = written(FrameFormat::Png);
+        std::fs::rename(path.join("cam2"), path.join("cam.2")).unwrap();
+        let err = open_err(&path);
+        assert!(matches!(err, SequenceError::Cameras { .. }), "{err}");
+        assert!(err.to_string().contains("cam.2"), "{err}");
+        let mut bad = sensors(&scene);
+        bad[0].0 = "../up".into();
+        let err = SequenceWriter::create(&path.join("copy"), &bad, FrameFormat::Png).err().unwrap();
+        assert!(matches!(err, SequenceError::Cameras { .. }), "{err}");
+    }
+
+    #[test]
     fn no_cameras_or_no_folder() {
         let dir = tempfile::tempdir().unwrap();
         assert!(matches!(open_err(dir.path()), SequenceError::NoCameras { .. }));

@@ -22,6 +22,14 @@ pub enum SequenceError {
         /// The sequence folder.
         path: PathBuf,
     },
+    /// The camera folders do not form a valid camera array (duplicate or unusable ids).
+    #[error("{}: {source}", path.display())]
+    Cameras {
+        /// The sequence folder.
+        path: PathBuf,
+        /// What is wrong with the ids.
+        source: visualhull::ArrayError,
+    },
     /// A camera's `sensor.yaml` is unusable.
     #[error(transparent)]
     Sensor(#[from] SensorYamlError),

@@ -193,7 +193,7 @@ impl Sequence {
         dirs.sort_by_cached_key(|(name, _)| natural_key(name));
         let streams = dirs.into_iter().map(|(id, dir)| read_stream(&dir, id)).collect::<Result<Vec<_>, _>>()?;
         let cameras = CameraArray::new(streams.iter().map(|s| (s.id.clone(), s.sensor.camera.clone())))
-            .map_err(|e| SequenceError::NoCameras { path: root.join(e.to_string()) })?;
+            .map_err(|source| SequenceError::Cameras { path: root.to_owned(), source })?;
         Ok(Self { root: root.to_owned(), streams, cameras })
     }
 

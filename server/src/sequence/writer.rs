@@ -84,7 +84,7 @@ impl SequenceWriter {
     ) -> Result<Self, SequenceError> {
         // Validates the ids (plain names, unique) before anything touches the disk.
         CameraArray::new(cameras.iter().map(|(id, s)| (id.clone(), s.camera.clone())))
-            .map_err(|e| SequenceError::NoCameras { path: destination.join(e.to_string()) })?;
+            .map_err(|source| SequenceError::Cameras { path: destination.to_owned(), source })?;
         if destination.exists() {
             let empty = std::fs::read_dir(destination).map_err(SequenceError::io(destination))?.next().is_none();
             if !empty || !destination.is_dir() {
