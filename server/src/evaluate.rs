@@ -99,21 +99,63 @@ impl PositionScores {
     }
 }
 
-/// Absolute depth errors (m) inside a true robot mask where an estimate exists.
-pub fn depth_errors(estimate: &[f32], truth: &[f32], truth_mask: &[u8]) -> Vec<f64> {
-    estimate
-        .iter()
-        .zip(truth)
-        .zip(truth_mask)
-        .filter(|((e, t), m)| **m != 0 && **e > 0.0 && **t > 0.0)
-        .map(|((e, t), _)| f64::from((e - t).abs()))
-        .collect()
+/// Bin width of [`ErrorHistogram`] (m).
+pub const ERROR_BIN_M: f64 = 1e-4;
+
+/// Absolute errors counted in 0.1 mm bins up to 1 m (larger ones in the last bin): a median
+/// exact to a tenth of a millimetre in constant memory, however long the sequence.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ErrorHistogram {
+    bins: Vec<u64>,
+    count: u64,
 }
 
-/// Median of a list of errors.
-pub fn median_of(values: &[f64]) -> Option<f64> {
-    median(values)
+impl Default for ErrorHistogram {
+    fn default() -> Self {
+        Self { bins: vec![0; 10_000], count: 0 }
+    }
 }
+
+impl ErrorHistogram {
+    /// Counts one absolute error (m).
+    pub fn add(&mut self, error_m: f64) {
+        let last = self.bins.len() - 1;
+        let bin = ((error_m.abs() / ERROR_BIN_M) as usize).min(last);
+        self.bins[bin] += 1;
+        self.count += 1;
+    }
+
+    /// Number of errors counted.
+    pub fn count(&self) -> u64 {
+        self.count
+    }
+
+    /// The median (centre of its bin), when anything was counted.
+    pub fn median_m(&self) -> Option<f64> {
+        if self.count == 0 {
+            return None;
+        }
+        let half = self.count.div_ceil(2);
+        let mut seen = 0;
+        for (i, n) in self.bins.iter().enumerate() {
+            seen += n;
+            if seen >= half {
+                return Some((i as f64 + 0.5) * ERROR_BIN_M);
+            }
+        }
+        None
+    }
+
+    /// Counts the absolute depth errors inside a true robot mask where an estimate exists.
+    pub fn add_depth_errors(&mut self, estimate: &[f32], truth: &[f32], truth_mask: &[u8]) {
+        for ((e, t), m) in estimate.iter().zip(truth).zip(truth_mask) {
+            if *m != 0 && *e > 0.0 && *t > 0.0 {
+                self.add(f64::from((e - t).abs()));
+            }
+        }
+    }
+}
+
 
 #[cfg(test)]
 mod tests {
@@ -139,6 +181,14 @@ mod tests {
         assert_eq!((scores.missed, scores.false_positives, scores.frames_all_found), (1, 1, 0));
         scores.add(&[], &[]);
         assert_eq!(scores.frames_with_robots, 1);
-        assert_eq!(depth_errors(&[1.0, 0.0, 2.5], &[1.1, 1.0, 2.0], &[1, 1, 0]).len(), 1);
+        let mut depth = ErrorHistogram::default();
+        depth.add_depth_errors(&[1.0, 0.0, 2.5], &[1.1, 1.0, 2.0], &[1, 1, 0]);
+        assert_eq!(depth.count(), 1);
+        assert!((depth.median_m().unwrap() - 0.1).abs() <= ERROR_BIN_M);
+        let mut h = ErrorHistogram::default();
+        for e in [0.003, 0.001, 0.002, 5.0] {
+            h.add(e);
+        }
+        assert!((h.median_m().unwrap() - 0.002).abs() <= ERROR_BIN_M, "{:?}", h.median_m());
     }
 }

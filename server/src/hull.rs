@@ -338,7 +338,7 @@ pub struct HullRun {
     /// Position scores, when the sequence has ground truth.
     pub scores: Option<crate::evaluate::PositionScores>,
     /// Depth-initialisation errors inside the true masks (m), when the sequence is a fixture.
-    pub depth_errors_m: Vec<f64>,
+    pub depth_errors: crate::evaluate::ErrorHistogram,
     /// Silhouette pixel counts against the true masks (true positives, false positives,
     /// false negatives) over frame-sets with robots, when the sequence is a fixture.
     pub silhouette_counts: [usize; 3],
@@ -356,7 +356,7 @@ pub struct HullRun {
     pub grid: Option<String>,
     /// On a fixture, the depth errors of the hull of the true masks (see
     /// [`true_mask_hull_depth_errors`]).
-    pub depth_floor_errors_m: Vec<f64>,
+    pub depth_floor_errors: crate::evaluate::ErrorHistogram,
 }
 
 impl HullRun {
@@ -393,7 +393,7 @@ pub fn run_hull(
     let fixture_truth = crate::fixture::truth_dir(sequence.root()).is_dir();
     let cameras = sequence.cameras().clone();
     let mut scores = truth.as_ref().map(|_| crate::evaluate::PositionScores::default());
-    let mut depth_errors_m = Vec::new();
+    let mut depth_errors = crate::evaluate::ErrorHistogram::default();
     let mut silhouette_counts = [0usize; 3];
     let mut processing = Duration::ZERO;
     let mut frames = Vec::new();
@@ -448,11 +448,7 @@ pub fn run_hull(
                 ) else {
                     continue;
                 };
-                depth_errors_m.extend(crate::evaluate::depth_errors(
-                    projection.depth.as_raw(),
-                    depth.as_raw(),
-                    mask.as_raw(),
-                ));
+                depth_errors.add_depth_errors(projection.depth.as_raw(), depth.as_raw(), mask.as_raw());
                 if let Some(silhouette) = &frame.silhouettes[c]
                     && mask.as_raw().iter().any(|m| *m != 0)
                 {
@@ -476,12 +472,15 @@ pub fn run_hull(
     }
     let training = stage.models().iter().map(BackgroundModel::training).collect();
     // Every third frame-set is plenty for a median.
-    let depth_floor_errors_m =
-        if fixture_truth { true_mask_hull_depth_errors(sequence, stage.tables(), 3)? } else { Vec::new() };
+    let depth_floor_errors = if fixture_truth {
+        true_mask_hull_depth_errors(sequence, stage.tables(), 3)?
+    } else {
+        crate::evaluate::ErrorHistogram::default()
+    };
     Ok(HullRun {
         frames,
         scores,
-        depth_errors_m,
+        depth_errors,
         silhouette_counts,
         times,
         setup,
@@ -489,7 +488,7 @@ pub fn run_hull(
         training,
         warnings,
         grid,
-        depth_floor_errors_m,
+        depth_floor_errors,
     })
 }
 
@@ -501,11 +500,11 @@ pub fn true_mask_hull_depth_errors(
     sequence: &Sequence,
     tables: &VoxelTables,
     step: usize,
-) -> Result<Vec<f64>, SequenceError> {
+) -> Result<crate::evaluate::ErrorHistogram, SequenceError> {
     use crate::fixture::{read_truth_depth, read_truth_mask, truth_depth_path, truth_mask_path};
     let root = sequence.root();
     let ids = sequence.cameras().ids();
-    let mut errors = Vec::new();
+    let mut errors = crate::evaluate::ErrorHistogram::default();
     for set in sequence.frame_sets().iter().step_by(step.max(1)) {
         let masks = ids
             .iter()
@@ -525,7 +524,7 @@ pub fn true_mask_hull_depth_errors(
         for (c, id) in ids.iter().enumerate() {
             let projection = tables.project_candidates(c, &candidates, &masks[c]);
             let truth = read_truth_depth(&truth_depth_path(root, id, set.timestamp_ns))?;
-            errors.extend(crate::evaluate::depth_errors(projection.depth.as_raw(), truth.as_raw(), masks[c].as_raw()));
+            errors.add_depth_errors(projection.depth.as_raw(), truth.as_raw(), masks[c].as_raw());
         }
     }
     Ok(errors)

@@ -181,8 +181,10 @@ fn print_scores(run: &HullRun) {
     if let Some(scores) = &run.scores {
         println!("against ground truth: {}", scores.summary());
     }
-    if let Some(median) = ispace::evaluate::median_of(&run.depth_errors_m) {
-        let floor = ispace::evaluate::median_of(&run.depth_floor_errors_m)
+    if let Some(median) = run.depth_errors.median_m() {
+        let floor = run
+            .depth_floor_errors
+            .median_m()
             .map_or_else(String::new, |f| format!(" (the hull of the true masks: {:.1} mm)", f * 1e3));
         println!("depth initialisation: median |error| {:.1} mm inside the true masks{floor}", median * 1e3);
     }

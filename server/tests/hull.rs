@@ -4,7 +4,6 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly by design
 
 use fixtures::{EMPTY_FRAMES, Preset, Scene, SceneConfig};
-use ispace::evaluate::median_of;
 use ispace::fixture::write_fixture;
 use ispace::hull::{HullJson, run_hull};
 use ispace::sequence::{FrameFormat, Sequence};
@@ -47,10 +46,10 @@ fn single_robot_found_where_it_is_and_nothing_in_the_empty_room() {
     assert_eq!(scores.frames_all_found, scores.frames_with_robots, "{}", scores.summary());
     assert_eq!(scores.false_positives, 0, "{}", scores.summary());
     assert!(scores.median_xy_m().unwrap() <= MAX_MEDIAN_XY_M, "{}", scores.summary());
-    let depth = median_of(&run.depth_errors_m).unwrap();
+    let depth = run.depth_errors.median_m().unwrap();
     assert!(depth <= MAX_MEDIAN_DEPTH_M, "median depth error {depth} m");
     // Close to what perfect silhouettes would give: the rest is the cameras' phantom volume.
-    let floor = median_of(&run.depth_floor_errors_m).unwrap();
+    let floor = run.depth_floor_errors.median_m().unwrap();
     assert!(depth <= floor + DEPTH_ABOVE_FLOOR_M, "median depth error {depth} m, true-mask hull {floor} m");
     assert!(run.warnings.is_empty(), "{:?}", run.warnings);
 }
