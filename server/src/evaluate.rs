@@ -156,7 +156,6 @@ impl ErrorHistogram {
     }
 }
 
-
 #[cfg(test)]
 mod tests {
     use super::*;

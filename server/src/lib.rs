@@ -9,6 +9,7 @@
 //! - [`hull`]: the initialisation stage (background models, silhouettes, visual hull, robot
 //!   candidates, initial masks and depth) over frame-sets (`ispace hull`);
 //! - [`evaluate`]: scores against ground truth;
+//! - [`onboard`]: the JSON formats of onboard-camera tracking (`ispace onboard`);
 //! - the command line (`src/main.rs`).
 //!
 //! Pipeline orchestration, the tracker, storage and the HTTP API arrive here with their
@@ -17,4 +18,5 @@
 pub mod evaluate;
 pub mod fixture;
 pub mod hull;
+pub mod onboard;
 pub mod sequence;

@@ -28,6 +28,26 @@ enum Command {
     Bench(BenchArgs),
     /// Compute a fixed camera's pose from landmarks with known world positions.
     Calibrate(CalibrateArgs),
+    /// Track a robot's own camera from landmark sightings and odometry.
+    Onboard(OnboardArgs),
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum OnboardMethod {
+    /// Iterated EKF on the 6-DOF pose, odometry noise estimated from the data.
+    Ekf,
+}
+
+#[derive(clap::Args)]
+struct OnboardArgs {
+    /// Input: camera, landmarks and steps (format in the README).
+    input: PathBuf,
+    /// The filter.
+    #[arg(long, value_enum, default_value = "ekf")]
+    method: OnboardMethod,
+    /// Where to write the poses (JSON).
+    #[arg(long, default_value = "poses.json")]
+    out: PathBuf,
 }
 
 #[derive(clap::Args)]
@@ -70,7 +90,9 @@ enum FormatArg {
 struct FixtureArgs {
     /// Folder to create (must not exist, or be empty).
     out_dir: PathBuf,
-    /// Scene preset: single, two-robots, lighting, no-empty-start, fast, distorted.
+    /// Scene preset: single, two-robots, lighting, no-empty-start, fast, distorted; or
+    /// onboard-exp1, onboard-exp2, onboard-exp3 (seed 000's experiments as input.json and
+    /// truth.json).
     #[arg(long, default_value = "single")]
     scene: String,
     /// Number of frames.
@@ -110,7 +132,51 @@ fn progress_bar(total: u64, what: &str) -> ProgressBar {
     bar
 }
 
+/// Writes one of seed 000's experiments as `input.json` (the onboard input format) and
+/// `truth.json` (the true poses, in the output format) into a new folder.
+fn onboard_fixture(args: &FixtureArgs, number: &str) -> Result<()> {
+    use fixtures::onboard::{Experiment, experiment};
+    let which = match number {
+        "1" => Experiment::Accurate,
+        "2" => Experiment::Sparse,
+        "3" => Experiment::DistortedOdometry,
+        other => bail!("unknown onboard experiment {other:?}: onboard-exp1, onboard-exp2 or onboard-exp3"),
+    };
+    if args.out_dir.exists() {
+        bail!("{}: already exists; choose another folder or remove it", args.out_dir.display());
+    }
+    let (input, truth) = ispace::onboard::scenario_json(&experiment(which, args.seed));
+    let staging = args.out_dir.with_extension("partial");
+    std::fs::create_dir_all(&staging)?;
+    std::fs::write(staging.join("input.json"), serde_json::to_vec_pretty(&input)?)?;
+    std::fs::write(staging.join("truth.json"), serde_json::to_vec_pretty(&truth)?)?;
+    std::fs::rename(&staging, &args.out_dir)?;
+    println!(
+        "wrote {} (onboard experiment {number}: {} steps, {} landmarks)",
+        args.out_dir.display(),
+        input.steps.len(),
+        input.landmarks.len()
+    );
+    Ok(())
+}
+
+fn onboard(args: OnboardArgs) -> Result<()> {
+    let text = std::fs::read_to_string(&args.input).with_context(|| format!("reading {}", args.input.display()))?;
+    let (camera, steps) = ispace::onboard::parse_input(&text).with_context(|| format!("{}", args.input.display()))?;
+    let poses = match args.method {
+        OnboardMethod::Ekf => pose::onboard::track_ekf(&camera, &steps, &pose::onboard::EkfParams::default())
+            .with_context(|| format!("{}", args.input.display()))?,
+    };
+    write_atomically(&args.out, &serde_json::to_vec_pretty(&ispace::onboard::poses_json(&poses))?)?;
+    let without = poses.iter().filter(|p| p.landmarks_used == 0).count();
+    println!("{} poses ({without} steps without landmarks) -> {}", poses.len(), args.out.display());
+    Ok(())
+}
+
 fn fixture(args: FixtureArgs) -> Result<()> {
+    if let Some(number) = args.scene.strip_prefix("onboard-exp") {
+        return onboard_fixture(&args, number);
+    }
     let preset: Preset = args.scene.parse()?;
     let config = SceneConfig {
         frames: args.frames,
@@ -303,6 +369,7 @@ fn main() -> std::process::ExitCode {
         Command::Hull(args) => hull(args),
         Command::Bench(args) => bench(args),
         Command::Calibrate(args) => calibrate(args),
+        Command::Onboard(args) => onboard(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -1,0 +1,455 @@
+//! Tracking a robot's own camera from landmark sightings and odometry.
+//!
+//! State: the camera pose `world_from_camera = (R, c)` with a 6x6 covariance over the error
+//! `(φ, δc)`, where `R = R̂ exp([φ]×)` (rotation error in the camera frame) and `c = ĉ + δc`.
+//!
+//! **Prediction** with odometry `T_prev_curr = (R_o, t_o)`: `R ← R R_o`, `c ← c + R t_o`;
+//! to first order `φ' = R_oᵀ φ + n_φ`, `δc' = δc − R [t_o]× φ + R n_t`, with `n_φ`, `n_t` the
+//! odometry noise per step. A step without odometry (after the first) is predicted as no
+//! motion with a large noise.
+//!
+//! **Update** by Gauss-Newton on the prior plus the reprojection errors of the landmarks
+//! seen (an iterated EKF): `(P⁻¹ + HᵀH/σ²) Δ = Hᵀr/σ² − P⁻¹ δ`, with
+//! `∂p_c/∂φ = [p_c]×`, `∂p_c/∂c = −Rᵀ`. Any number of landmarks works, none included.
+//!
+//! **Initialisation**: the first step must show at least 6 landmarks; its pose is the
+//! one-frame solution of `visualhull::calibration` with its covariance.
+
+use nalgebra::{
+    IsometryMatrix3, Matrix2x3, Matrix3, Matrix6, Point2, Point3, Rotation3, Translation3, Vector3, Vector6,
+};
+use thiserror::Error;
+use visualhull::calibration::{CalibrationError, Landmark, estimate_pose};
+use visualhull::{Camera, Distortion, Intrinsics, Resolution};
+
+/// Pinhole intrinsics of the onboard camera (px); its images are taken as undistorted.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OnboardCamera {
+    /// Horizontal focal length.
+    pub fx: f64,
+    /// Vertical focal length.
+    pub fy: f64,
+    /// Principal point column.
+    pub cx: f64,
+    /// Principal point row.
+    pub cy: f64,
+}
+
+/// One step of the input: odometry since the previous step and the landmarks seen.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Step {
+    /// Time (ns).
+    pub timestamp_ns: u64,
+    /// `T_prev_curr`, the camera's motion since the previous step in the previous camera
+    /// frame; `None` when the robot reports none.
+    pub odometry: Option<IsometryMatrix3<f64>>,
+    /// (world position, observed pixel) of every landmark seen.
+    pub observations: Vec<(Point3<f64>, Point2<f64>)>,
+}
+
+/// Noise levels of the filter.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EkfParams {
+    /// Landmark pixel noise (px, per axis).
+    pub pixel_sigma_px: f64,
+    /// Odometry translation noise per step (m, per axis).
+    pub odometry_sigma_m: f64,
+    /// Odometry rotation noise per step (rad, per axis).
+    pub odometry_sigma_rad: f64,
+    /// Gauss-Newton iterations of each update.
+    pub iterations: usize,
+    /// Replace the two odometry noise levels by estimates from the data when the sequence
+    /// allows (see [`odometry_noise_from_data`]); the fixed values are the fallback.
+    pub estimate_odometry_noise: bool,
+}
+
+impl Default for EkfParams {
+    /// Odometry of a wheeled robot over a step of a few centimetres: a couple of centimetres
+    /// and a few hundredths of a radian, loose enough for distorted odometry; the landmarks,
+    /// when there are enough, then dominate.
+    fn default() -> Self {
+        Self {
+            pixel_sigma_px: 0.5,
+            odometry_sigma_m: 0.02,
+            odometry_sigma_rad: 0.05,
+            iterations: 5,
+            estimate_odometry_noise: true,
+        }
+    }
+}
+
+/// Noise of a step without odometry: practically unknown motion.
+const NO_ODOMETRY_SIGMA: (f64, f64) = (1.0, 1.0);
+
+/// Landmarks seen at the first step needed to start.
+pub const MIN_INITIAL_LANDMARKS: usize = 6;
+
+/// The estimate at one step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PoseOutput {
+    /// Time (ns).
+    pub timestamp_ns: u64,
+    /// The camera pose (camera to world).
+    pub world_from_camera: IsometryMatrix3<f64>,
+    /// Covariance of (φ, δc) in (rad, m).
+    pub covariance: Matrix6<f64>,
+    /// Landmarks used at this step.
+    pub landmarks_used: usize,
+}
+
+/// Why tracking cannot run.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum OnboardError {
+    /// No steps at all.
+    #[error("no steps to track")]
+    NoSteps,
+    /// The first step shows too few landmarks to start from.
+    #[error("the first step shows {found} landmarks; at least 6 are needed to start")]
+    TooFewToStart {
+        /// How many it shows.
+        found: usize,
+    },
+    /// The first step's one-frame solution failed.
+    #[error("the first step's pose: {0}")]
+    Initialisation(#[from] CalibrationError),
+    /// Invalid camera intrinsics.
+    #[error("invalid camera: {0}")]
+    Camera(String),
+    /// A number is NaN or infinite.
+    #[error("step {step}: non-finite {what}")]
+    NonFinite {
+        /// The step's index.
+        step: usize,
+        /// What was not finite.
+        what: &'static str,
+    },
+}
+
+fn pixel_jacobian(k: &OnboardCamera, p: &Point3<f64>) -> (Point2<f64>, Matrix2x3<f64>) {
+    let iz = 1.0 / p.z;
+    (
+        Point2::new(k.fx * p.x * iz + k.cx, k.fy * p.y * iz + k.cy),
+        Matrix2x3::new(k.fx * iz, 0.0, -k.fx * p.x * iz * iz, 0.0, k.fy * iz, -k.fy * p.y * iz * iz),
+    )
+}
+
+/// One iterated-EKF update of `(rotation, centre, covariance)` with the step's observations.
+fn update(
+    k: &OnboardCamera,
+    params: &EkfParams,
+    rotation: &mut Rotation3<f64>,
+    centre: &mut Point3<f64>,
+    covariance: &mut Matrix6<f64>,
+    observations: &[(Point3<f64>, Point2<f64>)],
+) -> usize {
+    let Some(prior_information) = covariance.try_inverse() else { return 0 };
+    let inv_var = 1.0 / (params.pixel_sigma_px * params.pixel_sigma_px);
+    let (prior_rotation, prior_centre) = (*rotation, *centre);
+    let mut information = prior_information;
+    let mut used = 0;
+    for _ in 0..params.iterations.max(1) {
+        // The current error relative to the prior, in the prior's parameterisation.
+        let phi = (prior_rotation.inverse() * *rotation).scaled_axis();
+        let delta = Vector6::new(
+            phi.x,
+            phi.y,
+            phi.z,
+            centre.x - prior_centre.x,
+            centre.y - prior_centre.y,
+            centre.z - prior_centre.z,
+        );
+        let mut lhs = prior_information;
+        let mut rhs = -(prior_information * delta);
+        used = 0;
+        for (world, pixel) in observations {
+            let p_camera = Point3::from(rotation.inverse() * (world - *centre));
+            if p_camera.z <= 1e-3 {
+                continue;
+            }
+            let (predicted, d_pixel) = pixel_jacobian(k, &p_camera);
+            let mut h = nalgebra::Matrix2x6::zeros();
+            h.fixed_view_mut::<2, 3>(0, 0).copy_from(&(d_pixel * p_camera.coords.cross_matrix()));
+            h.fixed_view_mut::<2, 3>(0, 3).copy_from(&(d_pixel * -rotation.inverse().matrix()));
+            let r = pixel - predicted;
+            lhs += h.transpose() * h * inv_var;
+            rhs += h.transpose() * r * inv_var;
+            used += 1;
+        }
+        let Some(step) = lhs.cholesky().map(|c| c.solve(&rhs)) else { break };
+        *rotation *= Rotation3::new(Vector3::new(step[0], step[1], step[2]));
+        *centre += Vector3::new(step[3], step[4], step[5]);
+        information = lhs;
+        if step.norm() < 1e-10 {
+            break;
+        }
+    }
+    if let Some(posterior) = information.try_inverse() {
+        *covariance = 0.5 * (posterior + posterior.transpose());
+    }
+    used
+}
+
+/// Consecutive step pairs with one-frame solutions needed to estimate the odometry noise.
+const MIN_NOISE_PAIRS: usize = 5;
+
+/// Smallest odometry noise the estimate may report (m, rad): below this the filter would trust
+/// odometry more than any wheel deserves.
+const MIN_ODOMETRY_SIGMA: (f64, f64) = (2e-4, 2e-4);
+
+fn library_camera(camera: &OnboardCamera) -> Result<Camera, OnboardError> {
+    Camera::new(
+        Intrinsics { fu: camera.fx, fv: camera.fy, cu: camera.cx, cv: camera.cy },
+        Distortion::none(),
+        Resolution { width: (2.0 * camera.cx).max(1.0) as u32, height: (2.0 * camera.cy).max(1.0) as u32 },
+        IsometryMatrix3::identity(),
+    )
+    .map_err(|e| OnboardError::Camera(e.to_string()))
+}
+
+/// The odometry noise (per-axis σ of translation in m and rotation in rad, per step) from the
+/// data: wherever two consecutive steps each show enough landmarks for a one-frame solution,
+/// the reported motion is compared with the motion between the two solutions. The spread of
+/// the differences (robustly, 1.4826 MAD) minus what the one-frame solutions' own
+/// covariances explain is the odometry's. `None` when fewer than 5 such pairs exist.
+pub fn odometry_noise_from_data(camera: &OnboardCamera, steps: &[Step]) -> Option<(f64, f64)> {
+    let cam = library_camera(camera).ok()?;
+    let solve = |s: &Step| {
+        let landmarks: Vec<Landmark> = s.observations.iter().map(|(w, p)| Landmark { world: *w, pixel: *p }).collect();
+        (landmarks.len() >= MIN_INITIAL_LANDMARKS).then(|| estimate_pose(&cam, &landmarks).ok()).flatten()
+    };
+    let solutions: Vec<_> = steps.iter().map(solve).collect();
+    let (mut dt, mut dr, mut pnp_t, mut pnp_r) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for (k, step) in steps.iter().enumerate().skip(1) {
+        let (Some(odometry), Some(a), Some(b)) = (&step.odometry, &solutions[k - 1], &solutions[k]) else { continue };
+        let measured = a.world_from_camera.inverse() * b.world_from_camera;
+        let difference = odometry.inverse() * measured;
+        dt.extend(difference.translation.vector.iter().map(|v| v.abs()));
+        dr.extend(difference.rotation.scaled_axis().iter().map(|v| v.abs()));
+        for e in [a, b] {
+            pnp_t.push((e.covariance[(3, 3)] + e.covariance[(4, 4)] + e.covariance[(5, 5)]) / 3.0);
+            pnp_r.push((e.covariance[(0, 0)] + e.covariance[(1, 1)] + e.covariance[(2, 2)]) / 3.0);
+        }
+    }
+    if dt.len() < 3 * MIN_NOISE_PAIRS {
+        return None;
+    }
+    let robust_var = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        (1.4826 * v[v.len() / 2]).powi(2)
+    };
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    // Each difference holds two solutions' errors besides the odometry's.
+    let var_t = robust_var(&mut dt) - 2.0 * mean(&pnp_t);
+    let var_r = robust_var(&mut dr) - 2.0 * mean(&pnp_r);
+    Some((var_t.max(0.0).sqrt().max(MIN_ODOMETRY_SIGMA.0), var_r.max(0.0).sqrt().max(MIN_ODOMETRY_SIGMA.1)))
+}
+
+/// Tracks the camera over all steps (see the module documentation).
+pub fn track_ekf(camera: &OnboardCamera, steps: &[Step], params: &EkfParams) -> Result<Vec<PoseOutput>, OnboardError> {
+    let first = steps.first().ok_or(OnboardError::NoSteps)?;
+    for (i, s) in steps.iter().enumerate() {
+        let finite_odometry = s
+            .odometry
+            .is_none_or(|o| o.translation.vector.iter().chain(o.rotation.matrix().iter()).all(|v| v.is_finite()));
+        if !finite_odometry {
+            return Err(OnboardError::NonFinite { step: i, what: "odometry" });
+        }
+        if !s.observations.iter().all(|(w, p)| w.iter().chain(p.iter()).all(|v| v.is_finite())) {
+            return Err(OnboardError::NonFinite { step: i, what: "observation" });
+        }
+    }
+    if first.observations.len() < MIN_INITIAL_LANDMARKS {
+        return Err(OnboardError::TooFewToStart { found: first.observations.len() });
+    }
+    // The one-frame solution needs a camera of the library's type: the same pinhole, any pose.
+    let cam = library_camera(camera)?;
+    let landmarks: Vec<Landmark> = first.observations.iter().map(|(w, p)| Landmark { world: *w, pixel: *p }).collect();
+    let initial = estimate_pose(&cam, &landmarks)?;
+    let mut params = *params;
+    if params.estimate_odometry_noise
+        && let Some((sigma_t, sigma_r)) = odometry_noise_from_data(camera, steps)
+    {
+        (params.odometry_sigma_m, params.odometry_sigma_rad) = (sigma_t, sigma_r);
+    }
+    let mut rotation = initial.world_from_camera.rotation;
+    let mut centre = Point3::from(initial.world_from_camera.translation.vector);
+    // The one-frame covariance is over a left perturbation of camera_from_world; in the
+    // filter's camera-frame rotation error the two coincide up to sign, so take its size.
+    let mut covariance = initial.covariance;
+    let mut out = Vec::with_capacity(steps.len());
+    out.push(PoseOutput {
+        timestamp_ns: first.timestamp_ns,
+        world_from_camera: IsometryMatrix3::from_parts(Translation3::from(centre.coords), rotation),
+        covariance,
+        landmarks_used: first.observations.len(),
+    });
+    for step in &steps[1..] {
+        let (motion, (sigma_t, sigma_r)) = match &step.odometry {
+            Some(o) => (*o, (params.odometry_sigma_m, params.odometry_sigma_rad)),
+            None => (IsometryMatrix3::identity(), NO_ODOMETRY_SIGMA),
+        };
+        let (r_o, t_o) = (motion.rotation, motion.translation.vector);
+        let mut f = Matrix6::identity();
+        f.fixed_view_mut::<3, 3>(0, 0).copy_from(&r_o.inverse().into_inner());
+        f.fixed_view_mut::<3, 3>(3, 0).copy_from(&(-(rotation.matrix() * t_o.cross_matrix())));
+        let mut noise = Matrix6::zeros();
+        noise.fixed_view_mut::<3, 3>(0, 0).copy_from(&(Matrix3::identity() * sigma_r * sigma_r));
+        let r = rotation.matrix();
+        noise.fixed_view_mut::<3, 3>(3, 3).copy_from(&(r * Matrix3::identity() * (sigma_t * sigma_t) * r.transpose()));
+        centre += rotation * t_o;
+        rotation *= r_o;
+        covariance = f * covariance * f.transpose() + noise;
+        let used = update(camera, &params, &mut rotation, &mut centre, &mut covariance, &step.observations);
+        out.push(PoseOutput {
+            timestamp_ns: step.timestamp_ns,
+            world_from_camera: IsometryMatrix3::from_parts(Translation3::from(centre.coords), rotation),
+            covariance,
+            landmarks_used: used,
+        });
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use fixtures::onboard::{Experiment, OnboardScenario, experiment};
+
+    fn steps_of(s: &OnboardScenario) -> (OnboardCamera, Vec<Step>) {
+        let k = OnboardCamera { fx: s.camera.fx, fy: s.camera.fy, cx: s.camera.cx, cy: s.camera.cy };
+        let steps = s
+            .steps
+            .iter()
+            .map(|st| Step {
+                timestamp_ns: st.timestamp_ns,
+                odometry: st.odometry.map(|o| o.transform()),
+                observations: st.observations.iter().map(|(i, px)| (s.landmarks[*i].1, *px)).collect(),
+            })
+            .collect();
+        (k, steps)
+    }
+
+    /// Mean position (m) and rotation (rad) errors over all steps, and the final ones.
+    fn errors(s: &OnboardScenario, poses: &[PoseOutput]) -> ((f64, f64), (f64, f64)) {
+        let e: Vec<(f64, f64)> = poses
+            .iter()
+            .zip(&s.truth)
+            .map(|(p, t)| {
+                let cos =
+                    ((p.world_from_camera.rotation.matrix().transpose() * t.rotation.matrix()).trace() - 1.0) / 2.0;
+                ((p.world_from_camera.translation.vector - t.translation.vector).norm(), cos.clamp(-1.0, 1.0).acos())
+            })
+            .collect();
+        let n = e.len() as f64;
+        let mean = (e.iter().map(|x| x.0).sum::<f64>() / n, e.iter().map(|x| x.1).sum::<f64>() / n);
+        (mean, *e.last().unwrap_or(&(f64::NAN, f64::NAN)))
+    }
+
+    #[test]
+    fn odometry_composition_matches_an_independent_se3_computation() {
+        // Compose by matrices: X_world = T_wp X_prev, X_prev = T_pc X_curr.
+        let t_wp = IsometryMatrix3::from_parts(
+            Translation3::new(0.3, -1.0, 0.8),
+            Rotation3::new(Vector3::new(0.1, -0.4, 1.2)),
+        );
+        let t_pc = IsometryMatrix3::from_parts(
+            Translation3::new(0.05, 0.01, 0.07),
+            Rotation3::new(Vector3::new(0.0, 0.07, 0.01)),
+        );
+        let expected = t_wp.to_homogeneous() * t_pc.to_homogeneous();
+        // The filter's prediction: c' = c + R t, R' = R R_o.
+        let centre = t_wp.translation.vector + t_wp.rotation * t_pc.translation.vector;
+        let rotation = t_wp.rotation * t_pc.rotation;
+        assert!((expected.fixed_view::<3, 1>(0, 3) - centre).norm() < 1e-12);
+        assert!((expected.fixed_view::<3, 3>(0, 0) - rotation.matrix()).norm() < 1e-12);
+    }
+
+    /// Tracks an experiment with the default filter and checks its mean errors; returns
+    /// the poses for further checks.
+    fn check(which: Experiment, max_mean_m: f64, max_mean_rad: f64) -> Vec<PoseOutput> {
+        let s = experiment(which, 1);
+        let (k, steps) = steps_of(&s);
+        let poses = track_ekf(&k, &steps, &EkfParams::default()).unwrap();
+        assert_eq!(poses.len(), steps.len(), "a pose at every step");
+        let ((mean_p, mean_r), (last_p, last_r)) = errors(&s, &poses);
+        println!(
+            "{which:?} ekf: mean {:.2} mm {:.2} mrad, final {:.2} mm {:.2} mrad",
+            mean_p * 1e3,
+            mean_r * 1e3,
+            last_p * 1e3,
+            last_r * 1e3
+        );
+        assert!(mean_p <= max_mean_m && mean_r <= max_mean_rad, "{which:?}: mean {mean_p} m {mean_r} rad");
+        poses
+    }
+
+    #[test]
+    fn experiment_1_accurate_odometry() {
+        check(Experiment::Accurate, 0.002, 0.002);
+    }
+
+    #[test]
+    fn experiment_2_keeps_going_without_landmarks() {
+        let poses = check(Experiment::Sparse, 0.01, 0.005);
+        assert_eq!(poses[12].landmarks_used, 0);
+        assert_eq!(poses[20].landmarks_used, 3);
+    }
+
+    #[test]
+    fn experiment_3_distorted_odometry() {
+        check(Experiment::DistortedOdometry, 0.003, 0.001);
+    }
+
+    /// The setting of the experiments: with about 10 landmarks a one-frame solution per step
+    /// is good to about 2 mm (what the filters are compared against).
+    #[test]
+    fn one_frame_solutions_reach_about_2_mm() {
+        for which in [Experiment::Accurate, Experiment::DistortedOdometry] {
+            let s = experiment(which, 1);
+            let cam = library_camera(&steps_of(&s).0).unwrap();
+            let errors: Vec<f64> = s
+                .steps
+                .iter()
+                .zip(&s.truth)
+                .map(|(st, t)| {
+                    let l: Vec<Landmark> = st
+                        .observations
+                        .iter()
+                        .map(|(i, px)| Landmark { world: s.landmarks[*i].1, pixel: *px })
+                        .collect();
+                    let p = estimate_pose(&cam, &l).unwrap();
+                    (p.world_from_camera.translation.vector - t.translation.vector).norm()
+                })
+                .collect();
+            let mean = errors.iter().sum::<f64>() / errors.len() as f64;
+            println!("{which:?}: one-frame mean {:.2} mm", mean * 1e3);
+            assert!((0.001..0.003).contains(&mean), "{which:?}: one-frame mean {mean} m");
+        }
+    }
+
+    #[test]
+    fn odometry_noise_is_read_from_the_data() {
+        let (k, steps) = steps_of(&experiment(Experiment::Accurate, 1));
+        let (t, r) = odometry_noise_from_data(&k, &steps).unwrap();
+        // The fixture's odometry noise is 0.5 mm and 0.5 mrad per axis.
+        assert!(t < 0.002 && r < 0.002, "accurate: {t} m, {r} rad");
+        let (k, steps) = steps_of(&experiment(Experiment::DistortedOdometry, 1));
+        let (t, r) = odometry_noise_from_data(&k, &steps).unwrap();
+        assert!(t > 0.003 && r > 0.02, "distorted: {t} m, {r} rad");
+    }
+
+    #[test]
+    fn starting_needs_six_landmarks_and_finite_input() {
+        let s = experiment(Experiment::Accurate, 2);
+        let (k, mut steps) = steps_of(&s);
+        assert_eq!(track_ekf(&k, &[], &EkfParams::default()).unwrap_err(), OnboardError::NoSteps);
+        let mut few = steps.clone();
+        few[0].observations.truncate(5);
+        assert_eq!(track_ekf(&k, &few, &EkfParams::default()).unwrap_err(), OnboardError::TooFewToStart { found: 5 });
+        steps[3].observations[0].1.x = f64::NAN;
+        assert_eq!(
+            track_ekf(&k, &steps, &EkfParams::default()).unwrap_err(),
+            OnboardError::NonFinite { step: 3, what: "observation" }
+        );
+    }
+}

@@ -1,0 +1,63 @@
+//! `ispace onboard` on seed 000's experiments written by `ispace fixture`, and its errors.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly by design
+
+use ispace::onboard::{OnboardInputJson, PosesJson};
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn ispace(args: &[&std::ffi::OsStr]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_ispace")).args(args).output().unwrap()
+}
+
+fn read<T: serde::de::DeserializeOwned>(path: &Path) -> T {
+    serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap()
+}
+
+#[test]
+fn tracks_experiment_1_to_the_papers_accuracy() {
+    let dir = tempfile::tempdir().unwrap();
+    let exp = dir.path().join("exp1");
+    let out = ispace(&["fixture".as_ref(), exp.as_os_str(), "--scene".as_ref(), "onboard-exp1".as_ref()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let poses = dir.path().join("poses.json");
+    let out = ispace(&["onboard".as_ref(), exp.join("input.json").as_os_str(), "--out".as_ref(), poses.as_os_str()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let (estimated, truth): (PosesJson, PosesJson) = (read(&poses), read(&exp.join("truth.json")));
+    assert_eq!(estimated.poses.len(), truth.poses.len());
+    let mean = estimated
+        .poses
+        .iter()
+        .zip(&truth.poses)
+        .map(|(e, t)| (0..3).map(|i| (e.position[i] - t.position[i]).powi(2)).sum::<f64>().sqrt())
+        .sum::<f64>()
+        / truth.poses.len() as f64;
+    assert!(mean <= 0.002, "mean position error {mean} m");
+}
+
+#[test]
+fn bad_inputs_say_what_is_wrong() {
+    let dir = tempfile::tempdir().unwrap();
+    let exp = dir.path().join("exp2");
+    assert!(
+        ispace(&["fixture".as_ref(), exp.as_os_str(), "--scene".as_ref(), "onboard-exp2".as_ref()]).status.success()
+    );
+    let mut input: OnboardInputJson = read(&exp.join("input.json"));
+    input.steps[4].observations[0].landmark = "nowhere".into();
+    let bad = dir.path().join("bad.json");
+    std::fs::write(&bad, serde_json::to_vec(&input).unwrap()).unwrap();
+    let out = ispace(&["onboard".as_ref(), bad.as_os_str(), "--out".as_ref(), dir.path().join("p.json").as_os_str()]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && stderr.contains("step 4") && stderr.contains("nowhere"), "{stderr}");
+    assert!(!dir.path().join("p.json").exists());
+
+    let mut input: OnboardInputJson = read(&exp.join("input.json"));
+    input.steps[0].observations.truncate(4);
+    std::fs::write(&bad, serde_json::to_vec(&input).unwrap()).unwrap();
+    let out = ispace(&["onboard".as_ref(), bad.as_os_str()]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("at least 6"), "{}", String::from_utf8_lossy(&out.stderr));
+
+    std::fs::write(&bad, "{\"camera\": 3}").unwrap();
+    let out = ispace(&["onboard".as_ref(), bad.as_os_str()]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("not an onboard input file"));
+}
