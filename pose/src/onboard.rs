@@ -310,6 +310,82 @@ pub fn track_ekf(camera: &OnboardCamera, steps: &[Step], params: &EkfParams) -> 
     Ok(out)
 }
 
+/// The offline optimum over all poses at once: least squares on every landmark's reprojection
+/// error (weight 1/σ_px²) and every step's odometry error (the relative motion against the
+/// reported one, weights from the odometry noise), by Levenberg-Marquardt from `start`.
+/// The reference the filters are compared against; its Jacobian is by central differences
+/// (offline, so simplicity over speed).
+pub fn batch_optimum(
+    camera: &OnboardCamera,
+    steps: &[Step],
+    params: &EkfParams,
+    start: &[IsometryMatrix3<f64>],
+) -> Result<Vec<IsometryMatrix3<f64>>, OnboardError> {
+    use nalgebra::{DMatrix, DVector};
+    use visualhull::lm::{LeastSquares, LmParams, minimise, numeric_jacobian};
+    if steps.is_empty() || start.len() != steps.len() {
+        return Err(OnboardError::NoSteps);
+    }
+    let mut params = *params;
+    if params.estimate_odometry_noise
+        && let Some((sigma_t, sigma_r)) = odometry_noise_from_data(camera, steps)
+    {
+        (params.odometry_sigma_m, params.odometry_sigma_rad) = (sigma_t, sigma_r);
+    }
+    struct Batch<'a> {
+        camera: &'a OnboardCamera,
+        steps: &'a [Step],
+        params: EkfParams,
+    }
+    impl Batch<'_> {
+        fn residuals(&self, poses: &[IsometryMatrix3<f64>]) -> DVector<f64> {
+            let mut r = Vec::new();
+            for (k, (step, pose)) in self.steps.iter().zip(poses).enumerate() {
+                for (world, pixel) in &step.observations {
+                    let p = pose.inverse_transform_point(world);
+                    let (predicted, _) = pixel_jacobian(self.camera, &Point3::new(p.x, p.y, p.z.max(1e-3)));
+                    r.push((predicted.x - pixel.x) / self.params.pixel_sigma_px);
+                    r.push((predicted.y - pixel.y) / self.params.pixel_sigma_px);
+                }
+                if k > 0 {
+                    let (sigma_t, sigma_r) = match &step.odometry {
+                        Some(_) => (self.params.odometry_sigma_m, self.params.odometry_sigma_rad),
+                        None => NO_ODOMETRY_SIGMA,
+                    };
+                    let reported = step.odometry.unwrap_or_else(IsometryMatrix3::identity);
+                    let error = reported.inverse() * (poses[k - 1].inverse() * pose);
+                    r.extend(error.rotation.scaled_axis().iter().map(|v| v / sigma_r));
+                    r.extend(error.translation.vector.iter().map(|v| v / sigma_t));
+                }
+            }
+            DVector::from_vec(r)
+        }
+    }
+    impl LeastSquares<Vec<IsometryMatrix3<f64>>> for Batch<'_> {
+        fn evaluate(&self, poses: &Vec<IsometryMatrix3<f64>>) -> (DVector<f64>, DMatrix<f64>) {
+            let r = self.residuals(poses);
+            let j = numeric_jacobian(|d| self.residuals(&self.step(poses, d)), &DVector::zeros(6 * poses.len()), 1e-6);
+            (r, j)
+        }
+        fn step(&self, poses: &Vec<IsometryMatrix3<f64>>, delta: &DVector<f64>) -> Vec<IsometryMatrix3<f64>> {
+            poses
+                .iter()
+                .enumerate()
+                .map(|(k, p)| {
+                    let d = delta.rows(6 * k, 6);
+                    IsometryMatrix3::from_parts(
+                        Translation3::from(p.translation.vector + Vector3::new(d[3], d[4], d[5])),
+                        p.rotation * Rotation3::new(Vector3::new(d[0], d[1], d[2])),
+                    )
+                })
+                .collect()
+        }
+    }
+    let problem = Batch { camera, steps, params };
+    let (poses, _) = minimise(&problem, start.to_vec(), &LmParams { max_iterations: 30, ..LmParams::default() });
+    Ok(poses)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -381,6 +457,35 @@ mod tests {
         );
         assert!(mean_p <= max_mean_m && mean_r <= max_mean_rad, "{which:?}: mean {mean_p} m {mean_r} rad");
         poses
+    }
+
+    /// The filter against the offline optimum over the same data: within 1.5x on exp1 and
+    /// exp3. On exp2 (7 landmarks, accurate odometry) a forward filter cannot use later steps
+    /// to correct earlier poses and stays at about 2.2x; a smoother is the fix (not done yet),
+    /// so that experiment is held to 2.5x here to catch regressions.
+    #[test]
+    fn the_ekf_is_close_to_the_batch_optimum() {
+        for (which, bound) in
+            [(Experiment::Accurate, 1.5), (Experiment::Sparse, 2.5), (Experiment::DistortedOdometry, 1.5)]
+        {
+            let s = experiment(which, 1);
+            let (k, steps) = steps_of(&s);
+            let poses = track_ekf(&k, &steps, &EkfParams::default()).unwrap();
+            let start: Vec<_> = poses.iter().map(|p| p.world_from_camera).collect();
+            let batch = batch_optimum(&k, &steps, &EkfParams::default(), &start).unwrap();
+            let as_outputs: Vec<PoseOutput> =
+                batch.iter().zip(&poses).map(|(b, p)| PoseOutput { world_from_camera: *b, ..p.clone() }).collect();
+            let ((ekf_p, ekf_r), _) = errors(&s, &poses);
+            let ((batch_p, batch_r), _) = errors(&s, &as_outputs);
+            println!(
+                "{which:?}: ekf {:.2} mm {:.2} mrad, batch {:.2} mm {:.2} mrad",
+                ekf_p * 1e3,
+                ekf_r * 1e3,
+                batch_p * 1e3,
+                batch_r * 1e3
+            );
+            assert!(ekf_p <= bound * batch_p && ekf_r <= bound * batch_r, "{which:?}");
+        }
     }
 
     #[test]

@@ -17,7 +17,7 @@ pub struct LmParams {
     pub cost_tolerance: f64,
     /// Stop when the step is this small relative to the parameters.
     pub step_tolerance: f64,
-    /// Initial damping, relative to the largest diagonal entry of JᵀJ.
+    /// Initial damping λ: dimensionless, since the damping term is λ diag(JᵀJ).
     pub initial_damping: f64,
 }
 
@@ -57,7 +57,9 @@ pub fn minimise<S: Clone, P: LeastSquares<S>>(problem: &P, start: S, params: &Lm
     let initial_cost = 0.5 * r.norm_squared();
     let mut cost = initial_cost;
     let mut jtj = j.transpose() * &j;
-    let mut lambda = params.initial_damping * jtj.diagonal().max().max(f64::MIN_POSITIVE);
+    // Marquardt's scaling makes λ dimensionless: no factor of diag(JᵀJ) here (that rule is
+    // for λI damping and would damp stiff problems to a standstill).
+    let mut lambda = params.initial_damping;
     let mut nu = 2.0;
     let mut converged = false;
     let mut iterations = 0;
