@@ -14,6 +14,9 @@
 //!
 //! **Initialisation**: the first step must show at least 6 landmarks; its pose is the
 //! one-frame solution of `visualhull::calibration` with its covariance.
+//!
+//! **Smoothing** ([`track_ekf_smoothed`]): for a recorded sequence a Rauch-Tung-Striebel
+//! backward pass on the same error parameterisation carries later steps' information back.
 
 use nalgebra::{
     IsometryMatrix3, Matrix2x3, Matrix3, Matrix6, Point2, Point3, Rotation3, Translation3, Vector3, Vector6,
@@ -244,8 +247,58 @@ pub fn odometry_noise_from_data(camera: &OnboardCamera, steps: &[Step]) -> Optio
     Some((var_t.max(0.0).sqrt().max(MIN_ODOMETRY_SIGMA.0), var_r.max(0.0).sqrt().max(MIN_ODOMETRY_SIGMA.1)))
 }
 
-/// Tracks the camera over all steps (see the module documentation).
+/// What the forward pass predicted for a step, kept for the backward (smoothing) pass.
+struct Prediction {
+    /// Error transition from the previous step's filtered error to this step's predicted one.
+    transition: Matrix6<f64>,
+    rotation: Rotation3<f64>,
+    centre: Point3<f64>,
+    covariance: Matrix6<f64>,
+}
+
+/// Tracks the camera over all steps, causally: each pose uses only the steps up to it (see
+/// the module documentation).
 pub fn track_ekf(camera: &OnboardCamera, steps: &[Step], params: &EkfParams) -> Result<Vec<PoseOutput>, OnboardError> {
+    forward(camera, steps, params).map(|(poses, _)| poses)
+}
+
+/// [`track_ekf`] followed by a Rauch-Tung-Striebel backward pass on the pose manifold, for a
+/// recorded sequence: every pose then also uses the steps after it. Where odometry is good
+/// and landmarks are few this is what brings the filter to the offline optimum.
+pub fn track_ekf_smoothed(
+    camera: &OnboardCamera,
+    steps: &[Step],
+    params: &EkfParams,
+) -> Result<Vec<PoseOutput>, OnboardError> {
+    let (filtered, predictions) = forward(camera, steps, params)?;
+    let mut smoothed = filtered.clone();
+    for k in (0..filtered.len().saturating_sub(1)).rev() {
+        let prediction = &predictions[k];
+        let Some(predicted_information) = prediction.covariance.try_inverse() else { continue };
+        let gain = filtered[k].covariance * prediction.transition.transpose() * predicted_information;
+        // The smoothed pose of k+1 relative to what the filter predicted for it.
+        let next = &smoothed[k + 1].world_from_camera;
+        let phi = (prediction.rotation.inverse() * next.rotation).scaled_axis();
+        let dc = next.translation.vector - prediction.centre.coords;
+        let correction = gain * Vector6::new(phi.x, phi.y, phi.z, dc.x, dc.y, dc.z);
+        let pose = &filtered[k].world_from_camera;
+        smoothed[k].world_from_camera = IsometryMatrix3::from_parts(
+            Translation3::from(pose.translation.vector + Vector3::new(correction[3], correction[4], correction[5])),
+            pose.rotation * Rotation3::new(Vector3::new(correction[0], correction[1], correction[2])),
+        );
+        let covariance =
+            filtered[k].covariance + gain * (smoothed[k + 1].covariance - prediction.covariance) * gain.transpose();
+        smoothed[k].covariance = 0.5 * (covariance + covariance.transpose());
+    }
+    Ok(smoothed)
+}
+
+/// The forward filter, with what it predicted at every step after the first.
+fn forward(
+    camera: &OnboardCamera,
+    steps: &[Step],
+    params: &EkfParams,
+) -> Result<(Vec<PoseOutput>, Vec<Prediction>), OnboardError> {
     let first = steps.first().ok_or(OnboardError::NoSteps)?;
     for (i, s) in steps.iter().enumerate() {
         let finite_odometry = s
@@ -277,6 +330,7 @@ pub fn track_ekf(camera: &OnboardCamera, steps: &[Step], params: &EkfParams) -> 
     // filter's camera-frame rotation error the two coincide up to sign, so take its size.
     let mut covariance = initial.covariance;
     let mut out = Vec::with_capacity(steps.len());
+    let mut predictions = Vec::with_capacity(steps.len());
     out.push(PoseOutput {
         timestamp_ns: first.timestamp_ns,
         world_from_camera: IsometryMatrix3::from_parts(Translation3::from(centre.coords), rotation),
@@ -299,6 +353,7 @@ pub fn track_ekf(camera: &OnboardCamera, steps: &[Step], params: &EkfParams) -> 
         centre += rotation * t_o;
         rotation *= r_o;
         covariance = f * covariance * f.transpose() + noise;
+        predictions.push(Prediction { transition: f, rotation, centre, covariance });
         let used = update(camera, &params, &mut rotation, &mut centre, &mut covariance, &step.observations);
         out.push(PoseOutput {
             timestamp_ns: step.timestamp_ns,
@@ -307,7 +362,7 @@ pub fn track_ekf(camera: &OnboardCamera, steps: &[Step], params: &EkfParams) -> 
             landmarks_used: used,
         });
     }
-    Ok(out)
+    Ok((out, predictions))
 }
 
 /// The offline optimum over all poses at once: least squares on every landmark's reprojection
@@ -440,12 +495,12 @@ mod tests {
         assert!((expected.fixed_view::<3, 3>(0, 0) - rotation.matrix()).norm() < 1e-12);
     }
 
-    /// Tracks an experiment with the default filter and checks its mean errors; returns
-    /// the poses for further checks.
+    /// Tracks an experiment as `ispace onboard` does by default (EKF plus backward pass) and
+    /// checks its mean errors; returns the poses for further checks.
     fn check(which: Experiment, max_mean_m: f64, max_mean_rad: f64) -> Vec<PoseOutput> {
         let s = experiment(which, 1);
         let (k, steps) = steps_of(&s);
-        let poses = track_ekf(&k, &steps, &EkfParams::default()).unwrap();
+        let poses = track_ekf_smoothed(&k, &steps, &EkfParams::default()).unwrap();
         assert_eq!(poses.len(), steps.len(), "a pose at every step");
         let ((mean_p, mean_r), (last_p, last_r)) = errors(&s, &poses);
         println!(
@@ -459,10 +514,10 @@ mod tests {
         poses
     }
 
-    /// The filter against the offline optimum over the same data: within 1.5x on exp1 and
-    /// exp3. On exp2 (7 landmarks, accurate odometry) a forward filter cannot use later steps
-    /// to correct earlier poses and stays at about 2.2x; a smoother is the fix (not done yet),
-    /// so that experiment is held to 2.5x here to catch regressions.
+    /// Against the offline optimum over the same data: the smoothed EKF within 1.5x on every
+    /// experiment. The causal filter alone is within 1.5x on exp1 and exp3; on exp2 (7
+    /// landmarks, accurate odometry) it cannot use later steps to correct earlier poses and
+    /// stays at about 2.2x, held to 2.5x here to catch regressions.
     #[test]
     fn the_ekf_is_close_to_the_batch_optimum() {
         for (which, bound) in
@@ -477,14 +532,18 @@ mod tests {
                 batch.iter().zip(&poses).map(|(b, p)| PoseOutput { world_from_camera: *b, ..p.clone() }).collect();
             let ((ekf_p, ekf_r), _) = errors(&s, &poses);
             let ((batch_p, batch_r), _) = errors(&s, &as_outputs);
+            let ((smooth_p, smooth_r), _) = errors(&s, &track_ekf_smoothed(&k, &steps, &EkfParams::default()).unwrap());
             println!(
-                "{which:?}: ekf {:.2} mm {:.2} mrad, batch {:.2} mm {:.2} mrad",
+                "{which:?}: ekf {:.2} mm {:.2} mrad, smoothed {:.2} mm {:.2} mrad, batch {:.2} mm {:.2} mrad",
                 ekf_p * 1e3,
                 ekf_r * 1e3,
+                smooth_p * 1e3,
+                smooth_r * 1e3,
                 batch_p * 1e3,
                 batch_r * 1e3
             );
             assert!(ekf_p <= bound * batch_p && ekf_r <= bound * batch_r, "{which:?}");
+            assert!(smooth_p <= 1.5 * batch_p && smooth_r <= 1.5 * batch_r, "{which:?}: smoothed");
         }
     }
 

@@ -34,7 +34,8 @@ enum Command {
 
 #[derive(Clone, Copy, ValueEnum)]
 enum OnboardMethod {
-    /// Iterated EKF on the 6-DOF pose, odometry noise estimated from the data.
+    /// Iterated EKF on the 6-DOF pose, odometry noise estimated from the data, with a
+    /// backward (RTS) pass over the file unless --causal.
     Ekf,
 }
 
@@ -48,6 +49,10 @@ struct OnboardArgs {
     /// Where to write the poses (JSON).
     #[arg(long, default_value = "poses.json")]
     out: PathBuf,
+    /// Each pose from the steps up to it only, as a live tracker would report it (default:
+    /// smoothed over the whole file).
+    #[arg(long)]
+    causal: bool,
 }
 
 #[derive(clap::Args)]
@@ -164,8 +169,11 @@ fn onboard(args: OnboardArgs) -> Result<()> {
     let text = std::fs::read_to_string(&args.input).with_context(|| format!("reading {}", args.input.display()))?;
     let (camera, steps) = ispace::onboard::parse_input(&text).with_context(|| format!("{}", args.input.display()))?;
     let poses = match args.method {
-        OnboardMethod::Ekf => pose::onboard::track_ekf(&camera, &steps, &pose::onboard::EkfParams::default())
-            .with_context(|| format!("{}", args.input.display()))?,
+        OnboardMethod::Ekf => {
+            let params = pose::onboard::EkfParams::default();
+            let track = if args.causal { pose::onboard::track_ekf } else { pose::onboard::track_ekf_smoothed };
+            track(&camera, &steps, &params).with_context(|| format!("{}", args.input.display()))?
+        }
     };
     write_atomically(&args.out, &serde_json::to_vec_pretty(&ispace::onboard::poses_json(&poses))?)?;
     let without = poses.iter().filter(|p| p.landmarks_used == 0).count();
