@@ -30,6 +30,15 @@ enum Command {
     Calibrate(CalibrateArgs),
     /// Track a robot's own camera from landmark sightings and odometry.
     Onboard(OnboardArgs),
+    /// Seed 000's three experiments: errors of each method against the batch optimum.
+    OnboardBench(OnboardBenchArgs),
+}
+
+#[derive(clap::Args)]
+struct OnboardBenchArgs {
+    /// Seed of the experiments.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -178,6 +187,56 @@ fn onboard(args: OnboardArgs) -> Result<()> {
     write_atomically(&args.out, &serde_json::to_vec_pretty(&ispace::onboard::poses_json(&poses))?)?;
     let without = poses.iter().filter(|p| p.landmarks_used == 0).count();
     println!("{} poses ({without} steps without landmarks) -> {}", poses.len(), args.out.display());
+    Ok(())
+}
+
+fn onboard_bench(args: OnboardBenchArgs) -> Result<()> {
+    use fixtures::onboard::{Experiment, experiment};
+    use pose::onboard::{EkfParams, OnboardCamera, Step, batch_optimum, track_ekf, track_ekf_smoothed};
+    println!("experiment       method        mean mm  mean mrad  final mm  final mrad");
+    for (name, which) in [
+        ("exp1 accurate", Experiment::Accurate),
+        ("exp2 sparse", Experiment::Sparse),
+        ("exp3 distorted", Experiment::DistortedOdometry),
+    ] {
+        let s = experiment(which, args.seed);
+        let camera = OnboardCamera { fx: s.camera.fx, fy: s.camera.fy, cx: s.camera.cx, cy: s.camera.cy };
+        let steps: Vec<Step> = s
+            .steps
+            .iter()
+            .map(|st| Step {
+                timestamp_ns: st.timestamp_ns,
+                odometry: st.odometry.map(|o| o.transform()),
+                observations: st.observations.iter().map(|(i, px)| (s.landmarks[*i].1, *px)).collect(),
+            })
+            .collect();
+        let params = EkfParams::default();
+        let smoothed: Vec<_> =
+            track_ekf_smoothed(&camera, &steps, &params)?.iter().map(|p| p.world_from_camera).collect();
+        let causal: Vec<_> = track_ekf(&camera, &steps, &params)?.iter().map(|p| p.world_from_camera).collect();
+        let batch = batch_optimum(&camera, &steps, &params, &smoothed)?;
+        for (method, poses) in [("ekf", &smoothed), ("ekf --causal", &causal), ("batch optimum", &batch)] {
+            let errors: Vec<(f64, f64)> = poses
+                .iter()
+                .zip(&s.truth)
+                .map(|(p, t)| {
+                    let cos = ((p.rotation.matrix().transpose() * t.rotation.matrix()).trace() - 1.0) / 2.0;
+                    ((p.translation.vector - t.translation.vector).norm(), cos.clamp(-1.0, 1.0).acos())
+                })
+                .collect();
+            let n = errors.len().max(1) as f64;
+            let (mean_p, mean_r) =
+                (errors.iter().map(|e| e.0).sum::<f64>() / n, errors.iter().map(|e| e.1).sum::<f64>() / n);
+            let (last_p, last_r) = errors.last().copied().unwrap_or((f64::NAN, f64::NAN));
+            println!(
+                "{name:<16} {method:<13} {:>7.2}  {:>9.3}  {:>8.2}  {:>10.3}",
+                mean_p * 1e3,
+                mean_r * 1e3,
+                last_p * 1e3,
+                last_r * 1e3
+            );
+        }
+    }
     Ok(())
 }
 
@@ -378,6 +437,7 @@ fn main() -> std::process::ExitCode {
         Command::Bench(args) => bench(args),
         Command::Calibrate(args) => calibrate(args),
         Command::Onboard(args) => onboard(args),
+        Command::OnboardBench(args) => onboard_bench(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -61,3 +61,15 @@ fn bad_inputs_say_what_is_wrong() {
     let out = ispace(&["onboard".as_ref(), bad.as_os_str()]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("not an onboard input file"));
 }
+
+#[test]
+fn onboard_bench_prints_every_experiment_and_method() {
+    let out = ispace(&["onboard-bench".as_ref()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let table = String::from_utf8_lossy(&out.stdout);
+    for exp in ["exp1", "exp2", "exp3"] {
+        for method in ["ekf ", "ekf --causal", "batch optimum"] {
+            assert!(table.lines().any(|l| l.starts_with(exp) && l.contains(method)), "{exp} {method}:\n{table}");
+        }
+    }
+}
