@@ -7,5 +7,24 @@
 //!   measurements, so steps with fewer than 6 landmarks, or none, still give a pose;
 //!   [`onboard::track_ekf_smoothed`] adds a backward pass for recorded sequences, and
 //!   [`onboard::batch_optimum`] is the offline least-squares reference.
+//! - [`furtak`]: the paper's recursive filtration on the 11-vector g, kept faithful so its
+//!   published behaviour can be reproduced beside the EKF.
 
+pub mod furtak;
 pub mod onboard;
+
+/// The seed-000 fixture scenarios in the tracker's types, for the tests of both filters.
+#[cfg(test)]
+pub(crate) fn scenario_steps(s: &fixtures::onboard::OnboardScenario) -> (onboard::OnboardCamera, Vec<onboard::Step>) {
+    let k = onboard::OnboardCamera { fx: s.camera.fx, fy: s.camera.fy, cx: s.camera.cx, cy: s.camera.cy };
+    let steps = s
+        .steps
+        .iter()
+        .map(|st| onboard::Step {
+            timestamp_ns: st.timestamp_ns,
+            odometry: st.odometry.map(|o| o.transform()),
+            observations: st.observations.iter().map(|(i, px)| (s.landmarks[*i].1, *px)).collect(),
+        })
+        .collect();
+    (k, steps)
+}

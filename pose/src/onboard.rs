@@ -447,17 +447,7 @@ mod tests {
     use fixtures::onboard::{Experiment, OnboardScenario, experiment};
 
     fn steps_of(s: &OnboardScenario) -> (OnboardCamera, Vec<Step>) {
-        let k = OnboardCamera { fx: s.camera.fx, fy: s.camera.fy, cx: s.camera.cx, cy: s.camera.cy };
-        let steps = s
-            .steps
-            .iter()
-            .map(|st| Step {
-                timestamp_ns: st.timestamp_ns,
-                odometry: st.odometry.map(|o| o.transform()),
-                observations: st.observations.iter().map(|(i, px)| (s.landmarks[*i].1, *px)).collect(),
-            })
-            .collect();
-        (k, steps)
+        crate::scenario_steps(s)
     }
 
     /// Mean position (m) and rotation (rad) errors over all steps, and the final ones.

@@ -46,6 +46,8 @@ enum OnboardMethod {
     /// Iterated EKF on the 6-DOF pose, odometry noise estimated from the data, with a
     /// backward (RTS) pass over the file unless --causal.
     Ekf,
+    /// The paper's recursive filtration on the 11-vector g, as published (causal).
+    Furtak,
 }
 
 #[derive(clap::Args)]
@@ -183,6 +185,9 @@ fn onboard(args: OnboardArgs) -> Result<()> {
             let track = if args.causal { pose::onboard::track_ekf } else { pose::onboard::track_ekf_smoothed };
             track(&camera, &steps, &params).with_context(|| format!("{}", args.input.display()))?
         }
+        OnboardMethod::Furtak => {
+            pose::furtak::track_furtak(&camera, &steps).with_context(|| format!("{}", args.input.display()))?
+        }
     };
     write_atomically(&args.out, &serde_json::to_vec_pretty(&ispace::onboard::poses_json(&poses))?)?;
     let without = poses.iter().filter(|p| p.landmarks_used == 0).count();
@@ -192,7 +197,7 @@ fn onboard(args: OnboardArgs) -> Result<()> {
 
 fn onboard_bench(args: OnboardBenchArgs) -> Result<()> {
     use fixtures::onboard::{Experiment, experiment};
-    use pose::onboard::{EkfParams, OnboardCamera, Step, batch_optimum, track_ekf, track_ekf_smoothed};
+    use pose::onboard::{EkfParams, batch_optimum, track_ekf, track_ekf_smoothed};
     println!("experiment       method        mean mm  mean mrad  final mm  final mrad");
     for (name, which) in [
         ("exp1 accurate", Experiment::Accurate),
@@ -200,22 +205,16 @@ fn onboard_bench(args: OnboardBenchArgs) -> Result<()> {
         ("exp3 distorted", Experiment::DistortedOdometry),
     ] {
         let s = experiment(which, args.seed);
-        let camera = OnboardCamera { fx: s.camera.fx, fy: s.camera.fy, cx: s.camera.cx, cy: s.camera.cy };
-        let steps: Vec<Step> = s
-            .steps
-            .iter()
-            .map(|st| Step {
-                timestamp_ns: st.timestamp_ns,
-                odometry: st.odometry.map(|o| o.transform()),
-                observations: st.observations.iter().map(|(i, px)| (s.landmarks[*i].1, *px)).collect(),
-            })
-            .collect();
+        let (camera, steps) = ispace::onboard::scenario_steps(&s);
         let params = EkfParams::default();
         let smoothed: Vec<_> =
             track_ekf_smoothed(&camera, &steps, &params)?.iter().map(|p| p.world_from_camera).collect();
         let causal: Vec<_> = track_ekf(&camera, &steps, &params)?.iter().map(|p| p.world_from_camera).collect();
         let batch = batch_optimum(&camera, &steps, &params, &smoothed)?;
-        for (method, poses) in [("ekf", &smoothed), ("ekf --causal", &causal), ("batch optimum", &batch)] {
+        let furtak: Vec<_> = pose::furtak::track_furtak(&camera, &steps)?.iter().map(|p| p.world_from_camera).collect();
+        for (method, poses) in
+            [("ekf", &smoothed), ("ekf --causal", &causal), ("furtak", &furtak), ("batch optimum", &batch)]
+        {
             let errors: Vec<(f64, f64)> = poses
                 .iter()
                 .zip(&s.truth)

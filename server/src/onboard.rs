@@ -154,6 +154,21 @@ pub fn poses_json(poses: &[PoseOutput]) -> PosesJson {
     }
 }
 
+/// A seed-000 experiment in the tracker's types.
+pub fn scenario_steps(s: &OnboardScenario) -> (OnboardCamera, Vec<Step>) {
+    let camera = OnboardCamera { fx: s.camera.fx, fy: s.camera.fy, cx: s.camera.cx, cy: s.camera.cy };
+    let steps = s
+        .steps
+        .iter()
+        .map(|st| Step {
+            timestamp_ns: st.timestamp_ns,
+            odometry: st.odometry.map(|o| o.transform()),
+            observations: st.observations.iter().map(|(i, px)| (s.landmarks[*i].1, *px)).collect(),
+        })
+        .collect();
+    (camera, steps)
+}
+
 /// A seed-000 experiment as an input file, and its true poses in the output format.
 pub fn scenario_json(s: &OnboardScenario) -> (OnboardInputJson, PosesJson) {
     let input = OnboardInputJson {

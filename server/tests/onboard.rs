@@ -14,6 +14,19 @@ fn read<T: serde::de::DeserializeOwned>(path: &Path) -> T {
     serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap()
 }
 
+/// Mean distance (m) between the positions of two pose files.
+fn mean_position_error(estimated: &Path, truth: &Path) -> f64 {
+    let (estimated, truth): (PosesJson, PosesJson) = (read(estimated), read(truth));
+    assert_eq!(estimated.poses.len(), truth.poses.len());
+    estimated
+        .poses
+        .iter()
+        .zip(&truth.poses)
+        .map(|(e, t)| (0..3).map(|i| (e.position[i] - t.position[i]).powi(2)).sum::<f64>().sqrt())
+        .sum::<f64>()
+        / truth.poses.len() as f64
+}
+
 #[test]
 fn tracks_experiment_1_to_the_papers_accuracy() {
     let dir = tempfile::tempdir().unwrap();
@@ -23,16 +36,30 @@ fn tracks_experiment_1_to_the_papers_accuracy() {
     let poses = dir.path().join("poses.json");
     let out = ispace(&["onboard".as_ref(), exp.join("input.json").as_os_str(), "--out".as_ref(), poses.as_os_str()]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let (estimated, truth): (PosesJson, PosesJson) = (read(&poses), read(&exp.join("truth.json")));
-    assert_eq!(estimated.poses.len(), truth.poses.len());
-    let mean = estimated
-        .poses
-        .iter()
-        .zip(&truth.poses)
-        .map(|(e, t)| (0..3).map(|i| (e.position[i] - t.position[i]).powi(2)).sum::<f64>().sqrt())
-        .sum::<f64>()
-        / truth.poses.len() as f64;
+    let mean = mean_position_error(&poses, &exp.join("truth.json"));
     assert!(mean <= 0.002, "mean position error {mean} m");
+}
+
+#[test]
+fn the_papers_filter_runs_as_a_method() {
+    let dir = tempfile::tempdir().unwrap();
+    let exp = dir.path().join("exp1");
+    assert!(
+        ispace(&["fixture".as_ref(), exp.as_os_str(), "--scene".as_ref(), "onboard-exp1".as_ref()]).status.success()
+    );
+    let poses = dir.path().join("furtak.json");
+    let out = ispace(&[
+        "onboard".as_ref(),
+        exp.join("input.json").as_os_str(),
+        "--method".as_ref(),
+        "furtak".as_ref(),
+        "--out".as_ref(),
+        poses.as_os_str(),
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let mean = mean_position_error(&poses, &exp.join("truth.json"));
+    // The paper reports about 2 mm on this experiment; this reproduction gives 3.3 mm.
+    assert!(mean <= 0.005, "mean position error {mean} m");
 }
 
 #[test]
@@ -68,7 +95,7 @@ fn onboard_bench_prints_every_experiment_and_method() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let table = String::from_utf8_lossy(&out.stdout);
     for exp in ["exp1", "exp2", "exp3"] {
-        for method in ["ekf ", "ekf --causal", "batch optimum"] {
+        for method in ["ekf ", "ekf --causal", "furtak", "batch optimum"] {
             assert!(table.lines().any(|l| l.starts_with(exp) && l.contains(method)), "{exp} {method}:\n{table}");
         }
     }
