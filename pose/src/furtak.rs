@@ -19,7 +19,6 @@ use nalgebra::{
     DMatrix, DVector, IsometryMatrix3, Matrix3, Matrix6, Point3, Rotation3, SMatrix, SVector, Translation3, Vector3,
 };
 use visualhull::calibration::{Landmark, estimate_pose};
-use visualhull::{Camera, Distortion, Intrinsics, Resolution};
 
 type G = SVector<f64, 11>;
 
@@ -98,13 +97,7 @@ pub fn track_furtak(camera: &OnboardCamera, steps: &[Step]) -> Result<Vec<PoseOu
     if first.observations.len() < MIN_INITIAL_LANDMARKS {
         return Err(OnboardError::TooFewToStart { found: first.observations.len() });
     }
-    let library_camera = Camera::new(
-        Intrinsics { fu: camera.fx, fv: camera.fy, cu: camera.cx, cv: camera.cy },
-        Distortion::none(),
-        Resolution { width: (2.0 * camera.cx).max(1.0) as u32, height: (2.0 * camera.cy).max(1.0) as u32 },
-        IsometryMatrix3::identity(),
-    )
-    .map_err(|e| OnboardError::Camera(e.to_string()))?;
+    let library_camera = crate::onboard::library_camera(camera)?;
     let landmarks: Vec<Landmark> = first.observations.iter().map(|(w, p)| Landmark { world: *w, pixel: *p }).collect();
     let start = estimate_pose(&library_camera, &landmarks)?.world_from_camera;
     // Dead reckoning for the choice of the filter's origin.

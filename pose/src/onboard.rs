@@ -199,7 +199,8 @@ const MIN_NOISE_PAIRS: usize = 5;
 /// odometry more than any wheel deserves.
 const MIN_ODOMETRY_SIGMA: (f64, f64) = (2e-4, 2e-4);
 
-fn library_camera(camera: &OnboardCamera) -> Result<Camera, OnboardError> {
+/// The onboard pinhole as the library's camera type (any pose), for the one-frame solution.
+pub(crate) fn library_camera(camera: &OnboardCamera) -> Result<Camera, OnboardError> {
     Camera::new(
         Intrinsics { fu: camera.fx, fv: camera.fy, cu: camera.cx, cv: camera.cy },
         Distortion::none(),

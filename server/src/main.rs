@@ -256,9 +256,7 @@ fn fixture(args: FixtureArgs) -> Result<()> {
         FormatArg::Png => FrameFormat::Png,
         FormatArg::Jpg => FrameFormat::Jpeg,
     };
-    if args.out_dir.exists() && std::fs::read_dir(&args.out_dir).map(|mut d| d.next().is_some()).unwrap_or(true) {
-        bail!("{}: already exists and is not empty; choose another folder or remove it", args.out_dir.display());
-    }
+    // An existing, non-empty folder is refused by the sequence writer, before any rendering.
     let started = Instant::now();
     let views = (scene.frames * scene.cameras.len()) as u64;
     let bar = progress_bar(views, &format!("rendering {preset}"));

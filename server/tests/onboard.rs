@@ -14,6 +14,15 @@ fn read<T: serde::de::DeserializeOwned>(path: &Path) -> T {
     serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap()
 }
 
+/// Writes onboard experiment `n` with `ispace fixture` into `dir/expN` and returns the folder.
+fn write_experiment(dir: &Path, n: u32) -> std::path::PathBuf {
+    let exp = dir.join(format!("exp{n}"));
+    let scene = format!("onboard-exp{n}");
+    let out = ispace(&["fixture".as_ref(), exp.as_os_str(), "--scene".as_ref(), scene.as_ref()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    exp
+}
+
 /// Mean distance (m) between the positions of two pose files.
 fn mean_position_error(estimated: &Path, truth: &Path) -> f64 {
     let (estimated, truth): (PosesJson, PosesJson) = (read(estimated), read(truth));
@@ -30,9 +39,7 @@ fn mean_position_error(estimated: &Path, truth: &Path) -> f64 {
 #[test]
 fn tracks_experiment_1_to_the_papers_accuracy() {
     let dir = tempfile::tempdir().unwrap();
-    let exp = dir.path().join("exp1");
-    let out = ispace(&["fixture".as_ref(), exp.as_os_str(), "--scene".as_ref(), "onboard-exp1".as_ref()]);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let exp = write_experiment(dir.path(), 1);
     let poses = dir.path().join("poses.json");
     let out = ispace(&["onboard".as_ref(), exp.join("input.json").as_os_str(), "--out".as_ref(), poses.as_os_str()]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
@@ -43,10 +50,7 @@ fn tracks_experiment_1_to_the_papers_accuracy() {
 #[test]
 fn the_papers_filter_runs_as_a_method() {
     let dir = tempfile::tempdir().unwrap();
-    let exp = dir.path().join("exp1");
-    assert!(
-        ispace(&["fixture".as_ref(), exp.as_os_str(), "--scene".as_ref(), "onboard-exp1".as_ref()]).status.success()
-    );
+    let exp = write_experiment(dir.path(), 1);
     let poses = dir.path().join("furtak.json");
     let out = ispace(&[
         "onboard".as_ref(),
@@ -65,10 +69,7 @@ fn the_papers_filter_runs_as_a_method() {
 #[test]
 fn bad_inputs_say_what_is_wrong() {
     let dir = tempfile::tempdir().unwrap();
-    let exp = dir.path().join("exp2");
-    assert!(
-        ispace(&["fixture".as_ref(), exp.as_os_str(), "--scene".as_ref(), "onboard-exp2".as_ref()]).status.success()
-    );
+    let exp = write_experiment(dir.path(), 2);
     let mut input: OnboardInputJson = read(&exp.join("input.json"));
     input.steps[4].observations[0].landmark = "nowhere".into();
     let bad = dir.path().join("bad.json");

@@ -284,23 +284,8 @@ impl Sequence {
 
     /// Decodes the frames of one frame-set, cameras in parallel.
     pub fn load_frame_set(&self, set: &FrameSetIndex) -> Result<FrameSet, SequenceError> {
-        let images = set
-            .frames
-            .par_iter()
-            .enumerate()
-            .map(|(camera, index)| match index {
-                Some(i) => {
-                    let frame = self
-                        .streams
-                        .get(camera)
-                        .and_then(|s| s.frames.get(*i))
-                        .ok_or(SequenceError::NoSuchCamera { index: camera, count: self.streams.len() })?;
-                    self.load(camera, frame).map(Some)
-                }
-                None => Ok(None),
-            })
-            .collect::<Result<Vec<_>, _>>()?;
-        Ok(FrameSet { timestamp_ns: set.timestamp_ns, images })
+        let (frames, mut errors) = self.load_frame_set_lenient(set);
+        if errors.is_empty() { Ok(frames) } else { Err(errors.swap_remove(0)) }
     }
 
     /// Decodes the frames of one frame-set, cameras in parallel, leaving out (and returning
