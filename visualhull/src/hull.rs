@@ -280,6 +280,13 @@ impl VoxelTables {
         &self.cameras
     }
 
+    /// The pixel index (`v * width + u`) where voxel `id`'s centre projects in camera
+    /// `camera`, `None` when that camera does not see it.
+    #[inline]
+    pub fn voxel_pixel(&self, camera: usize, id: u32) -> Option<u32> {
+        self.pixels.get(camera)?.get(id as usize).copied().filter(|p| *p != NOT_SEEN)
+    }
+
     /// Table memory in bytes.
     pub fn memory_bytes(&self) -> usize {
         self.pixels.iter().map(|p| p.len() * 4).sum::<usize>()
@@ -523,6 +530,64 @@ impl OccupancyGrid {
             }
         }
     }
+}
+
+/// Height above the hull's bottom of the layers a floor shadow can carve (m).
+const SKIRT_HEIGHT_M: f64 = 0.04;
+
+/// A layer whose area is under this fraction of the body's cross-section is roof phantom.
+const ROOF_AREA_FRACTION: f64 = 0.6;
+
+/// The centre of the body a set of hull voxels holds, with the hull's *roof* left out.
+///
+/// The visual hull of a robot seen from cameras looking down is the robot plus a phantom
+/// roof over its top (points above the top face whose rays all hit the top face), which
+/// lifts the centroid and tilts it towards the side the cameras see least. Layer by layer
+/// the hull's area stays at the robot's cross-section up to its top and shrinks above it,
+/// so the top is where a layer's area falls under [`ROOF_AREA_FRACTION`] of the median area
+/// of the lower half (interpolated within that layer by its area). Returns the XY centroid
+/// of the voxels below the top and the middle of floor-to-top height (the bounding-box centre
+/// that ground truth uses for z); the XY centroid leaves out the bottom 4 cm, where floor
+/// shadows carve a skirt. `None` for no voxels.
+pub fn body_centre(spec: &GridSpec, voxels: &[u32]) -> Option<Point3<f64>> {
+    let (mut z_lo, mut z_hi) = (usize::MAX, 0usize);
+    for &id in voxels {
+        let z = spec.coords(id)[2];
+        z_lo = z_lo.min(z);
+        z_hi = z_hi.max(z);
+    }
+    if z_lo > z_hi {
+        return None;
+    }
+    let mut area = vec![0usize; z_hi - z_lo + 1];
+    for &id in voxels {
+        area[spec.coords(id)[2] - z_lo] += 1;
+    }
+    let mut lower: Vec<usize> = area[..area.len().div_ceil(2)].to_vec();
+    lower.sort_unstable();
+    let reference = lower[lower.len() / 2].max(1) as f64;
+    // The first layer above the lower half that is thinner than the body.
+    let start = area.len().div_ceil(2);
+    let top_layer =
+        (start..area.len()).find(|&k| (area[k] as f64) < ROOF_AREA_FRACTION * reference).unwrap_or(area.len());
+    // The top lies in the last full layer; how far up is its area's share of the body's.
+    let last = top_layer.saturating_sub(1);
+    let fill = (area[last] as f64 / reference).min(1.0);
+    let bottom_m = spec.origin_m.z + z_lo as f64 * spec.cell_m;
+    let top_m = spec.origin_m.z + (z_lo + last) as f64 * spec.cell_m + fill * spec.cell_m;
+    // Shadows on the floor are foreground in every camera and carve into a skirt one or two
+    // voxels high around the robot's foot; the XY centroid leaves those layers out.
+    let skirt = ((SKIRT_HEIGHT_M / spec.cell_m).ceil() as usize).min(last);
+    let (mut sum, mut n) = (Vector3::zeros(), 0usize);
+    for &id in voxels {
+        let layer = spec.coords(id)[2] - z_lo;
+        if layer >= skirt && layer <= last {
+            sum += spec.centre(id).coords;
+            n += 1;
+        }
+    }
+    let c = sum / n.max(1) as f64;
+    Some(Point3::new(c.x, c.y, 0.5 * (bottom_m + top_m)))
 }
 
 /// Fraction of a component's height that its cores must reach: robots standing side by side
