@@ -11,7 +11,13 @@
 //!   [`Silhouette`] extraction with shadow suppression and morphological clean-up.
 
 pub mod background;
+pub mod constraint;
+pub mod depth;
 pub mod glram;
+pub mod greedy;
+pub mod levelset;
+pub mod motion;
+pub mod pyramid;
 
 pub use background::{BackgroundMethod, BackgroundModel, BackgroundParams, SegmentScratch, Silhouette, TrainingMode};
 

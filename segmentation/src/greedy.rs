@@ -1,0 +1,367 @@
+//! The greedy minimisation of seed 001's energy (eq. 18) for one frame pair: after the
+//! initialisation (hull masks and depths), repeat
+//!
+//! 1. motion of every region by least squares over all cameras ([`crate::motion`]),
+//! 2. depth of every region per camera ([`crate::depth`]),
+//! 3. curves of every camera by multi-region level sets ([`crate::levelset`]),
+//!
+//! until the motions, the curves and the depths stop changing, or an iteration cap. Steps 2
+//! and 3 are per camera and run in parallel (rayon); step 1 couples the cameras and is
+//! parallel inside.
+//!
+//! The curve costs are the seed's `xi = psi^2` of each region's motion (in units of the
+//! residual noise, truncated so that one occluded or specular pixel cannot dominate) plus,
+//! beyond the paper, the background model's verdict: a pixel the silhouette calls background
+//! costs a robot region `silhouette_weight`, and vice versa. Without it a flat robot face
+//! (where `psi = 0` for every motion) could be claimed by the background at no cost.
+
+use crate::constraint::RigidMotion;
+use crate::depth::{DepthParams, DepthReport, depth_plane, plane_depth, refine_depth};
+use crate::levelset::{CurveParams, LevelSet};
+use crate::motion::{
+    CameraFrames, MotionError, MotionEstimate, MotionParams, PixelBox, RegionView, estimate_motion, label_boxes,
+};
+use image::GrayImage;
+use nalgebra::{Point2, Point3};
+use rayon::prelude::*;
+use visualhull::hull::DepthMap;
+
+/// Settings of the greedy loop.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GreedyParams {
+    /// Step 1.
+    pub motion: MotionParams,
+    /// Step 2.
+    pub depth: DepthParams,
+    /// Step 3.
+    pub curves: CurveParams,
+    /// Iteration cap.
+    pub max_iterations: usize,
+    /// Converged when no region's motion changes a point one robot radius away by more
+    /// than this (m per frame) ...
+    pub motion_tolerance_m: f64,
+    /// ... no more than this fraction of the robots' pixels changes region ...
+    pub label_tolerance: f64,
+    /// ... and the depths change by less than this on average (m).
+    pub depth_tolerance_m: f64,
+    /// Cost of disagreeing with the background model's silhouette (noise-normalised units).
+    pub silhouette_weight: f32,
+    /// Truncation of the noise-normalised `psi^2`.
+    pub cost_cap: f32,
+    /// Pixels around the robots that the curves may claim.
+    pub crop_margin_px: u32,
+}
+
+impl Default for GreedyParams {
+    fn default() -> Self {
+        Self {
+            motion: MotionParams::default(),
+            depth: DepthParams::default(),
+            curves: CurveParams::default(),
+            max_iterations: 10,
+            motion_tolerance_m: 2e-4,
+            label_tolerance: 0.01,
+            depth_tolerance_m: 2e-3,
+            silhouette_weight: 2.0,
+            cost_cap: 9.0,
+            crop_margin_px: 8,
+        }
+    }
+}
+
+/// One camera's segmentation state through the loop.
+#[derive(Debug, Clone)]
+pub struct CameraState {
+    /// Per pixel its region (0 = background, k = the k-th region).
+    pub labels: GrayImage,
+    /// Camera-frame depth (m) of the labelled pixels.
+    pub depth: DepthMap,
+    /// The hull's depth: a near bound of the surface.
+    pub hull_depth: DepthMap,
+    /// The background model's silhouette (non-zero = foreground).
+    pub silhouette: GrayImage,
+    /// Every labelled pixel lies in this box.
+    pub crop: PixelBox,
+}
+
+impl CameraState {
+    /// Starts from the initialisation: labels and depths of the hull stage.
+    pub fn new(labels: GrayImage, depth: DepthMap, silhouette: GrayImage) -> Self {
+        let (w, h) = labels.dimensions();
+        let everything = PixelBox { x0: 0, y0: 0, x1: w, y1: h };
+        let crop = label_boxes(&labels, everything, 255).iter().fold(PixelBox::default(), |a, b| a.union(b));
+        Self { hull_depth: depth.clone(), labels, depth, silhouette, crop }
+    }
+}
+
+/// A region to follow: its label in the camera states, its centre and the motion expected.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RegionInit {
+    /// Label (1-based).
+    pub label: u8,
+    /// Motion to start from (its centre is the region's centroid).
+    pub initial: RigidMotion,
+}
+
+/// The outcome of one region.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RegionOutcome {
+    /// Label.
+    pub label: u8,
+    /// The motion, or why there is none.
+    pub motion: Result<MotionEstimate, MotionError>,
+}
+
+/// The outcome of the loop.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GreedyOutcome {
+    /// Iterations run.
+    pub iterations: usize,
+    /// Whether the tolerances were met before the cap.
+    pub converged: bool,
+    /// Per region.
+    pub regions: Vec<RegionOutcome>,
+}
+
+/// Runs the greedy loop. `frames[c]` and `states[c]` are camera c's frame pair and state
+/// (`None`: the camera is left out of this frame pair).
+pub fn minimise(
+    frames: &[Option<CameraFrames<'_>>],
+    states: &mut [Option<CameraState>],
+    regions: &[RegionInit],
+    params: &GreedyParams,
+) -> GreedyOutcome {
+    let count = regions.iter().map(|r| usize::from(r.label)).max().unwrap_or(0);
+    let mut outcomes: Vec<RegionOutcome> = regions
+        .iter()
+        .map(|r| RegionOutcome {
+            label: r.label,
+            motion: Err(MotionError::Untextured { label: r.label, textured: 0, needed: 0 }),
+        })
+        .collect();
+    let mut converged = false;
+    let mut iterations = 0;
+    for iteration in 0..params.max_iterations {
+        iterations = iteration + 1;
+        // Step 1: motions (coarse-to-fine on the first pass, then refinement at full
+        // resolution from the previous solution).
+        let mut motion_change = 0.0f64;
+        for (region, outcome) in regions.iter().zip(outcomes.iter_mut()) {
+            let views = region_views(frames, states, region.label);
+            let start = outcome.motion.as_ref().map_or(region.initial, |m| m.motion);
+            let mut motion_params = params.motion;
+            if iteration > 0 {
+                motion_params.iterations_per_level = motion_params.iterations_per_level.min(3);
+            }
+            let estimate = estimate_motion(&views, region.label, start, &motion_params);
+            if let (Ok(new), Ok(old)) = (&estimate, &outcome.motion) {
+                motion_change = motion_change.max(displacement(&new.motion, &old.motion));
+            } else if estimate.is_ok() != outcome.motion.is_ok() {
+                motion_change = f64::INFINITY;
+            }
+            outcome.motion = estimate;
+        }
+        let motions: Vec<Option<RigidMotion>> = (0..=count)
+            .map(|label| {
+                outcomes
+                    .iter()
+                    .find(|o| usize::from(o.label) == label)
+                    .and_then(|o| o.motion.as_ref().ok())
+                    .map(|m| m.motion)
+            })
+            .collect();
+
+        // Steps 2 and 3, per camera in parallel.
+        let reports: Vec<(DepthReport, usize, usize)> = states
+            .par_iter_mut()
+            .zip(frames.par_iter())
+            .map(|(state, frames)| match (state, frames) {
+                (Some(state), Some(frames)) => camera_steps(state, frames, &motions, params),
+                _ => (DepthReport::default(), 0, 0),
+            })
+            .collect();
+        let (depth_sum, depth_pixels, changed, pixels) =
+            reports.iter().fold((0.0, 0usize, 0usize, 0usize), |acc, (d, c, p)| {
+                (acc.0 + d.mean_change_m * d.pixels as f64, acc.1 + d.pixels, acc.2 + c, acc.3 + p)
+            });
+        let depth_change = if depth_pixels > 0 { depth_sum / depth_pixels as f64 } else { 0.0 };
+        let label_change = if pixels > 0 { changed as f64 / pixels as f64 } else { 0.0 };
+        if iteration > 0
+            && motion_change <= params.motion_tolerance_m
+            && label_change <= params.label_tolerance
+            && depth_change <= params.depth_tolerance_m
+        {
+            converged = true;
+            break;
+        }
+    }
+    GreedyOutcome { iterations, converged, regions: outcomes }
+}
+
+/// How far a point one robot radius from the centre ends up between two motions (m).
+fn displacement(a: &RigidMotion, b: &RigidMotion) -> f64 {
+    let b = b.about(a.centre);
+    (a.translation - b.translation).norm() + (a.rotation.inverse() * b.rotation).angle() * 0.2
+}
+
+fn region_views<'a>(
+    frames: &'a [Option<CameraFrames<'a>>],
+    states: &'a [Option<CameraState>],
+    label: u8,
+) -> Vec<RegionView<'a>> {
+    frames
+        .iter()
+        .zip(states)
+        .filter_map(|(f, s)| {
+            let (f, s) = (f.as_ref()?, s.as_ref()?);
+            let boxes = label_boxes(&s.labels, s.crop, usize::from(label));
+            let crop = boxes.get(usize::from(label)).copied().filter(|b| !b.is_empty())?;
+            Some(RegionView { frames: *f, labels: &s.labels, depth: &s.depth, crop })
+        })
+        .collect()
+}
+
+/// Steps 2 and 3 in one camera. Returns the depth report and (changed, total) robot pixels.
+fn camera_steps(
+    state: &mut CameraState,
+    frames: &CameraFrames<'_>,
+    motions: &[Option<RigidMotion>],
+    params: &GreedyParams,
+) -> (DepthReport, usize, usize) {
+    let (w, h) = state.labels.dimensions();
+    let regions = motions.len().saturating_sub(1);
+    if state.crop.is_empty() || regions == 0 {
+        return (DepthReport::default(), 0, 0);
+    }
+    // Step 2: depth per region.
+    let boxes = label_boxes(&state.labels, state.crop, regions);
+    let mut report = DepthReport::default();
+    for (label, motion) in motions.iter().enumerate().skip(1) {
+        let (Some(motion), Some(&crop)) = (motion, boxes.get(label)) else { continue };
+        if crop.is_empty() {
+            continue;
+        }
+        let r = refine_depth(
+            frames,
+            &state.labels,
+            crop,
+            &mut state.depth,
+            &state.hull_depth,
+            label as u8,
+            motion,
+            &params.depth,
+        );
+        report.pixels += r.pixels;
+        report.observable += r.observable;
+        report.mean_change_m += r.mean_change_m * r.pixels as f64;
+    }
+    if report.pixels > 0 {
+        report.mean_change_m /= report.pixels as f64;
+    }
+
+    // Step 3: curves on the crop around every region.
+    let crop = state.crop.grown(params.crop_margin_px, w, h);
+    let (cw, ch) = ((crop.x1 - crop.x0) as usize, (crop.y1 - crop.y0) as usize);
+    let (Some(first), Some(second), Some(rays)) =
+        (frames.first.level(0), frames.second.level(0), frames.geometry.levels.first())
+    else {
+        return (report, 0, 0);
+    };
+    let planes: Vec<Option<[f64; 3]>> = (0..=regions)
+        .map(|l| {
+            if l == 0 { None } else { boxes.get(l).and_then(|b| depth_plane(&state.labels, &state.depth, l as u8, *b)) }
+        })
+        .collect();
+    let global = |x: usize, y: usize| (y + crop.y0 as usize) * w as usize + x + crop.x0 as usize;
+    // The background residual sets the noise scale of every cost in this camera.
+    let background_residual = |gi: usize| f64::from(frames.gain * second.image[gi] - first.image[gi]);
+    let mut magnitudes: Vec<f64> = (0..cw * ch)
+        .filter_map(|li| {
+            let gi = global(li % cw, li / cw);
+            (state.silhouette.as_raw()[gi] == 0).then(|| background_residual(gi).abs())
+        })
+        .collect();
+    let floor = f64::from(frames.noise_sigma) * 0.3;
+    let sigma = if magnitudes.is_empty() {
+        floor
+    } else {
+        let mid = magnitudes.len() / 2;
+        (1.4826 * *magnitudes.select_nth_unstable_by(mid, f64::total_cmp).1).max(floor)
+    };
+    let inv_var = 1.0 / (sigma * sigma);
+    let cap = f64::from(params.cost_cap);
+    let beta = params.silhouette_weight;
+    let mut costs = vec![vec![0.0f32; cw * ch]; regions + 1];
+    let labels_raw = state.labels.as_raw();
+    let depth_raw = state.depth.as_raw();
+    #[allow(clippy::needless_range_loop)] // one pixel index into several cost planes
+    for li in 0..cw * ch {
+        let (x, y) = (li % cw, li / cw);
+        let gi = global(x, y);
+        let foreground = state.silhouette.as_raw()[gi] != 0;
+        let e0 = background_residual(gi);
+        costs[0][li] = (e0 * e0 * inv_var).min(cap) as f32 + if foreground { beta } else { 0.0 };
+        for label in 1..=regions {
+            let prior = if foreground { 0.0 } else { beta };
+            let data = match (&motions[label], planes[label]) {
+                (Some(motion), Some(plane)) => {
+                    let own = labels_raw[gi] == label as u8 && depth_raw[gi] > 0.0;
+                    let pixel = Point2::new(f64::from(x as u32 + crop.x0), f64::from(y as u32 + crop.y0));
+                    let z = if own { f64::from(depth_raw[gi]) } else { plane_depth(&plane, pixel) };
+                    let ray = rays.rays[gi];
+                    warped_residual(frames, ray, z, motion, gi).map_or(cap, |e| (e * e * inv_var).min(cap))
+                }
+                // No motion: the region holds its pixels (it cannot be evaluated).
+                _ => {
+                    if labels_raw[gi] == label as u8 {
+                        0.0
+                    } else {
+                        cap
+                    }
+                }
+            };
+            costs[label][li] = data as f32 + prior;
+        }
+    }
+    let mut crop_labels: Vec<u8> = (0..cw * ch).map(|li| labels_raw[global(li % cw, li / cw)]).collect();
+    let mut level_set = LevelSet::from_labels(&crop_labels, cw, ch, regions);
+    level_set.evolve(&costs, &params.curves);
+    let before = crop_labels.clone();
+    level_set.labels_into(&mut crop_labels);
+    let (mut changed, mut total) = (0, 0);
+    let hull = state.hull_depth.as_raw();
+    for li in 0..cw * ch {
+        let gi = global(li % cw, li / cw);
+        let (old, new) = (before[li], crop_labels[li]);
+        total += usize::from(old != 0 || new != 0);
+        if old == new {
+            continue;
+        }
+        changed += 1;
+        state.labels.as_mut()[gi] = new;
+        let depth = if new == 0 {
+            0.0
+        } else {
+            let pixel = Point2::new(f64::from((li % cw) as u32 + crop.x0), f64::from((li / cw) as u32 + crop.y0));
+            let z = planes[usize::from(new)].map_or(0.0, |p| plane_depth(&p, pixel));
+            let lower = f64::from(hull[gi]) - params.depth.hull_slack_m;
+            if hull[gi] > 0.0 { z.max(lower) } else { z }
+        };
+        state.depth.as_mut()[gi] = depth as f32;
+    }
+    state.crop = label_boxes(&state.labels, crop, regions).iter().fold(PixelBox::default(), |a, b| a.union(b));
+    (report, changed, total)
+}
+
+/// `gain I_{t+1}(pi(M P)) - I_t(x)` for the level-0 pixel `gi` at depth `z`.
+fn warped_residual(frames: &CameraFrames<'_>, ray: [f32; 2], z: f64, motion: &RigidMotion, gi: usize) -> Option<f64> {
+    if !(z > 0.0 && ray[0].is_finite()) {
+        return None;
+    }
+    let geometry = frames.geometry;
+    let rays = geometry.levels.first()?;
+    let moved = geometry.to_camera(&motion.apply(&geometry.to_world(ray, z)));
+    let pixel = rays.camera.project_from_camera(&Point3::from(moved))?;
+    let value = frames.second.level(0)?.value_at(pixel.x as f32, pixel.y as f32)?;
+    Some(f64::from(frames.gain * value - frames.first.level(0)?.image[gi]))
+}

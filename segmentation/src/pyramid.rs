@@ -1,0 +1,282 @@
+//! Smoothed image pyramids with their spatial derivatives (seed 001, "Derivatives").
+//!
+//! Level 0 is the frame smoothed by the 5-tap binomial kernel `[1 4 6 4 1] / 16` (a Gaussian
+//! of σ = 1 px): the brightness constraint needs derivatives of a smooth image, and the same
+//! kernel is the anti-alias filter before halving. Level `l + 1` is the 2x2 average of the
+//! smoothed level `l`, smoothed again. Derivatives are central differences of the smoothed
+//! level. A pixel of level `l` covers `2^l x 2^l` pixels of level 0; its centre is at
+//! `(x + 0.5) 2^l - 0.5` in level-0 pixels (OpenCV pixel centres).
+//!
+//! Buffers are reused from frame to frame ([`Pyramid::rebuild`]): no allocation in steady state.
+
+use crate::LumaImage;
+
+/// One level: the smoothed image and its derivatives, row-major.
+#[derive(Debug, Clone, Default)]
+pub struct PyramidLevel {
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+    /// Smoothed intensities.
+    pub image: Vec<f32>,
+    /// d/dx of `image` (per pixel of this level).
+    pub gx: Vec<f32>,
+    /// d/dy of `image`.
+    pub gy: Vec<f32>,
+}
+
+/// A value and its gradient sampled at a sub-pixel position.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sample {
+    /// Intensity.
+    pub value: f32,
+    /// d/dx.
+    pub gx: f32,
+    /// d/dy.
+    pub gy: f32,
+}
+
+impl PyramidLevel {
+    /// Bilinear sample of the intensity at `(x, y)` (pixels of this level), `None` outside
+    /// the region where all four neighbours exist.
+    #[inline]
+    pub fn value_at(&self, x: f32, y: f32) -> Option<f32> {
+        let (i, fx, fy) = self.cell(x, y)?;
+        Some(bilinear(&self.image, i, self.width, fx, fy))
+    }
+
+    /// Bilinear sample of the intensity and both derivatives.
+    #[inline]
+    pub fn sample(&self, x: f32, y: f32) -> Option<Sample> {
+        let (i, fx, fy) = self.cell(x, y)?;
+        Some(Sample {
+            value: bilinear(&self.image, i, self.width, fx, fy),
+            gx: bilinear(&self.gx, i, self.width, fx, fy),
+            gy: bilinear(&self.gy, i, self.width, fx, fy),
+        })
+    }
+
+    #[inline]
+    fn cell(&self, x: f32, y: f32) -> Option<(usize, f32, f32)> {
+        // NaN fails both comparisons and is refused here.
+        if !(x >= 0.0 && y >= 0.0) {
+            return None;
+        }
+        let (x0, y0) = (x as usize, y as usize);
+        if x0 + 1 >= self.width || y0 + 1 >= self.height {
+            return None;
+        }
+        Some((y0 * self.width + x0, x - x0 as f32, y - y0 as f32))
+    }
+}
+
+#[inline]
+fn bilinear(data: &[f32], i: usize, width: usize, fx: f32, fy: f32) -> f32 {
+    let top = data[i] + fx * (data[i + 1] - data[i]);
+    let bottom = data[i + width] + fx * (data[i + width + 1] - data[i + width]);
+    top + fy * (bottom - top)
+}
+
+/// A coarse-to-fine pyramid, level 0 the finest.
+#[derive(Debug, Clone, Default)]
+pub struct Pyramid {
+    levels: Vec<PyramidLevel>,
+    scratch: Vec<f32>,
+}
+
+/// How many levels a frame of `width x height` needs so that an image motion of
+/// `max_motion_px` (level-0 pixels) is under about one pixel at the coarsest level, keeping
+/// that level at least 32 pixels on its short side.
+pub fn levels_for(width: usize, height: usize, max_motion_px: f64) -> usize {
+    let mut levels = 1;
+    let mut motion = max_motion_px;
+    let mut short = width.min(height);
+    while motion > 1.0 && short / 2 >= 32 && levels < 6 {
+        motion /= 2.0;
+        short /= 2;
+        levels += 1;
+    }
+    levels
+}
+
+impl Pyramid {
+    /// Builds a pyramid of `levels` levels (at least 1) from a frame.
+    pub fn new(frame: &LumaImage, levels: usize) -> Self {
+        let mut pyramid = Self::default();
+        pyramid.rebuild(frame, levels);
+        pyramid
+    }
+
+    /// Rebuilds in place from a new frame, reusing the buffers.
+    pub fn rebuild(&mut self, frame: &LumaImage, levels: usize) {
+        let levels = levels.max(1);
+        self.levels.resize_with(levels, PyramidLevel::default);
+        let (w, h) = (frame.width() as usize, frame.height() as usize);
+        let Self { levels: all, scratch } = self;
+        let first = &mut all[0];
+        set_size(first, w, h);
+        smooth(frame.as_raw(), w, h, scratch, &mut first.image);
+        gradients(first);
+        for l in 1..levels {
+            let (done, rest) = all.split_at_mut(l);
+            let previous = &done[l - 1];
+            let level = &mut rest[0];
+            let (w2, h2) = ((previous.width / 2).max(1), (previous.height / 2).max(1));
+            set_size(level, w2, h2);
+            // Halve into `gx` (free until the derivatives are taken), then smooth into `image`.
+            halve(previous, &mut level.gx);
+            smooth(&level.gx, w2, h2, scratch, &mut level.image);
+            gradients(level);
+        }
+    }
+
+    /// The levels, finest first.
+    pub fn levels(&self) -> &[PyramidLevel] {
+        &self.levels
+    }
+
+    /// One level.
+    pub fn level(&self, l: usize) -> Option<&PyramidLevel> {
+        self.levels.get(l)
+    }
+}
+
+fn set_size(level: &mut PyramidLevel, w: usize, h: usize) {
+    level.width = w;
+    level.height = h;
+    for buffer in [&mut level.image, &mut level.gx, &mut level.gy] {
+        buffer.clear();
+        buffer.resize(w * h, 0.0);
+    }
+}
+
+/// Separable `[1 4 6 4 1] / 16` with mirrored borders.
+fn smooth(src: &[f32], w: usize, h: usize, tmp: &mut Vec<f32>, dst: &mut [f32]) {
+    const K: [f32; 5] = [1.0 / 16.0, 4.0 / 16.0, 6.0 / 16.0, 4.0 / 16.0, 1.0 / 16.0];
+    tmp.clear();
+    tmp.resize(w * h, 0.0);
+    let mirror = |i: isize, n: usize| -> usize {
+        let n = n as isize;
+        let mut i = i;
+        if i < 0 {
+            i = -i;
+        }
+        if i >= n {
+            i = 2 * (n - 1) - i;
+        }
+        i.clamp(0, n - 1) as usize
+    };
+    for y in 0..h {
+        let row = &src[y * w..(y + 1) * w];
+        let out = &mut tmp[y * w..(y + 1) * w];
+        if w >= 5 {
+            for x in 2..w - 2 {
+                out[x] = K[0] * (row[x - 2] + row[x + 2]) + K[1] * (row[x - 1] + row[x + 1]) + K[2] * row[x];
+            }
+        }
+        for x in (0..w.min(2)).chain(w.saturating_sub(2).max(2.min(w))..w) {
+            let xi = x as isize;
+            out[x] = (0..5).map(|k| K[k] * row[mirror(xi + k as isize - 2, w)]).sum();
+        }
+    }
+    for y in 0..h {
+        let yi = y as isize;
+        let rows = [-2isize, -1, 0, 1, 2].map(|d| mirror(yi + d, h) * w);
+        let out = &mut dst[y * w..(y + 1) * w];
+        for x in 0..w {
+            out[x] = K[0] * (tmp[rows[0] + x] + tmp[rows[4] + x])
+                + K[1] * (tmp[rows[1] + x] + tmp[rows[3] + x])
+                + K[2] * tmp[rows[2] + x];
+        }
+    }
+}
+
+/// 2x2 average of the previous level's smoothed image.
+fn halve(previous: &PyramidLevel, dst: &mut [f32]) {
+    let (pw, w2) = (previous.width, (previous.width / 2).max(1));
+    let h2 = (previous.height / 2).max(1);
+    for y in 0..h2 {
+        let (r0, r1) = ((2 * y).min(previous.height - 1) * pw, (2 * y + 1).min(previous.height - 1) * pw);
+        for x in 0..w2 {
+            let (c0, c1) = ((2 * x).min(pw - 1), (2 * x + 1).min(pw - 1));
+            let p = &previous.image;
+            dst[y * w2 + x] = 0.25 * (p[r0 + c0] + p[r0 + c1] + p[r1 + c0] + p[r1 + c1]);
+        }
+    }
+}
+
+/// Central differences (one-sided at the border).
+fn gradients(level: &mut PyramidLevel) {
+    let (w, h) = (level.width, level.height);
+    let image = &level.image;
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            let (xl, xr) = (x.saturating_sub(1), (x + 1).min(w - 1));
+            let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
+            let dx = (xr - xl).max(1) as f32;
+            let dy = (yd - yu).max(1) as f32;
+            level.gx[i] = (image[y * w + xr] - image[y * w + xl]) / dx;
+            level.gy[i] = (image[yd * w + x] - image[yu * w + x]) / dy;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ramp(w: u32, h: u32, a: f32, b: f32) -> LumaImage {
+        LumaImage::from_fn(w, h, |x, y| image::Luma([0.1 + a * x as f32 + b * y as f32]))
+    }
+
+    #[test]
+    fn a_linear_ramp_keeps_its_slope_on_every_level() {
+        let pyramid = Pyramid::new(&ramp(64, 48, 0.004, -0.002), 3);
+        for (l, level) in pyramid.levels().iter().enumerate() {
+            let scale = (1 << l) as f32;
+            // Away from the mirrored borders.
+            for y in 5..level.height - 5 {
+                for x in 5..level.width - 5 {
+                    let i = y * level.width + x;
+                    assert!((level.gx[i] - 0.004 * scale).abs() < 1e-5, "level {l}");
+                    assert!((level.gy[i] + 0.002 * scale).abs() < 1e-5, "level {l}");
+                }
+            }
+        }
+        assert_eq!((pyramid.levels()[2].width, pyramid.levels()[2].height), (16, 12));
+    }
+
+    #[test]
+    fn level_pixel_centres_follow_the_half_pixel_convention() {
+        // A ramp in x: level l's pixel x must hold the level-0 value at (x + 0.5) 2^l - 0.5.
+        let pyramid = Pyramid::new(&ramp(64, 64, 0.01, 0.0), 3);
+        for (l, level) in pyramid.levels().iter().enumerate() {
+            let x = 5usize;
+            let expected = 0.1 + 0.01 * ((x as f32 + 0.5) * (1 << l) as f32 - 0.5);
+            let got = level.image[10 * level.width + x];
+            assert!((got - expected).abs() < 1e-5, "level {l}: {got} vs {expected}");
+        }
+    }
+
+    #[test]
+    fn bilinear_samples_interpolate_and_refuse_outside() {
+        let pyramid = Pyramid::new(&ramp(32, 32, 0.01, 0.02), 1);
+        let level = &pyramid.levels()[0];
+        let s = level.sample(10.25, 7.5).unwrap();
+        assert!((s.value - (0.1 + 0.01 * 10.25 + 0.02 * 7.5)).abs() < 1e-5);
+        assert!(level.value_at(-0.1, 3.0).is_none());
+        assert!(level.value_at(31.0, 3.0).is_none());
+        assert!(level.value_at(f32::NAN, 3.0).is_none());
+    }
+
+    #[test]
+    fn level_count_follows_the_expected_motion() {
+        assert_eq!(levels_for(640, 480, 0.5), 1);
+        assert_eq!(levels_for(640, 480, 3.0), 3);
+        assert_eq!(levels_for(640, 480, 12.0), 4);
+        // Small images stop at 32 px.
+        assert_eq!(levels_for(80, 60, 50.0), 1);
+    }
+}
