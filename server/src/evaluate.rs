@@ -7,6 +7,36 @@ use nalgebra::Point3;
 /// about half a robot's length.
 pub const MATCH_GATE_M: f64 = 0.25;
 
+/// Matched pairs `(XY distance, estimate, truth)`, and per estimate and per true robot
+/// whether it was matched.
+type Matching = (Vec<(f64, usize, usize)>, Vec<bool>, Vec<bool>);
+
+/// Matches estimates to true robots greedily, closest pairs first, within [`MATCH_GATE_M`]
+/// in XY. Returns the pairs `(XY distance, estimate, truth)` and which of each were used.
+fn match_nearest(estimates: &[Point3<f64>], truth: &[GroundTruthRow]) -> Matching {
+    let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
+    for (e, p) in estimates.iter().enumerate() {
+        for (t, row) in truth.iter().enumerate() {
+            let d = ((p.x - row.position_m[0]).powi(2) + (p.y - row.position_m[1]).powi(2)).sqrt();
+            if d <= MATCH_GATE_M {
+                pairs.push((d, e, t));
+            }
+        }
+    }
+    pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let (mut used_e, mut used_t) = (vec![false; estimates.len()], vec![false; truth.len()]);
+    let mut matched = Vec::new();
+    for (d, e, t) in pairs {
+        if used_e[e] || used_t[t] {
+            continue;
+        }
+        used_e[e] = true;
+        used_t[t] = true;
+        matched.push((d, e, t));
+    }
+    (matched, used_e, used_t)
+}
+
 /// Running scores of robot positions against ground truth.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct PositionScores {
@@ -37,23 +67,8 @@ impl PositionScores {
     /// Adds one frame-set: estimates are matched greedily to the nearest true robot (XY)
     /// within [`MATCH_GATE_M`], closest pairs first.
     pub fn add(&mut self, estimates: &[Point3<f64>], truth: &[GroundTruthRow]) {
-        let mut pairs: Vec<(f64, usize, usize)> = Vec::new();
-        for (e, p) in estimates.iter().enumerate() {
-            for (t, row) in truth.iter().enumerate() {
-                let d = ((p.x - row.position_m[0]).powi(2) + (p.y - row.position_m[1]).powi(2)).sqrt();
-                if d <= MATCH_GATE_M {
-                    pairs.push((d, e, t));
-                }
-            }
-        }
-        pairs.sort_by(|a, b| a.0.total_cmp(&b.0));
-        let (mut used_e, mut used_t) = (vec![false; estimates.len()], vec![false; truth.len()]);
+        let (pairs, used_e, used_t) = match_nearest(estimates, truth);
         for (d, e, t) in pairs {
-            if used_e[e] || used_t[t] {
-                continue;
-            }
-            used_e[e] = true;
-            used_t[t] = true;
             self.xy_errors_m.push(d);
             let p = &estimates[e];
             let q = truth[t].position_m;
@@ -189,5 +204,89 @@ mod tests {
             h.add(e);
         }
         assert!((h.median_m().unwrap() - 0.002).abs() <= ERROR_BIN_M, "{:?}", h.median_m());
+    }
+}
+
+/// Scores of a tracked trajectory against ground truth (`ispace locate`).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TrajectoryScores {
+    /// Squared XY position errors (m²) of matched robots.
+    pub xy_sq: Vec<f64>,
+    /// Squared 3-D position errors (m²).
+    pub xyz_sq: Vec<f64>,
+    /// Squared velocity errors (m² per frame²), where a velocity was reported.
+    pub velocity_sq: Vec<f64>,
+    /// Squared yaw-rate errors ((rad/s)²).
+    pub yaw_rate_sq: Vec<f64>,
+    /// True robots without an estimate.
+    pub missed: usize,
+    /// Estimates without a true robot.
+    pub false_positives: usize,
+    /// Times a true robot's matched id changed.
+    pub id_switches: usize,
+    /// True robot-frames.
+    pub truth_count: usize,
+    last_id: std::collections::HashMap<u32, u32>,
+}
+
+/// One estimated robot as scored.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScoredRobot {
+    /// Track id.
+    pub id: u32,
+    /// Position (m).
+    pub position_m: Point3<f64>,
+    /// Velocity (m/s).
+    pub velocity_m_s: nalgebra::Vector3<f64>,
+    /// Yaw rate (rad/s).
+    pub yaw_rate_rad_s: f64,
+}
+
+fn rms(values: &[f64]) -> Option<f64> {
+    (!values.is_empty()).then(|| (values.iter().sum::<f64>() / values.len() as f64).sqrt())
+}
+
+impl TrajectoryScores {
+    /// Adds one frame-set (`frame_s`: the frame period, for errors per frame).
+    pub fn add(&mut self, estimates: &[ScoredRobot], truth: &[GroundTruthRow], frame_s: f64) {
+        let positions: Vec<Point3<f64>> = estimates.iter().map(|e| e.position_m).collect();
+        let (pairs, used_e, used_t) = match_nearest(&positions, truth);
+        for (d, e, t) in pairs {
+            let (est, row) = (&estimates[e], &truth[t]);
+            self.xy_sq.push(d * d);
+            let dz = est.position_m.z - row.position_m[2];
+            self.xyz_sq.push(d * d + dz * dz);
+            let dv = est.velocity_m_s - nalgebra::Vector3::from(row.velocity_m_s);
+            self.velocity_sq.push((dv * frame_s).norm_squared());
+            self.yaw_rate_sq.push((est.yaw_rate_rad_s - row.angular_velocity_rad_s[2]).powi(2));
+            if let Some(previous) = self.last_id.insert(row.robot, est.id)
+                && previous != est.id
+            {
+                self.id_switches += 1;
+            }
+        }
+        self.truth_count += truth.len();
+        self.missed += used_t.iter().filter(|u| !**u).count();
+        self.false_positives += used_e.iter().filter(|u| !**u).count();
+    }
+
+    /// Position RMSE in the floor plane (m).
+    pub fn rmse_xy_m(&self) -> Option<f64> {
+        rms(&self.xy_sq)
+    }
+
+    /// 3-D position RMSE (m).
+    pub fn rmse_xyz_m(&self) -> Option<f64> {
+        rms(&self.xyz_sq)
+    }
+
+    /// Velocity RMSE (m per frame).
+    pub fn rmse_velocity_m_per_frame(&self) -> Option<f64> {
+        rms(&self.velocity_sq)
+    }
+
+    /// Yaw-rate RMSE (rad/s).
+    pub fn rmse_yaw_rate_rad_s(&self) -> Option<f64> {
+        rms(&self.yaw_rate_sq)
     }
 }

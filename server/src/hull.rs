@@ -308,27 +308,36 @@ impl HullFrame {
                 encode_image(&folder.join(format!("{ts}_silhouette.png")), &s.mask, FrameFormat::Png)?;
             }
             if let Some(p) = &self.projections[c] {
-                const PALETTE: [[u8; 3]; 6] =
-                    [[230, 60, 50], [60, 120, 230], [60, 200, 90], [230, 190, 40], [180, 70, 200], [40, 200, 200]];
-                let labels = image::RgbImage::from_fn(p.labels.width(), p.labels.height(), |x, y| {
-                    match p.labels.get_pixel(x, y).0[0] {
-                        0 => image::Rgb([0, 0, 0]),
-                        l => image::Rgb(PALETTE[(usize::from(l) - 1) % PALETTE.len()]),
-                    }
-                });
-                encode_image(&folder.join(format!("{ts}_candidates.png")), &labels, FrameFormat::Png)?;
-                let values = p.depth.as_raw().iter().filter(|d| **d > 0.0);
-                let (lo, hi) = values.fold((f32::INFINITY, 0.0f32), |(lo, hi), d| (lo.min(*d), hi.max(*d)));
-                let depth = image::GrayImage::from_fn(p.depth.width(), p.depth.height(), |x, y| {
-                    let d = p.depth.get_pixel(x, y).0[0];
-                    // Near is bright; 0 where there is no depth.
-                    image::Luma([if d > 0.0 { (255.0 - 200.0 * (d - lo) / (hi - lo).max(1e-3)) as u8 } else { 0 }])
-                });
-                encode_image(&folder.join(format!("{ts}_depth.png")), &depth, FrameFormat::Png)?;
+                encode_image(
+                    &folder.join(format!("{ts}_candidates.png")),
+                    &labels_picture(&p.labels),
+                    FrameFormat::Png,
+                )?;
+                encode_image(&folder.join(format!("{ts}_depth.png")), &depth_picture(&p.depth), FrameFormat::Png)?;
             }
         }
         Ok(())
     }
+}
+
+/// Region labels in colour for a person to look at (black: background).
+pub(crate) fn labels_picture(labels: &image::GrayImage) -> image::RgbImage {
+    const PALETTE: [[u8; 3]; 6] =
+        [[230, 60, 50], [60, 120, 230], [60, 200, 90], [230, 190, 40], [180, 70, 200], [40, 200, 200]];
+    image::RgbImage::from_fn(labels.width(), labels.height(), |x, y| match labels.get_pixel(x, y).0[0] {
+        0 => image::Rgb([0, 0, 0]),
+        l => image::Rgb(PALETTE[(usize::from(l) - 1) % PALETTE.len()]),
+    })
+}
+
+/// A depth map as grey levels: near is bright, 0 where there is no depth.
+pub(crate) fn depth_picture(depth: &visualhull::hull::DepthMap) -> image::GrayImage {
+    let values = depth.as_raw().iter().filter(|d| **d > 0.0);
+    let (lo, hi) = values.fold((f32::INFINITY, 0.0f32), |(lo, hi), d| (lo.min(*d), hi.max(*d)));
+    image::GrayImage::from_fn(depth.width(), depth.height(), |x, y| {
+        let d = depth.get_pixel(x, y).0[0];
+        image::Luma([if d > 0.0 { (255.0 - 200.0 * (d - lo) / (hi - lo).max(1e-3)) as u8 } else { 0 }])
+    })
 }
 
 /// Everything a run over a sequence produced, for the command line and the benchmarks.

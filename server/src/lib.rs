@@ -18,5 +18,7 @@
 pub mod evaluate;
 pub mod fixture;
 pub mod hull;
+pub mod locate;
 pub mod onboard;
 pub mod sequence;
+pub mod track;

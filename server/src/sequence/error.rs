@@ -30,6 +30,14 @@ pub enum SequenceError {
         /// What is wrong with the ids.
         source: visualhull::ArrayError,
     },
+    /// A camera asked for by id is not in the sequence.
+    #[error("no camera {id:?} in the sequence (it has {known})")]
+    UnknownCamera {
+        /// The id asked for.
+        id: String,
+        /// The ids the sequence has.
+        known: String,
+    },
     /// A camera's `sensor.yaml` is unusable.
     #[error(transparent)]
     Sensor(#[from] SensorYamlError),

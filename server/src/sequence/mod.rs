@@ -202,6 +202,22 @@ impl Sequence {
         &self.root
     }
 
+    /// The same sequence restricted to the cameras `ids` (in that order): `--cameras`.
+    pub fn with_cameras(&self, ids: &[String]) -> Result<Self, SequenceError> {
+        let mut streams = Vec::with_capacity(ids.len());
+        for id in ids {
+            let stream = self
+                .streams
+                .iter()
+                .find(|s| &s.id == id)
+                .ok_or_else(|| SequenceError::UnknownCamera { id: id.clone(), known: self.cameras.ids().join(", ") })?;
+            streams.push(stream.clone());
+        }
+        let cameras = CameraArray::new(ids.iter().filter_map(|id| Some((id.clone(), self.cameras.get(id)?.clone()))))
+            .map_err(|e| SequenceError::Cameras { path: self.root.clone(), source: e })?;
+        Ok(Self { root: self.root.clone(), streams, cameras })
+    }
+
     /// The cameras, in sequence order.
     pub fn cameras(&self) -> &CameraArray {
         &self.cameras

@@ -1,0 +1,672 @@
+//! The whole pipeline over frame-sets (`ispace locate`, and later the live server): the hull
+//! stage, then per consecutive pair of frame-sets the greedy minimisation of seed 001
+//! (motion, depth, curves), the robots' positions from their final segmentation, and the
+//! tracker.
+//!
+//! A frame-set's robots are known once the next frame-set has arrived (the motion is
+//! estimated between the two), so [`Locator::push`] returns the previous frame-set's result
+//! and [`Locator::finish`] the last one (from its hull and the tracker's prediction).
+//!
+//! **Fused candidates.** When two robots pass close, their hulls fuse into one component.
+//! The tracker knows where each should be: a component holding the predictions of several
+//! tracks is split between them (each voxel to the nearest prediction), and the greedy loop
+//! then separates their silhouettes by their different motions, which is what the seed's
+//! motion segmentation is for.
+//!
+//! **Positions.** A robot's position is the centroid of its hull carved again from the final
+//! curves (each voxel must project into the robot's refined region in every camera that
+//! sees it, one miss tolerated from four cameras), without the hull's phantom roof and floor
+//! skirt ([`visualhull::hull::body_centre`]). Its velocity is the motion's, moved to that
+//! point. (Carving further by the refined depths was tried and made positions worse: depth
+//! from a robot's own motion is observable only to some centimetres at 4 m.)
+
+use crate::hull::{CameraStatus, HullError, HullFrame, HullStage};
+use crate::sequence::{FrameSet, Sequence};
+use crate::track::{Measurement, TrackState, Tracker, TrackerParams};
+use nalgebra::{Point3, Rotation3, Vector3};
+use rayon::prelude::*;
+use segmentation::BackgroundParams;
+use segmentation::constraint::{CameraGeometry, RigidMotion};
+use segmentation::greedy::{CameraState, GreedyOutcome, GreedyParams, RegionInit, minimise};
+use segmentation::motion::CameraFrames;
+use segmentation::pyramid::{Pyramid, levels_for};
+use std::time::{Duration, Instant};
+use visualhull::hull::{CandidateProjection, CandidateVolume, HullParams, RobotCandidate, VoxelTables};
+
+/// Pipeline settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LocateParams {
+    /// Background model.
+    pub background: BackgroundParams,
+    /// Carving.
+    pub hull: HullParams,
+    /// The greedy loop.
+    pub greedy: GreedyParams,
+    /// Tracker.
+    pub tracker: TrackerParams,
+    /// Fastest robot expected (m/s): sets the pyramid depth from each camera's focal length,
+    /// distance and frame rate.
+    pub max_speed_m_s: f64,
+    /// Coarse-to-fine pyramid (off: one level, the paper's single linearisation).
+    pub pyramid: bool,
+    /// Ablation: hull centroids only, velocities by finite differences in the tracker.
+    pub hull_only: bool,
+}
+
+impl Default for LocateParams {
+    fn default() -> Self {
+        Self {
+            background: BackgroundParams::default(),
+            hull: HullParams::default(),
+            greedy: GreedyParams::default(),
+            tracker: TrackerParams::default(),
+            max_speed_m_s: 2.0,
+            pyramid: true,
+            hull_only: false,
+        }
+    }
+}
+
+/// One robot in one frame-set.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LocatedRobot {
+    /// Track state (id, filtered position and velocity).
+    pub state: TrackState,
+    /// Greedy iterations spent on it (0 without a motion).
+    pub iterations: usize,
+}
+
+/// Wall-clock time per stage of one frame-set.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LocateTimes {
+    /// Background, hull, depth initialisation.
+    pub hull: Duration,
+    /// Pyramids.
+    pub pyramids: Duration,
+    /// Greedy loop.
+    pub greedy: Duration,
+    /// Positions and tracker.
+    pub tracking: Duration,
+}
+
+/// The result of one frame-set.
+#[derive(Debug, Clone)]
+pub struct LocatedFrame {
+    /// Time (ns).
+    pub timestamp_ns: u64,
+    /// Confirmed robots seen in it.
+    pub robots: Vec<LocatedRobot>,
+    /// The greedy loop's outcome (none for the last frame-set or without robots).
+    pub greedy: Option<GreedyOutcome>,
+    /// Per camera, its final labels and depths (for `--debug-dir`).
+    pub segmentation: Vec<Option<CameraState>>,
+    /// Per camera, whether it was used.
+    pub status: Vec<CameraStatus>,
+    /// Stage times.
+    pub times: LocateTimes,
+}
+
+struct Pending {
+    frame: HullFrame,
+    pyramids: Vec<Option<Pyramid>>,
+    times: LocateTimes,
+}
+
+/// The pipeline's state over a stream of frame-sets.
+pub struct Locator {
+    stage: HullStage,
+    geometry: Vec<CameraGeometry>,
+    levels: usize,
+    tracker: Tracker,
+    params: LocateParams,
+    pending: Option<Pending>,
+    /// Spare pyramids, reused.
+    spare: Vec<Option<Pyramid>>,
+}
+
+/// Pyramid levels a camera needs for a robot at `speed_m_s` and `rate_hz`.
+pub fn pyramid_levels(cameras: &visualhull::CameraArray, speed_m_s: f64, rate_hz: f64) -> usize {
+    cameras
+        .cameras()
+        .iter()
+        .map(|camera| {
+            // The nearest floor point in view bounds the image motion from above.
+            let height = camera.centre_in_world().z.max(0.5);
+            let focal = camera.intrinsics().fu.max(camera.intrinsics().fv);
+            let motion_px = focal * speed_m_s / (rate_hz.max(1e-3) * height);
+            let r = camera.resolution();
+            levels_for(r.width as usize, r.height as usize, motion_px)
+        })
+        .max()
+        .unwrap_or(1)
+}
+
+impl Locator {
+    /// Trains the stage on a sequence and precomputes the cameras' tables.
+    pub fn for_sequence(sequence: &Sequence, params: LocateParams) -> Result<Self, HullError> {
+        let stage = HullStage::train(sequence, &params.background, params.hull.clone())?;
+        let rate = sequence.frame_period_ns().map_or(15.0, |p| 1e9 / p as f64);
+        Ok(Self::new(stage, rate, params))
+    }
+
+    /// From a trained stage, for frames at `rate_hz`.
+    pub fn new(stage: HullStage, rate_hz: f64, params: LocateParams) -> Self {
+        let cameras = stage.tables().cameras();
+        let levels = if params.pyramid { pyramid_levels(cameras, params.max_speed_m_s, rate_hz) } else { 1 };
+        let geometry = cameras.cameras().par_iter().map(|c| CameraGeometry::new(c, levels)).collect();
+        let spare = vec![None; cameras.len()];
+        Self { stage, geometry, levels, tracker: Tracker::new(params.tracker), params, pending: None, spare }
+    }
+
+    /// The hull stage (background models, tables).
+    pub fn stage(&self) -> &HullStage {
+        &self.stage
+    }
+
+    /// Pyramid levels in use.
+    pub fn levels(&self) -> usize {
+        self.levels
+    }
+
+    /// Takes the next frame-set; returns the previous one's result.
+    pub fn push(&mut self, set: &FrameSet) -> Option<LocatedFrame> {
+        let started = Instant::now();
+        let frame = self.stage.process(set);
+        let hull_time = started.elapsed();
+        let levels = self.levels;
+        let mut pyramids = std::mem::take(&mut self.spare);
+        pyramids.resize_with(set.images.len(), || None);
+        pyramids.par_iter_mut().zip(set.images.par_iter()).for_each(|(pyramid, image)| match image {
+            Some(image) => pyramid.get_or_insert_with(Pyramid::default).rebuild(image, levels),
+            None => *pyramid = None,
+        });
+        let times = LocateTimes { hull: hull_time, pyramids: started.elapsed() - hull_time, ..LocateTimes::default() };
+        let current = Pending { frame, pyramids, times };
+        let result = self.pending.take().map(|previous| {
+            let result = self.solve(&previous, &current);
+            self.spare = previous.pyramids;
+            result
+        });
+        self.pending = Some(current);
+        result
+    }
+
+    /// The last frame-set's result (no next frame: hull positions and predicted velocity).
+    pub fn finish(&mut self) -> Option<LocatedFrame> {
+        let last = self.pending.take()?;
+        let started = Instant::now();
+        let measurements: Vec<Measurement> =
+            last.frame.candidates.iter().map(|c| hull_measurement(c, self.stage.tables())).collect();
+        let (_, states) = self.tracker.update(last.frame.timestamp_ns, &measurements);
+        let mut times = last.times;
+        times.tracking = started.elapsed();
+        Some(LocatedFrame {
+            timestamp_ns: last.frame.timestamp_ns,
+            robots: states.into_iter().map(|state| LocatedRobot { state, iterations: 0 }).collect(),
+            greedy: None,
+            segmentation: vec![None; last.frame.status.len()],
+            status: last.frame.status.clone(),
+            times,
+        })
+    }
+
+    fn solve(&mut self, previous: &Pending, current: &Pending) -> LocatedFrame {
+        let frame = &previous.frame;
+        let started = Instant::now();
+        let dt_s = (current.frame.timestamp_ns.saturating_sub(frame.timestamp_ns)) as f64 * 1e-9;
+        let tables = self.stage.tables();
+        let predictions = self.tracker.predict(frame.timestamp_ns);
+        let (candidates, hints) = split_fused(&frame.candidates, &predictions, tables);
+        let split = candidates.len() != frame.candidates.len();
+        let mut times = previous.times;
+
+        if self.params.hull_only || candidates.is_empty() || dt_s <= 0.0 {
+            let measurements: Vec<Measurement> = candidates.iter().map(|c| hull_measurement(c, tables)).collect();
+            let (_, states) = self.tracker.update(frame.timestamp_ns, &measurements);
+            times.tracking = started.elapsed();
+            return LocatedFrame {
+                timestamp_ns: frame.timestamp_ns,
+                robots: states.into_iter().map(|state| LocatedRobot { state, iterations: 0 }).collect(),
+                greedy: None,
+                segmentation: vec![None; frame.status.len()],
+                status: frame.status.clone(),
+                times,
+            };
+        }
+        // Initial curves and depths: the hull stage's, or the split candidates' projections.
+        let projections: Vec<Option<CandidateProjection>> = if split {
+            let volume = CandidateVolume::new(tables.spec(), &candidates);
+            frame
+                .silhouettes
+                .par_iter()
+                .zip(frame.status.par_iter())
+                .enumerate()
+                .map(|(c, (s, st))| {
+                    s.as_ref()
+                        .filter(|_| *st == CameraStatus::Used)
+                        .map(|s| tables.project_labelled(c, &candidates, &volume, &s.mask))
+                })
+                .collect()
+        } else {
+            frame.projections.clone()
+        };
+        let mut states: Vec<Option<CameraState>> = projections
+            .into_iter()
+            .zip(&frame.silhouettes)
+            .zip(current.pyramids.iter().zip(&current.frame.status))
+            .map(|((projection, silhouette), (next, next_status))| {
+                let usable = next.is_some() && *next_status != CameraStatus::Missing;
+                match (projection, silhouette, usable) {
+                    (Some(p), Some(s), true) => Some(CameraState::new(p.labels, p.depth, s.mask.clone())),
+                    _ => None,
+                }
+            })
+            .collect();
+        let models = self.stage.models();
+        let frames: Vec<Option<CameraFrames<'_>>> = (0..states.len())
+            .map(|c| {
+                let (Some(first), Some(second)) = (previous.pyramids[c].as_ref(), current.pyramids[c].as_ref()) else {
+                    return None;
+                };
+                let (Some(s0), Some(s1)) = (frame.silhouettes[c].as_ref(), current.frame.silhouettes[c].as_ref())
+                else {
+                    return None;
+                };
+                states[c].as_ref()?;
+                Some(CameraFrames {
+                    geometry: &self.geometry[c],
+                    first,
+                    second,
+                    gain: if s1.gain > 0.0 { s0.gain / s1.gain } else { 1.0 },
+                    noise_sigma: models[c].noise_sigma(),
+                })
+            })
+            .collect();
+        let regions: Vec<RegionInit> = candidates
+            .iter()
+            .zip(&hints)
+            .enumerate()
+            .map(|(k, (candidate, hint))| {
+                let centre = candidate.centroid_m;
+                let initial = match hint {
+                    Some(track) => RigidMotion {
+                        centre,
+                        translation: track.velocity_m_s * dt_s,
+                        rotation: Rotation3::from_axis_angle(&Vector3::z_axis(), track.angular_velocity_rad_s.z * dt_s),
+                    },
+                    None => RigidMotion::identity(centre),
+                };
+                RegionInit { label: (k + 1).min(255) as u8, initial }
+            })
+            .collect();
+        let greedy_started = Instant::now();
+        let outcome = minimise(&frames, &mut states, &regions, &self.params.greedy);
+        times.greedy = greedy_started.elapsed();
+
+        let tracking_started = Instant::now();
+        let measurements: Vec<Measurement> = candidates
+            .iter()
+            .zip(&outcome.regions)
+            .map(|(candidate, region)| {
+                let label = region.label;
+                let position = refined_position(candidate, label, &states, tables).unwrap_or(candidate.centroid_m);
+                let mut m = hull_measurement(candidate, tables);
+                m.position_m = position;
+                if let Ok(estimate) = &region.motion {
+                    let w = estimate.motion.rotation_vector() / dt_s;
+                    let v_centre = estimate.motion.translation / dt_s;
+                    let v = v_centre + w.cross(&(position - estimate.motion.centre));
+                    let sigma_v = (estimate.covariance[(0, 0)] + estimate.covariance[(1, 1)]).max(0.0).sqrt() / dt_s;
+                    let sigma_w = estimate.covariance[(5, 5)].max(0.0).sqrt() / dt_s;
+                    m.velocity = Some((v, sigma_v.max(1e-4 / dt_s)));
+                    m.yaw_rate = Some((w.z, sigma_w.max(1e-4 / dt_s)));
+                    m.angular_velocity = Some(w);
+                }
+                m
+            })
+            .collect();
+        let (ids, states_out) = self.tracker.update(frame.timestamp_ns, &measurements);
+        let robots = states_out
+            .into_iter()
+            .map(|state| {
+                let k = ids.iter().position(|id| *id == state.id);
+                let iterations = k
+                    .and_then(|k| outcome.regions.get(k))
+                    .map_or(0, |r| if r.motion.is_ok() { outcome.iterations } else { 0 });
+                LocatedRobot { state, iterations }
+            })
+            .collect();
+        times.tracking = tracking_started.elapsed();
+        LocatedFrame {
+            timestamp_ns: frame.timestamp_ns,
+            robots,
+            greedy: Some(outcome),
+            segmentation: states,
+            status: frame.status.clone(),
+            times,
+        }
+    }
+}
+
+/// Typical per-axis error of a hull centroid: a third of a voxel.
+fn hull_measurement(candidate: &RobotCandidate, tables: &VoxelTables) -> Measurement {
+    Measurement {
+        position_m: candidate.centroid_m,
+        position_sigma_m: tables.spec().cell_m,
+        velocity: None,
+        yaw_rate: None,
+        angular_velocity: None,
+    }
+}
+
+/// Splits every candidate that holds the predictions of several tracks between them (each
+/// voxel to the nearest prediction in the floor plane). Returns the candidates with, per
+/// candidate, the track whose motion predicts it.
+fn split_fused(
+    candidates: &[RobotCandidate],
+    predictions: &[TrackState],
+    tables: &VoxelTables,
+) -> (Vec<RobotCandidate>, Vec<Option<TrackState>>) {
+    let spec = tables.spec();
+    let margin = 0.05;
+    // Two predictions closer than this are one robot's, not two robots touching.
+    let min_separation_m = 0.15;
+    let min_voxels = (tables.params().min_volume_m3 / spec.cell_m.powi(3)).ceil() as usize;
+    let mut out = Vec::new();
+    let mut hints = Vec::new();
+    for candidate in candidates {
+        let mut inside: Vec<&TrackState> = predictions
+            .iter()
+            .filter(|p| {
+                let q = p.position_m;
+                q.x >= candidate.bbox_min_m.x - margin
+                    && q.x <= candidate.bbox_max_m.x + margin
+                    && q.y >= candidate.bbox_min_m.y - margin
+                    && q.y <= candidate.bbox_max_m.y + margin
+            })
+            .collect();
+        let mut kept: Vec<&TrackState> = Vec::new();
+        for p in inside.drain(..) {
+            if kept.iter().all(|k| (k.position_m.xy() - p.position_m.xy()).norm() >= min_separation_m) {
+                kept.push(p);
+            }
+        }
+        let inside = kept;
+        if inside.len() < 2 {
+            out.push(candidate.clone());
+            // The nearest prediction, if any is near.
+            let hint = predictions
+                .iter()
+                .map(|p| ((p.position_m.xy() - candidate.centroid_m.xy()).norm(), p))
+                .filter(|(d, _)| *d < 0.3)
+                .min_by(|a, b| a.0.total_cmp(&b.0))
+                .map(|(_, p)| *p);
+            hints.push(hint);
+            continue;
+        }
+        let mut parts: Vec<Vec<u32>> = vec![Vec::new(); inside.len()];
+        for &id in &candidate.voxels {
+            let c = spec.centre(id);
+            let nearest = inside
+                .iter()
+                .enumerate()
+                .map(|(k, p)| (k, (p.position_m.xy() - c.xy()).norm_squared()))
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .map_or(0, |(k, _)| k);
+            parts[nearest].push(id);
+        }
+        if parts.iter().any(|p| p.len() < min_voxels) {
+            // One prediction holds (almost) nothing: not two robots.
+            out.push(candidate.clone());
+            hints.push(None);
+            continue;
+        }
+        for (part, prediction) in parts.into_iter().zip(inside) {
+            out.push(candidate_of(part, spec));
+            hints.push(Some(*prediction));
+        }
+    }
+    (out, hints)
+}
+
+fn candidate_of(voxels: Vec<u32>, spec: &visualhull::hull::GridSpec) -> RobotCandidate {
+    let half = Vector3::repeat(0.5 * spec.cell_m);
+    let (mut lo, mut hi, mut sum) = (
+        Point3::from(Vector3::repeat(f64::INFINITY)),
+        Point3::from(Vector3::repeat(f64::NEG_INFINITY)),
+        Vector3::zeros(),
+    );
+    for &id in &voxels {
+        let c = spec.centre(id);
+        lo = lo.inf(&(c - half));
+        hi = hi.sup(&(c + half));
+        sum += c.coords;
+    }
+    RobotCandidate {
+        centroid_m: Point3::from(sum / voxels.len().max(1) as f64),
+        bbox_min_m: lo,
+        bbox_max_m: hi,
+        volume_m3: voxels.len() as f64 * spec.cell_m.powi(3),
+        voxels,
+    }
+}
+
+/// The body centre ([`visualhull::hull::body_centre`]) of a candidate's voxels that survive
+/// carving by the refined regions: each must project into region `label` in every camera
+/// that sees it, one miss tolerated from [`HullParams::tolerate_miss_from`] cameras. `None`
+/// when nothing survives.
+fn refined_position(
+    candidate: &RobotCandidate,
+    label: u8,
+    states: &[Option<CameraState>],
+    tables: &VoxelTables,
+) -> Option<Point3<f64>> {
+    let params = tables.params();
+    let kept: Vec<u32> = candidate
+        .voxels
+        .iter()
+        .copied()
+        .filter(|&id| {
+            let (mut seen, mut inside) = (0usize, 0usize);
+            for (c, state) in states.iter().enumerate() {
+                let (Some(state), Some(pixel)) = (state, tables.voxel_pixel(c, id)) else { continue };
+                seen += 1;
+                inside += usize::from(state.labels.as_raw()[pixel as usize] == label);
+            }
+            let allowed_misses = usize::from(seen >= params.tolerate_miss_from);
+            seen > 0 && inside + allowed_misses >= seen
+        })
+        .collect();
+    visualhull::hull::body_centre(tables.spec(), &kept)
+}
+
+/// One robot in the trajectory JSON (design README).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RobotJson {
+    /// Persistent id.
+    pub id: u32,
+    /// Body centre (m).
+    pub position: [f64; 3],
+    /// Velocity of that point (m/s).
+    pub velocity: [f64; 3],
+    /// Angular velocity (rad/s).
+    pub angular_velocity: [f64; 3],
+}
+
+/// One frame-set in the trajectory JSON.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TrajectoryFrameJson {
+    /// Time (ns).
+    pub timestamp_ns: u64,
+    /// Robots seen.
+    pub robots: Vec<RobotJson>,
+}
+
+/// The trajectory JSON written by `ispace locate` and served by the API.
+#[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct TrajectoryJson {
+    /// Per frame-set.
+    pub frames: Vec<TrajectoryFrameJson>,
+}
+
+impl LocatedFrame {
+    /// This frame-set in the trajectory JSON.
+    pub fn to_json(&self) -> TrajectoryFrameJson {
+        TrajectoryFrameJson {
+            timestamp_ns: self.timestamp_ns,
+            robots: self
+                .robots
+                .iter()
+                .map(|r| RobotJson {
+                    id: r.state.id,
+                    position: r.state.position_m.coords.into(),
+                    velocity: r.state.velocity_m_s.into(),
+                    angular_velocity: r.state.angular_velocity_rad_s.into(),
+                })
+                .collect(),
+        }
+    }
+
+    /// PNGs for a person to look at: `<dir>/<camera>/<timestamp>_{regions,contours,depth}.png`
+    /// (final regions in colour; region borders in white over the silhouette in grey; final
+    /// depth, near bright).
+    pub fn write_debug(
+        &self,
+        dir: &std::path::Path,
+        cameras: &visualhull::CameraArray,
+    ) -> Result<(), crate::sequence::SequenceError> {
+        use crate::hull::{depth_picture, labels_picture};
+        use crate::sequence::{FrameFormat, SequenceError, encode_image};
+        for (state, id) in self.segmentation.iter().zip(cameras.ids()) {
+            let Some(state) = state else { continue };
+            let folder = dir.join(id);
+            std::fs::create_dir_all(&folder).map_err(SequenceError::io(&folder))?;
+            let (w, h) = state.labels.dimensions();
+            let label_at = |x: i64, y: i64| {
+                (x >= 0 && y >= 0 && x < i64::from(w) && y < i64::from(h))
+                    .then(|| state.labels.get_pixel(x as u32, y as u32).0[0])
+            };
+            let contours = image::GrayImage::from_fn(w, h, |x, y| {
+                let l = state.labels.get_pixel(x, y).0[0];
+                let (xi, yi) = (i64::from(x), i64::from(y));
+                let edge = [(1, 0), (-1, 0), (0, 1), (0, -1)]
+                    .iter()
+                    .any(|(dx, dy)| label_at(xi + dx, yi + dy).is_some_and(|n| n != l));
+                let silhouette = state.silhouette.get_pixel(x, y).0[0] != 0;
+                image::Luma([if edge {
+                    255
+                } else if silhouette {
+                    70
+                } else {
+                    0
+                }])
+            });
+            let ts = self.timestamp_ns;
+            encode_image(&folder.join(format!("{ts}_regions.png")), &labels_picture(&state.labels), FrameFormat::Png)?;
+            encode_image(&folder.join(format!("{ts}_contours.png")), &contours, FrameFormat::Png)?;
+            encode_image(&folder.join(format!("{ts}_depth.png")), &depth_picture(&state.depth), FrameFormat::Png)?;
+        }
+        Ok(())
+    }
+}
+
+/// The outcome of [`run_locate`].
+#[derive(Debug, Clone)]
+pub struct LocateRun {
+    /// The trajectory.
+    pub trajectory: TrajectoryJson,
+    /// Scores, when the sequence has ground truth.
+    pub scores: Option<crate::evaluate::TrajectoryScores>,
+    /// Greedy iterations per frame pair with robots.
+    pub iterations: Vec<usize>,
+    /// Frame pairs whose loop met its tolerances.
+    pub converged: usize,
+    /// Regions whose motion was refused, with the reason.
+    pub refused: Vec<String>,
+    /// Per frame-set: decode time and stage times.
+    pub times: Vec<(Duration, LocateTimes)>,
+    /// Training and table precomputation.
+    pub setup: Duration,
+    /// Pyramid levels used.
+    pub levels: usize,
+    /// Problems met (frames left out, cameras excluded).
+    pub warnings: Vec<String>,
+}
+
+/// Runs the whole pipeline over a sequence. `progress` is called after every frame-set.
+pub fn run_locate(
+    sequence: &Sequence,
+    params: LocateParams,
+    debug_dir: Option<&std::path::Path>,
+    progress: &dyn Fn(usize),
+) -> Result<LocateRun, HullError> {
+    let setup_started = Instant::now();
+    let mut locator = Locator::for_sequence(sequence, params)?;
+    let setup = setup_started.elapsed();
+    let truth = sequence.ground_truth()?;
+    let frame_s = sequence.frame_period_ns().map_or(1.0 / 15.0, |p| p as f64 * 1e-9);
+    let tolerance = sequence.default_tolerance_ns();
+    let mut run = LocateRun {
+        trajectory: TrajectoryJson::default(),
+        scores: truth.as_ref().map(|_| crate::evaluate::TrajectoryScores::default()),
+        iterations: Vec::new(),
+        converged: 0,
+        refused: Vec::new(),
+        times: Vec::new(),
+        setup,
+        levels: locator.levels(),
+        warnings: locator.stage().training_warnings().to_vec(),
+    };
+    let cameras = sequence.cameras().clone();
+    let record = |run: &mut LocateRun, frame: LocatedFrame, decode: Duration| -> Result<(), HullError> {
+        if let Some(outcome) = &frame.greedy {
+            run.iterations.push(outcome.iterations);
+            run.converged += usize::from(outcome.converged);
+            for region in &outcome.regions {
+                if let Err(e) = &region.motion {
+                    run.refused.push(format!("t={} ns: {e}", frame.timestamp_ns));
+                }
+            }
+        }
+        if let (Some(scores), Some(truth)) = (run.scores.as_mut(), truth.as_ref()) {
+            let rows: Vec<_> =
+                truth.iter().filter(|r| r.timestamp_ns.abs_diff(frame.timestamp_ns) <= tolerance).copied().collect();
+            let estimates: Vec<crate::evaluate::ScoredRobot> = frame
+                .robots
+                .iter()
+                .map(|r| crate::evaluate::ScoredRobot {
+                    id: r.state.id,
+                    position_m: r.state.position_m,
+                    velocity_m_s: r.state.velocity_m_s,
+                    yaw_rate_rad_s: r.state.angular_velocity_rad_s.z,
+                })
+                .collect();
+            scores.add(&estimates, &rows, frame_s);
+        }
+        if let Some(dir) = debug_dir {
+            frame.write_debug(dir, &cameras)?;
+        }
+        run.trajectory.frames.push(frame.to_json());
+        run.times.push((decode, frame.times));
+        Ok(())
+    };
+    let mut decode_times = std::collections::VecDeque::new();
+    for (k, index) in sequence.frame_sets().iter().enumerate() {
+        let decode_started = Instant::now();
+        let (set, unreadable) = sequence.load_frame_set_lenient(index);
+        decode_times.push_back(decode_started.elapsed());
+        for error in unreadable {
+            run.warnings.push(format!("t={} ns: frame left out: {error}", index.timestamp_ns));
+        }
+        if let Some(frame) = locator.push(&set) {
+            let decode = decode_times.pop_front().unwrap_or_default();
+            record(&mut run, frame, decode)?;
+        }
+        progress(k + 1);
+    }
+    if let Some(frame) = locator.finish() {
+        let decode = decode_times.pop_front().unwrap_or_default();
+        record(&mut run, frame, decode)?;
+    }
+    Ok(run)
+}

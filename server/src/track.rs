@@ -1,0 +1,327 @@
+//! Robot tracks with persistent ids: gated association of each frame-set's measurements to
+//! the predicted tracks, and a constant-velocity Kalman filter per track that fuses the
+//! measured positions with the measured velocities (seed 001's motion `rho_k`).
+//!
+//! Per axis the state is `(p, v)` with white-acceleration process noise; a measurement is a
+//! position, optionally with a velocity. The yaw rate has its own random-walk filter. A
+//! measurement no track claims starts a tentative track, confirmed on its second hit (one
+//! spurious blob never gets an id); a track unmatched for [`TrackerParams::max_missed_s`] is
+//! dropped, so a robot that leaves and comes back later gets a new id.
+
+use nalgebra::{Matrix2, Point3, Vector2, Vector3};
+
+/// Tracker settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackerParams {
+    /// Association gate in the floor plane (m).
+    pub gate_m: f64,
+    /// White-acceleration density of the motion model (m/s^2 per sqrt(Hz)).
+    pub acceleration_m_s2: f64,
+    /// Yaw-acceleration density (rad/s^2 per sqrt(Hz)).
+    pub yaw_acceleration_rad_s2: f64,
+    /// A track unmatched for this long is dropped (s).
+    pub max_missed_s: f64,
+    /// Hits before a track is reported.
+    pub confirm_hits: usize,
+}
+
+impl Default for TrackerParams {
+    fn default() -> Self {
+        Self { gate_m: 0.3, acceleration_m_s2: 1.0, yaw_acceleration_rad_s2: 2.0, max_missed_s: 1.0, confirm_hits: 2 }
+    }
+}
+
+/// One frame-set's evidence of one robot.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Measurement {
+    /// Position (m, world).
+    pub position_m: Point3<f64>,
+    /// Standard deviation of each position coordinate (m).
+    pub position_sigma_m: f64,
+    /// Velocity of that point and its per-axis standard deviation (m/s), when measured.
+    pub velocity: Option<(Vector3<f64>, f64)>,
+    /// Yaw rate and its standard deviation (rad/s), when measured.
+    pub yaw_rate: Option<(f64, f64)>,
+    /// Full angular velocity (rad/s), when measured.
+    pub angular_velocity: Option<Vector3<f64>>,
+}
+
+/// A track's state as reported.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackState {
+    /// Persistent id (from 1).
+    pub id: u32,
+    /// Filtered position (m).
+    pub position_m: Point3<f64>,
+    /// Filtered velocity (m/s).
+    pub velocity_m_s: Vector3<f64>,
+    /// Angular velocity (rad/s): the filtered yaw rate about z, plus any measured tilt rates.
+    pub angular_velocity_rad_s: Vector3<f64>,
+    /// Standard deviation of the position, per axis (m).
+    pub position_sigma_m: Vector3<f64>,
+}
+
+#[derive(Debug, Clone)]
+struct Axis {
+    x: Vector2<f64>,
+    p: Matrix2<f64>,
+}
+
+impl Axis {
+    fn new(position: f64, sigma: f64, velocity: Option<(f64, f64)>) -> Self {
+        let (v, sv) = velocity.unwrap_or((0.0, 1.0));
+        Self { x: Vector2::new(position, v), p: Matrix2::new(sigma * sigma, 0.0, 0.0, sv * sv) }
+    }
+
+    fn predict(&mut self, dt: f64, q: f64) {
+        let f = Matrix2::new(1.0, dt, 0.0, 1.0);
+        let (dt2, dt3) = (dt * dt, dt * dt * dt);
+        let noise = Matrix2::new(dt3 / 3.0, dt2 / 2.0, dt2 / 2.0, dt) * (q * q);
+        self.x = f * self.x;
+        self.p = f * self.p * f.transpose() + noise;
+    }
+
+    fn update(&mut self, row: Vector2<f64>, z: f64, sigma: f64) {
+        let s = (row.transpose() * self.p * row)[0] + sigma * sigma;
+        let k = self.p * row / s;
+        self.x += k * (z - row.dot(&self.x));
+        self.p = (Matrix2::identity() - k * row.transpose()) * self.p;
+    }
+}
+
+#[derive(Debug, Clone)]
+struct Track {
+    id: u32,
+    axes: [Axis; 3],
+    yaw_rate: (f64, f64),
+    tilt: Vector3<f64>,
+    hits: usize,
+    last_seen_ns: u64,
+    time_ns: u64,
+}
+
+impl Track {
+    fn position(&self) -> Point3<f64> {
+        Point3::new(self.axes[0].x[0], self.axes[1].x[0], self.axes[2].x[0])
+    }
+}
+
+/// All tracks.
+#[derive(Debug, Clone, Default)]
+pub struct Tracker {
+    params: TrackerParams,
+    tracks: Vec<Track>,
+    next_id: u32,
+}
+
+impl Tracker {
+    /// An empty tracker.
+    pub fn new(params: TrackerParams) -> Self {
+        Self { params, tracks: Vec::new(), next_id: 1 }
+    }
+
+    /// Predicted states of the confirmed tracks at `timestamp_ns` (does not change them).
+    pub fn predict(&self, timestamp_ns: u64) -> Vec<TrackState> {
+        self.tracks
+            .iter()
+            .filter(|t| t.hits >= self.params.confirm_hits)
+            .map(|t| {
+                let mut t = t.clone();
+                self.advance(&mut t, timestamp_ns);
+                state_of(&t)
+            })
+            .collect()
+    }
+
+    fn advance(&self, track: &mut Track, timestamp_ns: u64) {
+        if timestamp_ns <= track.time_ns {
+            return;
+        }
+        let dt = (timestamp_ns - track.time_ns) as f64 * 1e-9;
+        for axis in &mut track.axes {
+            axis.predict(dt, self.params.acceleration_m_s2);
+        }
+        track.yaw_rate.1 += dt * self.params.yaw_acceleration_rad_s2.powi(2);
+        track.time_ns = timestamp_ns;
+    }
+
+    /// Takes one frame-set's measurements; returns, per measurement, the id of the track it
+    /// was given to (tentative tracks included; 0 for a fragment of a tracked robot, which is
+    /// dropped), and the states of the confirmed tracks seen.
+    pub fn update(&mut self, timestamp_ns: u64, measurements: &[Measurement]) -> (Vec<u32>, Vec<TrackState>) {
+        let tracks = std::mem::take(&mut self.tracks);
+        let mut tracks: Vec<Track> = tracks
+            .into_iter()
+            .filter(|t| (timestamp_ns.saturating_sub(t.last_seen_ns)) as f64 * 1e-9 <= self.params.max_missed_s)
+            .collect();
+        for t in &mut tracks {
+            self.advance(t, timestamp_ns);
+        }
+        // Gated nearest-neighbour association, closest pairs first.
+        let mut pairs = Vec::new();
+        for (m, measurement) in measurements.iter().enumerate() {
+            for (t, track) in tracks.iter().enumerate() {
+                let d = (measurement.position_m.xy() - track.position().xy()).norm();
+                if d <= self.params.gate_m {
+                    // Confirmed tracks win ties against tentative ones.
+                    let rank = if track.hits >= self.params.confirm_hits { 0 } else { 1 };
+                    pairs.push((rank, d, m, t));
+                }
+            }
+        }
+        pairs.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)));
+        let mut assigned = vec![None; measurements.len()];
+        let mut taken = vec![false; tracks.len()];
+        for (_, _, m, t) in pairs {
+            if assigned[m].is_some() || taken[t] {
+                continue;
+            }
+            assigned[m] = Some(t);
+            taken[t] = true;
+        }
+        let mut ids = Vec::with_capacity(measurements.len());
+        let mut seen = Vec::new();
+        for (m, measurement) in measurements.iter().enumerate() {
+            let index = match assigned[m] {
+                Some(t) => {
+                    apply(&mut tracks[t], measurement);
+                    t
+                }
+                // A fragment of a robot already tracked (a hull split in two, a shadow) does
+                // not start a track of its own.
+                None if tracks
+                    .iter()
+                    .any(|t| (t.position().xy() - measurement.position_m.xy()).norm() <= self.params.gate_m) =>
+                {
+                    ids.push(0);
+                    continue;
+                }
+                None => {
+                    tracks.push(start(self.next_id, timestamp_ns, measurement));
+                    self.next_id += 1;
+                    tracks.len() - 1
+                }
+            };
+            let track = &mut tracks[index];
+            track.hits += 1;
+            track.last_seen_ns = timestamp_ns;
+            ids.push(track.id);
+            if track.hits >= self.params.confirm_hits {
+                seen.push(state_of(track));
+            }
+        }
+        self.tracks = tracks;
+        (ids, seen)
+    }
+}
+
+fn start(id: u32, timestamp_ns: u64, m: &Measurement) -> Track {
+    let axis = |i: usize| Axis::new(m.position_m[i], m.position_sigma_m, m.velocity.map(|(v, s)| (v[i], s)));
+    Track {
+        id,
+        axes: [axis(0), axis(1), axis(2)],
+        yaw_rate: m.yaw_rate.unwrap_or((0.0, 1.0)),
+        tilt: m.angular_velocity.map_or(Vector3::zeros(), |w| Vector3::new(w.x, w.y, 0.0)),
+        hits: 0,
+        last_seen_ns: timestamp_ns,
+        time_ns: timestamp_ns,
+    }
+}
+
+fn apply(track: &mut Track, m: &Measurement) {
+    for (i, axis) in track.axes.iter_mut().enumerate() {
+        axis.update(Vector2::new(1.0, 0.0), m.position_m[i], m.position_sigma_m);
+        if let Some((v, sigma)) = m.velocity {
+            axis.update(Vector2::new(0.0, 1.0), v[i], sigma);
+        }
+    }
+    if let Some((rate, sigma)) = m.yaw_rate {
+        let (x, p) = track.yaw_rate;
+        let k = p / (p + sigma * sigma);
+        track.yaw_rate = (x + k * (rate - x), (1.0 - k) * p);
+    }
+    if let Some(w) = m.angular_velocity {
+        track.tilt = Vector3::new(w.x, w.y, 0.0);
+    }
+}
+
+fn state_of(t: &Track) -> TrackState {
+    TrackState {
+        id: t.id,
+        position_m: t.position(),
+        velocity_m_s: Vector3::new(t.axes[0].x[1], t.axes[1].x[1], t.axes[2].x[1]),
+        angular_velocity_rad_s: t.tilt + Vector3::new(0.0, 0.0, t.yaw_rate.0),
+        position_sigma_m: Vector3::new(
+            t.axes[0].p[(0, 0)].sqrt(),
+            t.axes[1].p[(0, 0)].sqrt(),
+            t.axes[2].p[(0, 0)].sqrt(),
+        ),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(x: f64, y: f64) -> Measurement {
+        Measurement {
+            position_m: Point3::new(x, y, 0.15),
+            position_sigma_m: 0.01,
+            velocity: None,
+            yaw_rate: None,
+            angular_velocity: None,
+        }
+    }
+
+    #[test]
+    fn two_crossing_robots_keep_their_ids() {
+        let mut tracker = Tracker::new(TrackerParams::default());
+        let dt_ns = 66_666_667u64;
+        let mut first_ids = None;
+        for k in 0..40u64 {
+            let t = k as f64 * dt_ns as f64 * 1e-9;
+            // Robot a moves +x, robot b -x, 0.2 m apart in y: they pass at t = 1 s.
+            let a = at(-0.5 + 0.5 * t, 0.1);
+            let b = at(0.5 - 0.5 * t, -0.1);
+            let mut with_velocity = [a, b];
+            with_velocity[0].velocity = Some((Vector3::new(0.5, 0.0, 0.0), 0.01));
+            with_velocity[1].velocity = Some((Vector3::new(-0.5, 0.0, 0.0), 0.01));
+            let (ids, _) = tracker.update(k * dt_ns, &with_velocity);
+            match first_ids {
+                None => first_ids = Some(ids),
+                Some(ref f) => assert_eq!(&ids, f, "frame {k}"),
+            }
+        }
+    }
+
+    #[test]
+    fn a_single_blob_is_not_reported_and_a_lost_track_is_dropped() {
+        let mut tracker = Tracker::new(TrackerParams::default());
+        let (_, seen) = tracker.update(0, &[at(0.0, 0.0)]);
+        assert!(seen.is_empty(), "tentative tracks are not reported");
+        let (ids, seen) = tracker.update(66_000_000, &[at(0.01, 0.0)]);
+        assert_eq!(seen.len(), 1);
+        // Gone for 2 s, back elsewhere: a new id.
+        let (later, _) = tracker.update(2_066_000_000, &[at(1.0, 1.0)]);
+        assert_ne!(later, ids);
+    }
+
+    #[test]
+    fn velocity_measurements_smooth_the_position() {
+        let mut tracker = Tracker::new(TrackerParams::default());
+        let mut errors = Vec::new();
+        for k in 0..60u64 {
+            let t = k as f64 / 15.0;
+            // Position noise of +-10 mm (deterministic), exact velocity 0.3 m/s.
+            let noise = 0.01 * if k % 2 == 0 { 1.0 } else { -1.0 };
+            let mut m = at(0.3 * t + noise, 0.0);
+            m.velocity = Some((Vector3::new(0.3, 0.0, 0.0), 0.002));
+            let (_, seen) = tracker.update((t * 1e9) as u64, &[m]);
+            if k > 20 {
+                errors.push((seen[0].position_m.x - 0.3 * t).abs());
+            }
+        }
+        let worst = errors.iter().cloned().fold(0.0, f64::max);
+        assert!(worst < 0.004, "worst {worst}");
+    }
+}

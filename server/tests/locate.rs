@@ -1,0 +1,151 @@
+//! The whole pipeline (`ispace locate`) on rendered fixtures against their ground truth, and
+//! on sequences with a missing frame, a frozen camera and fewer cameras.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly by design
+
+use fixtures::{EMPTY_FRAMES, Preset, Scene, SceneConfig};
+use ispace::fixture::write_fixture;
+use ispace::locate::{LocateParams, run_locate};
+use ispace::sequence::{FrameFormat, Sequence};
+use std::path::PathBuf;
+use visualhull::Resolution;
+
+/// At 320x240 a pixel covers twice the floor it does at 640x480; the 640x480 figures of the
+/// issue (4 mm, 1 mm/frame, 0.05 rad/s) are measured by `ispace locate` on full-size
+/// fixtures, these bound the half-size ones.
+const MAX_RMSE_XY_M: f64 = 0.03;
+const MAX_RMSE_VELOCITY_M_PER_FRAME: f64 = 0.003;
+const MAX_RMSE_YAW_RATE_RAD_S: f64 = 0.15;
+
+fn fixture(preset: Preset, frames: usize) -> (tempfile::TempDir, PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let config = SceneConfig { frames, resolution: Resolution { width: 320, height: 240 }, ..SceneConfig::default() };
+    let scene = Scene::preset(preset, &config).unwrap();
+    let path = write_fixture(&scene, &dir.path().join("seq"), FrameFormat::Png, &|_| {}).unwrap();
+    (dir, path)
+}
+
+fn frame_file(path: &std::path::Path, camera: &str, k: usize) -> PathBuf {
+    let sequence = Sequence::open(path).unwrap();
+    let c = sequence.cameras().index_of(camera).unwrap();
+    sequence.streams()[c].frames[k].file.clone()
+}
+
+#[test]
+fn a_robot_entering_the_empty_room_is_tracked_with_its_motion() {
+    let (_dir, path) = fixture(Preset::Single, 30);
+    let sequence = Sequence::open(&path).unwrap();
+    let run = run_locate(&sequence, LocateParams::default(), None, &|_| {}).unwrap();
+    assert_eq!(run.trajectory.frames.len(), 30);
+    for frame in &run.trajectory.frames[..EMPTY_FRAMES] {
+        assert!(frame.robots.is_empty(), "robots in the empty room at {}", frame.timestamp_ns);
+    }
+    let scores = run.scores.as_ref().unwrap();
+    assert_eq!(scores.id_switches, 0);
+    assert_eq!(scores.false_positives, 0);
+    // The frame it enters in is tentative (confirmed on its second sighting).
+    assert!(scores.missed <= 1, "{} missed", scores.missed);
+    let xy = scores.rmse_xy_m().unwrap();
+    let v = scores.rmse_velocity_m_per_frame().unwrap();
+    let w = scores.rmse_yaw_rate_rad_s().unwrap();
+    assert!(xy <= MAX_RMSE_XY_M, "XY RMSE {xy} m");
+    assert!(v <= MAX_RMSE_VELOCITY_M_PER_FRAME, "velocity RMSE {v} m/frame");
+    assert!(w <= MAX_RMSE_YAW_RATE_RAD_S, "yaw-rate RMSE {w} rad/s");
+    // The greedy loop converges, and its motions are not refused on a textured robot.
+    let mean = run.iterations.iter().sum::<usize>() as f64 / run.iterations.len() as f64;
+    assert!(mean <= 8.0, "{mean} iterations on average");
+    assert!(run.refused.is_empty(), "{:?}", run.refused);
+}
+
+#[test]
+fn the_full_method_beats_the_hull_tracker_on_velocity_and_yaw_rate() {
+    let (_dir, path) = fixture(Preset::Single, 30);
+    let sequence = Sequence::open(&path).unwrap();
+    let full = run_locate(&sequence, LocateParams::default(), None, &|_| {}).unwrap().scores.unwrap();
+    let hull_only = LocateParams { hull_only: true, ..LocateParams::default() };
+    let hull = run_locate(&sequence, hull_only, None, &|_| {}).unwrap().scores.unwrap();
+    let (fv, hv) = (full.rmse_velocity_m_per_frame().unwrap(), hull.rmse_velocity_m_per_frame().unwrap());
+    assert!(fv < hv, "velocity {fv} vs hull tracker {hv}");
+    let (fw, hw) = (full.rmse_yaw_rate_rad_s().unwrap(), hull.rmse_yaw_rate_rad_s().unwrap());
+    assert!(fw < hw, "yaw rate {fw} vs hull tracker {hw}");
+    eprintln!("velocity {fv} vs {hv}, yaw rate {fw} vs {hw}");
+}
+
+#[test]
+fn a_missing_frame_and_a_frozen_camera_do_not_stop_the_tracking() {
+    let (_dir, path) = fixture(Preset::Single, 24);
+    // cam1 drops a frame (file and row gone), cam3 has a corrupt one, cam2 freezes on one
+    // frame for the last ones.
+    let frozen = std::fs::read(frame_file(&path, "cam2", 18)).unwrap();
+    for k in 19..24 {
+        std::fs::write(frame_file(&path, "cam2", k), &frozen).unwrap();
+    }
+    let dropped = frame_file(&path, "cam1", 16);
+    std::fs::write(frame_file(&path, "cam3", 14), b"not a png").unwrap();
+    std::fs::remove_file(&dropped).unwrap();
+    let csv = path.join("cam1").join("data.csv");
+    let name = dropped.file_name().unwrap().to_string_lossy().into_owned();
+    let text = std::fs::read_to_string(&csv).unwrap();
+    std::fs::write(&csv, text.lines().filter(|l| !l.contains(&name)).map(|l| format!("{l}\n")).collect::<String>())
+        .unwrap();
+    let sequence = Sequence::open(&path).unwrap();
+    let run = run_locate(&sequence, LocateParams::default(), None, &|_| {}).unwrap();
+    assert_eq!(run.trajectory.frames.len(), 24);
+    assert!(run.warnings.iter().any(|w| w.contains("frame left out")), "{:?}", run.warnings);
+    let scores = run.scores.unwrap();
+    assert_eq!(scores.id_switches, 0);
+    assert_eq!(scores.false_positives, 0);
+    assert!(scores.missed <= 1, "{} missed", scores.missed);
+    assert!(scores.rmse_xy_m().unwrap() <= MAX_RMSE_XY_M, "XY RMSE {:?}", scores.rmse_xy_m());
+}
+
+#[test]
+fn two_of_four_cameras_still_track_and_an_unknown_camera_is_refused() {
+    let (_dir, path) = fixture(Preset::Single, 24);
+    let sequence = Sequence::open(&path).unwrap();
+    let two = sequence.with_cameras(&["cam0".to_owned(), "cam2".to_owned()]).unwrap();
+    assert_eq!(two.cameras().len(), 2);
+    let run = run_locate(&two, LocateParams::default(), None, &|_| {}).unwrap();
+    let scores = run.scores.unwrap();
+    assert_eq!(scores.id_switches, 0);
+    // Two opposite cameras carve a larger phantom: coarser, but the robot is followed.
+    assert!(scores.missed <= 2, "{} missed", scores.missed);
+    let error = sequence.with_cameras(&["cam7".to_owned()]).unwrap_err();
+    assert!(error.to_string().contains("cam7"), "{error}");
+}
+
+#[test]
+fn the_locate_command_writes_the_trajectory_and_prints_the_errors() {
+    let (dir, path) = fixture(Preset::Single, 20);
+    let out = dir.path().join("trajectory.json");
+    let debug = dir.path().join("debug");
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_ispace"))
+        .args([
+            "locate",
+            path.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--debug-dir",
+            debug.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(output.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&output.stderr));
+    assert!(stdout.contains("position RMSE"), "{stdout}");
+    assert!(stdout.contains("id switches"), "{stdout}");
+    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    let frames = json["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 20);
+    let robot = &frames[15]["robots"][0];
+    assert_eq!(robot["id"], 1);
+    assert_eq!(robot["position"].as_array().unwrap().len(), 3);
+    assert_eq!(robot["angular_velocity"].as_array().unwrap().len(), 3);
+    assert!(
+        std::fs::read_dir(debug.join("cam0")).unwrap().any(|e| e
+            .unwrap()
+            .file_name()
+            .to_string_lossy()
+            .ends_with("_contours.png"))
+    );
+}
