@@ -77,6 +77,25 @@ impl RigidMotion {
         self.rotation.scaled_axis()
     }
 
+    /// The constant twist that produces this motion over one interval (SE(3) logarithm about
+    /// the centre): the angular velocity `w` and the centre's velocity `v` *at the start* of
+    /// the interval, both per interval. The chord `translation` is the mean velocity; for a
+    /// robot turning by `theta` per frame it points `theta / 2` off the start velocity, which
+    /// at 0.1 rad per frame is a 5 % error in velocity.
+    pub fn twist(&self) -> (Vector3<f64>, Vector3<f64>) {
+        let w = self.rotation.scaled_axis();
+        let theta = w.norm();
+        if theta < 1e-9 {
+            return (self.translation, w);
+        }
+        let k = nalgebra::Matrix3::new(0.0, -w.z, w.y, w.z, 0.0, -w.x, -w.y, w.x, 0.0);
+        let v_matrix = nalgebra::Matrix3::identity()
+            + k * ((1.0 - theta.cos()) / (theta * theta))
+            + k * k * ((theta - theta.sin()) / (theta * theta * theta));
+        let v = v_matrix.try_inverse().map_or(self.translation, |inverse| inverse * self.translation);
+        (v, w)
+    }
+
     /// `self ∘ delta⁻¹` for a small increment `delta = (dv, dw)` about the same centre: the
     /// inverse-compositional update.
     pub fn compose_inverse(&self, delta: &[f64; 6]) -> Self {
@@ -276,6 +295,24 @@ mod tests {
         let d = cam.unproject(&Point2::new(161.5, 121.5)).unwrap();
         let n = nalgebra::Vector2::new(d.x / d.z, d.y / d.z);
         assert!((f64::from(ray2[0]) - n.x).abs() < 1e-6 && (f64::from(ray2[1]) - n.y).abs() < 1e-6);
+    }
+
+    /// A robot on a circle at constant speed: the twist gives the velocity at the start of the
+    /// interval, not the chord.
+    #[test]
+    fn the_twist_of_an_arc_is_the_velocity_at_its_start() {
+        let (radius, angle) = (1.0f64, 0.1f64);
+        // Start at (r, 0) heading +y, turn by `angle` about the origin.
+        let start = Point3::new(radius, 0.0, 0.15);
+        let end = Point3::new(radius * angle.cos(), radius * angle.sin(), 0.15);
+        let m = RigidMotion {
+            centre: start,
+            translation: end - start,
+            rotation: Rotation3::from_axis_angle(&Vector3::z_axis(), angle),
+        };
+        let (v, w) = m.twist();
+        assert!((v - Vector3::new(0.0, radius * angle, 0.0)).norm() < 1e-12, "{v}");
+        assert!((w - Vector3::new(0.0, 0.0, angle)).norm() < 1e-12);
     }
 
     #[test]

@@ -40,7 +40,7 @@ pub struct DepthParams {
 
 impl Default for DepthParams {
     fn default() -> Self {
-        Self { sweeps: 12, step_sigma_m: 0.005, hull_sigma_m: 0.03, max_step_m: 0.02, hull_slack_m: 0.02 }
+        Self { sweeps: 6, step_sigma_m: 0.005, hull_sigma_m: 0.03, max_step_m: 0.02, hull_slack_m: 0.02 }
     }
 }
 

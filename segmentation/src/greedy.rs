@@ -291,11 +291,20 @@ fn camera_steps(
     let inv_var = 1.0 / (sigma * sigma);
     let cap = f64::from(params.cost_cap);
     let beta = params.silhouette_weight;
-    let mut costs = vec![vec![0.0f32; cw * ch]; regions + 1];
     let labels_raw = state.labels.as_raw();
+    let mut crop_labels: Vec<u8> = (0..cw * ch).map(|li| labels_raw[global(li % cw, li / cw)]).collect();
+    let mut level_set = LevelSet::from_labels(&crop_labels, cw, ch, regions);
+    let reach = params.curves.band_px + 1.0;
+    let in_band: Vec<bool> =
+        (0..cw * ch).map(|li| (1..=regions).any(|k| level_set.phi(k).is_some_and(|p| p[li].abs() < reach))).collect();
+    let mut costs = vec![vec![0.0f32; cw * ch]; regions + 1];
     let depth_raw = state.depth.as_raw();
     #[allow(clippy::needless_range_loop)] // one pixel index into several cost planes
     for li in 0..cw * ch {
+        // Only the narrow band evolves: costs elsewhere are never read.
+        if !in_band[li] {
+            continue;
+        }
         let (x, y) = (li % cw, li / cw);
         let gi = global(x, y);
         let foreground = state.silhouette.as_raw()[gi] != 0;
@@ -323,8 +332,6 @@ fn camera_steps(
             costs[label][li] = data as f32 + prior;
         }
     }
-    let mut crop_labels: Vec<u8> = (0..cw * ch).map(|li| labels_raw[global(li % cw, li / cw)]).collect();
-    let mut level_set = LevelSet::from_labels(&crop_labels, cw, ch, regions);
     level_set.evolve(&costs, &params.curves);
     let before = crop_labels.clone();
     level_set.labels_into(&mut crop_labels);

@@ -29,7 +29,7 @@ pub struct CurveParams {
 
 impl Default for CurveParams {
     fn default() -> Self {
-        Self { lambda: 0.4, steps: 8, band_px: 3.0, reinit_every: 4 }
+        Self { lambda: 0.4, steps: 8, band_px: 3.0, reinit_every: 8 }
     }
 }
 

@@ -209,16 +209,23 @@ fn halve(previous: &PyramidLevel, dst: &mut [f32]) {
 /// Central differences (one-sided at the border).
 fn gradients(level: &mut PyramidLevel) {
     let (w, h) = (level.width, level.height);
-    let image = &level.image;
+    let PyramidLevel { image, gx, gy, .. } = level;
     for y in 0..h {
+        let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
+        let dy = (yd - yu).max(1) as f32;
+        let (up, row, down) = (&image[yu * w..yu * w + w], &image[y * w..y * w + w], &image[yd * w..yd * w + w]);
+        let (gx_row, gy_row) = (&mut gx[y * w..y * w + w], &mut gy[y * w..y * w + w]);
         for x in 0..w {
-            let i = y * w + x;
-            let (xl, xr) = (x.saturating_sub(1), (x + 1).min(w - 1));
-            let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
-            let dx = (xr - xl).max(1) as f32;
-            let dy = (yd - yu).max(1) as f32;
-            level.gx[i] = (image[y * w + xr] - image[y * w + xl]) / dx;
-            level.gy[i] = (image[yd * w + x] - image[yu * w + x]) / dy;
+            gy_row[x] = (down[x] - up[x]) / dy;
+        }
+        if w >= 2 {
+            gx_row[0] = row[1] - row[0];
+            gx_row[w - 1] = row[w - 1] - row[w - 2];
+        } else {
+            gx_row[0] = 0.0;
+        }
+        for x in 1..w.saturating_sub(1) {
+            gx_row[x] = 0.5 * (row[x + 1] - row[x - 1]);
         }
     }
 }

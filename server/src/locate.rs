@@ -313,8 +313,8 @@ impl Locator {
                 let mut m = hull_measurement(candidate, tables);
                 m.position_m = position;
                 if let Ok(estimate) = &region.motion {
-                    let w = estimate.motion.rotation_vector() / dt_s;
-                    let v_centre = estimate.motion.translation / dt_s;
+                    let (v_interval, w_interval) = estimate.motion.twist();
+                    let (v_centre, w) = (v_interval / dt_s, w_interval / dt_s);
                     let v = v_centre + w.cross(&(position - estimate.motion.centre));
                     let sigma_v = (estimate.covariance[(0, 0)] + estimate.covariance[(1, 1)]).max(0.0).sqrt() / dt_s;
                     let sigma_w = estimate.covariance[(5, 5)].max(0.0).sqrt() / dt_s;
@@ -454,7 +454,9 @@ fn candidate_of(voxels: Vec<u32>, spec: &visualhull::hull::GridSpec) -> RobotCan
 /// The body centre ([`visualhull::hull::body_centre`]) of a candidate's voxels that survive
 /// carving by the refined regions: each must project into region `label` in every camera
 /// that sees it, one miss tolerated from [`HullParams::tolerate_miss_from`] cameras. `None`
-/// when nothing survives.
+/// when nothing survives. (Carving a box grown around the candidate instead, so that the
+/// curves could win back what the silhouettes missed, raised the hull's roof: 22 mm 3D
+/// error on `single` against 15.6.)
 fn refined_position(
     candidate: &RobotCandidate,
     label: u8,
