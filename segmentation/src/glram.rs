@@ -1,4 +1,4 @@
-//! Generalised PCA of image matrices (GLRAM; Ye, Janardan & Li 2004), seed 001 ref. [7].
+//! Generalised PCA of image matrices (GLRAM; Ye, Janardan & Li 2004), seed 001 ref. \[7\].
 //!
 //! Given centred frames `D_1..D_n` (r x c), find orthonormal `L` (r x l1) and `R` (c x l2)
 //! maximising `sum ||Lᵀ D_i R||_F²` by alternating eigen-decompositions: with R fixed, L is

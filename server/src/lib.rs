@@ -8,12 +8,15 @@
 //!   folder (`ispace fixture`);
 //! - [`hull`]: the initialisation stage (background models, silhouettes, visual hull, robot
 //!   candidates, initial masks and depth) over frame-sets (`ispace hull`);
+//! - [`locate`]: the whole pipeline over frame-sets: hull stage, the greedy minimisation per
+//!   frame-set pair, refined positions, tracking (`ispace locate`);
+//! - [`track`]: persistent robot ids and the constant-velocity filter;
 //! - [`evaluate`]: scores against ground truth;
 //! - [`onboard`]: the JSON formats of onboard-camera tracking (`ispace onboard`);
 //! - the command line (`src/main.rs`).
 //!
-//! Pipeline orchestration, the tracker, storage and the HTTP API arrive here with their
-//! issues; the numerics stay in `segmentation` and `visualhull`.
+//! Storage and the HTTP API arrive here with their issue; the numerics stay in
+//! `segmentation` and `visualhull`.
 
 pub mod evaluate;
 pub mod fixture;

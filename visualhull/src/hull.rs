@@ -544,7 +544,7 @@ const ROOF_AREA_FRACTION: f64 = 0.6;
 /// roof over its top (points above the top face whose rays all hit the top face), which
 /// lifts the centroid and tilts it towards the side the cameras see least. Layer by layer
 /// the hull's area stays at the robot's cross-section up to its top and shrinks above it,
-/// so the top is where a layer's area falls under [`ROOF_AREA_FRACTION`] of the median area
+/// so the top is where a layer's area falls under 60 % of the median area
 /// of the lower half (interpolated within that layer by its area). Returns the XY centroid
 /// of the voxels below the top and the middle of floor-to-top height (the bounding-box centre
 /// that ground truth uses for z); the XY centroid leaves out the bottom 4 cm, where floor
