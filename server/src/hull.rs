@@ -128,7 +128,7 @@ impl HullStage {
             .collect::<Result<Vec<_>, _>>()?;
         let (models, skipped): (Vec<_>, Vec<_>) = trained.into_iter().unzip();
         let mut stage = Self::with_models(sequence.cameras().clone(), models, hull)?;
-        stage.warnings = skipped.into_iter().flatten().collect();
+        stage.warnings.extend(skipped.into_iter().flatten());
         Ok(stage)
     }
 
@@ -141,14 +141,26 @@ impl HullStage {
     pub fn with_models(
         cameras: CameraArray,
         models: Vec<BackgroundModel>,
-        hull: HullParams,
+        mut hull: HullParams,
     ) -> Result<Self, HullError> {
+        let mut warnings = Vec::new();
+        if cameras.len() < hull.min_views {
+            // Fewer cameras than views asked for: carve with what there is (a large phantom
+            // volume with one or two views, but still a place to start from).
+            warnings.push(format!(
+                "only {} camera(s): voxels need {} view(s) instead of {}",
+                cameras.len(),
+                cameras.len(),
+                hull.min_views
+            ));
+            hull.min_views = cameras.len().max(1);
+        }
         let min_views = hull.min_views;
         let spec = GridSpec::covering(&cameras, &hull).ok_or(HullError::NoCoverage(min_views))?;
         let tables = VoxelTables::new(&cameras, spec, hull);
         let previous = vec![None; cameras.len()];
         let scratch = vec![SegmentScratch::default(); models.len()];
-        Ok(Self { models, scratch, tables, previous, warnings: Vec::new() })
+        Ok(Self { models, scratch, tables, previous, warnings })
     }
 
     /// The background models, per camera.

@@ -80,8 +80,10 @@ impl GridSpec {
             lo = lo.inf(&c.xy());
             hi = hi.sup(&c.xy());
         }
-        // Cameras on one side of the room look across it: search well beyond their span.
-        let reach = (hi - lo).norm().max(1.0);
+        // Cameras on one side of the room look across it: search well beyond their span (and,
+        // for a single camera, as far as a camera that high sees the floor at 10 degrees).
+        let height = centres.iter().map(|c| c.z).fold(0.0f64, f64::max);
+        let reach = (hi - lo).norm().max(height * 5.7).max(1.0);
         let (lo, hi) = (lo - Vector3::repeat(reach).xy(), hi + Vector3::repeat(reach).xy());
         let needed = params.min_views.min(cameras.len()).max(1);
         let (mut found_lo, mut found_hi) = (lo, lo);
