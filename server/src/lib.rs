@@ -18,10 +18,14 @@
 //! Storage and the HTTP API arrive here with their issue; the numerics stay in
 //! `segmentation` and `visualhull`.
 
+pub mod api;
+pub mod archive;
+pub mod client;
 pub mod evaluate;
 pub mod fixture;
 pub mod hull;
 pub mod locate;
 pub mod onboard;
 pub mod sequence;
+pub mod store;
 pub mod track;

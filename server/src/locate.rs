@@ -595,12 +595,13 @@ pub struct LocateRun {
     pub warnings: Vec<String>,
 }
 
-/// Runs the whole pipeline over a sequence. `progress` is called after every frame-set.
+/// Runs the whole pipeline over a sequence. `progress` is called after every frame-set with
+/// the count done and the trajectory so far.
 pub fn run_locate(
     sequence: &Sequence,
     params: LocateParams,
     debug_dir: Option<&std::path::Path>,
-    progress: &dyn Fn(usize),
+    progress: &dyn Fn(usize, &[TrajectoryFrameJson]),
 ) -> Result<LocateRun, HullError> {
     let setup_started = Instant::now();
     let mut locator = Locator::for_sequence(sequence, params)?;
@@ -664,7 +665,7 @@ pub fn run_locate(
             let decode = decode_times.pop_front().unwrap_or_default();
             record(&mut run, frame, decode)?;
         }
-        progress(k + 1);
+        progress(k + 1, &run.trajectory.frames);
     }
     if let Some(frame) = locator.finish() {
         let decode = decode_times.pop_front().unwrap_or_default();

@@ -26,6 +26,10 @@ enum Command {
     Hull(HullArgs),
     /// Localise and track the robots of a recorded sequence (the whole pipeline).
     Locate(LocateArgs),
+    /// Serve the HTTP API (jobs, trajectories, robots, live events).
+    Serve(ServeArgs),
+    /// Upload a sequence to a server, follow its job and print the result.
+    Post(PostArgs),
     /// Time the pipeline stages on a sequence and print figures.
     Bench(BenchArgs),
     /// Compute a fixed camera's pose from landmarks with known world positions.
@@ -90,6 +94,37 @@ struct HullArgs {
     /// Write per-camera silhouettes, candidate labels and depth maps as PNG here.
     #[arg(long)]
     debug_dir: Option<PathBuf>,
+}
+
+#[derive(clap::Args)]
+struct ServeArgs {
+    /// Address to listen on (a non-loopback address needs a token).
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    bind: std::net::SocketAddr,
+    /// Data directory (database, uploads, sequences).
+    #[arg(long, default_value = "ispace-data")]
+    data: PathBuf,
+    /// Bearer token required by every mutating request.
+    #[arg(long, env = "ISPACE_TOKEN", hide_env_values = true)]
+    token: Option<String>,
+    /// Largest sequence upload (MiB).
+    #[arg(long, default_value_t = 4096)]
+    max_sequence_mib: u64,
+    /// Largest other request body, such as a frame-set (MiB).
+    #[arg(long, default_value_t = 64)]
+    max_body_mib: usize,
+}
+
+#[derive(clap::Args)]
+struct PostArgs {
+    /// The ASL sequence folder.
+    sequence: PathBuf,
+    /// The server, e.g. http://127.0.0.1:8080.
+    #[arg(long)]
+    server: String,
+    /// Bearer token.
+    #[arg(long, env = "ISPACE_TOKEN", hide_env_values = true)]
+    token: Option<String>,
 }
 
 #[derive(clap::Args)]
@@ -347,6 +382,66 @@ fn print_scores(run: &HullRun) {
     }
 }
 
+fn serve(args: ServeArgs) -> Result<()> {
+    let mut config = ispace::api::ServerConfig::new(args.data);
+    config.token = args.token.filter(|t| !t.is_empty());
+    config.sequence_limit_bytes = args.max_sequence_mib << 20;
+    config.body_limit_bytes = args.max_body_mib << 20;
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting the runtime")?;
+    runtime.block_on(ispace::api::serve(args.bind, config))?;
+    Ok(())
+}
+
+fn post(args: PostArgs) -> Result<()> {
+    use ispace::client::Client;
+    // Refuse a folder that is not a sequence before sending anything.
+    let sequence = Sequence::open(&args.sequence)?;
+    let total: u64 = sequence
+        .streams()
+        .iter()
+        .flat_map(|s| s.frames.iter())
+        .filter_map(|f| std::fs::metadata(&f.file).ok())
+        .map(|m| m.len())
+        .sum();
+    let client = Client::new(&args.server, args.token);
+    let bar = progress_bar(total, "upload");
+    let posted = client.post_sequence(&args.sequence, &|sent| bar.set_position(sent.min(total)))?;
+    bar.finish_and_clear();
+    let id = posted["id"].as_str().context("the server's answer has no job id")?.to_owned();
+    println!("posted as job {id}");
+    let bar = progress_bar(0, "processing");
+    let job = loop {
+        let job = client.get(&format!("/sequences/{id}"))?;
+        bar.set_length(job["frames_total"].as_u64().unwrap_or(0));
+        bar.set_position(job["frames_done"].as_u64().unwrap_or(0));
+        match job["state"].as_str() {
+            Some("done") | Some("failed") => break job,
+            _ => std::thread::sleep(Duration::from_millis(250)),
+        }
+    };
+    bar.finish_and_clear();
+    if job["state"] == "failed" {
+        bail!("job {id} failed: {}", job["error"].as_str().unwrap_or("unknown error"));
+    }
+    let summary = &job["summary"];
+    println!("job {id} done: {} frame-sets", summary["frame_sets"]);
+    if let Some(truth) = summary.get("ground_truth") {
+        let mm = |v: &serde_json::Value| v.as_f64().map_or("-".to_owned(), |v| format!("{:.1}", v * 1e3));
+        println!(
+            "against ground truth: position RMSE {} mm XY, {} mm 3D; velocity RMSE {} mm/frame; yaw-rate RMSE {} rad/s; {} id switches, {} missed, {} false",
+            mm(&truth["position_rmse_xy_m"]),
+            mm(&truth["position_rmse_3d_m"]),
+            mm(&truth["velocity_rmse_m_per_frame"]),
+            truth["yaw_rate_rmse_rad_s"].as_f64().map_or("-".to_owned(), |v| format!("{v:.3}")),
+            truth["id_switches"],
+            truth["missed"],
+            truth["false_robots"]
+        );
+    }
+    println!("trajectory: {}/api/v1/sequences/{id}/trajectory", args.server.trim_end_matches('/'));
+    Ok(())
+}
+
 fn locate(args: LocateArgs) -> Result<()> {
     use ispace::locate::{LocateParams, run_locate};
     let started = Instant::now();
@@ -357,7 +452,7 @@ fn locate(args: LocateArgs) -> Result<()> {
     let params = LocateParams { hull_only: args.hull_only, pyramid: !args.no_pyramid, ..LocateParams::default() };
     let total = sequence.frame_sets().len();
     let bar = progress_bar(total as u64, "locate");
-    let run = run_locate(&sequence, params, args.debug_dir.as_deref(), &|done| bar.set_position(done as u64))?;
+    let run = run_locate(&sequence, params, args.debug_dir.as_deref(), &|done, _| bar.set_position(done as u64))?;
     bar.finish_and_clear();
     for warning in &run.warnings {
         eprintln!("warning: {warning}");
@@ -525,6 +620,8 @@ fn main() -> std::process::ExitCode {
         Command::Fixture(args) => fixture(args),
         Command::Hull(args) => hull(args),
         Command::Locate(args) => locate(args),
+        Command::Serve(args) => serve(args),
+        Command::Post(args) => post(args),
         Command::Bench(args) => bench(args),
         Command::Calibrate(args) => calibrate(args),
         Command::Onboard(args) => onboard(args),

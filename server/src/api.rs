@@ -1,0 +1,561 @@
+//! The HTTP API (`ispace serve`): JSON under `/api/v1`, errors as RFC 9457
+//! `application/problem+json`, live events as server-sent events.
+//!
+//! Posted sequences are streamed to disk (never held in memory), extracted safely
+//! ([`crate::archive`]) and queued; one worker thread runs the pipeline off the async runtime
+//! (rayon inside), so the API stays responsive while frames are crunched. Jobs and
+//! trajectories live in SQLite ([`crate::store`]); a restart resumes queued and interrupted
+//! jobs. Mutating requests need the bearer token when one is configured, and a non-loopback
+//! bind is refused without one.
+
+use crate::locate::{LocateParams, RobotJson, TrajectoryFrameJson, TrajectoryJson, run_locate};
+use crate::sequence::Sequence;
+use crate::store::{JobRecord, JobState, Store, StoreError};
+use axum::body::Body;
+use axum::extract::{DefaultBodyLimit, Path as UrlPath, Query, Request, State};
+use axum::http::{HeaderMap, HeaderValue, Method, StatusCode, header};
+use axum::middleware::Next;
+use axum::response::sse::{Event, KeepAlive, Sse};
+use axum::response::{IntoResponse, Response};
+use axum::routing::get;
+use axum::{Json, Router};
+use futures_util::StreamExt;
+use std::collections::BTreeMap;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex, RwLock};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use tokio::io::AsyncWriteExt;
+use tokio::sync::broadcast;
+
+/// Server settings.
+#[derive(Debug, Clone)]
+pub struct ServerConfig {
+    /// Data directory: the database, uploads and extracted sequences.
+    pub data_dir: PathBuf,
+    /// Bearer token every mutating request needs (when set).
+    pub token: Option<String>,
+    /// Largest sequence upload (bytes).
+    pub sequence_limit_bytes: u64,
+    /// Largest JSON or frame-set body (bytes).
+    pub body_limit_bytes: usize,
+    /// Time limit of a request other than an upload or the event stream.
+    pub request_timeout: Duration,
+}
+
+impl ServerConfig {
+    /// Defaults for a data directory: 4 GiB uploads, 64 MiB other bodies, 30 s requests.
+    pub fn new(data_dir: PathBuf) -> Self {
+        Self {
+            data_dir,
+            token: None,
+            sequence_limit_bytes: 4 << 30,
+            body_limit_bytes: 64 << 20,
+            request_timeout: Duration::from_secs(30),
+        }
+    }
+}
+
+/// Why the server cannot start.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    /// A non-loopback address without a token.
+    #[error("refusing to listen on {0} without a token: pass --token or set ISPACE_TOKEN (or bind to 127.0.0.1)")]
+    NeedsToken(SocketAddr),
+    /// The data directory or database is unusable.
+    #[error("{0}")]
+    Store(#[from] StoreError),
+    /// I/O.
+    #[error("{path}: {source}")]
+    Io {
+        /// Path.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+}
+
+/// A problem (RFC 9457).
+#[derive(Debug, Clone)]
+pub struct Problem {
+    status: StatusCode,
+    detail: String,
+}
+
+impl Problem {
+    fn new(status: StatusCode, detail: impl Into<String>) -> Self {
+        Self { status, detail: detail.into() }
+    }
+    fn not_found(detail: impl Into<String>) -> Self {
+        Self::new(StatusCode::NOT_FOUND, detail)
+    }
+    fn internal(error: impl std::fmt::Display) -> Self {
+        Self::new(StatusCode::INTERNAL_SERVER_ERROR, error.to_string())
+    }
+}
+
+impl IntoResponse for Problem {
+    fn into_response(self) -> Response {
+        let body = serde_json::json!({
+            "type": "about:blank",
+            "title": self.status.canonical_reason().unwrap_or("error"),
+            "status": self.status.as_u16(),
+            "detail": self.detail,
+        });
+        let mut response = (self.status, body.to_string()).into_response();
+        response.headers_mut().insert(header::CONTENT_TYPE, HeaderValue::from_static("application/problem+json"));
+        response
+    }
+}
+
+impl From<StoreError> for Problem {
+    fn from(e: StoreError) -> Self {
+        Self::internal(e)
+    }
+}
+
+/// A robot's latest state as served by `/robots`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RobotStatus {
+    /// Id.
+    pub id: u32,
+    /// What it is (`mobile`: localised by the fixed cameras).
+    pub kind: String,
+    /// Time of the state (ns).
+    pub timestamp_ns: u64,
+    /// Where it came from (`sequence:<job id>`).
+    pub source: String,
+    /// Position (m).
+    pub position: [f64; 3],
+    /// Velocity (m/s).
+    pub velocity: [f64; 3],
+    /// Angular velocity (rad/s).
+    pub angular_velocity: [f64; 3],
+}
+
+/// What the event stream carries.
+#[derive(Debug, Clone, serde::Serialize)]
+#[serde(tag = "type", rename_all = "lowercase")]
+pub enum ServerEvent {
+    /// A job's progress or state changed.
+    Job(JobRecord),
+    /// A robot's state.
+    Robot(RobotStatus),
+}
+
+/// Shared state of the handlers and the worker.
+pub struct AppState {
+    config: ServerConfig,
+    store: Mutex<Store>,
+    queue: std::sync::mpsc::Sender<String>,
+    events: broadcast::Sender<ServerEvent>,
+    robots: RwLock<BTreeMap<u32, Vec<RobotStatus>>>,
+}
+
+/// Most states kept per robot for `/robots/{id}/trajectory`.
+const ROBOT_HISTORY: usize = 100_000;
+
+impl AppState {
+    fn lock_store(&self) -> Result<std::sync::MutexGuard<'_, Store>, Problem> {
+        self.store.lock().map_err(|_| Problem::internal("the database lock is poisoned"))
+    }
+
+    fn publish_job(&self, id: &str) {
+        if let Ok(store) = self.store.lock()
+            && let Ok(Some(job)) = store.job(id)
+        {
+            let _ = self.events.send(ServerEvent::Job(job));
+        }
+    }
+
+    fn publish_robots(&self, source: &str, frame: &TrajectoryFrameJson) {
+        let Ok(mut robots) = self.robots.write() else { return };
+        for robot in &frame.robots {
+            let status = robot_status(robot, frame.timestamp_ns, source);
+            let history = robots.entry(robot.id).or_default();
+            if history.len() >= ROBOT_HISTORY {
+                history.remove(0);
+            }
+            history.push(status.clone());
+            let _ = self.events.send(ServerEvent::Robot(status));
+        }
+    }
+}
+
+fn robot_status(robot: &RobotJson, timestamp_ns: u64, source: &str) -> RobotStatus {
+    RobotStatus {
+        id: robot.id,
+        kind: "mobile".to_owned(),
+        timestamp_ns,
+        source: source.to_owned(),
+        position: robot.position,
+        velocity: robot.velocity,
+        angular_velocity: robot.angular_velocity,
+    }
+}
+
+fn now_ns() -> u64 {
+    SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// Opens the data directory, starts the worker (resuming queued and interrupted jobs) and
+/// returns the router.
+pub fn app(config: ServerConfig) -> Result<Router, ServeError> {
+    for dir in [config.data_dir.clone(), config.data_dir.join("jobs"), config.data_dir.join("uploads")] {
+        std::fs::create_dir_all(&dir).map_err(|source| ServeError::Io { path: dir.clone(), source })?;
+    }
+    let store = Store::open(&config.data_dir.join("ispace.db"))?;
+    let pending = store.requeue_interrupted()?;
+    let (queue, jobs) = std::sync::mpsc::channel::<String>();
+    let (events, _) = broadcast::channel(4096);
+    let state =
+        Arc::new(AppState { config, store: Mutex::new(store), queue, events, robots: RwLock::new(BTreeMap::new()) });
+    for id in pending {
+        let _ = state.queue.send(id);
+    }
+    let worker_state = Arc::clone(&state);
+    std::thread::Builder::new()
+        .name("ispace-worker".into())
+        .spawn(move || {
+            while let Ok(id) = jobs.recv() {
+                run_job(&worker_state, &id);
+            }
+        })
+        .map_err(|source| ServeError::Io { path: PathBuf::from("worker thread"), source })?;
+    Ok(router(state))
+}
+
+fn router(state: Arc<AppState>) -> Router {
+    let limit = state.config.body_limit_bytes;
+    let api = Router::new()
+        .route("/health", get(health))
+        .route("/cameras", get(get_cameras).put(put_cameras))
+        .route("/sequences", get(list_sequences).post(post_sequence).layer(DefaultBodyLimit::disable()))
+        .route("/sequences/{id}", get(get_sequence).delete(delete_sequence))
+        .route("/sequences/{id}/trajectory", get(get_trajectory))
+        .route("/robots", get(list_robots))
+        .route("/robots/{id}", get(get_robot))
+        .route("/robots/{id}/trajectory", get(get_robot_trajectory))
+        .route("/events", get(events))
+        .fallback(|| async { Problem::not_found("no such endpoint") });
+    Router::new()
+        .nest("/api/v1", api)
+        .layer(DefaultBodyLimit::max(limit))
+        .layer(axum::middleware::from_fn_with_state(Arc::clone(&state), guard))
+        .with_state(state)
+}
+
+/// Token check on mutating requests, and the time limit on ordinary requests.
+async fn guard(State(state): State<Arc<AppState>>, request: Request, next: Next) -> Response {
+    let mutating = !matches!(*request.method(), Method::GET | Method::HEAD | Method::OPTIONS);
+    if mutating && let Some(token) = &state.config.token {
+        let given = request
+            .headers()
+            .get(header::AUTHORIZATION)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.strip_prefix("Bearer "));
+        if given != Some(token.as_str()) {
+            return Problem::new(StatusCode::UNAUTHORIZED, "this request needs the server's bearer token")
+                .into_response();
+        }
+    }
+    let path = request.uri().path().to_owned();
+    let long = path.ends_with("/events") || (path.ends_with("/sequences") && request.method() == Method::POST);
+    if long {
+        return next.run(request).await;
+    }
+    match tokio::time::timeout(state.config.request_timeout, next.run(request)).await {
+        Ok(response) => response,
+        Err(_) => Problem::new(StatusCode::SERVICE_UNAVAILABLE, "the request took too long").into_response(),
+    }
+}
+
+async fn health(State(state): State<Arc<AppState>>) -> Result<Json<serde_json::Value>, Problem> {
+    let jobs = state.lock_store()?.jobs()?;
+    let queued = jobs.iter().filter(|j| matches!(j.state, JobState::Queued | JobState::Running)).count();
+    Ok(Json(serde_json::json!({"status": "ok", "version": env!("CARGO_PKG_VERSION"), "jobs_pending": queued})))
+}
+
+/// The camera array as JSON: per camera its id and its `sensor.yaml` keys.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct CamerasJson {
+    /// Cameras.
+    pub cameras: Vec<CameraJson>,
+}
+
+/// One camera: its id and the EuRoC `sensor.yaml` keys (design README).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct CameraJson {
+    /// Id (`cam0`).
+    pub id: String,
+    /// The `sensor.yaml` keys.
+    #[serde(flatten)]
+    pub sensor: serde_json::Map<String, serde_json::Value>,
+}
+
+async fn get_cameras(State(state): State<Arc<AppState>>) -> Result<Response, Problem> {
+    match state.lock_store()?.cameras()? {
+        Some(json) => Ok(([(header::CONTENT_TYPE, "application/json")], json).into_response()),
+        None => Err(Problem::not_found("no camera array configured: PUT /api/v1/cameras")),
+    }
+}
+
+async fn put_cameras(State(state): State<Arc<AppState>>, body: axum::body::Bytes) -> Result<Response, Problem> {
+    let parsed: CamerasJson = serde_json::from_slice(&body)
+        .map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("not a camera array: {e}")))?;
+    if parsed.cameras.is_empty() {
+        return Err(Problem::new(StatusCode::UNPROCESSABLE_ENTITY, "the camera array is empty"));
+    }
+    let mut cameras = Vec::new();
+    for camera in &parsed.cameras {
+        // JSON is YAML: the sensor.yaml reader validates every key (NaN, focal, T_BS, ...).
+        let text = serde_json::Value::Object(camera.sensor.clone()).to_string();
+        let config = visualhull::sensor_yaml::parse(&text, Path::new(&camera.id))
+            .map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, format!("camera {}: {e}", camera.id)))?;
+        cameras.push((camera.id.clone(), config.camera));
+    }
+    visualhull::CameraArray::new(cameras).map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, e.to_string()))?;
+    let json = serde_json::to_string(&parsed).map_err(Problem::internal)?;
+    state.lock_store()?.put_cameras(&json)?;
+    Ok((StatusCode::OK, [(header::CONTENT_TYPE, "application/json")], json).into_response())
+}
+
+async fn list_sequences(State(state): State<Arc<AppState>>) -> Result<Json<Vec<JobRecord>>, Problem> {
+    Ok(Json(state.lock_store()?.jobs()?))
+}
+
+async fn get_sequence(
+    State(state): State<Arc<AppState>>,
+    UrlPath(id): UrlPath<String>,
+) -> Result<Json<JobRecord>, Problem> {
+    state.lock_store()?.job(&id)?.map(Json).ok_or_else(|| Problem::not_found(format!("no sequence {id:?}")))
+}
+
+async fn get_trajectory(State(state): State<Arc<AppState>>, UrlPath(id): UrlPath<String>) -> Result<Response, Problem> {
+    let store = state.lock_store()?;
+    let job = store.job(&id)?.ok_or_else(|| Problem::not_found(format!("no sequence {id:?}")))?;
+    match store.trajectory(&id)? {
+        Some(json) => Ok(([(header::CONTENT_TYPE, "application/json")], json).into_response()),
+        None => Err(Problem::new(StatusCode::CONFLICT, format!("sequence {id:?} is {:?}, not done", job.state))),
+    }
+}
+
+async fn delete_sequence(
+    State(state): State<Arc<AppState>>,
+    UrlPath(id): UrlPath<String>,
+) -> Result<StatusCode, Problem> {
+    {
+        let store = state.lock_store()?;
+        let job = store.job(&id)?.ok_or_else(|| Problem::not_found(format!("no sequence {id:?}")))?;
+        if job.state == JobState::Running {
+            return Err(Problem::new(StatusCode::CONFLICT, format!("sequence {id:?} is being processed")));
+        }
+        store.delete_job(&id)?;
+    }
+    let dir = state.config.data_dir.join("jobs").join(&id);
+    let _ = tokio::fs::remove_dir_all(&dir).await;
+    Ok(StatusCode::NO_CONTENT)
+}
+
+/// A job id: time-ordered and unique within the process.
+fn new_job_id() -> String {
+    static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    format!("{:x}-{:x}-{n}", now_ns(), std::process::id())
+}
+
+async fn post_sequence(
+    State(state): State<Arc<AppState>>,
+    headers: HeaderMap,
+    body: Body,
+) -> Result<Response, Problem> {
+    let limit = state.config.sequence_limit_bytes;
+    if let Some(length) =
+        headers.get(header::CONTENT_LENGTH).and_then(|v| v.to_str().ok()).and_then(|v| v.parse::<u64>().ok())
+        && length > limit
+    {
+        return Err(Problem::new(StatusCode::PAYLOAD_TOO_LARGE, format!("the body is larger than {limit} bytes")));
+    }
+    let id = new_job_id();
+    let upload = state.config.data_dir.join("uploads").join(format!("{id}.tar"));
+    // Stream the body to disk, counting.
+    let written = async {
+        let mut file = tokio::fs::File::create(&upload).await.map_err(Problem::internal)?;
+        let mut stream = body.into_data_stream();
+        let mut total = 0u64;
+        while let Some(chunk) = stream.next().await {
+            let chunk = chunk.map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("reading the body: {e}")))?;
+            total += chunk.len() as u64;
+            if total > limit {
+                return Err(Problem::new(
+                    StatusCode::PAYLOAD_TOO_LARGE,
+                    format!("the body is larger than {limit} bytes"),
+                ));
+            }
+            file.write_all(&chunk).await.map_err(Problem::internal)?;
+        }
+        file.flush().await.map_err(Problem::internal)?;
+        Ok::<u64, Problem>(total)
+    }
+    .await;
+    if let Err(problem) = written {
+        let _ = tokio::fs::remove_file(&upload).await;
+        return Err(problem);
+    }
+    let jobs_dir = state.config.data_dir.join("jobs");
+    let job_id = id.clone();
+    let extracted = tokio::task::spawn_blocking(move || extract_upload(&upload, &jobs_dir, &job_id))
+        .await
+        .map_err(Problem::internal)?;
+    extracted?;
+    state.lock_store()?.insert_job(&id, now_ns())?;
+    state.publish_job(&id);
+    state.queue.send(id.clone()).map_err(|_| Problem::internal("the worker has stopped"))?;
+    let location = format!("/api/v1/sequences/{id}");
+    let body = serde_json::json!({"id": id, "state": "queued", "location": location});
+    Ok((StatusCode::ACCEPTED, [(header::LOCATION, location)], Json(body)).into_response())
+}
+
+/// Extracts an uploaded archive into `jobs/<id>/` through a staging folder, and checks it
+/// is a readable sequence; on any error nothing is left behind.
+fn extract_upload(upload: &Path, jobs_dir: &Path, id: &str) -> Result<(), Problem> {
+    let staging = jobs_dir.join(format!(".{id}.partial"));
+    let result = (|| {
+        std::fs::create_dir_all(&staging).map_err(Problem::internal)?;
+        let file = std::fs::File::open(upload).map_err(Problem::internal)?;
+        crate::archive::extract(file, &staging, &crate::archive::ArchiveLimits::default())
+            .map_err(|e| Problem::new(StatusCode::BAD_REQUEST, e.to_string()))?;
+        let root = crate::archive::sequence_root(&staging);
+        Sequence::open(&root)
+            .map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, format!("not a sequence: {e}")))?;
+        std::fs::rename(&staging, jobs_dir.join(id)).map_err(Problem::internal)
+    })();
+    let _ = std::fs::remove_file(upload);
+    if result.is_err() {
+        let _ = std::fs::remove_dir_all(&staging);
+    }
+    result
+}
+
+/// Runs one job on the worker thread.
+fn run_job(state: &AppState, id: &str) {
+    let dir = state.config.data_dir.join("jobs").join(id);
+    let outcome = (|| -> Result<(TrajectoryJson, serde_json::Value), String> {
+        let sequence = Sequence::open(&crate::archive::sequence_root(&dir)).map_err(|e| e.to_string())?;
+        let total = sequence.frame_sets().len() as u64;
+        state.store.lock().map_err(|_| "database lock poisoned")?.set_running(id, total).map_err(|e| e.to_string())?;
+        state.publish_job(id);
+        let source = format!("sequence:{id}");
+        let run = run_locate(&sequence, LocateParams::default(), None, &|done, frames| {
+            if let Ok(store) = state.store.lock() {
+                let _ = store.set_progress(id, done as u64);
+            }
+            if let Some(frame) = frames.last() {
+                state.publish_robots(&source, frame);
+            }
+            state.publish_job(id);
+        })
+        .map_err(|e| e.to_string())?;
+        let mut summary = serde_json::json!({
+            "frame_sets": run.trajectory.frames.len(),
+            "mean_greedy_iterations": run.iterations.iter().sum::<usize>() as f64 / run.iterations.len().max(1) as f64,
+            "warnings": run.warnings,
+        });
+        if let Some(scores) = &run.scores {
+            summary["ground_truth"] = serde_json::json!({
+                "position_rmse_xy_m": scores.rmse_xy_m(),
+                "position_rmse_3d_m": scores.rmse_xyz_m(),
+                "velocity_rmse_m_per_frame": scores.rmse_velocity_m_per_frame(),
+                "yaw_rate_rmse_rad_s": scores.rmse_yaw_rate_rad_s(),
+                "id_switches": scores.id_switches,
+                "missed": scores.missed,
+                "false_robots": scores.false_positives,
+            });
+        }
+        Ok((run.trajectory, summary))
+    })();
+    if let Ok(mut store) = state.store.lock() {
+        let stored = match &outcome {
+            Ok((trajectory, summary)) => serde_json::to_string(trajectory)
+                .map_err(|e| e.to_string())
+                .and_then(|json| store.finish(id, &json, summary).map_err(|e| e.to_string())),
+            Err(e) => Err(e.clone()),
+        };
+        if let Err(e) = stored {
+            let _ = store.fail(id, &e);
+        }
+    }
+    state.publish_job(id);
+}
+
+async fn list_robots(State(state): State<Arc<AppState>>) -> Result<Json<Vec<RobotStatus>>, Problem> {
+    let robots = state.robots.read().map_err(|_| Problem::internal("robot table poisoned"))?;
+    Ok(Json(robots.values().filter_map(|h| h.last().cloned()).collect()))
+}
+
+async fn get_robot(
+    State(state): State<Arc<AppState>>,
+    UrlPath(id): UrlPath<String>,
+) -> Result<Json<RobotStatus>, Problem> {
+    let robot = id.parse::<u32>().map_err(|_| Problem::not_found(format!("no robot {id:?}")))?;
+    let robots = state.robots.read().map_err(|_| Problem::internal("robot table poisoned"))?;
+    robots
+        .get(&robot)
+        .and_then(|h| h.last().cloned())
+        .map(Json)
+        .ok_or_else(|| Problem::not_found(format!("no robot {id}")))
+}
+
+/// `?since=` (ns): only states after that time.
+#[derive(Debug, serde::Deserialize)]
+struct Since {
+    since: Option<u64>,
+}
+
+async fn get_robot_trajectory(
+    State(state): State<Arc<AppState>>,
+    UrlPath(id): UrlPath<String>,
+    Query(query): Query<Since>,
+) -> Result<Json<Vec<RobotStatus>>, Problem> {
+    let robot = id.parse::<u32>().map_err(|_| Problem::not_found(format!("no robot {id:?}")))?;
+    let robots = state.robots.read().map_err(|_| Problem::internal("robot table poisoned"))?;
+    let history = robots.get(&robot).ok_or_else(|| Problem::not_found(format!("no robot {id}")))?;
+    let since = query.since.unwrap_or(0);
+    Ok(Json(history.iter().filter(|s| s.timestamp_ns > since).cloned().collect()))
+}
+
+async fn events(
+    State(state): State<Arc<AppState>>,
+) -> Sse<impl futures_util::Stream<Item = Result<Event, std::convert::Infallible>>> {
+    let stream =
+        tokio_stream::wrappers::BroadcastStream::new(state.events.subscribe()).filter_map(|event| async move {
+            // A subscriber that falls behind skips what it missed rather than stalling the rest.
+            let event = event.ok()?;
+            let kind = match &event {
+                ServerEvent::Job(_) => "job",
+                ServerEvent::Robot(_) => "robot",
+            };
+            Event::default().event(kind).json_data(&event).ok().map(Ok)
+        });
+    Sse::new(stream).keep_alive(KeepAlive::default())
+}
+
+/// Binds and serves until Ctrl-C. Prints the address it listens on (the port when `:0`).
+pub async fn serve(bind: SocketAddr, config: ServerConfig) -> Result<(), ServeError> {
+    if !bind.ip().is_loopback() && config.token.is_none() {
+        return Err(ServeError::NeedsToken(bind));
+    }
+    let app = app(config)?;
+    let listener = tokio::net::TcpListener::bind(bind)
+        .await
+        .map_err(|source| ServeError::Io { path: PathBuf::from(bind.to_string()), source })?;
+    let local =
+        listener.local_addr().map_err(|source| ServeError::Io { path: PathBuf::from(bind.to_string()), source })?;
+    println!("listening on http://{local}");
+    axum::serve(listener, app)
+        .with_graceful_shutdown(async {
+            let _ = tokio::signal::ctrl_c().await;
+        })
+        .await
+        .map_err(|source| ServeError::Io { path: PathBuf::from(local.to_string()), source })
+}

@@ -1,0 +1,267 @@
+//! Durable state of the server: jobs (posted sequences), their trajectories and the camera
+//! array, in one SQLite file in the data directory.
+//!
+//! Every change is one transaction, so a reader never sees half a result: a job is `done`
+//! exactly when its trajectory row exists. The database runs in WAL mode with full sync:
+//! after a crash or `kill -9` it holds every committed job; [`Store::requeue_interrupted`]
+//! puts the jobs that were running back in the queue.
+
+use rusqlite::{Connection, OptionalExtension, params};
+use std::path::Path;
+use thiserror::Error;
+
+/// A storage failure.
+#[derive(Debug, Error)]
+pub enum StoreError {
+    /// SQLite failed.
+    #[error("database: {0}")]
+    Sqlite(#[from] rusqlite::Error),
+    /// No job with that id.
+    #[error("no sequence job {0:?}")]
+    NoSuchJob(String),
+}
+
+/// A job's life cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum JobState {
+    /// Waiting for a worker.
+    Queued,
+    /// Being processed.
+    Running,
+    /// Finished; the trajectory is stored.
+    Done,
+    /// Finished with an error.
+    Failed,
+}
+
+impl JobState {
+    fn as_str(self) -> &'static str {
+        match self {
+            Self::Queued => "queued",
+            Self::Running => "running",
+            Self::Done => "done",
+            Self::Failed => "failed",
+        }
+    }
+
+    fn parse(text: &str) -> Self {
+        match text {
+            "running" => Self::Running,
+            "done" => Self::Done,
+            "failed" => Self::Failed,
+            _ => Self::Queued,
+        }
+    }
+}
+
+/// One job as stored (and served by `GET /sequences/{id}`).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct JobRecord {
+    /// Id.
+    pub id: String,
+    /// State.
+    pub state: JobState,
+    /// Frame-sets processed.
+    pub frames_done: u64,
+    /// Frame-sets in the sequence (0 until known).
+    pub frames_total: u64,
+    /// Why it failed.
+    pub error: Option<String>,
+    /// When it was posted (ns since the Unix epoch).
+    pub created_ns: u64,
+    /// Result summary (errors against ground truth, timings) once done.
+    pub summary: Option<serde_json::Value>,
+}
+
+/// The database.
+pub struct Store {
+    conn: Connection,
+}
+
+const SCHEMA: &str = "
+CREATE TABLE IF NOT EXISTS jobs (
+    id TEXT PRIMARY KEY,
+    state TEXT NOT NULL,
+    frames_done INTEGER NOT NULL DEFAULT 0,
+    frames_total INTEGER NOT NULL DEFAULT 0,
+    error TEXT,
+    created_ns INTEGER NOT NULL,
+    summary TEXT
+);
+CREATE TABLE IF NOT EXISTS trajectories (
+    job_id TEXT PRIMARY KEY REFERENCES jobs(id) ON DELETE CASCADE,
+    json TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS cameras (
+    singleton INTEGER PRIMARY KEY CHECK (singleton = 1),
+    json TEXT NOT NULL
+);
+";
+
+impl Store {
+    /// Opens (creating when needed) the database at `path`.
+    pub fn open(path: &Path) -> Result<Self, StoreError> {
+        let conn = Connection::open(path)?;
+        conn.pragma_update(None, "journal_mode", "WAL")?;
+        conn.pragma_update(None, "synchronous", "FULL")?;
+        conn.pragma_update(None, "foreign_keys", "ON")?;
+        conn.execute_batch(SCHEMA)?;
+        Ok(Self { conn })
+    }
+
+    /// Records a new queued job.
+    pub fn insert_job(&self, id: &str, created_ns: u64) -> Result<(), StoreError> {
+        self.conn.execute(
+            "INSERT INTO jobs (id, state, created_ns) VALUES (?1, ?2, ?3)",
+            params![id, JobState::Queued.as_str(), created_ns as i64],
+        )?;
+        Ok(())
+    }
+
+    /// Marks a job running with its frame count.
+    pub fn set_running(&self, id: &str, frames_total: u64) -> Result<(), StoreError> {
+        self.update(
+            id,
+            "UPDATE jobs SET state = ?2, frames_done = 0, frames_total = ?3, error = NULL WHERE id = ?1",
+            params![id, JobState::Running.as_str(), frames_total as i64],
+        )
+    }
+
+    /// Records progress.
+    pub fn set_progress(&self, id: &str, frames_done: u64) -> Result<(), StoreError> {
+        self.update(id, "UPDATE jobs SET frames_done = ?2 WHERE id = ?1", params![id, frames_done as i64])
+    }
+
+    /// Stores the trajectory and marks the job done, in one transaction.
+    pub fn finish(&mut self, id: &str, trajectory_json: &str, summary: &serde_json::Value) -> Result<(), StoreError> {
+        let tx = self.conn.transaction()?;
+        tx.execute("INSERT OR REPLACE INTO trajectories (job_id, json) VALUES (?1, ?2)", params![id, trajectory_json])?;
+        let changed = tx.execute(
+            "UPDATE jobs SET state = ?2, frames_done = frames_total, summary = ?3 WHERE id = ?1",
+            params![id, JobState::Done.as_str(), summary.to_string()],
+        )?;
+        if changed == 0 {
+            return Err(StoreError::NoSuchJob(id.to_owned()));
+        }
+        tx.commit()?;
+        Ok(())
+    }
+
+    /// Marks a job failed.
+    pub fn fail(&self, id: &str, error: &str) -> Result<(), StoreError> {
+        self.update(
+            id,
+            "UPDATE jobs SET state = ?2, error = ?3 WHERE id = ?1",
+            params![id, JobState::Failed.as_str(), error],
+        )
+    }
+
+    fn update(&self, id: &str, sql: &str, params: impl rusqlite::Params) -> Result<(), StoreError> {
+        if self.conn.execute(sql, params)? == 0 { Err(StoreError::NoSuchJob(id.to_owned())) } else { Ok(()) }
+    }
+
+    /// One job.
+    pub fn job(&self, id: &str) -> Result<Option<JobRecord>, StoreError> {
+        Ok(self
+            .conn
+            .query_row(
+                "SELECT id, state, frames_done, frames_total, error, created_ns, summary FROM jobs WHERE id = ?1",
+                params![id],
+                row_to_job,
+            )
+            .optional()?)
+    }
+
+    /// Every job, oldest first.
+    pub fn jobs(&self) -> Result<Vec<JobRecord>, StoreError> {
+        let mut statement = self.conn.prepare(
+            "SELECT id, state, frames_done, frames_total, error, created_ns, summary FROM jobs ORDER BY created_ns, id",
+        )?;
+        let rows = statement.query_map([], row_to_job)?;
+        Ok(rows.collect::<Result<_, _>>()?)
+    }
+
+    /// Deletes a job and its trajectory; false when there was none.
+    pub fn delete_job(&self, id: &str) -> Result<bool, StoreError> {
+        Ok(self.conn.execute("DELETE FROM jobs WHERE id = ?1", params![id])? > 0)
+    }
+
+    /// A finished job's trajectory JSON.
+    pub fn trajectory(&self, id: &str) -> Result<Option<String>, StoreError> {
+        Ok(self
+            .conn
+            .query_row("SELECT json FROM trajectories WHERE job_id = ?1", params![id], |r| r.get(0))
+            .optional()?)
+    }
+
+    /// After a restart: jobs left running go back to the queue. Returns every queued job,
+    /// oldest first.
+    pub fn requeue_interrupted(&self) -> Result<Vec<String>, StoreError> {
+        self.conn.execute(
+            "UPDATE jobs SET state = ?1, frames_done = 0 WHERE state = ?2",
+            params![JobState::Queued.as_str(), JobState::Running.as_str()],
+        )?;
+        let mut statement = self.conn.prepare("SELECT id FROM jobs WHERE state = ?1 ORDER BY created_ns, id")?;
+        let rows = statement.query_map(params![JobState::Queued.as_str()], |r| r.get(0))?;
+        Ok(rows.collect::<Result<_, _>>()?)
+    }
+
+    /// Stores the camera array (JSON).
+    pub fn put_cameras(&self, json: &str) -> Result<(), StoreError> {
+        self.conn.execute("INSERT OR REPLACE INTO cameras (singleton, json) VALUES (1, ?1)", params![json])?;
+        Ok(())
+    }
+
+    /// The stored camera array (JSON).
+    pub fn cameras(&self) -> Result<Option<String>, StoreError> {
+        Ok(self.conn.query_row("SELECT json FROM cameras WHERE singleton = 1", [], |r| r.get(0)).optional()?)
+    }
+}
+
+fn row_to_job(row: &rusqlite::Row<'_>) -> rusqlite::Result<JobRecord> {
+    let state: String = row.get(1)?;
+    let summary: Option<String> = row.get(6)?;
+    Ok(JobRecord {
+        id: row.get(0)?,
+        state: JobState::parse(&state),
+        frames_done: row.get::<_, i64>(2)?.max(0) as u64,
+        frames_total: row.get::<_, i64>(3)?.max(0) as u64,
+        error: row.get(4)?,
+        created_ns: row.get::<_, i64>(5)?.max(0) as u64,
+        summary: summary.and_then(|s| serde_json::from_str(&s).ok()),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_job_goes_from_queued_to_done_and_survives_reopening() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("ispace.db");
+        {
+            let mut store = Store::open(&path).unwrap();
+            store.insert_job("a", 1).unwrap();
+            store.insert_job("b", 2).unwrap();
+            store.set_running("a", 10).unwrap();
+            store.set_progress("a", 4).unwrap();
+            assert_eq!(store.job("a").unwrap().unwrap().frames_done, 4);
+            store.finish("a", "{\"frames\": []}", &serde_json::json!({"frames": 10})).unwrap();
+            store.set_running("b", 5).unwrap();
+            assert!(matches!(store.set_progress("zzz", 1), Err(StoreError::NoSuchJob(_))));
+        }
+        // "Crash" with b running: reopening requeues it and keeps a's result.
+        let store = Store::open(&path).unwrap();
+        assert_eq!(store.requeue_interrupted().unwrap(), vec!["b".to_owned()]);
+        let a = store.job("a").unwrap().unwrap();
+        assert_eq!(a.state, JobState::Done);
+        assert_eq!(a.frames_done, 10);
+        assert_eq!(store.trajectory("a").unwrap().unwrap(), "{\"frames\": []}");
+        assert!(store.trajectory("b").unwrap().is_none());
+        assert!(store.delete_job("a").unwrap());
+        assert!(store.trajectory("a").unwrap().is_none());
+        assert!(!store.delete_job("a").unwrap());
+    }
+}

@@ -1,0 +1,253 @@
+//! The HTTP API against a real server process on an ephemeral loopback port, with a real
+//! HTTP client: a posted fixture processed and compared with its ground truth, every error
+//! case answered with a problem, hostile archives refused, the token enforced, and a job
+//! that survives `kill -9`.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly by design
+
+use fixtures::{Preset, Scene, SceneConfig};
+use ispace::client::{Client, ClientError};
+use ispace::fixture::write_fixture;
+use ispace::sequence::FrameFormat;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+use visualhull::Resolution;
+
+struct Server {
+    child: Child,
+    url: String,
+}
+
+impl Server {
+    fn start(data: &Path, extra: &[&str]) -> Self {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_ispace"))
+            .args(["serve", "--bind", "127.0.0.1:0", "--data", data.to_str().unwrap()])
+            .args(extra)
+            .env_remove("ISPACE_TOKEN")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .unwrap();
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
+        let url = line.trim().strip_prefix("listening on ").expect(&line).to_owned();
+        Self { child, url }
+    }
+
+    fn client(&self, token: Option<&str>) -> Client {
+        Client::new(&self.url, token.map(str::to_owned))
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn fixture(dir: &Path, frames: usize) -> PathBuf {
+    let config = SceneConfig { frames, resolution: Resolution { width: 320, height: 240 }, ..SceneConfig::default() };
+    let scene = Scene::preset(Preset::Single, &config).unwrap();
+    write_fixture(&scene, &dir.join("seq"), FrameFormat::Png, &|_| {}).unwrap()
+}
+
+fn wait_for(client: &Client, id: &str, until: &dyn Fn(&serde_json::Value) -> bool) -> serde_json::Value {
+    let started = Instant::now();
+    loop {
+        let job = client.get(&format!("/sequences/{id}")).unwrap();
+        if until(&job) {
+            return job;
+        }
+        assert!(started.elapsed() < Duration::from_secs(300), "job {id} stuck: {job}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+fn status_of(result: Result<serde_json::Value, ClientError>) -> u16 {
+    match result {
+        Err(ClientError::Status { status, .. }) => status,
+        other => panic!("expected an error status, got {other:?}"),
+    }
+}
+
+#[test]
+fn a_posted_sequence_is_processed_and_matches_its_ground_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = fixture(dir.path(), 24);
+    let server = Server::start(&dir.path().join("data"), &[]);
+    let client = server.client(None);
+    assert_eq!(client.get("/health").unwrap()["status"], "ok");
+    let posted = client.post_sequence(&seq, &|_| {}).unwrap();
+    let id = posted["id"].as_str().unwrap().to_owned();
+    let job = wait_for(&client, &id, &|j| j["state"] == "done" || j["state"] == "failed");
+    assert_eq!(job["state"], "done", "{job}");
+    assert_eq!(job["frames_done"], 24);
+    let truth = &job["summary"]["ground_truth"];
+    assert_eq!(truth["id_switches"], 0, "{job}");
+    assert!(truth["position_rmse_xy_m"].as_f64().unwrap() < 0.04, "{job}");
+    let trajectory = client.get(&format!("/sequences/{id}/trajectory")).unwrap();
+    assert_eq!(trajectory["frames"].as_array().unwrap().len(), 24);
+    let robots = client.get("/robots").unwrap();
+    assert_eq!(robots.as_array().unwrap().len(), 1, "{robots}");
+    let robot_id = robots[0]["id"].as_u64().unwrap();
+    let history = client.get(&format!("/robots/{robot_id}/trajectory?since=0")).unwrap();
+    assert!(history.as_array().unwrap().len() >= 10);
+    assert_eq!(client.get("/sequences").unwrap().as_array().unwrap().len(), 1);
+}
+
+#[test]
+fn bad_requests_get_problems_and_the_server_keeps_serving() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let server = Server::start(&data, &[]);
+    let client = server.client(None);
+    assert_eq!(status_of(client.get("/sequences/nope")), 404);
+    assert_eq!(status_of(client.get("/sequences/nope/trajectory")), 404);
+    assert_eq!(status_of(client.get("/robots/7")), 404);
+    assert_eq!(status_of(client.get("/no/such/endpoint")), 404);
+    assert_eq!(status_of(client.get("/cameras")), 404);
+    // Problems are application/problem+json.
+    let response = ureq::get(&format!("{}/api/v1/sequences/nope", server.url))
+        .config()
+        .http_status_as_error(false)
+        .build()
+        .call()
+        .unwrap();
+    assert_eq!(response.headers()["content-type"], "application/problem+json");
+
+    // Camera arrays: malformed JSON, a NaN, then a valid one.
+    let put = |body: &str| -> u16 {
+        ureq::put(&format!("{}/api/v1/cameras", server.url))
+            .config()
+            .http_status_as_error(false)
+            .build()
+            .header("Content-Type", "application/json")
+            .send(body)
+            .unwrap()
+            .status()
+            .as_u16()
+    };
+    assert_eq!(put("{not json"), 400);
+    let camera = |fu: &str, r00: &str| {
+        format!(
+            r#"{{"cameras": [{{"id": "cam0", "T_BS": {{"cols": 4, "rows": 4, "data": [{r00},0,0,0, 0,1,0,0, 0,0,1,2, 0,0,0,1]}},
+            "resolution": [640, 480], "camera_model": "pinhole", "intrinsics": [{fu}, 500, 320, 240],
+            "distortion_model": "radial-tangential", "distortion_coefficients": [0, 0, 0, 0]}}]}}"#
+        )
+    };
+    // JSON has no NaN: a non-finite number is a malformed body; a scaled rotation and a
+    // negative focal length are refused by the camera model.
+    assert_eq!(put(&camera("1e999", "1")), 400);
+    assert_eq!(put(&camera("500", "2")), 422);
+    assert_eq!(put(&camera("-5", "1")), 422);
+    assert_eq!(put(&camera("500", "1")), 200);
+    assert_eq!(client.get("/cameras").unwrap()["cameras"][0]["id"], "cam0");
+
+    // Hostile and broken archives.
+    let raw_tar = |name: &str, kind: tar::EntryType, data: &[u8]| -> Vec<u8> {
+        let mut builder = tar::Builder::new(Vec::new());
+        let mut header = tar::Header::new_gnu();
+        header.set_size(data.len() as u64);
+        header.set_entry_type(kind);
+        header.set_mode(0o644);
+        header.as_old_mut().name[..name.len()].copy_from_slice(name.as_bytes());
+        if kind == tar::EntryType::Symlink {
+            header.set_link_name("/etc/passwd").unwrap();
+        }
+        header.set_cksum();
+        builder.append(&header, data).unwrap();
+        builder.into_inner().unwrap()
+    };
+    let whole = raw_tar("seq/cam0/data.csv", tar::EntryType::Regular, &[b'x'; 2000]);
+    for (what, body) in [
+        ("dot-dot", raw_tar("../escape.txt", tar::EntryType::Regular, b"x")),
+        ("absolute", raw_tar("/tmp/escape.txt", tar::EntryType::Regular, b"x")),
+        ("symlink", raw_tar("seq/link", tar::EntryType::Symlink, b"")),
+        ("truncated", whole[..1200].to_vec()),
+        ("not a sequence", whole.clone()),
+        ("not a tar", b"hello".to_vec()),
+    ] {
+        let status = status_of(client.post_stream("/sequences", "application/x-tar", &mut body.as_slice()));
+        assert!((400..500).contains(&status), "{what}: {status}");
+    }
+    assert!(!dir.path().join("escape.txt").exists() && !data.join("escape.txt").exists());
+    assert!(!Path::new("/tmp/escape.txt").exists());
+    // Nothing was queued and no staging folder is left.
+    assert!(client.get("/sequences").unwrap().as_array().unwrap().is_empty());
+    assert_eq!(std::fs::read_dir(data.join("jobs")).unwrap().count(), 0);
+    assert_eq!(std::fs::read_dir(data.join("uploads")).unwrap().count(), 0);
+    assert_eq!(client.get("/health").unwrap()["status"], "ok");
+}
+
+#[test]
+fn oversized_bodies_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(&dir.path().join("data"), &["--max-sequence-mib", "1"]);
+    let big = vec![0u8; 3 << 20];
+    assert_eq!(status_of(server.client(None).post_stream("/sequences", "application/x-tar", &mut big.as_slice())), 413);
+    assert_eq!(server.client(None).get("/health").unwrap()["status"], "ok");
+}
+
+#[test]
+fn mutating_requests_need_the_token_and_open_binds_need_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(&dir.path().join("data"), &["--token", "s3cret"]);
+    let anonymous = server.client(None);
+    assert_eq!(anonymous.get("/health").unwrap()["status"], "ok");
+    assert_eq!(status_of(anonymous.post_stream("/sequences", "application/x-tar", &mut &b"x"[..])), 401);
+    assert_eq!(
+        status_of(server.client(Some("wrong")).post_stream("/sequences", "application/x-tar", &mut &b"x"[..])),
+        401
+    );
+    // With the token the request reaches the handler (and fails there: not a tar).
+    assert_eq!(
+        status_of(server.client(Some("s3cret")).post_stream("/sequences", "application/x-tar", &mut &b"x"[..])),
+        400
+    );
+
+    let output = Command::new(env!("CARGO_BIN_EXE_ispace"))
+        .args(["serve", "--bind", "0.0.0.0:0", "--data", dir.path().join("open").to_str().unwrap()])
+        .env_remove("ISPACE_TOKEN")
+        .output()
+        .unwrap();
+    assert!(!output.status.success());
+    assert!(String::from_utf8_lossy(&output.stderr).contains("token"), "{}", String::from_utf8_lossy(&output.stderr));
+}
+
+#[test]
+fn a_job_killed_mid_way_finishes_after_a_restart_and_earlier_results_stay() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let short = fixture(&dir.path().join("a"), 14);
+    let long = fixture(&dir.path().join("b"), 40);
+    let first_id;
+    let second_id;
+    {
+        let mut server = Server::start(&data, &[]);
+        let client = server.client(None);
+        first_id = client.post_sequence(&short, &|_| {}).unwrap()["id"].as_str().unwrap().to_owned();
+        wait_for(&client, &first_id, &|j| j["state"] == "done");
+        second_id = client.post_sequence(&long, &|_| {}).unwrap()["id"].as_str().unwrap().to_owned();
+        wait_for(&client, &second_id, &|j| j["state"] == "running" && j["frames_done"].as_u64().unwrap() >= 3);
+        // SIGKILL: no chance to clean up.
+        server.child.kill().unwrap();
+        server.child.wait().unwrap();
+    }
+    let server = Server::start(&data, &[]);
+    let client = server.client(None);
+    let job = wait_for(&client, &second_id, &|j| j["state"] == "done" || j["state"] == "failed");
+    assert_eq!(job["state"], "done", "{job}");
+    assert_eq!(
+        client.get(&format!("/sequences/{second_id}/trajectory")).unwrap()["frames"].as_array().unwrap().len(),
+        40
+    );
+    let first = client.get(&format!("/sequences/{first_id}")).unwrap();
+    assert_eq!(first["state"], "done");
+    assert_eq!(
+        client.get(&format!("/sequences/{first_id}/trajectory")).unwrap()["frames"].as_array().unwrap().len(),
+        14
+    );
+}
