@@ -8,8 +8,9 @@
 //! jobs. Mutating requests need the bearer token when one is configured, and a non-loopback
 //! bind is refused without one.
 
+use crate::live::{LiveState, LiveTracker};
 use crate::locate::{LocateParams, RobotJson, TrajectoryFrameJson, TrajectoryJson, run_locate};
-use crate::sequence::Sequence;
+use crate::sequence::{FrameSet, LumaImage, Sequence};
 use crate::store::{JobRecord, JobState, Store, StoreError};
 use axum::body::Body;
 use axum::extract::{DefaultBodyLimit, Path as UrlPath, Query, Request, State};
@@ -27,6 +28,7 @@ use std::sync::{Arc, Mutex, RwLock};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use tokio::io::AsyncWriteExt;
 use tokio::sync::broadcast;
+use visualhull::CameraArray;
 
 /// Server settings.
 #[derive(Debug, Clone)]
@@ -148,8 +150,19 @@ pub struct AppState {
     config: ServerConfig,
     store: Mutex<Store>,
     queue: std::sync::mpsc::Sender<String>,
+    live: std::sync::mpsc::Sender<LiveMessage>,
+    live_state: RwLock<Option<LiveState>>,
+    cameras: RwLock<Option<CameraArray>>,
     events: broadcast::Sender<ServerEvent>,
     robots: RwLock<BTreeMap<u32, Vec<RobotStatus>>>,
+}
+
+/// Work for the live worker, in arrival order.
+enum LiveMessage {
+    /// A new camera array: start over.
+    Cameras(CameraArray),
+    /// A frame-set in the array's camera order.
+    FrameSet(FrameSet),
 }
 
 /// Most states kept per robot for `/robots/{id}/trajectory`.
@@ -206,13 +219,34 @@ pub fn app(config: ServerConfig) -> Result<Router, ServeError> {
     }
     let store = Store::open(&config.data_dir.join("ispace.db"))?;
     let pending = store.requeue_interrupted()?;
+    let cameras = store
+        .cameras()?
+        .and_then(|json| serde_json::from_str::<CamerasJson>(&json).ok())
+        .and_then(|parsed| camera_array(&parsed).ok());
     let (queue, jobs) = std::sync::mpsc::channel::<String>();
+    let (live, live_messages) = std::sync::mpsc::channel::<LiveMessage>();
     let (events, _) = broadcast::channel(4096);
-    let state =
-        Arc::new(AppState { config, store: Mutex::new(store), queue, events, robots: RwLock::new(BTreeMap::new()) });
+    let state = Arc::new(AppState {
+        config,
+        store: Mutex::new(store),
+        queue,
+        live,
+        live_state: RwLock::new(None),
+        cameras: RwLock::new(cameras.clone()),
+        events,
+        robots: RwLock::new(BTreeMap::new()),
+    });
     for id in pending {
         let _ = state.queue.send(id);
     }
+    if let Some(cameras) = cameras {
+        let _ = state.live.send(LiveMessage::Cameras(cameras));
+    }
+    let live_state = Arc::clone(&state);
+    std::thread::Builder::new()
+        .name("ispace-live".into())
+        .spawn(move || run_live(&live_state, &live_messages))
+        .map_err(|source| ServeError::Io { path: PathBuf::from("live thread"), source })?;
     let worker_state = Arc::clone(&state);
     std::thread::Builder::new()
         .name("ispace-worker".into())
@@ -236,13 +270,151 @@ fn router(state: Arc<AppState>) -> Router {
         .route("/robots", get(list_robots))
         .route("/robots/{id}", get(get_robot))
         .route("/robots/{id}/trajectory", get(get_robot_trajectory))
+        .route("/framesets", axum::routing::post(post_frameset))
+        .route("/live", get(get_live))
         .route("/events", get(events))
+        .route("/openapi.json", get(|| async { Json(openapi()) }))
         .fallback(|| async { Problem::not_found("no such endpoint") });
     Router::new()
         .nest("/api/v1", api)
         .layer(DefaultBodyLimit::max(limit))
         .layer(axum::middleware::from_fn_with_state(Arc::clone(&state), guard))
         .with_state(state)
+}
+
+/// One documented endpoint.
+pub struct Endpoint {
+    /// HTTP method (lower case).
+    pub method: &'static str,
+    /// Path under `/api/v1`.
+    pub path: &'static str,
+    /// What it does.
+    pub summary: &'static str,
+    /// Request body type, if any.
+    pub body: Option<&'static str>,
+    /// Status codes it answers with.
+    pub responses: &'static [u16],
+}
+
+/// Every endpoint of the API (the OpenAPI document is generated from this table; a test
+/// checks each is routed).
+pub const ENDPOINTS: &[Endpoint] = &[
+    Endpoint { method: "get", path: "/health", summary: "Liveness and pending jobs", body: None, responses: &[200] },
+    Endpoint { method: "get", path: "/cameras", summary: "The camera array", body: None, responses: &[200, 404] },
+    Endpoint {
+        method: "put",
+        path: "/cameras",
+        summary: "Set the camera array ({\"cameras\": [{\"id\", sensor.yaml keys}]}), validated",
+        body: Some("application/json"),
+        responses: &[200, 400, 401, 422],
+    },
+    Endpoint {
+        method: "get",
+        path: "/sequences",
+        summary: "All posted sequences (jobs)",
+        body: None,
+        responses: &[200],
+    },
+    Endpoint {
+        method: "post",
+        path: "/sequences",
+        summary: "Post an ASL sequence as a tar (optionally gzip), streamed; 202 with the job id",
+        body: Some("application/x-tar"),
+        responses: &[202, 400, 401, 413, 422],
+    },
+    Endpoint {
+        method: "get",
+        path: "/sequences/{id}",
+        summary: "A job: state, frames done / total, error, summary",
+        body: None,
+        responses: &[200, 404],
+    },
+    Endpoint {
+        method: "delete",
+        path: "/sequences/{id}",
+        summary: "Delete a job and its files",
+        body: None,
+        responses: &[204, 401, 404, 409],
+    },
+    Endpoint {
+        method: "get",
+        path: "/sequences/{id}/trajectory",
+        summary: "The trajectory JSON of a done job",
+        body: None,
+        responses: &[200, 404, 409],
+    },
+    Endpoint {
+        method: "post",
+        path: "/framesets",
+        summary: "A live frame-set: multipart, one image part per camera id and a timestamp_ns field",
+        body: Some("multipart/form-data"),
+        responses: &[202, 400, 401, 409, 422],
+    },
+    Endpoint {
+        method: "get",
+        path: "/live",
+        summary: "Live tracking state (training or tracking)",
+        body: None,
+        responses: &[200],
+    },
+    Endpoint { method: "get", path: "/robots", summary: "Latest state of every robot", body: None, responses: &[200] },
+    Endpoint {
+        method: "get",
+        path: "/robots/{id}",
+        summary: "Latest state of one robot",
+        body: None,
+        responses: &[200, 404],
+    },
+    Endpoint {
+        method: "get",
+        path: "/robots/{id}/trajectory",
+        summary: "A robot's states (query: since, ns)",
+        body: None,
+        responses: &[200, 404],
+    },
+    Endpoint {
+        method: "get",
+        path: "/events",
+        summary: "Server-sent events: job progress and robot updates",
+        body: None,
+        responses: &[200],
+    },
+    Endpoint { method: "get", path: "/openapi.json", summary: "This document", body: None, responses: &[200] },
+];
+
+/// The OpenAPI 3.1 document of [`ENDPOINTS`].
+pub fn openapi() -> serde_json::Value {
+    let mut paths = serde_json::Map::new();
+    for e in ENDPOINTS {
+        let mut responses = serde_json::Map::new();
+        for code in e.responses {
+            let description = StatusCode::from_u16(*code).ok().and_then(|c| c.canonical_reason()).unwrap_or("");
+            let content = if *code >= 400 { "application/problem+json" } else { "application/json" };
+            responses
+                .insert(code.to_string(), serde_json::json!({"description": description, "content": {content: {}}}));
+        }
+        let mut operation = serde_json::json!({"summary": e.summary, "responses": responses});
+        if let Some(body) = e.body {
+            operation["requestBody"] = serde_json::json!({"required": true, "content": {body: {}}});
+        }
+        if e.path.contains("{id}") {
+            operation["parameters"] =
+                serde_json::json!([{"name": "id", "in": "path", "required": true, "schema": {"type": "string"}}]);
+        }
+        if e.method != "get" {
+            operation["security"] = serde_json::json!([{"bearer": []}]);
+        }
+        let entry = paths.entry(e.path.to_owned()).or_insert_with(|| serde_json::json!({}));
+        entry[e.method] = operation;
+    }
+    serde_json::json!({
+        "openapi": "3.1.0",
+        "info": {"title": "ispace", "version": env!("CARGO_PKG_VERSION"),
+                 "description": "Robots localised by a fixed camera array. Units: SI (m, rad, s); timestamps in ns."},
+        "servers": [{"url": "/api/v1"}],
+        "paths": paths,
+        "components": {"securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"}}},
+    })
 }
 
 /// Token check on mutating requests, and the time limit on ordinary requests.
@@ -303,21 +475,174 @@ async fn get_cameras(State(state): State<Arc<AppState>>) -> Result<Response, Pro
 async fn put_cameras(State(state): State<Arc<AppState>>, body: axum::body::Bytes) -> Result<Response, Problem> {
     let parsed: CamerasJson = serde_json::from_slice(&body)
         .map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("not a camera array: {e}")))?;
+    let array = camera_array(&parsed).map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, e))?;
+    let json = serde_json::to_string(&parsed).map_err(Problem::internal)?;
+    state.lock_store()?.put_cameras(&json)?;
+    if let Ok(mut cameras) = state.cameras.write() {
+        *cameras = Some(array.clone());
+    }
+    let _ = state.live.send(LiveMessage::Cameras(array));
+    Ok((StatusCode::OK, [(header::CONTENT_TYPE, "application/json")], json).into_response())
+}
+
+impl CameraJson {
+    /// The JSON form of a camera's `sensor.yaml` (the format `PUT /cameras` takes).
+    pub fn from_sensor(id: &str, config: &visualhull::sensor_yaml::SensorConfig) -> Self {
+        let camera = &config.camera;
+        let pose = camera.world_from_camera().to_homogeneous();
+        let data: Vec<f64> = (0..4).flat_map(|r| (0..4).map(move |c| pose[(r, c)])).collect();
+        let i = camera.intrinsics();
+        let d = camera.distortion();
+        let mut coefficients = vec![d.k1, d.k2, d.p1, d.p2];
+        if d.k3 != 0.0 {
+            coefficients.push(d.k3);
+        }
+        let r = camera.resolution();
+        let mut sensor = serde_json::json!({
+            "sensor_type": "camera",
+            "T_BS": {"rows": 4, "cols": 4, "data": data},
+            "resolution": [r.width, r.height],
+            "camera_model": "pinhole",
+            "intrinsics": [i.fu, i.fv, i.cu, i.cv],
+            "distortion_model": "radial-tangential",
+            "distortion_coefficients": coefficients,
+        });
+        if let Some(rate) = config.rate_hz {
+            sensor["rate_hz"] = serde_json::json!(rate);
+        }
+        let sensor = match sensor {
+            serde_json::Value::Object(map) => map,
+            _ => serde_json::Map::new(),
+        };
+        Self { id: id.to_owned(), sensor }
+    }
+}
+
+/// Validates a camera array: every camera through the `sensor.yaml` reader.
+fn camera_array(parsed: &CamerasJson) -> Result<CameraArray, String> {
     if parsed.cameras.is_empty() {
-        return Err(Problem::new(StatusCode::UNPROCESSABLE_ENTITY, "the camera array is empty"));
+        return Err("the camera array is empty".into());
     }
     let mut cameras = Vec::new();
     for camera in &parsed.cameras {
         // JSON is YAML: the sensor.yaml reader validates every key (NaN, focal, T_BS, ...).
         let text = serde_json::Value::Object(camera.sensor.clone()).to_string();
         let config = visualhull::sensor_yaml::parse(&text, Path::new(&camera.id))
-            .map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, format!("camera {}: {e}", camera.id)))?;
+            .map_err(|e| format!("camera {}: {e}", camera.id))?;
         cameras.push((camera.id.clone(), config.camera));
     }
-    visualhull::CameraArray::new(cameras).map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, e.to_string()))?;
-    let json = serde_json::to_string(&parsed).map_err(Problem::internal)?;
-    state.lock_store()?.put_cameras(&json)?;
-    Ok((StatusCode::OK, [(header::CONTENT_TYPE, "application/json")], json).into_response())
+    CameraArray::new(cameras).map_err(|e| e.to_string())
+}
+
+/// The live worker: frame-sets in arrival order through the live tracker.
+fn run_live(state: &AppState, messages: &std::sync::mpsc::Receiver<LiveMessage>) {
+    let mut tracker: Option<LiveTracker> = None;
+    while let Ok(message) = messages.recv() {
+        match message {
+            LiveMessage::Cameras(cameras) => tracker = Some(LiveTracker::new(cameras, LocateParams::default())),
+            LiveMessage::FrameSet(set) => {
+                let Some(live) = tracker.as_mut() else { continue };
+                match live.push(set) {
+                    Ok(frames) => {
+                        for frame in frames {
+                            state.publish_robots("live", &frame.to_json());
+                        }
+                    }
+                    Err(e) => {
+                        // Training failed (for instance a camera never sent a frame): start over.
+                        eprintln!("warning: live tracking: {e}");
+                        tracker = Some(LiveTracker::new(live.cameras().clone(), LocateParams::default()));
+                    }
+                }
+            }
+        }
+        if let Ok(mut s) = state.live_state.write() {
+            *s = tracker.as_ref().map(LiveTracker::state);
+        }
+    }
+}
+
+async fn get_live(State(state): State<Arc<AppState>>) -> Result<Json<serde_json::Value>, Problem> {
+    let live = *state.live_state.read().map_err(|_| Problem::internal("live state poisoned"))?;
+    Ok(Json(match live {
+        Some(s) => serde_json::to_value(s).map_err(Problem::internal)?,
+        None => serde_json::json!({"state": "no cameras"}),
+    }))
+}
+
+/// A live frame-set: multipart, one image part per camera named by its id, and a
+/// `timestamp_ns` field. Cameras without a part are missing from the frame-set.
+async fn post_frameset(
+    State(state): State<Arc<AppState>>,
+    mut multipart: axum::extract::Multipart,
+) -> Result<Response, Problem> {
+    let cameras =
+        state.cameras.read().map_err(|_| Problem::internal("camera table poisoned"))?.clone().ok_or_else(|| {
+            Problem::new(StatusCode::CONFLICT, "no camera array configured: PUT /api/v1/cameras first")
+        })?;
+    let mut timestamp_ns = None;
+    let mut parts: Vec<(usize, axum::body::Bytes)> = Vec::new();
+    while let Some(field) =
+        multipart.next_field().await.map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("multipart: {e}")))?
+    {
+        let name = field.name().unwrap_or_default().to_owned();
+        let data =
+            field.bytes().await.map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("part {name:?}: {e}")))?;
+        if name == "timestamp_ns" {
+            let text = std::str::from_utf8(&data).unwrap_or_default().trim().to_owned();
+            timestamp_ns = Some(
+                text.parse::<u64>()
+                    .map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("timestamp_ns {text:?}: {e}")))?,
+            );
+            continue;
+        }
+        let index = cameras.index_of(&name).ok_or_else(|| {
+            Problem::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                format!("no camera {name:?} in the array ({})", cameras.ids().join(", ")),
+            )
+        })?;
+        parts.push((index, data));
+    }
+    let timestamp_ns =
+        timestamp_ns.ok_or_else(|| Problem::new(StatusCode::BAD_REQUEST, "the frame-set has no timestamp_ns field"))?;
+    if parts.is_empty() {
+        return Err(Problem::new(StatusCode::BAD_REQUEST, "the frame-set has no images"));
+    }
+    let decoding_cameras = cameras.clone();
+    let images = tokio::task::spawn_blocking(move || -> Result<Vec<Option<LumaImage>>, Problem> {
+        let mut images: Vec<Option<LumaImage>> = vec![None; decoding_cameras.len()];
+        for (index, data) in parts {
+            let id = &decoding_cameras.ids()[index];
+            let image = crate::sequence::decode_luma(&data)
+                .map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, format!("camera {id}: {e}")))?;
+            let r = decoding_cameras.cameras()[index].resolution();
+            if image.dimensions() != (r.width, r.height) {
+                return Err(Problem::new(
+                    StatusCode::UNPROCESSABLE_ENTITY,
+                    format!(
+                        "camera {id}: image is {}x{}, the camera is {}x{}",
+                        image.width(),
+                        image.height(),
+                        r.width,
+                        r.height
+                    ),
+                ));
+            }
+            images[index] = Some(image);
+        }
+        Ok(images)
+    })
+    .await
+    .map_err(Problem::internal)??;
+    let received: Vec<&str> =
+        images.iter().zip(cameras.ids()).filter(|(i, _)| i.is_some()).map(|(_, id)| id.as_str()).collect();
+    let body = serde_json::json!({"timestamp_ns": timestamp_ns, "cameras": received});
+    state
+        .live
+        .send(LiveMessage::FrameSet(FrameSet { timestamp_ns, images }))
+        .map_err(|_| Problem::internal("the live worker has stopped"))?;
+    Ok((StatusCode::ACCEPTED, Json(body)).into_response())
 }
 
 async fn list_sequences(State(state): State<Arc<AppState>>) -> Result<Json<Vec<JobRecord>>, Problem> {

@@ -102,6 +102,36 @@ impl Client {
         serde_json::from_str(&text).map_err(|e| ClientError::Body { url, detail: e.to_string() })
     }
 
+    /// `PUT path` with a JSON body.
+    pub fn put_json(&self, path: &str, body: &serde_json::Value) -> Result<serde_json::Value, ClientError> {
+        let url = self.url(path);
+        let mut request = self.agent.put(&url).header("Content-Type", "application/json");
+        if let Some(token) = &self.token {
+            request = request.header("Authorization", format!("Bearer {token}"));
+        }
+        let text = Self::finish(url.clone(), request.send(body.to_string()))?;
+        serde_json::from_str(&text).map_err(|e| ClientError::Body { url, detail: e.to_string() })
+    }
+
+    /// Posts a live frame-set: one image (PNG or JPEG bytes) per camera id, as multipart.
+    pub fn post_frameset(&self, timestamp_ns: u64, images: &[(&str, &[u8])]) -> Result<serde_json::Value, ClientError> {
+        const BOUNDARY: &str = "ispace-frameset-boundary-7d1f";
+        let mut body = Vec::new();
+        let mut part = |name: &str, data: &[u8]| {
+            body.extend_from_slice(
+                format!("--{BOUNDARY}\r\nContent-Disposition: form-data; name=\"{name}\"; filename=\"{name}\"\r\nContent-Type: application/octet-stream\r\n\r\n").as_bytes(),
+            );
+            body.extend_from_slice(data);
+            body.extend_from_slice(b"\r\n");
+        };
+        part("timestamp_ns", timestamp_ns.to_string().as_bytes());
+        for (id, data) in images {
+            part(id, data);
+        }
+        body.extend_from_slice(format!("--{BOUNDARY}--\r\n").as_bytes());
+        self.post_stream("/framesets", &format!("multipart/form-data; boundary={BOUNDARY}"), &mut body.as_slice())
+    }
+
     /// Posts a sequence folder as a tar built on the fly (never whole in memory). `sent` is
     /// called with the bytes sent so far.
     pub fn post_sequence(

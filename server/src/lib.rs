@@ -24,6 +24,7 @@ pub mod client;
 pub mod evaluate;
 pub mod fixture;
 pub mod hull;
+pub mod live;
 pub mod locate;
 pub mod onboard;
 pub mod sequence;

@@ -251,3 +251,95 @@ fn a_job_killed_mid_way_finishes_after_a_restart_and_earlier_results_stay() {
         14
     );
 }
+
+#[test]
+fn live_frame_sets_are_tracked_and_bad_ones_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = fixture(dir.path(), 30);
+    let server = Server::start(&dir.path().join("data"), &[]);
+    let client = server.client(None);
+    let sequence = ispace::sequence::Sequence::open(&seq).unwrap();
+    let one_frame = std::fs::read(&sequence.streams()[0].frames[0].file).unwrap();
+    // No camera array yet.
+    assert_eq!(status_of(client.post_frameset(1, &[("cam0", &one_frame)])), 409);
+    let cameras: Vec<serde_json::Value> = sequence
+        .streams()
+        .iter()
+        .map(|s| serde_json::to_value(ispace::api::CameraJson::from_sensor(&s.id, &s.sensor)).unwrap())
+        .collect();
+    client.put_json("/cameras", &serde_json::json!({ "cameras": cameras })).unwrap();
+    // Wrong camera name, wrong size, not an image, no timestamp.
+    assert_eq!(status_of(client.post_frameset(1, &[("cam9", &one_frame)])), 422);
+    let small = {
+        let mut bytes = Vec::new();
+        image::GrayImage::new(16, 16).write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png).unwrap();
+        bytes
+    };
+    assert_eq!(status_of(client.post_frameset(1, &[("cam0", &small)])), 422);
+    assert_eq!(status_of(client.post_frameset(1, &[("cam0", b"not an image")])), 422);
+    // Every frame-set, in order, as a live feed would send them.
+    for index in sequence.frame_sets() {
+        let files: Vec<(String, Vec<u8>)> = index
+            .frames
+            .iter()
+            .enumerate()
+            .filter_map(|(c, f)| {
+                let stream = &sequence.streams()[c];
+                Some((stream.id.clone(), std::fs::read(&stream.frames[(*f)?].file).unwrap()))
+            })
+            .collect();
+        let parts: Vec<(&str, &[u8])> = files.iter().map(|(id, data)| (id.as_str(), data.as_slice())).collect();
+        client.post_frameset(index.timestamp_ns, &parts).unwrap();
+    }
+    let truth = sequence.ground_truth().unwrap().unwrap();
+    let started = Instant::now();
+    let robots = loop {
+        let robots = client.get("/robots").unwrap();
+        let live: Vec<serde_json::Value> =
+            robots.as_array().unwrap().iter().filter(|r| r["source"] == "live").cloned().collect();
+        // The feed's last frame-set waits for a next one; the one before is the newest result.
+        if live.iter().any(|r| r["timestamp_ns"].as_u64() == Some(sequence.frame_sets()[28].timestamp_ns)) {
+            break live;
+        }
+        assert!(started.elapsed() < Duration::from_secs(120), "no live robots: {robots}");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let robot = &robots[0];
+    let row = truth.iter().find(|r| Some(r.timestamp_ns) == robot["timestamp_ns"].as_u64()).unwrap();
+    let error = ((robot["position"][0].as_f64().unwrap() - row.position_m[0]).powi(2)
+        + (robot["position"][1].as_f64().unwrap() - row.position_m[1]).powi(2))
+    .sqrt();
+    assert!(error < 0.05, "live position {} m off", error);
+    assert_eq!(client.get("/live").unwrap()["state"], "tracking");
+}
+
+#[test]
+fn every_documented_endpoint_is_routed() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(&dir.path().join("data"), &[]);
+    let document = server.client(None).get("/openapi.json").unwrap();
+    assert_eq!(document["openapi"], "3.1.0");
+    let agent: ureq::Agent = ureq::Agent::config_builder().http_status_as_error(false).build().into();
+    for endpoint in ispace::api::ENDPOINTS {
+        assert!(document["paths"][endpoint.path][endpoint.method].is_object(), "{} {}", endpoint.method, endpoint.path);
+        if endpoint.path == "/events" {
+            continue; // a stream that does not end
+        }
+        let url = format!("{}/api/v1{}", server.url, endpoint.path.replace("{id}", "x"));
+        let response = match endpoint.method {
+            "get" => agent.get(&url).call(),
+            "delete" => agent.delete(&url).call(),
+            "put" => agent.put(&url).send("{}"),
+            _ => agent.post(&url).send("{}"),
+        }
+        .unwrap();
+        let status = response.status().as_u16();
+        let body = response.into_body().read_to_string().unwrap();
+        assert!(
+            !body.contains("no such endpoint") && status != 405,
+            "{} {} is not routed: {status}",
+            endpoint.method,
+            endpoint.path
+        );
+    }
+}

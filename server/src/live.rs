@@ -1,0 +1,90 @@
+//! Live tracking from frame-sets as they arrive (`POST /framesets`): the first frame-sets
+//! train the background models (the room must be empty or the robots moving, as for a
+//! recorded sequence), then every frame-set goes through the [`Locator`].
+
+use crate::hull::{HullError, HullStage};
+use crate::locate::{LocateParams, LocatedFrame, Locator};
+use crate::sequence::{FrameSet, LumaImage};
+use segmentation::BackgroundModel;
+use visualhull::CameraArray;
+
+/// Frame-sets collected before tracking starts: 1 s at 15 Hz.
+pub const LIVE_TRAINING_FRAME_SETS: usize = 15;
+
+/// Where the live tracker is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(tag = "state", rename_all = "lowercase")]
+pub enum LiveState {
+    /// Collecting frame-sets to learn the background from.
+    Training {
+        /// Collected.
+        have: usize,
+        /// Needed.
+        need: usize,
+    },
+    /// Tracking.
+    Tracking,
+}
+
+/// The live pipeline of one camera array.
+pub struct LiveTracker {
+    cameras: CameraArray,
+    params: LocateParams,
+    training: Vec<FrameSet>,
+    locator: Option<Locator>,
+}
+
+impl LiveTracker {
+    /// A tracker for `cameras` that has seen nothing yet.
+    pub fn new(cameras: CameraArray, params: LocateParams) -> Self {
+        Self { cameras, params, training: Vec::new(), locator: None }
+    }
+
+    /// The cameras.
+    pub fn cameras(&self) -> &CameraArray {
+        &self.cameras
+    }
+
+    /// Training or tracking.
+    pub fn state(&self) -> LiveState {
+        if self.locator.is_some() {
+            LiveState::Tracking
+        } else {
+            LiveState::Training { have: self.training.len(), need: LIVE_TRAINING_FRAME_SETS }
+        }
+    }
+
+    /// Takes one frame-set (images in camera order); returns the frame-sets whose result is
+    /// now known (none while training; the training frame-sets themselves once it is done).
+    pub fn push(&mut self, set: FrameSet) -> Result<Vec<LocatedFrame>, HullError> {
+        if let Some(locator) = self.locator.as_mut() {
+            return Ok(locator.push(&set).into_iter().collect());
+        }
+        self.training.push(set);
+        if self.training.len() < LIVE_TRAINING_FRAME_SETS {
+            return Ok(Vec::new());
+        }
+        let mut models = Vec::with_capacity(self.cameras.len());
+        for (c, id) in self.cameras.ids().iter().enumerate() {
+            let frames: Vec<&LumaImage> = self.training.iter().filter_map(|s| s.images.get(c)?.as_ref()).collect();
+            if frames.is_empty() {
+                return Err(HullError::NoTrainingFrames(id.clone()));
+            }
+            let model = BackgroundModel::train(&frames, self.params.background.clone())
+                .map_err(|source| HullError::Background { camera: id.clone(), source })?;
+            models.push(model);
+        }
+        let stage = HullStage::with_models(self.cameras.clone(), models, self.params.hull.clone())?;
+        let mut gaps: Vec<u64> =
+            self.training.windows(2).map(|w| w[1].timestamp_ns.saturating_sub(w[0].timestamp_ns)).collect();
+        gaps.sort_unstable();
+        let period = gaps.get(gaps.len() / 2).copied().filter(|p| *p > 0).unwrap_or(66_666_667);
+        let mut locator = Locator::new(stage, 1e9 / period as f64, self.params.clone());
+        let mut out = Vec::new();
+        for set in std::mem::take(&mut self.training) {
+            out.extend(locator.push(&set));
+        }
+        self.locator = Some(locator);
+        Ok(out)
+    }
+}
