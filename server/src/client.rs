@@ -179,3 +179,103 @@ impl<R: Read> Read for Counting<'_, R> {
         Ok(n)
     }
 }
+
+/// What a load run measured.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoadReport {
+    /// Requests completed.
+    pub requests: u64,
+    /// Failed requests (transport errors or error statuses).
+    pub errors: u64,
+    /// Requests per second.
+    pub requests_per_s: f64,
+    /// Median latency (s).
+    pub p50_s: f64,
+    /// 99th-percentile latency (s).
+    pub p99_s: f64,
+    /// Events received by the subscribers.
+    pub events: u64,
+}
+
+/// A bounded load: `subscribers` threads reading `/events` (connected before anything
+/// else starts) and `clients` threads polling `GET /robots` every `interval` (back to back
+/// for zero), while `during`
+/// runs (for instance a sequence being processed). Returns the figures and `during`'s value.
+pub fn load<T>(
+    base: &str,
+    clients: usize,
+    subscribers: usize,
+    interval: Duration,
+    during: impl FnOnce() -> T,
+) -> (LoadReport, T) {
+    use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+    let stop = std::sync::Arc::new(AtomicBool::new(false));
+    let events = std::sync::Arc::new(AtomicU64::new(0));
+    let connected = std::sync::Arc::new(std::sync::Barrier::new(subscribers + 1));
+    for _ in 0..subscribers {
+        let (stop, events, connected) = (stop.clone(), events.clone(), connected.clone());
+        let url = format!("{}/api/v1/events", base.trim_end_matches('/'));
+        // Detached: a subscriber blocks on its stream and ends with the process.
+        std::thread::spawn(move || {
+            let agent: ureq::Agent = ureq::Agent::config_builder().timeout_global(None).build().into();
+            let response = agent.get(&url).call();
+            connected.wait();
+            let Ok(response) = response else { return };
+            let mut reader = std::io::BufReader::new(response.into_body().into_reader());
+            let mut line = String::new();
+            while !stop.load(Ordering::Relaxed) {
+                line.clear();
+                match std::io::BufRead::read_line(&mut reader, &mut line) {
+                    Ok(0) | Err(_) => break,
+                    Ok(_) if line.starts_with("data:") => {
+                        events.fetch_add(1, Ordering::Relaxed);
+                    }
+                    Ok(_) => {}
+                }
+            }
+        });
+    }
+    connected.wait();
+    let started = std::time::Instant::now();
+    let pollers: Vec<_> = (0..clients)
+        .map(|_| {
+            let (stop, client) = (stop.clone(), Client::new(base, None));
+            std::thread::spawn(move || {
+                let (mut latencies, mut errors) = (Vec::new(), 0u64);
+                while !stop.load(Ordering::Relaxed) {
+                    let t = std::time::Instant::now();
+                    if client.get("/robots").is_err() {
+                        errors += 1;
+                    }
+                    let took = t.elapsed();
+                    latencies.push(took.as_secs_f64());
+                    if let Some(rest) = interval.checked_sub(took) {
+                        std::thread::sleep(rest);
+                    }
+                }
+                (latencies, errors)
+            })
+        })
+        .collect();
+    let value = during();
+    stop.store(true, Ordering::Relaxed);
+    let elapsed = started.elapsed().as_secs_f64();
+    let (mut latencies, mut errors) = (Vec::new(), 0);
+    for poller in pollers {
+        if let Ok((l, e)) = poller.join() {
+            latencies.extend(l);
+            errors += e;
+        }
+    }
+    latencies.sort_by(f64::total_cmp);
+    let at = |q: f64| latencies.get(((latencies.len() as f64 - 1.0) * q).round() as usize).copied().unwrap_or(0.0);
+    let report = LoadReport {
+        requests: latencies.len() as u64,
+        errors,
+        requests_per_s: latencies.len() as f64 / elapsed.max(1e-9),
+        p50_s: at(0.5),
+        p99_s: at(0.99),
+        events: events.load(Ordering::Relaxed),
+    };
+    (report, value)
+}

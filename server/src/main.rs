@@ -30,6 +30,9 @@ enum Command {
     Serve(ServeArgs),
     /// Upload a sequence to a server, follow its job and print the result.
     Post(PostArgs),
+    /// Load a server: clients polling /robots and /events subscribers while a sequence is
+    /// processed; prints requests/s, latencies, errors and the processing slowdown.
+    Load(LoadArgs),
     /// Time the pipeline stages on a sequence and print figures.
     Bench(BenchArgs),
     /// Compute a fixed camera's pose from landmarks with known world positions.
@@ -113,6 +116,27 @@ struct ServeArgs {
     /// Largest other request body, such as a frame-set (MiB).
     #[arg(long, default_value_t = 64)]
     max_body_mib: usize,
+}
+
+#[derive(clap::Args)]
+struct LoadArgs {
+    /// A sequence to process during the load (and once without, for the slowdown).
+    sequence: PathBuf,
+    /// The server.
+    #[arg(long)]
+    server: String,
+    /// Clients polling GET /robots back to back.
+    #[arg(long, default_value_t = 100)]
+    clients: usize,
+    /// Subscribers of /events.
+    #[arg(long, default_value_t = 20)]
+    subscribers: usize,
+    /// Each client's polling period (ms); 0 polls back to back.
+    #[arg(long, default_value_t = 100)]
+    interval_ms: u64,
+    /// Bearer token.
+    #[arg(long, env = "ISPACE_TOKEN", hide_env_values = true)]
+    token: Option<String>,
 }
 
 #[derive(clap::Args)]
@@ -392,6 +416,48 @@ fn serve(args: ServeArgs) -> Result<()> {
     Ok(())
 }
 
+fn load(args: LoadArgs) -> Result<()> {
+    use ispace::client::Client;
+    let client = Client::new(&args.server, args.token.clone());
+    let sequence = args.sequence.clone();
+    let process = move |client: &Client| -> Result<f64> {
+        let started = Instant::now();
+        let id = client.post_sequence(&sequence, &|_| {})?["id"].as_str().context("no job id")?.to_owned();
+        loop {
+            let job = client.get(&format!("/sequences/{id}"))?;
+            match job["state"].as_str() {
+                Some("done") => return Ok(started.elapsed().as_secs_f64()),
+                Some("failed") => bail!("job {id} failed: {}", job["error"]),
+                _ => std::thread::sleep(Duration::from_millis(50)),
+            }
+        }
+    };
+    let quiet = process(&client)?;
+    println!("sequence alone: {quiet:.2} s");
+    let (report, loaded) = ispace::client::load(
+        &args.server,
+        args.clients,
+        args.subscribers,
+        Duration::from_millis(args.interval_ms),
+        || process(&client),
+    );
+    let loaded = loaded?;
+    println!(
+        "{} clients on /robots every {} ms, {} on /events: {:.0} requests/s, p50 {:.2} ms, p99 {:.2} ms, {} errors of {}; {} events received",
+        args.clients,
+        args.interval_ms,
+        args.subscribers,
+        report.requests_per_s,
+        report.p50_s * 1e3,
+        report.p99_s * 1e3,
+        report.errors,
+        report.requests,
+        report.events
+    );
+    println!("sequence under load: {loaded:.2} s ({:+.0} %)", (loaded / quiet - 1.0) * 100.0);
+    Ok(())
+}
+
 fn post(args: PostArgs) -> Result<()> {
     use ispace::client::Client;
     // Refuse a folder that is not a sequence before sending anything.
@@ -622,6 +688,7 @@ fn main() -> std::process::ExitCode {
         Command::Locate(args) => locate(args),
         Command::Serve(args) => serve(args),
         Command::Post(args) => post(args),
+        Command::Load(args) => load(args),
         Command::Bench(args) => bench(args),
         Command::Calibrate(args) => calibrate(args),
         Command::Onboard(args) => onboard(args),
