@@ -264,6 +264,7 @@ fn router(state: Arc<AppState>) -> Router {
     let api = Router::new()
         .route("/health", get(health))
         .route("/cameras", get(get_cameras).put(put_cameras))
+        .route("/cameras/{id}/calibrate", axum::routing::post(calibrate_camera))
         .route("/sequences", get(list_sequences).post(post_sequence).layer(DefaultBodyLimit::disable()))
         .route("/sequences/{id}", get(get_sequence).delete(delete_sequence))
         .route("/sequences/{id}/trajectory", get(get_trajectory))
@@ -516,6 +517,39 @@ impl CameraJson {
         };
         Self { id: id.to_owned(), sensor }
     }
+}
+
+/// Calibrates one camera of the array from landmarks and stores its new pose.
+async fn calibrate_camera(
+    State(state): State<Arc<AppState>>,
+    UrlPath(id): UrlPath<String>,
+    body: axum::body::Bytes,
+) -> Result<Json<serde_json::Value>, Problem> {
+    let input: crate::calibrate::LandmarksJson = serde_json::from_slice(&body)
+        .map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("not a landmarks document: {e}")))?;
+    let store = state.lock_store()?;
+    let json = store
+        .cameras()?
+        .ok_or_else(|| Problem::new(StatusCode::CONFLICT, "no camera array configured: PUT /api/v1/cameras first"))?;
+    let mut parsed: CamerasJson = serde_json::from_str(&json).map_err(Problem::internal)?;
+    let array = camera_array(&parsed).map_err(Problem::internal)?;
+    let index = array.index_of(&id).ok_or_else(|| Problem::not_found(format!("no camera {id:?}")))?;
+    let (camera, estimate) = crate::calibrate::calibrate(&array.cameras()[index], &input)
+        .map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, format!("camera {id}: {e}")))?;
+    let pose = camera.world_from_camera().to_homogeneous();
+    let data: Vec<f64> = (0..4).flat_map(|r| (0..4).map(move |c| pose[(r, c)])).collect();
+    parsed.cameras[index].sensor.insert("T_BS".into(), serde_json::json!({"rows": 4, "cols": 4, "data": data}));
+    let updated = camera_array(&parsed).map_err(Problem::internal)?;
+    store.put_cameras(&serde_json::to_string(&parsed).map_err(Problem::internal)?)?;
+    drop(store);
+    if let Ok(mut cameras) = state.cameras.write() {
+        *cameras = Some(updated.clone());
+    }
+    let _ = state.live.send(LiveMessage::Cameras(updated));
+    let mut answer = crate::calibrate::summary(&estimate, input.landmarks.len());
+    answer["camera"] = serde_json::json!(id);
+    answer["T_BS"] = serde_json::json!(data);
+    Ok(Json(answer))
 }
 
 /// Validates a camera array: every camera through the `sensor.yaml` reader.

@@ -20,6 +20,7 @@
 
 pub mod api;
 pub mod archive;
+pub mod calibrate;
 pub mod client;
 pub mod evaluate;
 pub mod fixture;

@@ -626,55 +626,29 @@ fn bench(args: BenchArgs) -> Result<()> {
 }
 
 fn calibrate(args: CalibrateArgs) -> Result<()> {
-    use visualhull::calibration::{Landmark, estimate_pose};
-    #[derive(serde::Deserialize)]
-    struct LandmarkJson {
-        name: Option<String>,
-        world: [f64; 3],
-        pixel: [f64; 2],
-    }
-    #[derive(serde::Deserialize)]
-    struct LandmarksJson {
-        landmarks: Vec<LandmarkJson>,
-    }
+    use ispace::calibrate::{LandmarksJson, calibrate, summary};
     let text =
         std::fs::read_to_string(&args.landmarks).with_context(|| format!("reading {}", args.landmarks.display()))?;
     let input: LandmarksJson =
         serde_json::from_str(&text).with_context(|| format!("{}: not a landmarks file", args.landmarks.display()))?;
     let mut sensor = visualhull::sensor_yaml::read(&args.camera)?;
-    let landmarks: Vec<Landmark> =
-        input.landmarks.iter().map(|l| Landmark { world: l.world.into(), pixel: l.pixel.into() }).collect();
-    let estimate = estimate_pose(&sensor.camera, &landmarks).map_err(|e| {
-        let named = |i: usize| input.landmarks.get(i).and_then(|l| l.name.clone()).unwrap_or_else(|| format!("#{i}"));
-        let detail = match &e {
-            visualhull::calibration::CalibrationError::BehindCamera { indices } => {
-                format!(" ({})", indices.iter().map(|i| named(*i)).collect::<Vec<_>>().join(", "))
-            }
-            _ => String::new(),
-        };
-        anyhow::anyhow!("{}: {e}{detail}", args.landmarks.display())
-    })?;
-    let camera = &sensor.camera;
-    sensor.camera = visualhull::Camera::new(
-        *camera.intrinsics(),
-        *camera.distortion(),
-        camera.resolution(),
-        estimate.world_from_camera,
-    )?;
+    let (camera, estimate) =
+        calibrate(&sensor.camera, &input).map_err(|e| anyhow::anyhow!("{}: {e}", args.landmarks.display()))?;
+    sensor.camera = camera;
     visualhull::sensor_yaml::write(&args.out, &sensor)?;
-    let c = estimate.world_from_camera.translation.vector;
-    let sd = |i: usize| estimate.covariance[(i, i)].sqrt();
+    let s = summary(&estimate, input.landmarks.len());
+    let f = |v: &serde_json::Value, i: usize, scale: f64| v[i].as_f64().unwrap_or(f64::NAN) * scale;
     println!(
         "{} landmarks: RMS reprojection error {:.3} px; camera centre ({:.4}, {:.4}, {:.4}) m +/- ({:.1}, {:.1}, {:.1}) mm, rotation +/- {:.2} mrad -> {}",
-        landmarks.len(),
+        input.landmarks.len(),
         estimate.rms_px,
-        c.x,
-        c.y,
-        c.z,
-        sd(3) * 1e3,
-        sd(4) * 1e3,
-        sd(5) * 1e3,
-        (sd(0).powi(2) + sd(1).powi(2) + sd(2).powi(2)).sqrt() * 1e3,
+        f(&s["centre_m"], 0, 1.0),
+        f(&s["centre_m"], 1, 1.0),
+        f(&s["centre_m"], 2, 1.0),
+        f(&s["centre_std_m"], 0, 1e3),
+        f(&s["centre_std_m"], 1, 1e3),
+        f(&s["centre_std_m"], 2, 1e3),
+        s["rotation_std_rad"].as_f64().unwrap_or(f64::NAN) * 1e3,
         args.out.display()
     );
     Ok(())

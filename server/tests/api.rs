@@ -343,3 +343,57 @@ fn every_documented_endpoint_is_routed() {
         );
     }
 }
+
+#[test]
+fn a_camera_is_calibrated_from_landmarks_over_http() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = fixture(dir.path(), 2);
+    let server = Server::start(&dir.path().join("data"), &[]);
+    let client = server.client(None);
+    let sequence = ispace::sequence::Sequence::open(&seq).unwrap();
+    let truth = sequence.cameras().cameras()[1].clone();
+    let mut cameras: Vec<serde_json::Value> = sequence
+        .streams()
+        .iter()
+        .map(|s| serde_json::to_value(ispace::api::CameraJson::from_sensor(&s.id, &s.sensor)).unwrap())
+        .collect();
+    // cam1 starts 20 cm off.
+    let data = cameras[1]["T_BS"]["data"].as_array_mut().unwrap();
+    data[3] = serde_json::json!(data[3].as_f64().unwrap() + 0.2);
+    client.put_json("/cameras", &serde_json::json!({ "cameras": cameras })).unwrap();
+    // Landmarks on the floor and on two walls' heights, seen by the true camera.
+    let landmarks: Vec<serde_json::Value> = (0..10)
+        .filter_map(|i| {
+            let world = nalgebra::Point3::new(-1.0 + 0.7 * (i % 3) as f64, -0.8 + 0.5 * (i / 3) as f64, 0.15 * ((i * 7) % 4) as f64);
+            let pixel = truth.project(&world)?;
+            Some(serde_json::json!({"name": format!("L{i}"), "world": [world.x, world.y, world.z], "pixel": [pixel.x, pixel.y]}))
+        })
+        .collect();
+    assert!(landmarks.len() >= 8);
+    let url = format!("{}/api/v1/cameras/cam1/calibrate", server.url);
+    let agent: ureq::Agent = ureq::Agent::config_builder().http_status_as_error(false).build().into();
+    let post = |path: &str, body: serde_json::Value| {
+        let response = agent.post(path).header("Content-Type", "application/json").send(body.to_string()).unwrap();
+        let status = response.status().as_u16();
+        (status, serde_json::from_str::<serde_json::Value>(&response.into_body().read_to_string().unwrap()).unwrap())
+    };
+    let (status, answer) = post(&url, serde_json::json!({ "landmarks": landmarks }));
+    assert_eq!(status, 200, "{answer}");
+    assert!(answer["rms_px"].as_f64().unwrap() < 1e-3, "{answer}");
+    let centre = truth.centre_in_world();
+    let found = &answer["centre_m"];
+    let error = ((found[0].as_f64().unwrap() - centre.x).powi(2)
+        + (found[1].as_f64().unwrap() - centre.y).powi(2)
+        + (found[2].as_f64().unwrap() - centre.z).powi(2))
+    .sqrt();
+    assert!(error < 1e-4, "centre {error} m off");
+    let stored = client.get("/cameras").unwrap();
+    let x = stored["cameras"][1]["T_BS"]["data"][3].as_f64().unwrap();
+    assert!((x - centre.x).abs() < 1e-4, "stored x {x} vs {}", centre.x);
+    // Too few landmarks, an unknown camera.
+    let (status, _) = post(&url, serde_json::json!({ "landmarks": landmarks[..5] }));
+    assert_eq!(status, 422);
+    let (status, _) =
+        post(&format!("{}/api/v1/cameras/cam9/calibrate", server.url), serde_json::json!({ "landmarks": landmarks }));
+    assert_eq!(status, 404);
+}
