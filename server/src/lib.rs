@@ -12,11 +12,13 @@
 //!   frame-set pair, refined positions, tracking (`ispace locate`);
 //! - [`track`]: persistent robot ids and the constant-velocity filter;
 //! - [`evaluate`]: scores against ground truth;
+//! - [`api`]: the HTTP API (`ispace serve`) with its [`store`] (SQLite), safe [`archive`]
+//!   extraction, [`live`] tracking of posted frame-sets, and the [`client`] of `ispace post`;
+//! - [`calibrate`]: landmark calibration of a fixed camera (CLI and API);
 //! - [`onboard`]: the JSON formats of onboard-camera tracking (`ispace onboard`);
 //! - the command line (`src/main.rs`).
 //!
-//! Storage and the HTTP API arrive here with their issue; the numerics stay in
-//! `segmentation` and `visualhull`.
+//! The numerics stay in `segmentation`, `visualhull` and `pose`.
 
 pub mod api;
 pub mod archive;
