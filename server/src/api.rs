@@ -165,6 +165,10 @@ enum LiveMessage {
     FrameSet(FrameSet),
 }
 
+/// A robot not updated for this long while its source went on is no longer listed (the
+/// tracker drops a track after a second without a match).
+const STALE_AFTER_NS: u64 = 1_000_000_000;
+
 /// Most states kept per robot for `/robots/{id}/trajectory`.
 const ROBOT_HISTORY: usize = 100_000;
 
@@ -277,10 +281,24 @@ fn router(state: Arc<AppState>) -> Router {
         .route("/openapi.json", get(|| async { Json(openapi()) }))
         .fallback(|| async { Problem::not_found("no such endpoint") });
     Router::new()
+        .route("/", get(|| async { static_file("text/html; charset=utf-8", include_str!("../../web/index.html")) }))
+        .route(
+            "/app.js",
+            get(|| async { static_file("text/javascript; charset=utf-8", include_str!("../../web/app.js")) }),
+        )
+        .route(
+            "/style.css",
+            get(|| async { static_file("text/css; charset=utf-8", include_str!("../../web/style.css")) }),
+        )
         .nest("/api/v1", api)
         .layer(DefaultBodyLimit::max(limit))
         .layer(axum::middleware::from_fn_with_state(Arc::clone(&state), guard))
         .with_state(state)
+}
+
+/// The status page's files are embedded in the binary: no build step, nothing to install.
+fn static_file(content_type: &'static str, body: &'static str) -> Response {
+    ([(header::CONTENT_TYPE, content_type), (header::CACHE_CONTROL, "no-cache")], body).into_response()
 }
 
 /// One documented endpoint.
@@ -571,7 +589,16 @@ fn camera_array(parsed: &CamerasJson) -> Result<CameraArray, String> {
 /// The live worker: frame-sets in arrival order through the live tracker.
 fn run_live(state: &AppState, messages: &std::sync::mpsc::Receiver<LiveMessage>) {
     let mut tracker: Option<LiveTracker> = None;
-    while let Ok(message) = messages.recv() {
+    while let Ok(first) = messages.recv() {
+        // Real time: when frame-sets arrive faster than they are processed, only the newest
+        // waiting one is taken (camera changes are never skipped).
+        let mut message = first;
+        while let LiveMessage::FrameSet(_) = message {
+            match messages.try_recv() {
+                Ok(next) => message = next,
+                Err(_) => break,
+            }
+        }
         match message {
             LiveMessage::Cameras(cameras) => tracker = Some(LiveTracker::new(cameras, LocateParams::default())),
             LiveMessage::FrameSet(set) => {
@@ -610,12 +637,10 @@ async fn post_frameset(
     State(state): State<Arc<AppState>>,
     mut multipart: axum::extract::Multipart,
 ) -> Result<Response, Problem> {
-    let cameras =
-        state.cameras.read().map_err(|_| Problem::internal("camera table poisoned"))?.clone().ok_or_else(|| {
-            Problem::new(StatusCode::CONFLICT, "no camera array configured: PUT /api/v1/cameras first")
-        })?;
     let mut timestamp_ns = None;
-    let mut parts: Vec<(usize, axum::body::Bytes)> = Vec::new();
+    // The whole body is read before anything is refused: an answer sent over an unread body
+    // makes the client's next request on the same connection fail.
+    let mut named: Vec<(String, axum::body::Bytes)> = Vec::new();
     while let Some(field) =
         multipart.next_field().await.map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("multipart: {e}")))?
     {
@@ -630,6 +655,14 @@ async fn post_frameset(
             );
             continue;
         }
+        named.push((name, data));
+    }
+    let cameras =
+        state.cameras.read().map_err(|_| Problem::internal("camera table poisoned"))?.clone().ok_or_else(|| {
+            Problem::new(StatusCode::CONFLICT, "no camera array configured: PUT /api/v1/cameras first")
+        })?;
+    let mut parts: Vec<(usize, axum::body::Bytes)> = Vec::new();
+    for (name, data) in named {
         let index = cameras.index_of(&name).ok_or_else(|| {
             Problem::new(
                 StatusCode::UNPROCESSABLE_ENTITY,
@@ -733,7 +766,11 @@ async fn post_sequence(
         headers.get(header::CONTENT_LENGTH).and_then(|v| v.to_str().ok()).and_then(|v| v.parse::<u64>().ok())
         && length > limit
     {
-        return Err(Problem::new(StatusCode::PAYLOAD_TOO_LARGE, format!("the body is larger than {limit} bytes")));
+        let mut response =
+            Problem::new(StatusCode::PAYLOAD_TOO_LARGE, format!("the body is larger than {limit} bytes"))
+                .into_response();
+        response.headers_mut().insert(header::CONNECTION, HeaderValue::from_static("close"));
+        return Ok(response);
     }
     let id = new_job_id();
     let upload = state.config.data_dir.join("uploads").join(format!("{id}.tar"));
@@ -849,7 +886,12 @@ fn run_job(state: &AppState, id: &str) {
 
 async fn list_robots(State(state): State<Arc<AppState>>) -> Result<Json<Vec<RobotStatus>>, Problem> {
     let robots = state.robots.read().map_err(|_| Problem::internal("robot table poisoned"))?;
-    Ok(Json(robots.values().filter_map(|h| h.last().cloned()).collect()))
+    let latest: Vec<&RobotStatus> = robots.values().filter_map(|h| h.last()).collect();
+    // A robot whose track ended (not seen for a second while its source went on) is gone.
+    let newest = |source: &str| latest.iter().filter(|r| r.source == source).map(|r| r.timestamp_ns).max().unwrap_or(0);
+    Ok(Json(
+        latest.iter().filter(|r| r.timestamp_ns + STALE_AFTER_NS >= newest(&r.source)).map(|r| (*r).clone()).collect(),
+    ))
 }
 
 async fn get_robot(
@@ -901,15 +943,24 @@ async fn events(
 
 /// Binds and serves until Ctrl-C. Prints the address it listens on (the port when `:0`).
 pub async fn serve(bind: SocketAddr, config: ServerConfig) -> Result<(), ServeError> {
+    let listener = bind_checked(bind, &config).await?;
+    serve_on(listener, config).await
+}
+
+/// Binds `bind`, refusing a non-loopback address without a token.
+pub async fn bind_checked(bind: SocketAddr, config: &ServerConfig) -> Result<tokio::net::TcpListener, ServeError> {
     if !bind.ip().is_loopback() && config.token.is_none() {
         return Err(ServeError::NeedsToken(bind));
     }
-    let app = app(config)?;
-    let listener = tokio::net::TcpListener::bind(bind)
+    tokio::net::TcpListener::bind(bind)
         .await
-        .map_err(|source| ServeError::Io { path: PathBuf::from(bind.to_string()), source })?;
-    let local =
-        listener.local_addr().map_err(|source| ServeError::Io { path: PathBuf::from(bind.to_string()), source })?;
+        .map_err(|source| ServeError::Io { path: PathBuf::from(bind.to_string()), source })
+}
+
+/// Serves on a bound listener until Ctrl-C, printing its address first.
+pub async fn serve_on(listener: tokio::net::TcpListener, config: ServerConfig) -> Result<(), ServeError> {
+    let app = app(config)?;
+    let local = listener.local_addr().map_err(|source| ServeError::Io { path: PathBuf::from("listener"), source })?;
     println!("listening on http://{local}");
     axum::serve(listener, app)
         .with_graceful_shutdown(async {

@@ -14,6 +14,7 @@
 //! - [`evaluate`]: scores against ground truth;
 //! - [`api`]: the HTTP API (`ispace serve`) with its [`store`] (SQLite), safe [`archive`]
 //!   extraction, [`live`] tracking of posted frame-sets, and the [`client`] of `ispace post`;
+//! - [`demo`]: a rendered fixture fed to the live path (`ispace demo`);
 //! - [`calibrate`]: landmark calibration of a fixed camera (CLI and API);
 //! - [`onboard`]: the JSON formats of onboard-camera tracking (`ispace onboard`);
 //! - the command line (`src/main.rs`).
@@ -24,6 +25,7 @@ pub mod api;
 pub mod archive;
 pub mod calibrate;
 pub mod client;
+pub mod demo;
 pub mod evaluate;
 pub mod fixture;
 pub mod hull;

@@ -26,6 +26,8 @@ enum Command {
     Hull(HullArgs),
     /// Localise and track the robots of a recorded sequence (the whole pipeline).
     Locate(LocateArgs),
+    /// Render a fixture, serve it live at its real rate, looping: open the printed address.
+    Demo(DemoArgs),
     /// Serve the HTTP API (jobs, trajectories, robots, live events).
     Serve(ServeArgs),
     /// Upload a sequence to a server, follow its job and print the result.
@@ -97,6 +99,25 @@ struct HullArgs {
     /// Write per-camera silhouettes, candidate labels and depth maps as PNG here.
     #[arg(long)]
     debug_dir: Option<PathBuf>,
+}
+
+#[derive(clap::Args)]
+struct DemoArgs {
+    /// Address to listen on.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    bind: std::net::SocketAddr,
+    /// Scene preset.
+    #[arg(long, default_value = "two-robots")]
+    scene: String,
+    /// Frames per loop.
+    #[arg(long, default_value_t = 120)]
+    frames: usize,
+    /// Image size, WIDTHxHEIGHT: small enough that two cores keep up with 15 Hz.
+    #[arg(long, default_value = "320x240", value_parser = parse_size)]
+    size: Resolution,
+    /// Stop after this many loops (default: run until Ctrl-C).
+    #[arg(long)]
+    loops: Option<usize>,
 }
 
 #[derive(clap::Args)]
@@ -406,6 +427,38 @@ fn print_scores(run: &HullRun) {
     }
 }
 
+fn demo(args: DemoArgs) -> Result<()> {
+    let preset: Preset = args.scene.parse()?;
+    let scene =
+        Scene::preset(preset, &SceneConfig { frames: args.frames, resolution: args.size, ..SceneConfig::default() })?;
+    let data = std::env::temp_dir().join(format!("ispace-demo-{}", std::process::id()));
+    let config = ispace::api::ServerConfig::new(data.clone());
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting the runtime")?;
+    let listener = runtime.block_on(ispace::api::bind_checked(args.bind, &config))?;
+    let address = listener.local_addr()?;
+    let server = runtime.spawn(ispace::api::serve_on(listener, config));
+    println!("open http://{address}/ (Ctrl-C to stop)");
+    let client = ispace::client::Client::new(&format!("http://{address}"), None);
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let feeding = {
+        let stop = stop.clone();
+        std::thread::spawn(move || ispace::demo::run_feed(&client, &scene, args.loops, &stop))
+    };
+    let result = runtime.block_on(async {
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => Ok(()),
+            done = tokio::task::spawn_blocking(move || feeding.join()) => match done {
+                Ok(Ok(result)) => result.map(drop).map_err(anyhow::Error::from),
+                _ => Err(anyhow::anyhow!("the feed stopped")),
+            },
+        }
+    });
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    server.abort();
+    let _ = std::fs::remove_dir_all(&data);
+    result
+}
+
 fn serve(args: ServeArgs) -> Result<()> {
     let mut config = ispace::api::ServerConfig::new(args.data);
     config.token = args.token.filter(|t| !t.is_empty());
@@ -661,6 +714,7 @@ fn main() -> std::process::ExitCode {
         Command::Hull(args) => hull(args),
         Command::Locate(args) => locate(args),
         Command::Serve(args) => serve(args),
+        Command::Demo(args) => demo(args),
         Command::Post(args) => post(args),
         Command::Load(args) => load(args),
         Command::Bench(args) => bench(args),

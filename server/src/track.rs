@@ -162,7 +162,10 @@ impl Tracker {
         for (m, measurement) in measurements.iter().enumerate() {
             for (t, track) in tracks.iter().enumerate() {
                 let d = (measurement.position_m.xy() - track.position().xy()).norm();
-                if d <= self.params.gate_m {
+                // The longer a track went unseen (dropped frames, occlusion), the farther the
+                // robot may have gone from its prediction.
+                let unseen_s = timestamp_ns.saturating_sub(track.last_seen_ns) as f64 * 1e-9;
+                if d <= self.params.gate_m + self.params.acceleration_m_s2 * unseen_s {
                     // Confirmed tracks win ties against tentative ones.
                     let rank = if track.hits >= self.params.confirm_hits { 0 } else { 1 };
                     pairs.push((rank, d, m, t));

@@ -277,8 +277,19 @@ fn live_frame_sets_are_tracked_and_bad_ones_refused() {
     };
     assert_eq!(status_of(client.post_frameset(1, &[("cam0", &small)])), 422);
     assert_eq!(status_of(client.post_frameset(1, &[("cam0", b"not an image")])), 422);
-    // Every frame-set, in order, as a live feed would send them.
-    for index in sequence.frame_sets() {
+    // Every frame-set, in order and at the recording's rate, as a live feed would send them.
+    let period = Duration::from_nanos(sequence.frame_period_ns().unwrap());
+    for (k, index) in sequence.frame_sets().iter().enumerate() {
+        std::thread::sleep(period);
+        if k == ispace::live::LIVE_TRAINING_FRAME_SETS {
+            // Let the background training finish, as it would during a live feed's first
+            // second, before the rest arrives (a loaded test machine is slower than 15 Hz).
+            let started = Instant::now();
+            while client.get("/live").unwrap()["state"] != "tracking" {
+                assert!(started.elapsed() < Duration::from_secs(60), "training never finished");
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        }
         let files: Vec<(String, Vec<u8>)> = index
             .frames
             .iter()
@@ -293,15 +304,22 @@ fn live_frame_sets_are_tracked_and_bad_ones_refused() {
     }
     let truth = sequence.ground_truth().unwrap().unwrap();
     let started = Instant::now();
+    // Frame-sets posted faster than they are processed are skipped (real time), so wait for
+    // a recent one rather than a particular one.
+    let recent = sequence.frame_sets()[18].timestamp_ns;
     let robots = loop {
         let robots = client.get("/robots").unwrap();
-        let live: Vec<serde_json::Value> =
-            robots.as_array().unwrap().iter().filter(|r| r["source"] == "live").cloned().collect();
-        // The feed's last frame-set waits for a next one; the one before is the newest result.
-        if live.iter().any(|r| r["timestamp_ns"].as_u64() == Some(sequence.frame_sets()[28].timestamp_ns)) {
+        let live: Vec<serde_json::Value> = robots
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|r| r["source"] == "live" && r["timestamp_ns"].as_u64().unwrap() >= recent)
+            .cloned()
+            .collect();
+        if !live.is_empty() {
             break live;
         }
-        assert!(started.elapsed() < Duration::from_secs(120), "no live robots: {robots}");
+        assert!(started.elapsed() < Duration::from_secs(120), "no recent live robots: {robots}");
         std::thread::sleep(Duration::from_millis(100));
     };
     let robot = &robots[0];
@@ -396,4 +414,31 @@ fn a_camera_is_calibrated_from_landmarks_over_http() {
     let (status, _) =
         post(&format!("{}/api/v1/cameras/cam9/calibrate", server.url), serde_json::json!({ "landmarks": landmarks }));
     assert_eq!(status, 404);
+}
+
+#[test]
+fn the_demo_feed_shows_robots_on_the_live_path() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(&dir.path().join("data"), &[]);
+    let client = server.client(None);
+    let config =
+        SceneConfig { frames: 30, resolution: Resolution { width: 320, height: 240 }, ..SceneConfig::default() };
+    let scene = Scene::preset(Preset::TwoRobots, &config).unwrap();
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let sent = ispace::demo::run_feed(&client, &scene, Some(1), &stop).unwrap();
+    assert_eq!(sent, 30);
+    let started = Instant::now();
+    loop {
+        let robots = client.get("/robots").unwrap();
+        if robots.as_array().unwrap().len() == 2 {
+            break;
+        }
+        assert!(started.elapsed() < Duration::from_secs(60), "{robots}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    // The page and its files are served.
+    let page = ureq::get(&format!("{}/", server.url)).call().unwrap().into_body().read_to_string().unwrap();
+    assert!(page.contains("<canvas id=\"map\""));
+    let script = ureq::get(&format!("{}/app.js", server.url)).call().unwrap().into_body().read_to_string().unwrap();
+    assert!(script.contains("EventSource"));
 }

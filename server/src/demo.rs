@@ -1,0 +1,85 @@
+//! `ispace demo`: a rendered fixture fed to the server's live path at its real frame rate,
+//! looping, so that the status page shows robots moving.
+
+use crate::client::{Client, ClientError};
+use fixtures::{Renderer, Scene};
+use rayon::prelude::*;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// The camera array of a scene as `PUT /cameras` takes it.
+pub fn cameras_json(scene: &Scene) -> serde_json::Value {
+    let cameras: Vec<serde_json::Value> = scene
+        .cameras
+        .iter()
+        .map(|(id, camera)| {
+            let config = visualhull::sensor_yaml::SensorConfig {
+                camera: camera.clone(),
+                rate_hz: Some(scene.rate_hz),
+                comment: None,
+            };
+            serde_json::to_value(crate::api::CameraJson::from_sensor(id, &config)).unwrap_or_default()
+        })
+        .collect();
+    serde_json::json!({ "cameras": cameras })
+}
+
+/// Renders frame `k` of every camera (in parallel) as JPEG (quality 90, as a network camera
+/// would send it).
+pub fn render_frame(renderer: &Renderer<'_>, k: usize) -> Result<Vec<(String, Vec<u8>)>, image::ImageError> {
+    let ids = renderer.scene().cameras.ids();
+    (0..ids.len())
+        .into_par_iter()
+        .map(|c| {
+            let view = renderer.render(k, c);
+            let mut bytes = Vec::new();
+            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, 90).encode_image(&view.rgb)?;
+            Ok((ids[c].clone(), bytes))
+        })
+        .collect()
+}
+
+/// Why the demo feed stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum DemoError {
+    /// The server refused or was unreachable.
+    #[error(transparent)]
+    Client(#[from] ClientError),
+    /// A frame could not be encoded.
+    #[error("encoding a frame: {0}")]
+    Encode(#[from] image::ImageError),
+}
+
+/// Configures the cameras and posts the scene's frames at their real rate, rendering the
+/// first loop as it goes (rendering keeps up with 15 Hz on two cores) and replaying it
+/// afterwards, until `stop` or `loops` loops. Timestamps keep increasing across loops.
+/// Returns the frame-sets sent.
+pub fn run_feed(client: &Client, scene: &Scene, loops: Option<usize>, stop: &AtomicBool) -> Result<usize, DemoError> {
+    client.put_json("/cameras", &cameras_json(scene))?;
+    let renderer = Renderer::new(scene);
+    let period_ns = (1e9 / scene.rate_hz) as u64;
+    let mut frames: Vec<Vec<(String, Vec<u8>)>> = Vec::with_capacity(scene.frames);
+    let started = Instant::now();
+    let mut sent = 0usize;
+    for lap in 0.. {
+        if loops.is_some_and(|n| lap >= n) {
+            break;
+        }
+        for k in 0..scene.frames {
+            if stop.load(Ordering::Relaxed) {
+                return Ok(sent);
+            }
+            if frames.len() <= k {
+                frames.push(render_frame(&renderer, k)?);
+            }
+            let due = Duration::from_nanos(sent as u64 * period_ns);
+            if let Some(wait) = due.checked_sub(started.elapsed()) {
+                std::thread::sleep(wait);
+            }
+            let parts: Vec<(&str, &[u8])> = frames[k].iter().map(|(id, data)| (id.as_str(), data.as_slice())).collect();
+            client.post_frameset(1_000_000_000 + sent as u64 * period_ns, &parts)?;
+            sent += 1;
+        }
+    }
+    Ok(sent)
+}

@@ -1,0 +1,175 @@
+// The ispace status page: reads only the public API (/api/v1) and follows /events.
+"use strict";
+
+const API = "/api/v1";
+const COLOURS = ["#f0883e", "#58a6ff", "#3fb950", "#d2a8ff", "#f778ba", "#e3b341", "#56d4dd", "#ff7b72", "#a5d6ff", "#7ee787"];
+const TRAIL_S = 10;
+
+const state = { cameras: [], robots: new Map(), jobs: new Map(), connected: false };
+
+function colour(id) { return COLOURS[(id - 1) % COLOURS.length]; }
+function fmt(v, digits = 3) { return Number.isFinite(v) ? v.toFixed(digits) : "–"; }
+
+async function getJson(path) {
+  const response = await fetch(API + path);
+  if (!response.ok) throw new Error(path + ": HTTP " + response.status);
+  return response.json();
+}
+
+// Camera geometry from the sensor.yaml keys: centre, viewing direction and half field of view.
+function cameraGeometry(camera) {
+  const t = camera.T_BS.data;
+  const [w] = camera.resolution;
+  const fu = camera.intrinsics[0];
+  // Camera z axis in the world is the third column of the rotation.
+  return { id: camera.id, x: t[3], y: t[7], z: t[11], dx: t[2], dy: t[6], halfFov: Math.atan(w / 2 / fu) };
+}
+
+function setConnection(ok, text) {
+  state.connected = ok;
+  const el = document.getElementById("connection");
+  el.textContent = text;
+  el.className = ok ? "good" : "bad";
+}
+
+function upsertRobot(r) {
+  let robot = state.robots.get(r.id);
+  if (!robot) { robot = { trail: [] }; state.robots.set(r.id, robot); }
+  Object.assign(robot, r);
+  robot.trail.push({ t: r.timestamp_ns, x: r.position[0], y: r.position[1], speed: Math.hypot(r.velocity[0], r.velocity[1]) });
+  const horizon = r.timestamp_ns - TRAIL_S * 1e9;
+  while (robot.trail.length && (robot.trail[0].t < horizon || robot.trail[0].t > r.timestamp_ns)) robot.trail.shift();
+}
+
+function renderRobots() {
+  const body = document.querySelector("#robots tbody");
+  const rows = [...state.robots.values()].sort((a, b) => a.id - b.id);
+  document.getElementById("no-robots").hidden = rows.length > 0;
+  body.replaceChildren(...rows.map((r) => {
+    const tr = document.createElement("tr");
+    tr.dataset.robot = r.id;
+    const speed = Math.hypot(r.velocity[0], r.velocity[1], r.velocity[2]);
+    tr.innerHTML = `<td><span class="swatch" style="background:${colour(r.id)}"></span>${r.id}</td>` +
+      `<td class="x">${fmt(r.position[0])}</td><td class="y">${fmt(r.position[1])}</td><td>${fmt(r.position[2])}</td>` +
+      `<td>${fmt(speed, 2)}</td><td>${fmt(r.angular_velocity[2], 2)}</td><td></td>`;
+    tr.lastElementChild.appendChild(sparkline(r.trail.map((p) => p.speed), colour(r.id)));
+    return tr;
+  }));
+}
+
+function sparkline(values, stroke) {
+  const canvas = document.createElement("canvas");
+  canvas.width = 120; canvas.height = 24;
+  const ctx = canvas.getContext("2d");
+  const max = Math.max(0.1, ...values);
+  ctx.strokeStyle = stroke; ctx.beginPath();
+  values.forEach((v, i) => {
+    const x = (i / Math.max(1, values.length - 1)) * canvas.width;
+    const y = canvas.height - 2 - (v / max) * (canvas.height - 4);
+    i ? ctx.lineTo(x, y) : ctx.moveTo(x, y);
+  });
+  ctx.stroke();
+  return canvas;
+}
+
+function renderJobs() {
+  const list = document.getElementById("jobs");
+  const jobs = [...state.jobs.values()].sort((a, b) => b.created_ns - a.created_ns).slice(0, 10);
+  document.getElementById("no-jobs").hidden = jobs.length > 0;
+  list.replaceChildren(...jobs.map((j) => {
+    const li = document.createElement("li");
+    li.dataset.job = j.id;
+    const total = Math.max(1, j.frames_total);
+    let result = "";
+    const truth = j.summary && j.summary.ground_truth;
+    if (truth) result = ` · ${fmt(truth.position_rmse_xy_m * 1e3, 1)} mm XY, ${truth.id_switches} id switches`;
+    if (j.error) result = ` · ${j.error}`;
+    li.innerHTML = `<code>${j.id.slice(0, 16)}</code> <span class="state">${j.state}</span> ` +
+      `<progress max="${total}" value="${j.frames_done}"></progress> ${j.frames_done}/${j.frames_total}${result}`;
+    return li;
+  }));
+}
+
+function renderCameras() {
+  document.getElementById("cameras").replaceChildren(...state.cameras.map((c) => {
+    const li = document.createElement("li");
+    li.textContent = `${c.id}: at (${fmt(c.x, 2)}, ${fmt(c.y, 2)}, ${fmt(c.z, 2)}) m, field of view ${fmt(2 * c.halfFov * 180 / Math.PI, 0)}°`;
+    return li;
+  }));
+}
+
+function drawMap() {
+  const canvas = document.getElementById("map");
+  const ctx = canvas.getContext("2d");
+  const points = state.cameras.map((c) => [c.x, c.y]);
+  for (const r of state.robots.values()) points.push([r.position[0], r.position[1]]);
+  if (!points.length) points.push([-3, -3], [3, 3]);
+  const xs = points.map((p) => p[0]), ys = points.map((p) => p[1]);
+  const pad = 0.5;
+  const [x0, x1, y0, y1] = [Math.min(...xs) - pad, Math.max(...xs) + pad, Math.min(...ys) - pad, Math.max(...ys) + pad];
+  const scale = Math.min(canvas.width / (x1 - x0), canvas.height / (y1 - y0));
+  const px = (x) => (x - x0) * scale, py = (y) => canvas.height - (y - y0) * scale;
+  ctx.clearRect(0, 0, canvas.width, canvas.height);
+  // Metre grid.
+  ctx.strokeStyle = "#1f2a33"; ctx.lineWidth = 1;
+  for (let x = Math.ceil(x0); x <= x1; x++) { ctx.beginPath(); ctx.moveTo(px(x), 0); ctx.lineTo(px(x), canvas.height); ctx.stroke(); }
+  for (let y = Math.ceil(y0); y <= y1; y++) { ctx.beginPath(); ctx.moveTo(0, py(y)); ctx.lineTo(canvas.width, py(y)); ctx.stroke(); }
+  // Cameras and their fields of view (projected on the floor plane).
+  for (const c of state.cameras) {
+    const heading = Math.atan2(c.dy, c.dx), reach = 2.5;
+    ctx.fillStyle = "rgba(88,166,255,0.08)"; ctx.strokeStyle = "rgba(88,166,255,0.5)";
+    ctx.beginPath(); ctx.moveTo(px(c.x), py(c.y));
+    ctx.lineTo(px(c.x + reach * Math.cos(heading - c.halfFov)), py(c.y + reach * Math.sin(heading - c.halfFov)));
+    ctx.lineTo(px(c.x + reach * Math.cos(heading + c.halfFov)), py(c.y + reach * Math.sin(heading + c.halfFov)));
+    ctx.closePath(); ctx.fill(); ctx.stroke();
+    ctx.fillStyle = "#58a6ff"; ctx.beginPath(); ctx.arc(px(c.x), py(c.y), 5, 0, 2 * Math.PI); ctx.fill();
+    ctx.fillText(c.id, px(c.x) + 7, py(c.y) - 7);
+  }
+  // Robots: trail, body, velocity arrow (1 s ahead), id.
+  for (const r of state.robots.values()) {
+    const col = colour(r.id);
+    ctx.strokeStyle = col; ctx.globalAlpha = 0.5; ctx.beginPath();
+    r.trail.forEach((p, i) => (i ? ctx.lineTo(px(p.x), py(p.y)) : ctx.moveTo(px(p.x), py(p.y))));
+    ctx.stroke(); ctx.globalAlpha = 1;
+    const [x, y] = r.position, [vx, vy] = r.velocity;
+    ctx.fillStyle = col; ctx.beginPath(); ctx.arc(px(x), py(y), Math.max(4, 0.2 * scale), 0, 2 * Math.PI); ctx.fill();
+    ctx.strokeStyle = "#e6edf3"; ctx.lineWidth = 2; ctx.beginPath(); ctx.moveTo(px(x), py(y)); ctx.lineTo(px(x + vx), py(y + vy)); ctx.stroke();
+    ctx.lineWidth = 1; ctx.fillStyle = "#e6edf3"; ctx.font = "bold 13px system-ui";
+    ctx.fillText(String(r.id), px(x) + 0.22 * scale, py(y) - 0.22 * scale);
+  }
+}
+
+let frameRequested = false;
+function render() {
+  if (frameRequested) return;
+  frameRequested = true;
+  requestAnimationFrame(() => { frameRequested = false; renderRobots(); renderJobs(); drawMap(); });
+}
+
+async function loadSnapshot() {
+  try {
+    const cameras = await getJson("/cameras");
+    state.cameras = cameras.cameras.map(cameraGeometry);
+  } catch (e) { state.cameras = []; }
+  renderCameras();
+  try { for (const r of await getJson("/robots")) upsertRobot(r); } catch (e) { /* shown by the connection state */ }
+  try { for (const j of await getJson("/sequences")) state.jobs.set(j.id, j); } catch (e) { /* idem */ }
+  try {
+    const live = await getJson("/live");
+    document.getElementById("live").textContent = live.state === "training" ? `live: learning the background ${live.have}/${live.need}` : `live: ${live.state}`;
+  } catch (e) { /* idem */ }
+  render();
+}
+
+function connect() {
+  // EventSource reconnects by itself; the page only reports the state.
+  const events = new EventSource(API + "/events");
+  events.onopen = () => { setConnection(true, "connected"); loadSnapshot(); };
+  events.onerror = () => setConnection(false, "server unreachable: retrying…");
+  events.addEventListener("robot", (e) => { upsertRobot(JSON.parse(e.data)); render(); });
+  events.addEventListener("job", (e) => { const j = JSON.parse(e.data); state.jobs.set(j.id, j); render(); });
+}
+
+loadSnapshot().catch(() => setConnection(false, "server unreachable"));
+connect();
+setInterval(() => { if (state.connected) loadSnapshot(); }, 5000);
