@@ -90,7 +90,41 @@ function renderJobs() {
   }));
 }
 
+// One tile per camera: its latest live frame with the robots' regions outlined, reloaded
+// when a live frame-set has been processed (at most 4 times a second).
+const tiles = new Map();
+function renderTiles() {
+  const root = document.getElementById("tiles");
+  for (const c of state.cameras) {
+    if (tiles.has(c.id)) continue;
+    const figure = document.createElement("figure");
+    figure.dataset.camera = c.id;
+    const img = document.createElement("img");
+    img.alt = "latest frame of " + c.id;
+    const caption = document.createElement("figcaption");
+    caption.textContent = c.id + ": waiting for frames";
+    figure.append(img, caption);
+    root.appendChild(figure);
+    const tile = { img, caption, loading: false, last: 0, used: null };
+    img.onload = () => { tile.loading = false; figure.dataset.loaded = "true"; };
+    img.onerror = () => { tile.loading = false; };
+    tiles.set(c.id, tile);
+  }
+}
+
+function refreshTiles(used) {
+  const now = performance.now();
+  for (const [id, tile] of tiles) {
+    tile.caption.textContent = id + (used.includes(id) ? ": in use" : ": left out of the last frame-set");
+    tile.caption.className = used.includes(id) ? "good" : "bad";
+    if (tile.loading || now - tile.last < 250) continue;
+    tile.loading = true; tile.last = now;
+    tile.img.src = `${API}/cameras/${encodeURIComponent(id)}/latest.jpg?t=${Date.now()}`;
+  }
+}
+
 function renderCameras() {
+  renderTiles();
   document.getElementById("cameras").replaceChildren(...state.cameras.map((c) => {
     const li = document.createElement("li");
     li.textContent = `${c.id}: at (${fmt(c.x, 2)}, ${fmt(c.y, 2)}, ${fmt(c.z, 2)}) m, field of view ${fmt(2 * c.halfFov * 180 / Math.PI, 0)}°`;
@@ -168,6 +202,7 @@ function connect() {
   events.onerror = () => setConnection(false, "server unreachable: retrying…");
   events.addEventListener("robot", (e) => { upsertRobot(JSON.parse(e.data)); render(); });
   events.addEventListener("job", (e) => { const j = JSON.parse(e.data); state.jobs.set(j.id, j); render(); });
+  events.addEventListener("frame", (e) => refreshTiles(JSON.parse(e.data).cameras_used));
 }
 
 loadSnapshot().catch(() => setConnection(false, "server unreachable"));

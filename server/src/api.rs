@@ -143,6 +143,13 @@ pub enum ServerEvent {
     Job(JobRecord),
     /// A robot's state.
     Robot(RobotStatus),
+    /// A live frame-set was processed: the cameras' latest images changed.
+    Frame {
+        /// Its time (ns).
+        timestamp_ns: u64,
+        /// The cameras that contributed.
+        cameras_used: Vec<String>,
+    },
 }
 
 /// Shared state of the handlers and the worker.
@@ -155,6 +162,17 @@ pub struct AppState {
     cameras: RwLock<Option<CameraArray>>,
     events: broadcast::Sender<ServerEvent>,
     robots: RwLock<BTreeMap<u32, Vec<RobotStatus>>>,
+    views: RwLock<Vec<Option<CameraView>>>,
+}
+
+/// A camera's latest live frame with its final regions, drawn on request.
+#[derive(Clone)]
+struct CameraView {
+    timestamp_ns: u64,
+    images: Arc<FrameSet>,
+    camera: usize,
+    labels: Option<image::GrayImage>,
+    region_ids: Vec<u32>,
 }
 
 /// Work for the live worker, in arrival order.
@@ -199,6 +217,112 @@ impl AppState {
     }
 }
 
+impl AppState {
+    fn publish_views(&self, result: &crate::live::LiveResult) {
+        let frame = &result.frame;
+        let Ok(mut views) = self.views.write() else { return };
+        views.resize(frame.status.len(), None);
+        let mut used = Vec::new();
+        let ids: Vec<String> =
+            self.cameras.read().ok().and_then(|c| c.as_ref().map(|c| c.ids().to_vec())).unwrap_or_default();
+        for (c, view) in views.iter_mut().enumerate() {
+            if result.images.images.get(c).is_some_and(Option::is_some) {
+                let labels = frame.segmentation.get(c).and_then(|s| s.as_ref()).map(|s| s.labels.clone());
+                *view = Some(CameraView {
+                    timestamp_ns: frame.timestamp_ns,
+                    images: Arc::clone(&result.images),
+                    camera: c,
+                    labels,
+                    region_ids: frame.region_ids.clone(),
+                });
+            }
+            if frame.status.get(c) == Some(&crate::hull::CameraStatus::Used)
+                && let Some(id) = ids.get(c)
+            {
+                used.push(id.clone());
+            }
+        }
+        let _ = self.events.send(ServerEvent::Frame { timestamp_ns: frame.timestamp_ns, cameras_used: used });
+    }
+}
+
+/// Robot colours of the status page (the same list as `web/app.js`).
+const PAGE_COLOURS: [[u8; 3]; 10] = [
+    [0xf0, 0x88, 0x3e],
+    [0x58, 0xa6, 0xff],
+    [0x3f, 0xb9, 0x50],
+    [0xd2, 0xa8, 0xff],
+    [0xf7, 0x78, 0xba],
+    [0xe3, 0xb3, 0x41],
+    [0x56, 0xd4, 0xdd],
+    [0xff, 0x7b, 0x72],
+    [0xa5, 0xd6, 0xff],
+    [0x7e, 0xe7, 0x87],
+];
+
+/// The latest frame of a camera as JPEG, with each robot's final region outlined in its colour.
+async fn latest_jpeg(State(state): State<Arc<AppState>>, UrlPath(id): UrlPath<String>) -> Result<Response, Problem> {
+    let index = state
+        .cameras
+        .read()
+        .map_err(|_| Problem::internal("camera table poisoned"))?
+        .as_ref()
+        .and_then(|c| c.index_of(&id))
+        .ok_or_else(|| Problem::not_found(format!("no camera {id:?}")))?;
+    let view = state
+        .views
+        .read()
+        .map_err(|_| Problem::internal("view table poisoned"))?
+        .get(index)
+        .cloned()
+        .flatten()
+        .ok_or_else(|| Problem::not_found(format!("no live frame of {id} yet")))?;
+    let timestamp = view.timestamp_ns.to_string();
+    let bytes = tokio::task::spawn_blocking(move || draw_view(&view)).await.map_err(Problem::internal)??;
+    Ok((
+        [(header::CONTENT_TYPE, "image/jpeg".to_owned()), (header::CACHE_CONTROL, "no-store".to_owned())],
+        [("x-timestamp-ns", timestamp)],
+        bytes,
+    )
+        .into_response())
+}
+
+fn draw_view(view: &CameraView) -> Result<Vec<u8>, Problem> {
+    let Some(Some(luma)) = view.images.images.get(view.camera) else {
+        return Err(Problem::not_found("no image"));
+    };
+    let (w, h) = luma.dimensions();
+    let mut rgb = image::RgbImage::from_fn(w, h, |x, y| {
+        let v = (luma.get_pixel(x, y).0[0].clamp(0.0, 1.0) * 255.0) as u8;
+        image::Rgb([v, v, v])
+    });
+    if let Some(labels) = &view.labels {
+        let at = |x: i64, y: i64| {
+            (x >= 0 && y >= 0 && x < i64::from(w) && y < i64::from(h))
+                .then(|| labels.get_pixel(x as u32, y as u32).0[0])
+        };
+        for y in 0..h {
+            for x in 0..w {
+                let l = labels.get_pixel(x, y).0[0];
+                if l == 0 {
+                    continue;
+                }
+                let (xi, yi) = (i64::from(x), i64::from(y));
+                let border = [(1, 0), (-1, 0), (0, 1), (0, -1)].iter().any(|(dx, dy)| at(xi + dx, yi + dy) != Some(l));
+                if border {
+                    let id = view.region_ids.get(usize::from(l) - 1).copied().unwrap_or(0);
+                    let colour =
+                        if id == 0 { [255, 255, 255] } else { PAGE_COLOURS[(id as usize - 1) % PAGE_COLOURS.len()] };
+                    rgb.put_pixel(x, y, image::Rgb(colour));
+                }
+            }
+        }
+    }
+    let mut bytes = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, 80).encode_image(&rgb).map_err(Problem::internal)?;
+    Ok(bytes)
+}
+
 fn robot_status(robot: &RobotJson, timestamp_ns: u64, source: &str) -> RobotStatus {
     RobotStatus {
         id: robot.id,
@@ -239,6 +363,7 @@ pub fn app(config: ServerConfig) -> Result<Router, ServeError> {
         cameras: RwLock::new(cameras.clone()),
         events,
         robots: RwLock::new(BTreeMap::new()),
+        views: RwLock::new(Vec::new()),
     });
     for id in pending {
         let _ = state.queue.send(id);
@@ -269,6 +394,7 @@ fn router(state: Arc<AppState>) -> Router {
         .route("/health", get(health))
         .route("/cameras", get(get_cameras).put(put_cameras))
         .route("/cameras/{id}/calibrate", axum::routing::post(calibrate_camera))
+        .route("/cameras/{id}/latest.jpg", get(latest_jpeg))
         .route("/sequences", get(list_sequences).post(post_sequence).layer(DefaultBodyLimit::disable()))
         .route("/sequences/{id}", get(get_sequence).delete(delete_sequence))
         .route("/sequences/{id}/trajectory", get(get_trajectory))
@@ -604,9 +730,10 @@ fn run_live(state: &AppState, messages: &std::sync::mpsc::Receiver<LiveMessage>)
             LiveMessage::FrameSet(set) => {
                 let Some(live) = tracker.as_mut() else { continue };
                 match live.push(set) {
-                    Ok(frames) => {
-                        for frame in frames {
-                            state.publish_robots("live", &frame.to_json());
+                    Ok(results) => {
+                        for result in results {
+                            state.publish_robots("live", &result.frame.to_json());
+                            state.publish_views(&result);
                         }
                     }
                     Err(e) => {
@@ -935,6 +1062,7 @@ async fn events(
             let kind = match &event {
                 ServerEvent::Job(_) => "job",
                 ServerEvent::Robot(_) => "robot",
+                ServerEvent::Frame { .. } => "frame",
             };
             Event::default().event(kind).json_data(&event).ok().map(Ok)
         });

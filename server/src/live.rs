@@ -6,6 +6,7 @@ use crate::hull::{HullError, HullStage};
 use crate::locate::{LocateParams, LocatedFrame, Locator};
 use crate::sequence::{FrameSet, LumaImage};
 use segmentation::BackgroundModel;
+use std::sync::Arc;
 use visualhull::CameraArray;
 
 /// Frame-sets collected before tracking starts: 1 s at 15 Hz.
@@ -30,14 +31,24 @@ pub enum LiveState {
 pub struct LiveTracker {
     cameras: CameraArray,
     params: LocateParams,
-    training: Vec<FrameSet>,
+    training: Vec<Arc<FrameSet>>,
     locator: Option<Locator>,
+    /// The frame-set the locator holds until the next one arrives.
+    pending: Option<Arc<FrameSet>>,
+}
+
+/// A frame-set's result with its images (for the camera tiles of the status page).
+pub struct LiveResult {
+    /// The result.
+    pub frame: LocatedFrame,
+    /// The images it was computed from.
+    pub images: Arc<FrameSet>,
 }
 
 impl LiveTracker {
     /// A tracker for `cameras` that has seen nothing yet.
     pub fn new(cameras: CameraArray, params: LocateParams) -> Self {
-        Self { cameras, params, training: Vec::new(), locator: None }
+        Self { cameras, params, training: Vec::new(), locator: None, pending: None }
     }
 
     /// The cameras.
@@ -56,9 +67,10 @@ impl LiveTracker {
 
     /// Takes one frame-set (images in camera order); returns the frame-sets whose result is
     /// now known (none while training; the training frame-sets themselves once it is done).
-    pub fn push(&mut self, set: FrameSet) -> Result<Vec<LocatedFrame>, HullError> {
-        if let Some(locator) = self.locator.as_mut() {
-            return Ok(locator.push(&set).into_iter().collect());
+    pub fn push(&mut self, set: FrameSet) -> Result<Vec<LiveResult>, HullError> {
+        let set = Arc::new(set);
+        if self.locator.is_some() {
+            return Ok(self.locate(set).into_iter().collect());
         }
         self.training.push(set);
         if self.training.len() < LIVE_TRAINING_FRAME_SETS {
@@ -79,12 +91,17 @@ impl LiveTracker {
             self.training.windows(2).map(|w| w[1].timestamp_ns.saturating_sub(w[0].timestamp_ns)).collect();
         gaps.sort_unstable();
         let period = gaps.get(gaps.len() / 2).copied().filter(|p| *p > 0).unwrap_or(66_666_667);
-        let mut locator = Locator::new(stage, 1e9 / period as f64, self.params.clone());
+        self.locator = Some(Locator::new(stage, 1e9 / period as f64, self.params.clone()));
         let mut out = Vec::new();
         for set in std::mem::take(&mut self.training) {
-            out.extend(locator.push(&set));
+            out.extend(self.locate(set));
         }
-        self.locator = Some(locator);
         Ok(out)
+    }
+
+    fn locate(&mut self, set: Arc<FrameSet>) -> Option<LiveResult> {
+        let frame = self.locator.as_mut()?.push(&set);
+        let images = self.pending.replace(set);
+        Some(LiveResult { frame: frame?, images: images? })
     }
 }

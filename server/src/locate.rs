@@ -102,6 +102,8 @@ pub struct LocatedFrame {
     pub segmentation: Vec<Option<CameraState>>,
     /// Per camera, whether it was used.
     pub status: Vec<CameraStatus>,
+    /// Per region label - 1 of `segmentation`, the track id it went to (0: a fragment).
+    pub region_ids: Vec<u32>,
     /// Stage times.
     pub times: LocateTimes,
 }
@@ -206,6 +208,7 @@ impl Locator {
             greedy: None,
             segmentation: vec![None; last.frame.status.len()],
             status: last.frame.status.clone(),
+            region_ids: Vec::new(),
             times,
         })
     }
@@ -230,6 +233,7 @@ impl Locator {
                 greedy: None,
                 segmentation: vec![None; frame.status.len()],
                 status: frame.status.clone(),
+                region_ids: Vec::new(),
                 times,
             };
         }
@@ -312,7 +316,14 @@ impl Locator {
                 let position = refined_position(candidate, label, &states, tables).unwrap_or(candidate.centroid_m);
                 let mut m = hull_measurement(candidate, tables);
                 m.position_m = position;
-                if let Ok(estimate) = &region.motion {
+                // A motion faster than the pipeline is sized for is a failed alignment, not a
+                // measurement.
+                let plausible = |e: &segmentation::motion::MotionEstimate| {
+                    e.motion.translation.norm() <= self.params.max_speed_m_s * dt_s * 1.5
+                };
+                if let Ok(estimate) =
+                    region.motion.as_ref().map_err(drop).and_then(|e| if plausible(e) { Ok(e) } else { Err(()) })
+                {
                     let (v_interval, w_interval) = estimate.motion.twist();
                     let (v_centre, w) = (v_interval / dt_s, w_interval / dt_s);
                     let v = v_centre + w.cross(&(position - estimate.motion.centre));
@@ -343,6 +354,7 @@ impl Locator {
             greedy: Some(outcome),
             segmentation: states,
             status: frame.status.clone(),
+            region_ids: ids,
             times,
         }
     }
