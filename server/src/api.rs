@@ -125,7 +125,7 @@ pub struct RobotStatus {
     pub kind: String,
     /// Time of the state (ns).
     pub timestamp_ns: u64,
-    /// Where it came from (`sequence:<job id>`).
+    /// Where it came from (`live`).
     pub source: String,
     /// Position (m).
     pub position: [f64; 3],
@@ -572,8 +572,13 @@ async fn guard(State(state): State<Arc<AppState>>, request: Request, next: Next)
             .and_then(|v| v.to_str().ok())
             .and_then(|v| v.strip_prefix("Bearer "));
         if given != Some(token.as_str()) {
-            return Problem::new(StatusCode::UNAUTHORIZED, "this request needs the server's bearer token")
-                .into_response();
+            // Read a small body out, so the client sees the answer rather than a broken pipe;
+            // a large one is cut off, and the connection is not to be reused.
+            let _ = axum::body::to_bytes(request.into_body(), 64 << 10).await;
+            let mut response =
+                Problem::new(StatusCode::UNAUTHORIZED, "this request needs the server's bearer token").into_response();
+            response.headers_mut().insert(header::CONNECTION, HeaderValue::from_static("close"));
+            return response;
         }
     }
     let path = request.uri().path().to_owned();
@@ -968,14 +973,13 @@ fn run_job(state: &AppState, id: &str) {
         let total = sequence.frame_sets().len() as u64;
         state.store.lock().map_err(|_| "database lock poisoned")?.set_running(id, total).map_err(|e| e.to_string())?;
         state.publish_job(id);
-        let source = format!("sequence:{id}");
         let run = run_locate(&sequence, LocateParams::default(), None, &|done, frames| {
             if let Ok(store) = state.store.lock() {
                 let _ = store.set_progress(id, done as u64);
             }
-            if let Some(frame) = frames.last() {
-                state.publish_robots(&source, frame);
-            }
+            // A recording's robots are not in the space now: they are served by the job's
+            // trajectory, not under /robots (whose ids are the live tracker's).
+            let _ = frames;
             state.publish_job(id);
         })
         .map_err(|e| e.to_string())?;

@@ -90,11 +90,8 @@ fn a_posted_sequence_is_processed_and_matches_its_ground_truth() {
     assert!(truth["position_rmse_xy_m"].as_f64().unwrap() < 0.04, "{job}");
     let trajectory = client.get(&format!("/sequences/{id}/trajectory")).unwrap();
     assert_eq!(trajectory["frames"].as_array().unwrap().len(), 24);
-    let robots = client.get("/robots").unwrap();
-    assert_eq!(robots.as_array().unwrap().len(), 1, "{robots}");
-    let robot_id = robots[0]["id"].as_u64().unwrap();
-    let history = client.get(&format!("/robots/{robot_id}/trajectory?since=0")).unwrap();
-    assert!(history.as_array().unwrap().len() >= 10);
+    // A recording's robots are not in the space now: /robots is the live tracker's.
+    assert!(client.get("/robots").unwrap().as_array().unwrap().is_empty());
     assert_eq!(client.get("/sequences").unwrap().as_array().unwrap().len(), 1);
 }
 
@@ -329,6 +326,13 @@ fn live_frame_sets_are_tracked_and_bad_ones_refused() {
     .sqrt();
     assert!(error < 0.05, "live position {} m off", error);
     assert_eq!(client.get("/live").unwrap()["state"], "tracking");
+    let id = robot["id"].as_u64().unwrap();
+    assert_eq!(client.get(&format!("/robots/{id}")).unwrap()["id"], id);
+    let history = client.get(&format!("/robots/{id}/trajectory?since=0")).unwrap();
+    assert!(history.as_array().unwrap().len() >= 3, "{history}");
+    let since = history[1]["timestamp_ns"].as_u64().unwrap();
+    let later = client.get(&format!("/robots/{id}/trajectory?since={since}")).unwrap();
+    assert_eq!(later.as_array().unwrap().len(), history.as_array().unwrap().len() - 2);
 }
 
 #[test]
