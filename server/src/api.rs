@@ -572,9 +572,16 @@ async fn guard(State(state): State<Arc<AppState>>, request: Request, next: Next)
             .and_then(|v| v.to_str().ok())
             .and_then(|v| v.strip_prefix("Bearer "));
         if given != Some(token.as_str()) {
-            // Read a small body out, so the client sees the answer rather than a broken pipe;
-            // a large one is cut off, and the connection is not to be reused.
-            let _ = axum::body::to_bytes(request.into_body(), 64 << 10).await;
+            // Read the body out (discarding it, up to the upload cap), so that a client still
+            // sending sees the answer rather than a broken pipe.
+            let mut stream = request.into_body().into_data_stream();
+            let mut drained = 0u64;
+            while let Some(Ok(chunk)) = stream.next().await {
+                drained += chunk.len() as u64;
+                if drained > state.config.sequence_limit_bytes {
+                    break;
+                }
+            }
             let mut response =
                 Problem::new(StatusCode::UNAUTHORIZED, "this request needs the server's bearer token").into_response();
             response.headers_mut().insert(header::CONNECTION, HeaderValue::from_static("close"));

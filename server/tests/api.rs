@@ -446,3 +446,31 @@ fn the_demo_feed_shows_robots_on_the_live_path() {
     let script = ureq::get(&format!("{}/app.js", server.url)).call().unwrap().into_body().read_to_string().unwrap();
     assert!(script.contains("EventSource"));
 }
+
+#[test]
+fn the_post_command_uploads_follows_the_job_and_prints_the_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = fixture(dir.path(), 16);
+    let server = Server::start(&dir.path().join("data"), &["--token", "t0k"]);
+    let run = |token: &str| {
+        Command::new(env!("CARGO_BIN_EXE_ispace"))
+            .args(["post", seq.to_str().unwrap(), "--server", &server.url, "--token", token])
+            .output()
+            .unwrap()
+    };
+    let refused = run("wrong");
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("401"), "{}", String::from_utf8_lossy(&refused.stderr));
+    let output = run("t0k");
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(output.status.success(), "{stdout}{}", String::from_utf8_lossy(&output.stderr));
+    assert!(stdout.contains("done: 16 frame-sets"), "{stdout}");
+    assert!(stdout.contains("position RMSE"), "{stdout}");
+    // A folder that is not a sequence is refused before anything is sent.
+    let output = Command::new(env!("CARGO_BIN_EXE_ispace"))
+        .args(["post", dir.path().to_str().unwrap(), "--server", &server.url])
+        .output()
+        .unwrap();
+    assert!(!output.status.success());
+    assert_eq!(server.client(None).get("/sequences").unwrap().as_array().unwrap().len(), 1);
+}
