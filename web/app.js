@@ -5,7 +5,7 @@ const API = "/api/v1";
 const COLOURS = ["#f0883e", "#58a6ff", "#3fb950", "#d2a8ff", "#f778ba", "#e3b341", "#56d4dd", "#ff7b72", "#a5d6ff", "#7ee787"];
 const TRAIL_S = 10;
 
-const state = { cameras: [], robots: new Map(), jobs: new Map(), connected: false };
+const state = { cameras: [], robots: new Map(), jobs: new Map(), connected: false, occupancy: null };
 
 function colour(id) { return COLOURS[(id - 1) % COLOURS.length]; }
 function fmt(v, digits = 3) { return Number.isFinite(v) ? v.toFixed(digits) : "–"; }
@@ -112,8 +112,17 @@ function renderTiles() {
   }
 }
 
+let occupancyLoading = false, occupancyLast = 0;
+function refreshOccupancy() {
+  const now = performance.now();
+  if (occupancyLoading || now - occupancyLast < 250) return;
+  occupancyLoading = true; occupancyLast = now;
+  getJson("/occupancy").then((o) => { state.occupancy = o; render(); }).catch(() => {}).finally(() => { occupancyLoading = false; });
+}
+
 function refreshTiles(used) {
   const now = performance.now();
+  refreshOccupancy();
   for (const [id, tile] of tiles) {
     tile.caption.textContent = id + (used.includes(id) ? ": in use" : ": left out of the last frame-set");
     tile.caption.className = used.includes(id) ? "good" : "bad";
@@ -148,6 +157,15 @@ function drawMap() {
   ctx.strokeStyle = "#1f2a33"; ctx.lineWidth = 1;
   for (let x = Math.ceil(x0); x <= x1; x++) { ctx.beginPath(); ctx.moveTo(px(x), 0); ctx.lineTo(px(x), canvas.height); ctx.stroke(); }
   for (let y = Math.ceil(y0); y <= y1; y++) { ctx.beginPath(); ctx.moveTo(0, py(y)); ctx.lineTo(canvas.width, py(y)); ctx.stroke(); }
+  // The occupancy grid's floor projection.
+  if (state.occupancy) {
+    const o = state.occupancy;
+    ctx.fillStyle = "rgba(230,237,243,0.25)";
+    const side = Math.max(1, o.cell_m * scale);
+    for (const [ix, iy] of o.cells) {
+      ctx.fillRect(px(o.origin_m[0] + ix * o.cell_m), py(o.origin_m[1] + (iy + 1) * o.cell_m), side, side);
+    }
+  }
   // Cameras and their fields of view (projected on the floor plane).
   for (const c of state.cameras) {
     const heading = Math.atan2(c.dy, c.dx), reach = 2.5;

@@ -163,6 +163,7 @@ pub struct AppState {
     events: broadcast::Sender<ServerEvent>,
     robots: RwLock<BTreeMap<u32, Vec<RobotStatus>>>,
     views: RwLock<Vec<Option<CameraView>>>,
+    occupancy: RwLock<Option<(u64, crate::locate::FloorOccupancy)>>,
 }
 
 /// A camera's latest live frame with its final regions, drawn on request.
@@ -241,6 +242,9 @@ impl AppState {
             {
                 used.push(id.clone());
             }
+        }
+        if let Ok(mut occupancy) = self.occupancy.write() {
+            *occupancy = Some((frame.timestamp_ns, frame.floor.clone()));
         }
         let _ = self.events.send(ServerEvent::Frame { timestamp_ns: frame.timestamp_ns, cameras_used: used });
     }
@@ -364,6 +368,7 @@ pub fn app(config: ServerConfig) -> Result<Router, ServeError> {
         events,
         robots: RwLock::new(BTreeMap::new()),
         views: RwLock::new(Vec::new()),
+        occupancy: RwLock::new(None),
     });
     for id in pending {
         let _ = state.queue.send(id);
@@ -398,6 +403,7 @@ fn router(state: Arc<AppState>) -> Router {
         .route("/sequences", get(list_sequences).post(post_sequence).layer(DefaultBodyLimit::disable()))
         .route("/sequences/{id}", get(get_sequence).delete(delete_sequence))
         .route("/sequences/{id}/trajectory", get(get_trajectory))
+        .route("/occupancy", get(get_occupancy))
         .route("/robots", get(list_robots))
         .route("/robots/{id}", get(get_robot))
         .route("/robots/{id}/trajectory", get(get_robot_trajectory))
@@ -501,6 +507,13 @@ pub const ENDPOINTS: &[Endpoint] = &[
         summary: "Live tracking state (training or tracking)",
         body: None,
         responses: &[200],
+    },
+    Endpoint {
+        method: "get",
+        path: "/occupancy",
+        summary: "The occupancy grid's floor projection of the latest live frame-set (cells occupied at any height)",
+        body: None,
+        responses: &[200, 404],
     },
     Endpoint { method: "get", path: "/robots", summary: "Latest state of every robot", body: None, responses: &[200] },
     Endpoint {
@@ -1020,6 +1033,15 @@ fn run_job(state: &AppState, id: &str) {
         }
     }
     state.publish_job(id);
+}
+
+async fn get_occupancy(State(state): State<Arc<AppState>>) -> Result<Json<serde_json::Value>, Problem> {
+    let occupancy = state.occupancy.read().map_err(|_| Problem::internal("occupancy poisoned"))?;
+    let (timestamp_ns, floor) =
+        occupancy.as_ref().ok_or_else(|| Problem::not_found("no live frame-set processed yet"))?;
+    let mut value = serde_json::to_value(floor).map_err(Problem::internal)?;
+    value["timestamp_ns"] = serde_json::json!(timestamp_ns);
+    Ok(Json(value))
 }
 
 async fn list_robots(State(state): State<Arc<AppState>>) -> Result<Json<Vec<RobotStatus>>, Problem> {

@@ -76,6 +76,38 @@ pub struct LocatedRobot {
     pub iterations: usize,
 }
 
+/// Which floor cells of the grid hold an occupied voxel at any height (the map's view of the
+/// occupancy grid).
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct FloorOccupancy {
+    /// Corner of cell (0, 0) (m).
+    pub origin_m: [f64; 2],
+    /// Cell size (m).
+    pub cell_m: f64,
+    /// Cells along x and y.
+    pub size: [usize; 2],
+    /// Occupied cells as `[ix, iy]`.
+    pub cells: Vec<[usize; 2]>,
+}
+
+impl FloorOccupancy {
+    /// The floor cells of the candidates' voxels.
+    pub fn of(candidates: &[RobotCandidate], spec: &visualhull::hull::GridSpec) -> Self {
+        let mut cells: Vec<[usize; 2]> = candidates
+            .iter()
+            .flat_map(|c| c.voxels.iter())
+            .map(|&id| {
+                let c = spec.coords(id);
+                [c[0], c[1]]
+            })
+            .collect();
+        cells.sort_unstable();
+        cells.dedup();
+        let dims = spec.dims();
+        Self { origin_m: [spec.origin_m.x, spec.origin_m.y], cell_m: spec.cell_m, size: [dims[0], dims[1]], cells }
+    }
+}
+
 /// Wall-clock time per stage of one frame-set.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct LocateTimes {
@@ -104,6 +136,8 @@ pub struct LocatedFrame {
     pub status: Vec<CameraStatus>,
     /// Per region label - 1 of `segmentation`, the track id it went to (0: a fragment).
     pub region_ids: Vec<u32>,
+    /// The occupancy grid's floor projection (the hull's candidates, any height).
+    pub floor: FloorOccupancy,
     /// Stage times.
     pub times: LocateTimes,
 }
@@ -209,6 +243,7 @@ impl Locator {
             segmentation: vec![None; last.frame.status.len()],
             status: last.frame.status.clone(),
             region_ids: Vec::new(),
+            floor: FloorOccupancy::of(&last.frame.candidates, self.stage.tables().spec()),
             times,
         })
     }
@@ -234,6 +269,7 @@ impl Locator {
                 segmentation: vec![None; frame.status.len()],
                 status: frame.status.clone(),
                 region_ids: Vec::new(),
+                floor: FloorOccupancy::of(&candidates, tables.spec()),
                 times,
             };
         }
@@ -355,6 +391,7 @@ impl Locator {
             segmentation: states,
             status: frame.status.clone(),
             region_ids: ids,
+            floor: FloorOccupancy::of(&candidates, tables.spec()),
             times,
         }
     }

@@ -326,6 +326,12 @@ fn live_frame_sets_are_tracked_and_bad_ones_refused() {
     .sqrt();
     assert!(error < 0.05, "live position {} m off", error);
     assert_eq!(client.get("/live").unwrap()["state"], "tracking");
+    // The occupancy grid's floor projection holds the robot's footprint.
+    let occupancy = client.get("/occupancy").unwrap();
+    let cell = occupancy["cell_m"].as_f64().unwrap();
+    let cells = occupancy["cells"].as_array().unwrap();
+    let area = cells.len() as f64 * cell * cell;
+    assert!((0.1..0.6).contains(&area), "floor area {area} m^2 for a 0.45 x 0.35 m robot");
     let id = robot["id"].as_u64().unwrap();
     assert_eq!(client.get(&format!("/robots/{id}")).unwrap()["id"], id);
     let history = client.get(&format!("/robots/{id}/trajectory?since=0")).unwrap();
