@@ -157,9 +157,12 @@ function drawMap() {
   ctx.strokeStyle = "#1f2a33"; ctx.lineWidth = 1;
   for (let x = Math.ceil(x0); x <= x1; x++) { ctx.beginPath(); ctx.moveTo(px(x), 0); ctx.lineTo(px(x), canvas.height); ctx.stroke(); }
   for (let y = Math.ceil(y0); y <= y1; y++) { ctx.beginPath(); ctx.moveTo(0, py(y)); ctx.lineTo(canvas.width, py(y)); ctx.stroke(); }
-  // The occupancy grid's floor projection.
+  // The carved floor (the grid's bounds) and the occupancy grid's floor projection.
   if (state.occupancy) {
     const o = state.occupancy;
+    ctx.strokeStyle = "rgba(230,237,243,0.35)"; ctx.setLineDash([6, 4]);
+    ctx.strokeRect(px(o.origin_m[0]), py(o.origin_m[1] + o.size[1] * o.cell_m), o.size[0] * o.cell_m * scale, o.size[1] * o.cell_m * scale);
+    ctx.setLineDash([]);
     ctx.fillStyle = "rgba(230,237,243,0.25)";
     const side = Math.max(1, o.cell_m * scale);
     for (const [ix, iy] of o.cells) {

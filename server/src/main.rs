@@ -115,6 +115,9 @@ struct DemoArgs {
     /// Image size, WIDTHxHEIGHT: small enough that two cores keep up with 15 Hz.
     #[arg(long, default_value = "320x240", value_parser = parse_size)]
     size: Resolution,
+    /// Number of cameras.
+    #[arg(long, default_value_t = 4)]
+    cameras: usize,
     /// Stop after this many loops (default: run until Ctrl-C).
     #[arg(long)]
     loops: Option<usize>,
@@ -429,8 +432,10 @@ fn print_scores(run: &HullRun) {
 
 fn demo(args: DemoArgs) -> Result<()> {
     let preset: Preset = args.scene.parse()?;
-    let scene =
-        Scene::preset(preset, &SceneConfig { frames: args.frames, resolution: args.size, ..SceneConfig::default() })?;
+    let scene = Scene::preset(
+        preset,
+        &SceneConfig { frames: args.frames, resolution: args.size, cameras: args.cameras, ..SceneConfig::default() },
+    )?;
     let data = std::env::temp_dir().join(format!("ispace-demo-{}", std::process::id()));
     let config = ispace::api::ServerConfig::new(data.clone());
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting the runtime")?;
