@@ -655,12 +655,17 @@ async fn put_cameras(State(state): State<Arc<AppState>>, body: axum::body::Bytes
     Ok((StatusCode::OK, [(header::CONTENT_TYPE, "application/json")], json).into_response())
 }
 
+/// A camera pose as the `T_BS` key of `sensor.yaml` (4x4 row-major, camera to world).
+fn t_bs_json(camera: &visualhull::Camera) -> serde_json::Value {
+    let pose = camera.world_from_camera().to_homogeneous();
+    let data: Vec<f64> = (0..4).flat_map(|r| (0..4).map(move |c| pose[(r, c)])).collect();
+    serde_json::json!({"rows": 4, "cols": 4, "data": data})
+}
+
 impl CameraJson {
     /// The JSON form of a camera's `sensor.yaml` (the format `PUT /cameras` takes).
     pub fn from_sensor(id: &str, config: &visualhull::sensor_yaml::SensorConfig) -> Self {
         let camera = &config.camera;
-        let pose = camera.world_from_camera().to_homogeneous();
-        let data: Vec<f64> = (0..4).flat_map(|r| (0..4).map(move |c| pose[(r, c)])).collect();
         let i = camera.intrinsics();
         let d = camera.distortion();
         let mut coefficients = vec![d.k1, d.k2, d.p1, d.p2];
@@ -670,7 +675,7 @@ impl CameraJson {
         let r = camera.resolution();
         let mut sensor = serde_json::json!({
             "sensor_type": "camera",
-            "T_BS": {"rows": 4, "cols": 4, "data": data},
+            "T_BS": t_bs_json(camera),
             "resolution": [r.width, r.height],
             "camera_model": "pinhole",
             "intrinsics": [i.fu, i.fv, i.cu, i.cv],
@@ -705,9 +710,8 @@ async fn calibrate_camera(
     let index = array.index_of(&id).ok_or_else(|| Problem::not_found(format!("no camera {id:?}")))?;
     let (camera, estimate) = crate::calibrate::calibrate(&array.cameras()[index], &input)
         .map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, format!("camera {id}: {e}")))?;
-    let pose = camera.world_from_camera().to_homogeneous();
-    let data: Vec<f64> = (0..4).flat_map(|r| (0..4).map(move |c| pose[(r, c)])).collect();
-    parsed.cameras[index].sensor.insert("T_BS".into(), serde_json::json!({"rows": 4, "cols": 4, "data": data}));
+    let t_bs = t_bs_json(&camera);
+    parsed.cameras[index].sensor.insert("T_BS".into(), t_bs.clone());
     let updated = camera_array(&parsed).map_err(Problem::internal)?;
     store.put_cameras(&serde_json::to_string(&parsed).map_err(Problem::internal)?)?;
     drop(store);
@@ -717,7 +721,7 @@ async fn calibrate_camera(
     let _ = state.live.send(LiveMessage::Cameras(updated));
     let mut answer = crate::calibrate::summary(&estimate, input.landmarks.len());
     answer["camera"] = serde_json::json!(id);
-    answer["T_BS"] = serde_json::json!(data);
+    answer["T_BS"] = t_bs["data"].clone();
     Ok(Json(answer))
 }
 
@@ -993,13 +997,12 @@ fn run_job(state: &AppState, id: &str) {
         let total = sequence.frame_sets().len() as u64;
         state.store.lock().map_err(|_| "database lock poisoned")?.set_running(id, total).map_err(|e| e.to_string())?;
         state.publish_job(id);
-        let run = run_locate(&sequence, LocateParams::default(), None, &|done, frames| {
+        // A recording's robots are not in the space now: they are served by the job's
+        // trajectory, not under /robots (whose ids are the live tracker's).
+        let run = run_locate(&sequence, LocateParams::default(), None, &|done| {
             if let Ok(store) = state.store.lock() {
                 let _ = store.set_progress(id, done as u64);
             }
-            // A recording's robots are not in the space now: they are served by the job's
-            // trajectory, not under /robots (whose ids are the live tracker's).
-            let _ = frames;
             state.publish_job(id);
         })
         .map_err(|e| e.to_string())?;

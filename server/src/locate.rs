@@ -67,15 +67,6 @@ impl Default for LocateParams {
     }
 }
 
-/// One robot in one frame-set.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct LocatedRobot {
-    /// Track state (id, filtered position and velocity).
-    pub state: TrackState,
-    /// Greedy iterations spent on it (0 without a motion).
-    pub iterations: usize,
-}
-
 /// Which floor cells of the grid hold an occupied voxel at any height (the map's view of the
 /// occupancy grid).
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
@@ -127,7 +118,7 @@ pub struct LocatedFrame {
     /// Time (ns).
     pub timestamp_ns: u64,
     /// Confirmed robots seen in it.
-    pub robots: Vec<LocatedRobot>,
+    pub robots: Vec<TrackState>,
     /// The greedy loop's outcome (none for the last frame-set or without robots).
     pub greedy: Option<GreedyOutcome>,
     /// Per camera, its final labels and depths (for `--debug-dir`).
@@ -230,48 +221,45 @@ impl Locator {
     /// The last frame-set's result (no next frame: hull positions and predicted velocity).
     pub fn finish(&mut self) -> Option<LocatedFrame> {
         let last = self.pending.take()?;
+        Some(self.locate_by_hull(&last.frame, &last.frame.candidates, last.times))
+    }
+
+    /// A frame-set located from its hull candidates alone (no motion): the ablation, the
+    /// last frame-set, a frame-set without robots.
+    fn locate_by_hull(
+        &mut self,
+        frame: &HullFrame,
+        candidates: &[RobotCandidate],
+        mut times: LocateTimes,
+    ) -> LocatedFrame {
         let started = Instant::now();
-        let measurements: Vec<Measurement> =
-            last.frame.candidates.iter().map(|c| hull_measurement(c, self.stage.tables())).collect();
-        let (_, states) = self.tracker.update(last.frame.timestamp_ns, &measurements);
-        let mut times = last.times;
+        let tables = self.stage.tables();
+        let measurements: Vec<Measurement> = candidates.iter().map(|c| hull_measurement(c, tables)).collect();
+        let floor = FloorOccupancy::of(candidates, tables.spec());
+        let (_, robots) = self.tracker.update(frame.timestamp_ns, &measurements);
         times.tracking = started.elapsed();
-        Some(LocatedFrame {
-            timestamp_ns: last.frame.timestamp_ns,
-            robots: states.into_iter().map(|state| LocatedRobot { state, iterations: 0 }).collect(),
+        LocatedFrame {
+            timestamp_ns: frame.timestamp_ns,
+            robots,
             greedy: None,
-            segmentation: vec![None; last.frame.status.len()],
-            status: last.frame.status.clone(),
+            segmentation: vec![None; frame.status.len()],
+            status: frame.status.clone(),
             region_ids: Vec::new(),
-            floor: FloorOccupancy::of(&last.frame.candidates, self.stage.tables().spec()),
+            floor,
             times,
-        })
+        }
     }
 
     fn solve(&mut self, previous: &Pending, current: &Pending) -> LocatedFrame {
         let frame = &previous.frame;
-        let started = Instant::now();
         let dt_s = (current.frame.timestamp_ns.saturating_sub(frame.timestamp_ns)) as f64 * 1e-9;
         let tables = self.stage.tables();
         let predictions = self.tracker.predict(frame.timestamp_ns);
         let (candidates, hints) = split_fused(&frame.candidates, &predictions, tables);
         let split = candidates.len() != frame.candidates.len();
-        let mut times = previous.times;
 
         if self.params.hull_only || candidates.is_empty() || dt_s <= 0.0 {
-            let measurements: Vec<Measurement> = candidates.iter().map(|c| hull_measurement(c, tables)).collect();
-            let (_, states) = self.tracker.update(frame.timestamp_ns, &measurements);
-            times.tracking = started.elapsed();
-            return LocatedFrame {
-                timestamp_ns: frame.timestamp_ns,
-                robots: states.into_iter().map(|state| LocatedRobot { state, iterations: 0 }).collect(),
-                greedy: None,
-                segmentation: vec![None; frame.status.len()],
-                status: frame.status.clone(),
-                region_ids: Vec::new(),
-                floor: FloorOccupancy::of(&candidates, tables.spec()),
-                times,
-            };
+            return self.locate_by_hull(frame, &candidates, previous.times);
         }
         // Initial curves and depths: the hull stage's, or the split candidates' projections.
         let projections: Vec<Option<CandidateProjection>> = if split {
@@ -339,6 +327,7 @@ impl Locator {
                 RegionInit { label: (k + 1).min(255) as u8, initial }
             })
             .collect();
+        let mut times = previous.times;
         let greedy_started = Instant::now();
         let outcome = minimise(&frames, &mut states, &regions, &self.params.greedy);
         times.greedy = greedy_started.elapsed();
@@ -354,12 +343,9 @@ impl Locator {
                 m.position_m = position;
                 // A motion faster than the pipeline is sized for is a failed alignment, not a
                 // measurement.
-                let plausible = |e: &segmentation::motion::MotionEstimate| {
-                    e.motion.translation.norm() <= self.params.max_speed_m_s * dt_s * 1.5
-                };
-                if let Ok(estimate) =
-                    region.motion.as_ref().map_err(drop).and_then(|e| if plausible(e) { Ok(e) } else { Err(()) })
-                {
+                let max_step_m = self.params.max_speed_m_s * dt_s * 1.5;
+                let estimate = region.motion.as_ref().ok().filter(|e| e.motion.translation.norm() <= max_step_m);
+                if let Some(estimate) = estimate {
                     let (v_interval, w_interval) = estimate.motion.twist();
                     let (v_centre, w) = (v_interval / dt_s, w_interval / dt_s);
                     let v = v_centre + w.cross(&(position - estimate.motion.centre));
@@ -372,17 +358,7 @@ impl Locator {
                 m
             })
             .collect();
-        let (ids, states_out) = self.tracker.update(frame.timestamp_ns, &measurements);
-        let robots = states_out
-            .into_iter()
-            .map(|state| {
-                let k = ids.iter().position(|id| *id == state.id);
-                let iterations = k
-                    .and_then(|k| outcome.regions.get(k))
-                    .map_or(0, |r| if r.motion.is_ok() { outcome.iterations } else { 0 });
-                LocatedRobot { state, iterations }
-            })
-            .collect();
+        let (ids, robots) = self.tracker.update(frame.timestamp_ns, &measurements);
         times.tracking = tracking_started.elapsed();
         LocatedFrame {
             timestamp_ns: frame.timestamp_ns,
@@ -569,10 +545,10 @@ impl LocatedFrame {
                 .robots
                 .iter()
                 .map(|r| RobotJson {
-                    id: r.state.id,
-                    position: r.state.position_m.coords.into(),
-                    velocity: r.state.velocity_m_s.into(),
-                    angular_velocity: r.state.angular_velocity_rad_s.into(),
+                    id: r.id,
+                    position: r.position_m.coords.into(),
+                    velocity: r.velocity_m_s.into(),
+                    angular_velocity: r.angular_velocity_rad_s.into(),
                 })
                 .collect(),
         }
@@ -644,13 +620,12 @@ pub struct LocateRun {
     pub warnings: Vec<String>,
 }
 
-/// Runs the whole pipeline over a sequence. `progress` is called after every frame-set with
-/// the count done and the trajectory so far.
+/// Runs the whole pipeline over a sequence. `progress` is called after every frame-set.
 pub fn run_locate(
     sequence: &Sequence,
     params: LocateParams,
     debug_dir: Option<&std::path::Path>,
-    progress: &dyn Fn(usize, &[TrajectoryFrameJson]),
+    progress: &dyn Fn(usize),
 ) -> Result<LocateRun, HullError> {
     let setup_started = Instant::now();
     let mut locator = Locator::for_sequence(sequence, params)?;
@@ -687,10 +662,10 @@ pub fn run_locate(
                 .robots
                 .iter()
                 .map(|r| crate::evaluate::ScoredRobot {
-                    id: r.state.id,
-                    position_m: r.state.position_m,
-                    velocity_m_s: r.state.velocity_m_s,
-                    yaw_rate_rad_s: r.state.angular_velocity_rad_s.z,
+                    id: r.id,
+                    position_m: r.position_m,
+                    velocity_m_s: r.velocity_m_s,
+                    yaw_rate_rad_s: r.angular_velocity_rad_s.z,
                 })
                 .collect();
             scores.add(&estimates, &rows, frame_s);
@@ -714,7 +689,7 @@ pub fn run_locate(
             let decode = decode_times.pop_front().unwrap_or_default();
             record(&mut run, frame, decode)?;
         }
-        progress(k + 1, &run.trajectory.frames);
+        progress(k + 1);
     }
     if let Some(frame) = locator.finish() {
         let decode = decode_times.pop_front().unwrap_or_default();

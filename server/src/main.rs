@@ -576,7 +576,7 @@ fn locate(args: LocateArgs) -> Result<()> {
     let params = LocateParams { hull_only: args.hull_only, pyramid: !args.no_pyramid, ..LocateParams::default() };
     let total = sequence.frame_sets().len();
     let bar = progress_bar(total as u64, "locate");
-    let run = run_locate(&sequence, params, args.debug_dir.as_deref(), &|done, _| bar.set_position(done as u64))?;
+    let run = run_locate(&sequence, params, args.debug_dir.as_deref(), &|done| bar.set_position(done as u64))?;
     bar.finish_and_clear();
     for warning in &run.warnings {
         eprintln!("warning: {warning}");

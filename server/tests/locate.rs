@@ -35,7 +35,7 @@ fn frame_file(path: &std::path::Path, camera: &str, k: usize) -> PathBuf {
 fn a_robot_entering_the_empty_room_is_tracked_with_its_motion() {
     let (_dir, path) = fixture(Preset::Single, 30);
     let sequence = Sequence::open(&path).unwrap();
-    let run = run_locate(&sequence, LocateParams::default(), None, &|_, _| {}).unwrap();
+    let run = run_locate(&sequence, LocateParams::default(), None, &|_| {}).unwrap();
     assert_eq!(run.trajectory.frames.len(), 30);
     for frame in &run.trajectory.frames[..EMPTY_FRAMES] {
         assert!(frame.robots.is_empty(), "robots in the empty room at {}", frame.timestamp_ns);
@@ -61,9 +61,9 @@ fn a_robot_entering_the_empty_room_is_tracked_with_its_motion() {
 fn the_full_method_beats_the_hull_tracker_on_velocity_and_yaw_rate() {
     let (_dir, path) = fixture(Preset::Single, 30);
     let sequence = Sequence::open(&path).unwrap();
-    let full = run_locate(&sequence, LocateParams::default(), None, &|_, _| {}).unwrap().scores.unwrap();
+    let full = run_locate(&sequence, LocateParams::default(), None, &|_| {}).unwrap().scores.unwrap();
     let hull_only = LocateParams { hull_only: true, ..LocateParams::default() };
-    let hull = run_locate(&sequence, hull_only, None, &|_, _| {}).unwrap().scores.unwrap();
+    let hull = run_locate(&sequence, hull_only, None, &|_| {}).unwrap().scores.unwrap();
     let (fv, hv) = (full.rmse_velocity_m_per_frame().unwrap(), hull.rmse_velocity_m_per_frame().unwrap());
     assert!(fv < hv, "velocity {fv} vs hull tracker {hv}");
     let (fw, hw) = (full.rmse_yaw_rate_rad_s().unwrap(), hull.rmse_yaw_rate_rad_s().unwrap());
@@ -89,7 +89,7 @@ fn a_missing_frame_and_a_frozen_camera_do_not_stop_the_tracking() {
     std::fs::write(&csv, text.lines().filter(|l| !l.contains(&name)).map(|l| format!("{l}\n")).collect::<String>())
         .unwrap();
     let sequence = Sequence::open(&path).unwrap();
-    let run = run_locate(&sequence, LocateParams::default(), None, &|_, _| {}).unwrap();
+    let run = run_locate(&sequence, LocateParams::default(), None, &|_| {}).unwrap();
     assert_eq!(run.trajectory.frames.len(), 24);
     assert!(run.warnings.iter().any(|w| w.contains("frame left out")), "{:?}", run.warnings);
     let scores = run.scores.unwrap();
@@ -105,7 +105,7 @@ fn two_of_four_cameras_still_track_and_an_unknown_camera_is_refused() {
     let sequence = Sequence::open(&path).unwrap();
     let two = sequence.with_cameras(&["cam0".to_owned(), "cam2".to_owned()]).unwrap();
     assert_eq!(two.cameras().len(), 2);
-    let run = run_locate(&two, LocateParams::default(), None, &|_, _| {}).unwrap();
+    let run = run_locate(&two, LocateParams::default(), None, &|_| {}).unwrap();
     let scores = run.scores.unwrap();
     assert_eq!(scores.id_switches, 0);
     // Two opposite cameras carve a larger phantom: coarser, but the robot is followed.
