@@ -11,6 +11,7 @@
 //!   published behaviour can be reproduced beside the EKF.
 
 pub mod furtak;
+pub mod manipulator;
 pub mod onboard;
 
 /// The seed-000 fixture scenarios in the tracker's types, for the tests of both filters.

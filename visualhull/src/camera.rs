@@ -407,7 +407,7 @@ fn check_rotation(r: &Matrix3<f64>) -> Result<(), CameraError> {
 /// Validates a 4x4 homogeneous camera-to-world transform (EuRoC `T_BS`) and turns it into a
 /// pose, keeping the rotation matrix exactly as given so that writing it back reproduces the
 /// file.
-pub(crate) fn pose_from_matrix(m: &Matrix4<f64>) -> Result<IsometryMatrix3<f64>, CameraError> {
+pub fn pose_from_matrix(m: &Matrix4<f64>) -> Result<IsometryMatrix3<f64>, CameraError> {
     for value in m.iter() {
         check_finite("T_BS", *value)?;
     }

@@ -48,4 +48,4 @@ pub mod lm;
 pub mod sensor_yaml;
 
 pub use array::{ArrayError, CameraArray};
-pub use camera::{Camera, CameraError, Distortion, Intrinsics, Resolution, look_at};
+pub use camera::{Camera, CameraError, Distortion, Intrinsics, Resolution, look_at, pose_from_matrix};
