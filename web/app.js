@@ -5,7 +5,8 @@ const API = "/api/v1";
 const COLOURS = ["#f0883e", "#58a6ff", "#3fb950", "#d2a8ff", "#f778ba", "#e3b341", "#56d4dd", "#ff7b72", "#a5d6ff", "#7ee787"];
 const TRAIL_S = 10;
 
-const state = { cameras: [], robots: new Map(), jobs: new Map(), connected: false, occupancy: null };
+const state = { cameras: [], robots: new Map(), jobs: new Map(), arms: new Map(), connected: false, occupancy: null };
+const ARM_HISTORY_S = 60;
 
 function colour(id) { return COLOURS[(id - 1) % COLOURS.length]; }
 function fmt(v, digits = 3) { return Number.isFinite(v) ? v.toFixed(digits) : "–"; }
@@ -32,7 +33,84 @@ function setConnection(ok, text) {
   el.className = ok ? "good" : "bad";
 }
 
+// Manipulators: the latest joints (angles in degrees, the gap in mm; a variable the markers do
+// not determine in that frame shows as such, never as a number) and their history.
+function upsertArm(id, variables, frame) {
+  let arm = state.arms.get(id);
+  if (!arm) { arm = { id, variables, history: [] }; state.arms.set(id, arm); }
+  if (variables) arm.variables = variables;
+  if (!frame || !frame.theta) return;
+  const last = arm.history[arm.history.length - 1];
+  if (last && frame.timestamp_ns <= last.timestamp_ns) {
+    if (frame.timestamp_ns < last.timestamp_ns) arm.history = [];
+    else return;
+  }
+  arm.history.push(frame);
+  const horizon = frame.timestamp_ns - ARM_HISTORY_S * 1e9;
+  while (arm.history.length && arm.history[0].timestamp_ns < horizon) arm.history.shift();
+}
+
+function armValues(frame) { return [...frame.theta.map((t) => t * 180 / Math.PI), frame.gap * 1000]; }
+
+function renderArms() {
+  const box = document.getElementById("arms");
+  const arms = [...state.arms.values()].filter((a) => a.history.length).sort((a, b) => a.id.localeCompare(b.id));
+  document.getElementById("no-arms").hidden = arms.length > 0;
+  box.replaceChildren(...arms.map((arm) => {
+    const latest = arm.history[arm.history.length - 1];
+    const names = arm.variables || [...latest.theta.map((_, i) => `theta${i + 1}`), "gap"];
+    const values = armValues(latest);
+    const div = document.createElement("div");
+    div.className = "arm"; div.dataset.arm = arm.id;
+    const cells = names.map((n, i) => {
+      const unit = i < latest.theta.length ? "°" : " mm";
+      const std = latest.std ? latest.std[i] : null;
+      const scale = i < latest.theta.length ? 180 / Math.PI : 1000;
+      const text = std === null ? `<span class="muted" title="not determined by the markers in this frame">not determined</span>`
+        : `${fmt(values[i], 2)}${unit} <span class="muted">± ${fmt(std * scale, 2)}</span>`;
+      return `<tr data-variable="${n}"><td><span class="swatch" style="background:${COLOURS[i % COLOURS.length]}"></span>${n}</td><td class="value">${text}</td></tr>`;
+    }).join("");
+    const flags = [latest.consistent === false ? "markers inconsistent" : "", latest.ambiguous ? "ambiguous (mirror fits)" : ""].filter(Boolean).join(", ");
+    div.innerHTML = `<h3>${arm.id} <small class="muted">residual ${fmt(latest.residual_px, 2)} px${flags ? " · " + flags : ""}</small></h3>` +
+      `<table><tbody>${cells}</tbody></table>`;
+    div.appendChild(armPlot(arm, names.length));
+    return div;
+  }));
+}
+
+// History of every variable over the last minute, each scaled to its own range.
+function armPlot(arm, count) {
+  const canvas = document.createElement("canvas");
+  canvas.width = 360; canvas.height = 120;
+  const ctx = canvas.getContext("2d");
+  const t0 = arm.history[0].timestamp_ns, t1 = arm.history[arm.history.length - 1].timestamp_ns;
+  const span = Math.max(1, t1 - t0);
+  for (let i = 0; i < count; i++) {
+    const series = arm.history.map((f) => ({ t: f.timestamp_ns, v: armValues(f)[i], known: !f.std || f.std[i] !== null }));
+    const vs = series.filter((p) => p.known).map((p) => p.v);
+    if (!vs.length) continue;
+    // Each variable on its own scale, but never narrower than 10 degrees (or mm), so that
+    // noise of a fraction of a degree is not blown up to the full height.
+    const mid = (Math.min(...vs) + Math.max(...vs)) / 2;
+    const range = Math.max(Math.max(...vs) - Math.min(...vs), 10);
+    const lo = mid - range / 2;
+    ctx.strokeStyle = COLOURS[i % COLOURS.length]; ctx.beginPath();
+    let drawing = false;
+    for (const p of series) {
+      const x = ((p.t - t0) / span) * (canvas.width - 4) + 2;
+      const y = canvas.height - 4 - ((p.v - lo) / range) * (canvas.height - 8);
+      // Undetermined stretches are gaps in the line, not a drawn value.
+      if (!p.known) { drawing = false; continue; }
+      drawing ? ctx.lineTo(x, y) : ctx.moveTo(x, y);
+      drawing = true;
+    }
+    ctx.stroke();
+  }
+  return canvas;
+}
+
 function upsertRobot(r) {
+  if (r.kind === "manipulator") { upsertArm(r.id, r.variables, r); return; }
   let robot = state.robots.get(r.id);
   if (!robot) { robot = { trail: [] }; state.robots.set(r.id, robot); }
   Object.assign(robot, r);
@@ -198,7 +276,7 @@ let frameRequested = false;
 function render() {
   if (frameRequested) return;
   frameRequested = true;
-  requestAnimationFrame(() => { frameRequested = false; renderRobots(); renderJobs(); drawMap(); });
+  requestAnimationFrame(() => { frameRequested = false; renderRobots(); renderArms(); renderJobs(); drawMap(); });
 }
 
 async function loadSnapshot() {
@@ -207,8 +285,23 @@ async function loadSnapshot() {
     state.cameras = cameras.cameras.map(cameraGeometry);
   } catch (e) { state.cameras = []; }
   renderCameras();
-  try { for (const r of await getJson("/robots")) upsertRobot(r); } catch (e) { /* shown by the connection state */ }
+  try {
+    const robots = await getJson("/robots");
+    // A track that ended is no longer listed: drop it here too.
+    const listed = new Set(robots.filter((r) => r.kind !== "manipulator").map((r) => r.id));
+    for (const id of [...state.robots.keys()]) if (!listed.has(id)) state.robots.delete(id);
+    for (const r of robots) upsertRobot(r);
+  } catch (e) { /* shown by the connection state */ }
   try { for (const j of await getJson("/sequences")) state.jobs.set(j.id, j); } catch (e) { /* idem */ }
+  try {
+    for (const a of await getJson("/manipulators")) {
+      const known = state.arms.get(a.id);
+      if (!known || !known.history.length) {
+        upsertArm(a.id, a.variables, null);
+        for (const f of await getJson(`/manipulators/${encodeURIComponent(a.id)}/joints`)) upsertArm(a.id, a.variables, f);
+      }
+    }
+  } catch (e) { /* idem */ }
   try {
     const live = await getJson("/live");
     document.getElementById("live").textContent = live.state === "training" ? `live: learning the background ${live.have}/${live.need}` : `live: ${live.state}`;
@@ -224,6 +317,7 @@ function connect() {
   events.addEventListener("robot", (e) => { upsertRobot(JSON.parse(e.data)); render(); });
   events.addEventListener("job", (e) => { const j = JSON.parse(e.data); state.jobs.set(j.id, j); render(); });
   events.addEventListener("frame", (e) => refreshTiles(JSON.parse(e.data).cameras_used));
+  events.addEventListener("manipulator", (e) => { const f = JSON.parse(e.data); upsertArm(f.id, null, f); render(); });
 }
 
 loadSnapshot().catch(() => setConnection(false, "server unreachable"));

@@ -1,6 +1,7 @@
-//! Pose estimation of robots that carry their own camera (seed 000), from landmark sightings
-//! plus odometry. Depends on `visualhull` for the one-frame landmark solution; used by
-//! `server`.
+//! Pose estimation: robots that carry their own camera (seed 000), from landmark sightings
+//! plus odometry, and manipulator joint angles from coloured markers seen by the fixed
+//! cameras (seed 002). Depends on `visualhull` for the camera model and the one-frame
+//! landmark solution; used by `server`.
 //!
 //! - [`onboard`]: the onboard-camera tracker. [`onboard::track_ekf`] is an iterated EKF on the
 //!   6-DOF pose with odometry noise (estimated from the data) in prediction and reprojection
@@ -9,6 +10,8 @@
 //!   [`onboard::batch_optimum`] is the offline least-squares reference.
 //! - [`furtak`]: the paper's recursive filtration on the 11-vector g, kept faithful so its
 //!   published behaviour can be reproduced beside the EKF.
+//! - [`manipulator`]: the arm description, the joint solver, D-H identification, the camera
+//!   scale factor, sticker detection, test motions and the paper's error metrics.
 
 pub mod furtak;
 pub mod manipulator;

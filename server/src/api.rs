@@ -30,6 +30,8 @@ use tokio::io::AsyncWriteExt;
 use tokio::sync::broadcast;
 use visualhull::CameraArray;
 
+mod manipulators;
+
 /// Server settings.
 #[derive(Debug, Clone)]
 pub struct ServerConfig {
@@ -143,6 +145,14 @@ pub enum ServerEvent {
     Job(JobRecord),
     /// A robot's state.
     Robot(RobotStatus),
+    /// A manipulator's joints were estimated.
+    Manipulator {
+        /// The arm's id.
+        id: String,
+        /// The estimate.
+        #[serde(flatten)]
+        frame: pose::manipulator::format::JointsFrameJson,
+    },
     /// A live frame-set was processed: the cameras' latest images changed.
     Frame {
         /// Its time (ns).
@@ -164,6 +174,7 @@ pub struct AppState {
     robots: RwLock<BTreeMap<u32, Vec<RobotStatus>>>,
     views: RwLock<Vec<Option<CameraView>>>,
     occupancy: RwLock<Option<(u64, crate::locate::FloorOccupancy)>>,
+    manipulators: RwLock<manipulators::Manipulators>,
 }
 
 /// A camera's latest live frame with its final regions, drawn on request.
@@ -355,6 +366,7 @@ pub fn app(config: ServerConfig) -> Result<Router, ServeError> {
         .cameras()?
         .and_then(|json| serde_json::from_str::<CamerasJson>(&json).ok())
         .and_then(|parsed| camera_array(&parsed).ok());
+    let arms = manipulators::load(store.manipulators()?);
     let (queue, jobs) = std::sync::mpsc::channel::<String>();
     let (live, live_messages) = std::sync::mpsc::channel::<LiveMessage>();
     let (events, _) = broadcast::channel(4096);
@@ -369,6 +381,7 @@ pub fn app(config: ServerConfig) -> Result<Router, ServeError> {
         robots: RwLock::new(BTreeMap::new()),
         views: RwLock::new(Vec::new()),
         occupancy: RwLock::new(None),
+        manipulators: RwLock::new(arms),
     });
     for id in pending {
         let _ = state.queue.send(id);
@@ -408,6 +421,10 @@ fn router(state: Arc<AppState>) -> Router {
         .route("/robots/{id}", get(get_robot))
         .route("/robots/{id}/trajectory", get(get_robot_trajectory))
         .route("/framesets", axum::routing::post(post_frameset))
+        .route("/manipulators", get(manipulators::list_manipulators))
+        .route("/manipulators/{id}", get(manipulators::get_manipulator).put(manipulators::put_manipulator))
+        .route("/manipulators/{id}/observations", axum::routing::post(manipulators::post_observation))
+        .route("/manipulators/{id}/joints", get(manipulators::get_joints))
         .route("/live", get(get_live))
         .route("/events", get(events))
         .route("/openapi.json", get(|| async { Json(openapi()) }))
@@ -515,7 +532,48 @@ pub const ENDPOINTS: &[Endpoint] = &[
         body: None,
         responses: &[200, 404],
     },
-    Endpoint { method: "get", path: "/robots", summary: "Latest state of every robot", body: None, responses: &[200] },
+    Endpoint {
+        method: "get",
+        path: "/robots",
+        summary: "Latest state of every robot: mobile robots, then manipulators with their joints",
+        body: None,
+        responses: &[200],
+    },
+    Endpoint {
+        method: "get",
+        path: "/manipulators",
+        summary: "Registered manipulators with their latest joints",
+        body: None,
+        responses: &[200],
+    },
+    Endpoint {
+        method: "put",
+        path: "/manipulators/{id}",
+        summary: "Register a manipulator: the manipulator file without frames (robot, T_world_base, camera(s), thresholds, pixel_sigma)",
+        body: Some("application/json"),
+        responses: &[200, 400, 401, 422],
+    },
+    Endpoint {
+        method: "get",
+        path: "/manipulators/{id}",
+        summary: "A manipulator: its setup, count and latest joints",
+        body: None,
+        responses: &[200, 404],
+    },
+    Endpoint {
+        method: "post",
+        path: "/manipulators/{id}/observations",
+        summary: "Marker pixels ({\"timestamp_ns\", \"markers\"}) or an image (image/png, image/jpeg; query timestamp_ns, camera): the joints",
+        body: Some("application/json"),
+        responses: &[200, 400, 401, 404, 415, 422],
+    },
+    Endpoint {
+        method: "get",
+        path: "/manipulators/{id}/joints",
+        summary: "A manipulator's joint history (query: since, ns)",
+        body: None,
+        responses: &[200, 404],
+    },
     Endpoint {
         method: "get",
         path: "/robots/{id}",
@@ -533,7 +591,7 @@ pub const ENDPOINTS: &[Endpoint] = &[
     Endpoint {
         method: "get",
         path: "/events",
-        summary: "Server-sent events: job progress and robot updates",
+        summary: "Server-sent events: job progress, robot updates, manipulator joints, live frames",
         body: None,
         responses: &[200],
     },
@@ -1047,14 +1105,22 @@ async fn get_occupancy(State(state): State<Arc<AppState>>) -> Result<Json<serde_
     Ok(Json(value))
 }
 
-async fn list_robots(State(state): State<Arc<AppState>>) -> Result<Json<Vec<RobotStatus>>, Problem> {
-    let robots = state.robots.read().map_err(|_| Problem::internal("robot table poisoned"))?;
-    let latest: Vec<&RobotStatus> = robots.values().filter_map(|h| h.last()).collect();
-    // A robot whose track ended (not seen for a second while its source went on) is gone.
-    let newest = |source: &str| latest.iter().filter(|r| r.source == source).map(|r| r.timestamp_ns).max().unwrap_or(0);
-    Ok(Json(
-        latest.iter().filter(|r| r.timestamp_ns + STALE_AFTER_NS >= newest(&r.source)).map(|r| (*r).clone()).collect(),
-    ))
+/// Mobile robots (kind `mobile`, [`RobotStatus`]) then manipulators (kind `manipulator`: the
+/// latest joints of `POST /manipulators/{id}/observations`, with their `variables`).
+async fn list_robots(State(state): State<Arc<AppState>>) -> Result<Json<Vec<serde_json::Value>>, Problem> {
+    let mut out = Vec::new();
+    {
+        let robots = state.robots.read().map_err(|_| Problem::internal("robot table poisoned"))?;
+        let latest: Vec<&RobotStatus> = robots.values().filter_map(|h| h.last()).collect();
+        // A robot whose track ended (not seen for a second while its source went on) is gone.
+        let newest =
+            |source: &str| latest.iter().filter(|r| r.source == source).map(|r| r.timestamp_ns).max().unwrap_or(0);
+        for r in latest.iter().filter(|r| r.timestamp_ns + STALE_AFTER_NS >= newest(&r.source)) {
+            out.push(serde_json::to_value(r).map_err(Problem::internal)?);
+        }
+    }
+    out.extend(manipulators::robot_entries(&state));
+    Ok(Json(out))
 }
 
 async fn get_robot(
@@ -1099,6 +1165,7 @@ async fn events(
                 ServerEvent::Job(_) => "job",
                 ServerEvent::Robot(_) => "robot",
                 ServerEvent::Frame { .. } => "frame",
+                ServerEvent::Manipulator { .. } => "manipulator",
             };
             Event::default().event(kind).json_data(&event).ok().map(Ok)
         });

@@ -113,6 +113,22 @@ impl Client {
         serde_json::from_str(&text).map_err(|e| ClientError::Body { url, detail: e.to_string() })
     }
 
+    /// Posts a JSON document.
+    pub fn post_json(&self, path: &str, body: &serde_json::Value) -> Result<serde_json::Value, ClientError> {
+        self.post_bytes(path, "application/json", body.to_string().as_bytes())
+    }
+
+    /// Posts a body of the given content type (an image, say).
+    pub fn post_bytes(&self, path: &str, content_type: &str, body: &[u8]) -> Result<serde_json::Value, ClientError> {
+        let url = self.url(path);
+        let mut request = self.agent.post(&url).header("Content-Type", content_type);
+        if let Some(token) = &self.token {
+            request = request.header("Authorization", format!("Bearer {token}"));
+        }
+        let text = Self::finish(url.clone(), request.send(body))?;
+        serde_json::from_str(&text).map_err(|e| ClientError::Body { url, detail: e.to_string() })
+    }
+
     /// Posts a live frame-set: one image (PNG or JPEG bytes) per camera id, as multipart.
     pub fn post_frameset(&self, timestamp_ns: u64, images: &[(&str, &[u8])]) -> Result<serde_json::Value, ClientError> {
         const BOUNDARY: &str = "ispace-frameset-boundary-7d1f";

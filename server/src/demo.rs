@@ -48,6 +48,9 @@ pub enum DemoError {
     /// A frame could not be encoded.
     #[error("encoding a frame: {0}")]
     Encode(#[from] image::ImageError),
+    /// The arm's setup could not be written as JSON.
+    #[error("encoding the manipulator setup: {0}")]
+    Json(#[from] serde_json::Error),
 }
 
 /// Configures the cameras and posts the scene's frames at their real rate, rendering the
@@ -56,6 +59,11 @@ pub enum DemoError {
 /// Returns the frame-sets sent.
 pub fn run_feed(client: &Client, scene: &Scene, loops: Option<usize>, stop: &AtomicBool) -> Result<usize, DemoError> {
     client.put_json("/cameras", &cameras_json(scene))?;
+    // Beside the mobile robots, the paper's arm (seed 002, example 1) at 7.5 fps: one marker
+    // observation every other frame-set.
+    let (arm, _) = crate::manipulator::example_input(fixtures::manipulator::Example::One, 1, 1);
+    let setup = serde_json::to_value(&arm.setup)?;
+    client.put_json("/manipulators/scorbot", &setup)?;
     let renderer = Renderer::new(scene);
     let period_ns = (1e9 / scene.rate_hz) as u64;
     let mut frames: Vec<Vec<(String, Vec<u8>)>> = Vec::with_capacity(scene.frames);
@@ -77,7 +85,15 @@ pub fn run_feed(client: &Client, scene: &Scene, loops: Option<usize>, stop: &Ato
                 std::thread::sleep(wait);
             }
             let parts: Vec<(&str, &[u8])> = frames[k].iter().map(|(id, data)| (id.as_str(), data.as_slice())).collect();
-            client.post_frameset(1_000_000_000 + sent as u64 * period_ns, &parts)?;
+            let timestamp_ns = 1_000_000_000 + sent as u64 * period_ns;
+            client.post_frameset(timestamp_ns, &parts)?;
+            if sent.is_multiple_of(2)
+                && let Some(markers) =
+                    arm.frames.get((sent / 2) % arm.frames.len().max(1)).and_then(|f| f.markers.as_ref())
+            {
+                let body = serde_json::json!({"timestamp_ns": timestamp_ns, "markers": markers});
+                client.post_json("/manipulators/scorbot/observations", &body)?;
+            }
             sent += 1;
         }
     }

@@ -31,6 +31,7 @@ pub mod fixture;
 pub mod hull;
 pub mod live;
 pub mod locate;
+pub mod manipulator;
 pub mod onboard;
 pub mod sequence;
 pub mod store;

@@ -43,6 +43,69 @@ enum Command {
     Onboard(OnboardArgs),
     /// Seed 000's three experiments: errors of each method against the batch optimum.
     OnboardBench(OnboardBenchArgs),
+    /// Joint angles of a manipulator from coloured markers (seed 002).
+    #[command(subcommand)]
+    Manipulator(ManipulatorCommand),
+}
+
+#[derive(Subcommand)]
+enum ManipulatorCommand {
+    /// Joint angles per frame from marker pixels or images (input format in the README).
+    Solve(ManipulatorSolveArgs),
+    /// D-H parameters from static poses with known joint readings (format in the README).
+    Identify(ManipulatorIdentifyArgs),
+    /// The camera scale factor f from {"L": m, "points": [{"x": m, "h_x": px}]}.
+    Scale(ManipulatorFileArg),
+    /// Print the sticker centres found in each frame's image.
+    Detect(ManipulatorFileArg),
+    /// Examples 1 and 2, identification, scale and detection on the fixtures: figures
+    /// against the Cramer-Rao bound and beside the paper's tables.
+    Bench(ManipulatorBenchArgs),
+}
+
+#[derive(clap::Args)]
+struct ManipulatorSolveArgs {
+    /// The manipulator file.
+    input: PathBuf,
+    /// Where to write the joints (JSON).
+    #[arg(long, default_value = "joints.json")]
+    out: PathBuf,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum IdentifyMethod {
+    /// The paper's: joint readings exact.
+    LeastSquares,
+    /// Joint readings are measurements too (uses joint_sigma_rad, gap_sigma_m).
+    ErrorsInVariables,
+}
+
+#[derive(clap::Args)]
+struct ManipulatorIdentifyArgs {
+    /// The identification file.
+    input: PathBuf,
+    /// The estimator.
+    #[arg(long, value_enum, default_value = "errors-in-variables")]
+    method: IdentifyMethod,
+    /// Also write the identified description (the input's robot with the estimates) here.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+#[derive(clap::Args)]
+struct ManipulatorFileArg {
+    /// The input file.
+    input: PathBuf,
+}
+
+#[derive(clap::Args)]
+struct ManipulatorBenchArgs {
+    /// Seed of the fixtures' noise.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Camera count for the examples (1: the paper's camera; 2: plus a side camera).
+    #[arg(long, default_value_t = 1)]
+    cameras: usize,
 }
 
 #[derive(clap::Args)]
@@ -215,7 +278,9 @@ struct FixtureArgs {
     out_dir: PathBuf,
     /// Scene preset: single, two-robots, lighting, no-empty-start, fast, distorted; or
     /// onboard-exp1, onboard-exp2, onboard-exp3 (seed 000's experiments as input.json and
-    /// truth.json).
+    /// truth.json); or manipulator-ex1, manipulator-ex2 (marker pixels, --cameras 1 or 2),
+    /// manipulator-ex1-images, manipulator-ex2-images (at most --frames rendered images),
+    /// manipulator-identify, manipulator-scale (seed 002).
     #[arg(long, default_value = "single")]
     scene: String,
     /// Number of frames.
@@ -349,6 +414,17 @@ fn onboard_bench(args: OnboardBenchArgs) -> Result<()> {
 fn fixture(args: FixtureArgs) -> Result<()> {
     if let Some(number) = args.scene.strip_prefix("onboard-exp") {
         return onboard_fixture(&args, number);
+    }
+    if args.scene.starts_with("manipulator") {
+        let scene: ispace::manipulator::ManipulatorScene = args.scene.parse().map_err(anyhow::Error::msg)?;
+        if args.out_dir.exists() {
+            bail!("{}: already exists; choose another folder or remove it", args.out_dir.display());
+        }
+        let cameras = if args.cameras == 4 { 1 } else { args.cameras };
+        let summary = ispace::manipulator::write_fixture(scene, &args.out_dir, cameras, args.frames, args.seed)
+            .with_context(|| format!("writing {}", args.out_dir.display()))?;
+        println!("wrote {} ({}: {summary})", args.out_dir.display(), args.scene);
+        return Ok(());
     }
     let preset: Preset = args.scene.parse()?;
     let config = SceneConfig {
@@ -712,6 +788,90 @@ fn calibrate(args: CalibrateArgs) -> Result<()> {
     Ok(())
 }
 
+fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}", path.display()))
+}
+
+fn manipulator(command: ManipulatorCommand) -> Result<()> {
+    use ispace::manipulator as m;
+    match command {
+        ManipulatorCommand::Solve(args) => {
+            let input: pose::manipulator::format::ManipulatorJson = read_json(&args.input)?;
+            let base = args.input.parent().unwrap_or(Path::new("."));
+            let bar = progress_bar(input.frames.len() as u64, "solving");
+            let joints = m::solve_file(&input, base, &|done| bar.set_position(done as u64))
+                .with_context(|| format!("{}", args.input.display()))?;
+            bar.finish_and_clear();
+            write_atomically(&args.out, &serde_json::to_vec_pretty(&joints)?)?;
+            let failed = joints.frames.iter().filter(|f| f.theta.is_none()).count();
+            let unobservable = joints.frames.iter().filter(|f| !f.unobservable.is_empty()).count();
+            let ambiguous = joints.frames.iter().filter(|f| f.ambiguous == Some(true)).count();
+            let inconsistent = joints.frames.iter().filter(|f| f.consistent == Some(false)).count();
+            println!(
+                "{} frames -> {} ({failed} without a pose, {unobservable} with a variable the markers do not determine, {ambiguous} ambiguous, {inconsistent} inconsistent)",
+                joints.frames.len(),
+                args.out.display()
+            );
+            Ok(())
+        }
+        ManipulatorCommand::Identify(args) => {
+            let input: pose::manipulator::identify::IdentifyJson = read_json(&args.input)?;
+            let problem = input.problem().with_context(|| format!("{}", args.input.display()))?;
+            let report = match args.method {
+                IdentifyMethod::LeastSquares => pose::manipulator::identify::identify(&problem)?,
+                IdentifyMethod::ErrorsInVariables => {
+                    pose::manipulator::identify::identify_errors_in_variables(&problem)?
+                }
+            };
+            println!("{} over {} poses, {} iterations", report.method, report.poses, report.iterations);
+            println!("parameter  nominal mm  estimate mm  std mm   diag(Cov) mm²");
+            for p in &report.parameters {
+                println!(
+                    "{:<9}  {:>10.3}  {:>11.3}  {:>6.3}  {:>13.5}",
+                    p.name,
+                    p.nominal * 1e3,
+                    p.estimate * 1e3,
+                    p.variance.sqrt() * 1e3,
+                    p.variance * 1e6
+                );
+            }
+            println!("MSE {:.4} px², RMS residual {:.3} px", report.mse_px2, report.rms_px);
+            if let Some(out) = args.out {
+                let mut arm = problem.setup.arm.clone();
+                for (p, r) in problem.parameters.iter().zip(&report.parameters) {
+                    p.set(&mut arm, r.estimate);
+                }
+                let mut setup = input.setup.clone();
+                setup.robot = pose::manipulator::format::RobotJson::from_arm(&arm);
+                write_atomically(&out, &serde_json::to_vec_pretty(&setup)?)?;
+                println!("identified description -> {}", out.display());
+            }
+            Ok(())
+        }
+        ManipulatorCommand::Scale(args) => {
+            let input: pose::manipulator::scale::ScaleInput = read_json(&args.input)?;
+            let fit = pose::manipulator::scale::fit_scale(&input)?;
+            println!(
+                "f = {:.2} px (std {:.2}), R² = {:.6}, e_rms = {:.3} px over {} points",
+                fit.f_px, fit.f_std_px, fit.r_squared, fit.e_rms_px, fit.n
+            );
+            Ok(())
+        }
+        ManipulatorCommand::Detect(args) => {
+            let input: pose::manipulator::format::ManipulatorJson = read_json(&args.input)?;
+            let base = args.input.parent().unwrap_or(Path::new("."));
+            let frames = m::detect_file(&input, base).with_context(|| format!("{}", args.input.display()))?;
+            println!("{}", serde_json::to_string_pretty(&frames)?);
+            Ok(())
+        }
+        ManipulatorCommand::Bench(args) => {
+            print!("{}", ispace::manipulator::bench::run_report(args.seed, args.cameras)?);
+            Ok(())
+        }
+    }
+}
+
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
@@ -726,6 +886,7 @@ fn main() -> std::process::ExitCode {
         Command::Calibrate(args) => calibrate(args),
         Command::Onboard(args) => onboard(args),
         Command::OnboardBench(args) => onboard_bench(args),
+        Command::Manipulator(command) => manipulator(command),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

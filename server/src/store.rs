@@ -97,6 +97,10 @@ CREATE TABLE IF NOT EXISTS cameras (
     singleton INTEGER PRIMARY KEY CHECK (singleton = 1),
     json TEXT NOT NULL
 );
+CREATE TABLE IF NOT EXISTS manipulators (
+    id TEXT PRIMARY KEY,
+    json TEXT NOT NULL
+);
 ";
 
 impl Store {
@@ -216,6 +220,19 @@ impl Store {
     /// The stored camera array (JSON).
     pub fn cameras(&self) -> Result<Option<String>, StoreError> {
         Ok(self.conn.query_row("SELECT json FROM cameras WHERE singleton = 1", [], |r| r.get(0)).optional()?)
+    }
+
+    /// Stores a manipulator's setup (JSON), replacing an earlier one of the same id.
+    pub fn put_manipulator(&self, id: &str, json: &str) -> Result<(), StoreError> {
+        self.conn.execute("INSERT OR REPLACE INTO manipulators (id, json) VALUES (?1, ?2)", params![id, json])?;
+        Ok(())
+    }
+
+    /// Every stored manipulator setup, by id.
+    pub fn manipulators(&self) -> Result<Vec<(String, String)>, StoreError> {
+        let mut statement = self.conn.prepare("SELECT id, json FROM manipulators ORDER BY id")?;
+        let rows = statement.query_map([], |r| Ok((r.get(0)?, r.get(1)?)))?;
+        Ok(rows.collect::<Result<_, _>>()?)
     }
 }
 

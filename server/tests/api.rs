@@ -440,7 +440,9 @@ fn the_demo_feed_shows_robots_on_the_live_path() {
     let started = Instant::now();
     loop {
         let robots = client.get("/robots").unwrap();
-        if robots.as_array().unwrap().len() == 2 {
+        let kinds: Vec<&str> = robots.as_array().unwrap().iter().map(|r| r["kind"].as_str().unwrap()).collect();
+        // The two mobile robots, and the demo's arm.
+        if kinds.iter().filter(|k| **k == "mobile").count() == 2 && kinds.contains(&"manipulator") {
             break;
         }
         assert!(started.elapsed() < Duration::from_secs(60), "{robots}");

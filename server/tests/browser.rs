@@ -1,5 +1,5 @@
-//! The status page in real headless Chromium (through chromedriver and WebDriver): robots and
-//! camera tiles appear while the demo feed runs, the DOM holds their ids and positions and a
+//! The status page in real headless Chromium (through chromedriver and WebDriver): robots,
+//! the demo's manipulator and camera tiles appear while the demo feed runs, the DOM holds their ids and positions and a
 //! job's progress, a screenshot is saved; and with the server stopped the page says so.
 //!
 //! Needs Debian's `chromium` and `chromium-driver` (`.ci/run` installs them). Without them the
@@ -133,6 +133,20 @@ async fn the_page_shows_robots_tiles_and_jobs_while_the_demo_feed_runs() {
         Duration::from_secs(30),
     )
     .await;
+    // The demo's arm: one block with a row per variable (an angle in degrees, or "not
+    // determined") and its history plot.
+    wait_for(
+        &page,
+        "the manipulator with its six variables and a history plot",
+        "document.querySelectorAll('#arms .arm[data-arm=scorbot] tr[data-variable]').length === 6 && document.querySelector('#arms .arm canvas') !== null",
+        Duration::from_secs(30),
+    )
+    .await;
+    let theta1 = page
+        .execute("return document.querySelector('#arms tr[data-variable=theta1] .value').textContent;", vec![])
+        .await
+        .unwrap();
+    assert!(theta1.as_str().unwrap().contains('°'), "{theta1}");
     // The table's ids are positive integers and its positions lie in the room.
     let rows = page
         .execute(

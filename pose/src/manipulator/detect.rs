@@ -220,20 +220,54 @@ pub fn blobs(mask: &GrayImage) -> Vec<Blob> {
 }
 
 /// Detects one marker: threshold, opening, hole filling, dilation, regions, sticker test.
+///
+/// The morphology runs per connected region of the thresholded image, on its bounding box
+/// only (it cannot join separate regions except through the final 1 px dilation): a region
+/// too small to hold the opening's square cannot survive it and is skipped at once, so the
+/// cost follows what is in the thresholds, not the image size.
 pub fn detect_marker(image: &RgbImage, range: &RgbRange, params: &DetectParams) -> MarkerDetection {
-    let mut mask = binarise(image, range);
+    let mask = binarise(image, range);
     // Noise elimination: an opening whose radius grows with the sticker (isolated pixels and
     // thin lines go, a sticker keeps its shape).
     let open_radius = params.expected_radius_px.map_or(1, |r| (r / 5.0).clamp(1.0, 3.0) as u8);
-    mask = imageproc::morphology::open(&mask, Norm::LInf, open_radius);
-    fill_holes(&mut mask);
-    // The paper's dilation: restores the rim the thresholds and the opening nibbled, without
-    // moving a symmetric region's centroid.
-    mask = imageproc::morphology::dilate(&mask, Norm::LInf, 1);
+    let side = 2 * u32::from(open_radius) + 1;
+    let labels = connected_components(&mask, Connectivity::Eight, Luma([0u8]));
+    let count = labels.pixels().map(|p| p.0[0] as usize).max().unwrap_or(0);
+    // Per label: area and bounding box.
+    let mut regions = vec![(0u32, u32::MAX, u32::MAX, 0u32, 0u32); count + 1];
+    for (x, y, l) in labels.enumerate_pixels() {
+        let l = l.0[0] as usize;
+        if l != 0 {
+            let r = &mut regions[l];
+            *r = (r.0 + 1, r.1.min(x), r.2.min(y), r.3.max(x), r.4.max(y));
+        }
+    }
+    let mut found = Vec::new();
+    let margin = u32::from(open_radius) + 2;
+    for (label, &(area, x0, y0, x1, y1)) in regions.iter().enumerate().skip(1) {
+        if area < side * side || x1 + 1 - x0 < side || y1 + 1 - y0 < side {
+            continue;
+        }
+        let (cx0, cy0) = (x0.saturating_sub(margin), y0.saturating_sub(margin));
+        let (cx1, cy1) = ((x1 + margin).min(mask.width() - 1), (y1 + margin).min(mask.height() - 1));
+        let mut crop = GrayImage::from_fn(cx1 + 1 - cx0, cy1 + 1 - cy0, |x, y| {
+            Luma([if labels.get_pixel(x + cx0, y + cy0).0[0] as usize == label { 255 } else { 0 }])
+        });
+        crop = imageproc::morphology::open(&crop, Norm::LInf, open_radius);
+        fill_holes(&mut crop);
+        // The paper's dilation: restores the rim the thresholds and the opening nibbled,
+        // without moving a symmetric region's centroid.
+        crop = imageproc::morphology::dilate(&crop, Norm::LInf, 1);
+        for mut blob in blobs(&crop) {
+            blob.centroid[0] += f64::from(cx0);
+            blob.centroid[1] += f64::from(cy0);
+            found.push(blob);
+        }
+    }
     let mut accepted = Vec::new();
     let mut rejected = 0;
-    let mut reason = String::from("no pixel inside the colour thresholds");
-    for blob in blobs(&mask) {
+    let mut reason = String::from("no region inside the colour thresholds survives the noise elimination");
+    for blob in found {
         let why = sticker_test(&blob, params);
         match why {
             None => accepted.push(blob),

@@ -29,7 +29,7 @@ pub struct VariableReport {
     /// Frames scored: reported by the solver and, for the roll and the gap, with the gripper
     /// open (gap at least `min_gap_for_roll_m`).
     pub frames: usize,
-    /// Frames where the solver said the variable is not determined.
+    /// Frames (of all, scored or not) where the solver said the variable is not determined.
     pub unobservable_frames: usize,
     /// MAD, RMSE, MAPE against the truth.
     pub stats: Option<ErrorStats>,
@@ -103,6 +103,9 @@ pub fn evaluate(
         let rolls = roll_joints(arm, &frame.observations);
         let closed = frame.truth.gap_m < min_gap_for_roll_m;
         for v in 0..nv {
+            if sol.std[v].is_none() {
+                unobservable[v] += 1;
+            }
             // The roll and the gap are polar coordinates of the finger's offset: scored, like
             // the paper's figures imply, only while the gripper is open.
             if closed && (v == n || rolls.contains(&v)) {
@@ -111,10 +114,9 @@ pub fn evaluate(
                 }
                 continue;
             }
-            let Some(_) = sol.std[v] else {
-                unobservable[v] += 1;
+            if sol.std[v].is_none() {
                 continue;
-            };
+            }
             let unit = if v < n { 180.0 / std::f64::consts::PI } else { 1000.0 };
             pairs[v].push((truth_x[v] * unit, est_x[v] * unit));
             if let Some(c) = &crb {

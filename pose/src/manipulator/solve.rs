@@ -83,6 +83,10 @@ pub struct Solution {
 /// Vague prior standard deviations standing in for "no information": an angle is known to
 /// within a turn, the gap within its range.
 const PRIOR_STD_RAD: f64 = std::f64::consts::PI;
+/// LM iterations of each spread start before the most promising are kept.
+const PROBE_ITERATIONS: usize = 6;
+/// Spread starts run to convergence.
+const PROBES_KEPT: usize = 3;
 /// z of the 99.9 % normal quantile, for the chi-square consistency test.
 const Z_999: f64 = 3.09;
 
@@ -334,6 +338,20 @@ pub fn solve(
     let problem = Problem { arm, cameras, observations, sigma: params.pixel_sigma, lo, hi };
     let mut scratch =
         Scratch { r: DVector::zeros(equations), j: DMatrix::zeros(equations, nv), columns: vec![Vector3::zeros(); nv] };
+    let mut iterations = 0;
+    // Spread starts, each run a few iterations; the most promising are then run to the end.
+    let probe = |scratch: &mut Scratch, iterations: &mut usize| -> Vec<Vec<f64>> {
+        let mut probes: Vec<(Vec<f64>, f64)> = cold_starts(arm)
+            .iter()
+            .filter_map(|x| {
+                let (y, c, it, _) = problem.refine(x, PROBE_ITERATIONS, scratch)?;
+                *iterations += it;
+                Some((y, c))
+            })
+            .collect();
+        probes.sort_by(|a, b| a.1.total_cmp(&b.1));
+        probes.into_iter().take(PROBES_KEPT).map(|p| p.0).collect()
+    };
     let starts: Vec<Vec<f64>> = match start {
         Some(joints) => {
             let mut x = joints.theta_rad.clone();
@@ -341,9 +359,8 @@ pub fn solve(
             x.push(joints.gap_m);
             vec![x]
         }
-        None => cold_starts(arm),
+        None => probe(&mut scratch, &mut iterations),
     };
-    let mut iterations = 0;
     let mut best: Option<(Vec<f64>, f64, bool)> = None;
     let consider =
         |x: &[f64], best: &mut Option<(Vec<f64>, f64, bool)>, scratch: &mut Scratch, iterations: &mut usize| {
@@ -368,7 +385,7 @@ pub fn solve(
             x[n - 1] += turn * std::f64::consts::PI;
             consider(&x, &mut best, &mut scratch, &mut iterations);
         }
-        for x in cold_starts(arm) {
+        for x in probe(&mut scratch, &mut iterations) {
             consider(&x, &mut best, &mut scratch, &mut iterations);
         }
     }

@@ -1,0 +1,247 @@
+//! The manipulator endpoints: register an arm (its setup: description, base, cameras,
+//! thresholds), post observations (marker pixels, or an image for sticker detection), read
+//! the joint history. Each arm keeps its own [`ManipulatorSession`], so every observation
+//! starts from the previous estimate.
+
+use super::{AppState, Problem, ServerEvent, Since};
+use crate::manipulator::{ManipulatorSession, variable_names};
+use axum::Json;
+use axum::extract::{Path as UrlPath, Query, State};
+use axum::http::{HeaderMap, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use pose::manipulator::format::{JointsFrameJson, MarkersJson, SetupJson};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
+
+/// Most joint estimates kept per arm.
+const HISTORY: usize = 100_000;
+
+/// One registered arm.
+pub(super) struct Manipulator {
+    setup: SetupJson,
+    session: ManipulatorSession,
+    history: Vec<JointsFrameJson>,
+}
+
+/// The registered arms.
+pub(super) type Manipulators = BTreeMap<String, Arc<Mutex<Manipulator>>>;
+
+fn valid_id(id: &str) -> Result<(), Problem> {
+    let ok = !id.is_empty() && id.len() <= 64 && id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+    if ok {
+        Ok(())
+    } else {
+        Err(Problem::new(StatusCode::BAD_REQUEST, format!("manipulator id {id:?}: use 1-64 letters, digits, - or _")))
+    }
+}
+
+fn build(setup: SetupJson) -> Result<Manipulator, String> {
+    let checked = setup.setup().map_err(|e| e.to_string())?;
+    Ok(Manipulator { setup, session: ManipulatorSession::new(checked), history: Vec::new() })
+}
+
+/// The arms stored in the database (an entry that no longer parses is skipped with a
+/// warning rather than stopping the server).
+pub(super) fn load(stored: Vec<(String, String)>) -> Manipulators {
+    let mut out = Manipulators::new();
+    for (id, json) in stored {
+        match serde_json::from_str::<SetupJson>(&json).map_err(|e| e.to_string()).and_then(build) {
+            Ok(arm) => {
+                out.insert(id, Arc::new(Mutex::new(arm)));
+            }
+            Err(e) => eprintln!("warning: stored manipulator {id:?} skipped: {e}"),
+        }
+    }
+    out
+}
+
+fn arm(state: &AppState, id: &str) -> Result<Arc<Mutex<Manipulator>>, Problem> {
+    let arms = state.manipulators.read().map_err(|_| Problem::internal("manipulator table poisoned"))?;
+    arms.get(id)
+        .cloned()
+        .ok_or_else(|| Problem::not_found(format!("no manipulator {id:?}: PUT /api/v1/manipulators/{id} first")))
+}
+
+/// What `GET /manipulators` lists per arm.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ManipulatorSummary {
+    /// Id.
+    pub id: String,
+    /// Joint count.
+    pub joints: usize,
+    /// Marker names.
+    pub markers: Vec<String>,
+    /// Camera count.
+    pub cameras: usize,
+    /// Variable names of `theta` then `gap`.
+    pub variables: Vec<String>,
+    /// Estimates so far.
+    pub observations: usize,
+    /// The latest estimate.
+    pub latest: Option<JointsFrameJson>,
+}
+
+fn summary(id: &str, arm: &Manipulator) -> ManipulatorSummary {
+    let setup = arm.session.setup();
+    ManipulatorSummary {
+        id: id.to_owned(),
+        joints: setup.arm.joint_count(),
+        markers: setup.arm.markers.iter().map(|m| m.name.clone()).collect(),
+        cameras: setup.cameras.len(),
+        variables: variable_names(setup.arm.joint_count()),
+        observations: arm.history.len(),
+        latest: arm.history.last().cloned(),
+    }
+}
+
+pub(super) async fn put_manipulator(
+    State(state): State<Arc<AppState>>,
+    UrlPath(id): UrlPath<String>,
+    body: axum::body::Bytes,
+) -> Result<Json<ManipulatorSummary>, Problem> {
+    valid_id(&id)?;
+    let setup: SetupJson = serde_json::from_slice(&body)
+        .map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("not a manipulator setup: {e}")))?;
+    let arm = build(setup).map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, e))?;
+    let json = serde_json::to_string(&arm.setup).map_err(Problem::internal)?;
+    state.lock_store()?.put_manipulator(&id, &json)?;
+    let answer = summary(&id, &arm);
+    state
+        .manipulators
+        .write()
+        .map_err(|_| Problem::internal("manipulator table poisoned"))?
+        .insert(id, Arc::new(Mutex::new(arm)));
+    Ok(Json(answer))
+}
+
+pub(super) async fn list_manipulators(
+    State(state): State<Arc<AppState>>,
+) -> Result<Json<Vec<ManipulatorSummary>>, Problem> {
+    let arms = state.manipulators.read().map_err(|_| Problem::internal("manipulator table poisoned"))?;
+    let mut out = Vec::with_capacity(arms.len());
+    for (id, arm) in arms.iter() {
+        let arm = arm.lock().map_err(|_| Problem::internal("manipulator poisoned"))?;
+        out.push(summary(id, &arm));
+    }
+    Ok(Json(out))
+}
+
+pub(super) async fn get_manipulator(
+    State(state): State<Arc<AppState>>,
+    UrlPath(id): UrlPath<String>,
+) -> Result<Json<serde_json::Value>, Problem> {
+    let arm = arm(&state, &id)?;
+    let arm = arm.lock().map_err(|_| Problem::internal("manipulator poisoned"))?;
+    let mut answer = serde_json::to_value(summary(&id, &arm)).map_err(Problem::internal)?;
+    answer["setup"] = serde_json::to_value(&arm.setup).map_err(Problem::internal)?;
+    Ok(Json(answer))
+}
+
+pub(super) async fn get_joints(
+    State(state): State<Arc<AppState>>,
+    UrlPath(id): UrlPath<String>,
+    Query(query): Query<Since>,
+) -> Result<Json<Vec<JointsFrameJson>>, Problem> {
+    let arm = arm(&state, &id)?;
+    let arm = arm.lock().map_err(|_| Problem::internal("manipulator poisoned"))?;
+    let since = query.since.map_or(i64::MIN, |s| i64::try_from(s).unwrap_or(i64::MAX));
+    Ok(Json(arm.history.iter().filter(|f| f.timestamp_ns > since).cloned().collect()))
+}
+
+/// A marker observation posted as JSON.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ObservationJson {
+    timestamp_ns: i64,
+    markers: MarkersJson,
+}
+
+/// Query of an image observation.
+#[derive(Debug, Deserialize)]
+pub(super) struct ImageQuery {
+    timestamp_ns: Option<i64>,
+    camera: Option<usize>,
+}
+
+enum Observation {
+    Markers(ObservationJson),
+    Image { timestamp_ns: i64, camera: usize, bytes: axum::body::Bytes },
+}
+
+pub(super) async fn post_observation(
+    State(state): State<Arc<AppState>>,
+    UrlPath(id): UrlPath<String>,
+    Query(query): Query<ImageQuery>,
+    headers: HeaderMap,
+    body: axum::body::Bytes,
+) -> Result<Response, Problem> {
+    let arm = arm(&state, &id)?;
+    let content_type =
+        headers.get(header::CONTENT_TYPE).and_then(|v| v.to_str().ok()).unwrap_or("").to_ascii_lowercase();
+    let observation = if content_type.starts_with("application/json") {
+        Observation::Markers(serde_json::from_slice(&body).map_err(|e| {
+            Problem::new(
+                StatusCode::BAD_REQUEST,
+                format!("not an observation ({{\"timestamp_ns\", \"markers\"}}): {e}"),
+            )
+        })?)
+    } else if content_type.starts_with("image/") {
+        let timestamp_ns = query
+            .timestamp_ns
+            .ok_or_else(|| Problem::new(StatusCode::BAD_REQUEST, "an image observation needs ?timestamp_ns="))?;
+        Observation::Image { timestamp_ns, camera: query.camera.unwrap_or(0), bytes: body }
+    } else {
+        return Err(Problem::new(
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            format!("content type {content_type:?}: send application/json marker pixels or an image/png or image/jpeg"),
+        ));
+    };
+    // Detection and the fit are CPU work: off the async threads.
+    let worker = Arc::clone(&arm);
+    let frame = tokio::task::spawn_blocking(move || -> Result<JointsFrameJson, Problem> {
+        let mut arm = worker.lock().map_err(|_| Problem::internal("manipulator poisoned"))?;
+        let result = match observation {
+            Observation::Markers(o) => arm.session.markers(o.timestamp_ns, &o.markers),
+            Observation::Image { timestamp_ns, camera, bytes } => {
+                let image = image::load_from_memory(&bytes)
+                    .map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, format!("undecodable image: {e}")))?
+                    .to_rgb8();
+                arm.session.images(timestamp_ns, &[(camera, image)])
+            }
+        };
+        let frame = result.map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, e.to_string()))?;
+        if frame.theta.is_some() {
+            if arm.history.len() >= HISTORY {
+                arm.history.remove(0);
+            }
+            arm.history.push(frame.clone());
+        }
+        Ok(frame)
+    })
+    .await
+    .map_err(Problem::internal)??;
+    if frame.theta.is_none() {
+        // Too few markers, or none found: reported, not guessed.
+        return Err(Problem::new(StatusCode::UNPROCESSABLE_ENTITY, frame.error.unwrap_or_else(|| "no pose".into())));
+    }
+    let _ = state.events.send(ServerEvent::Manipulator { id, frame: frame.clone() });
+    Ok((StatusCode::OK, Json(frame)).into_response())
+}
+
+/// The `/robots` entries of the arms that have an estimate.
+pub(super) fn robot_entries(state: &AppState) -> Vec<serde_json::Value> {
+    let Ok(arms) = state.manipulators.read() else { return Vec::new() };
+    arms.iter()
+        .filter_map(|(id, arm)| {
+            let arm = arm.lock().ok()?;
+            let latest = arm.history.last()?;
+            let mut entry = serde_json::to_value(latest).ok()?;
+            entry["id"] = serde_json::json!(id);
+            entry["kind"] = serde_json::json!("manipulator");
+            entry["source"] = serde_json::json!("markers");
+            entry["variables"] = serde_json::json!(variable_names(arm.session.setup().arm.joint_count()));
+            Some(entry)
+        })
+        .collect()
+}

@@ -1,0 +1,255 @@
+//! `ispace manipulator` end to end on seed 002's fixtures written by `ispace fixture`, its
+//! errors, and the manipulator endpoints of the server.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly by design
+
+use ispace::client::{Client, ClientError};
+use ispace::manipulator::{JointsJson, TruthJson};
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+
+fn ispace(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_ispace")).args(args).output().unwrap()
+}
+
+fn ok(args: &[&str]) -> String {
+    let out = ispace(args);
+    assert!(out.status.success(), "ispace {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+fn fails(args: &[&str]) -> String {
+    let out = ispace(args);
+    assert!(!out.status.success(), "ispace {args:?} should fail");
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+fn path(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// RMS joint error (deg) over frames where the variable was determined.
+fn rms_deg(joints: &JointsJson, truth: &TruthJson, variable: usize) -> f64 {
+    let mut sq = Vec::new();
+    for (j, t) in joints.frames.iter().zip(&truth.frames) {
+        assert_eq!(j.timestamp_ns, t.timestamp_ns);
+        if let (Some(theta), Some(std)) = (&j.theta, &j.std)
+            && std[variable].is_some()
+        {
+            sq.push((theta[variable] - t.theta[variable]).powi(2));
+        }
+    }
+    (sq.iter().sum::<f64>() / sq.len() as f64).sqrt().to_degrees()
+}
+
+#[test]
+fn solve_identify_scale_and_detect_from_the_command_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    ok(&["fixture", path(&d.join("ex1")), "--scene", "manipulator-ex1"]);
+    ok(&["fixture", path(&d.join("ex2")), "--scene", "manipulator-ex2", "--cameras", "2"]);
+    let printed =
+        ok(&["manipulator", "solve", path(&d.join("ex1/input.json")), "--out", path(&d.join("ex1/joints.json"))]);
+    assert!(printed.contains("151 frames"), "{printed}");
+    for ex in ["ex1", "ex2"] {
+        if ex == "ex2" {
+            ok(&["manipulator", "solve", path(&d.join("ex2/input.json")), "--out", path(&d.join("ex2/joints.json"))]);
+        }
+        let joints: JointsJson =
+            serde_json::from_slice(&std::fs::read(d.join(ex).join("joints.json")).unwrap()).unwrap();
+        let truth: TruthJson = serde_json::from_slice(&std::fs::read(d.join(ex).join("truth.json")).unwrap()).unwrap();
+        assert_eq!(joints.variables, ["theta1", "theta2", "theta3", "theta4", "theta5", "gap"]);
+        for v in 0..3 {
+            let e = rms_deg(&joints, &truth, v);
+            assert!(e < 0.3, "{ex} theta{}: {e:.3} deg", v + 1);
+        }
+    }
+    // Example 1 opens the gripper at 10 s: before, theta_5 is reported undetermined.
+    let joints: JointsJson = serde_json::from_slice(&std::fs::read(d.join("ex1/joints.json")).unwrap()).unwrap();
+    let early = &joints.frames[10];
+    assert_eq!(early.std.as_ref().unwrap()[4], None, "{early:?}");
+    assert_eq!(early.unobservable, ["theta5"]);
+    let late = joints.frames.last().unwrap();
+    assert!(late.std.as_ref().unwrap()[4].is_some() && late.unobservable.is_empty(), "{late:?}");
+
+    ok(&["fixture", path(&d.join("id")), "--scene", "manipulator-identify"]);
+    let out_arm = d.join("identified.json");
+    let printed = ok(&["manipulator", "identify", path(&d.join("id/identify.json")), "--out", path(&out_arm)]);
+    assert!(printed.contains("errors-in-variables") && printed.contains("a2"), "{printed}");
+    let truth: std::collections::BTreeMap<String, f64> =
+        serde_json::from_slice(&std::fs::read(d.join("id/truth.json")).unwrap()).unwrap();
+    // The printed estimates (mm) within 1 mm of the truth.
+    for line in printed.lines().filter(|l| truth.keys().any(|k| l.starts_with(&format!("{k} ")))) {
+        let cols: Vec<&str> = line.split_whitespace().collect();
+        let estimate: f64 = cols[2].parse().unwrap();
+        assert!((estimate - truth[cols[0]] * 1e3).abs() < 1.0, "{line}");
+    }
+    assert!(out_arm.exists());
+
+    ok(&["fixture", path(&d.join("sc")), "--scene", "manipulator-scale"]);
+    let printed = ok(&["manipulator", "scale", path(&d.join("sc/points.json"))]);
+    let f: f64 = printed.split_whitespace().nth(2).unwrap().parse().unwrap();
+    assert!((f - 5067.32).abs() / 5067.32 < 1e-3, "{printed}");
+
+    ok(&["fixture", path(&d.join("img")), "--scene", "manipulator-ex2-images", "--frames", "3"]);
+    let printed = ok(&["manipulator", "detect", path(&d.join("img/input.json"))]);
+    let frames: serde_json::Value = serde_json::from_str(&printed).unwrap();
+    assert_eq!(frames.as_array().unwrap().len(), 3);
+    for f in frames.as_array().unwrap() {
+        for m in ["B", "P", "R", "S"] {
+            assert_eq!(f["cameras"]["0"][m]["status"], "found", "{f}");
+        }
+    }
+    ok(&["manipulator", "solve", path(&d.join("img/input.json")), "--out", path(&d.join("img/joints.json"))]);
+    let joints: JointsJson = serde_json::from_slice(&std::fs::read(d.join("img/joints.json")).unwrap()).unwrap();
+    let truth: TruthJson = serde_json::from_slice(&std::fs::read(d.join("img/truth.json")).unwrap()).unwrap();
+    assert!(rms_deg(&joints, &truth, 1) < 0.5, "images -> theta2 {:.3} deg", rms_deg(&joints, &truth, 1));
+}
+
+#[test]
+fn bad_inputs_get_clear_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    assert!(fails(&["manipulator", "solve", path(&d.join("nope.json"))]).contains("reading"));
+    std::fs::write(d.join("bad.json"), "{not json").unwrap();
+    assert!(fails(&["manipulator", "solve", path(&d.join("bad.json"))]).contains("bad.json"));
+    ok(&["fixture", path(&d.join("ex")), "--scene", "manipulator-ex1"]);
+    let mut input: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("ex/input.json")).unwrap()).unwrap();
+    // A marker the description lacks.
+    input["frames"][0]["markers"]["Q"] = serde_json::json!([1.0, 2.0]);
+    std::fs::write(d.join("unknown.json"), input.to_string()).unwrap();
+    assert!(fails(&["manipulator", "solve", path(&d.join("unknown.json"))]).contains("unknown marker \"Q\""));
+    // Too few markers in one frame: that frame is reported, the others solved.
+    let mut input: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("ex/input.json")).unwrap()).unwrap();
+    input["frames"][3]["markers"] = serde_json::json!({"P": [2000.0, 1000.0]});
+    std::fs::write(d.join("few.json"), input.to_string()).unwrap();
+    let out = d.join("few-joints.json");
+    let printed = ok(&["manipulator", "solve", path(&d.join("few.json")), "--out", path(&out)]);
+    assert!(printed.contains("1 without a pose"), "{printed}");
+    let joints: JointsJson = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    assert!(joints.frames[3].theta.is_none() && joints.frames[3].error.as_ref().unwrap().contains("too few markers"));
+    assert!(joints.frames[4].theta.is_some());
+    // A NaN in the base pose; an image that is not there.
+    let mut input: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("ex/input.json")).unwrap()).unwrap();
+    input["T_world_base"] = serde_json::json!([1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 2]);
+    std::fs::write(d.join("base.json"), input.to_string()).unwrap();
+    assert!(fails(&["manipulator", "solve", path(&d.join("base.json"))]).contains("T_world_base"));
+    let mut input: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("ex/input.json")).unwrap()).unwrap();
+    input["frames"] = serde_json::json!([{"timestamp_ns": 0, "image": "missing.png"}]);
+    std::fs::write(d.join("img.json"), input.to_string()).unwrap();
+    assert!(fails(&["manipulator", "solve", path(&d.join("img.json"))]).contains("missing.png"));
+    assert!(!d.join("joints.json").exists(), "nothing half-written");
+    std::fs::write(d.join("pts.json"), r#"{"L": 1.0, "points": [{"x": 0.1, "h_x": 5.0}]}"#).unwrap();
+    assert!(fails(&["manipulator", "scale", path(&d.join("pts.json"))]).contains("at least 2 points"));
+    assert!(
+        fails(&["fixture", path(&d.join("x")), "--scene", "manipulator-ex9"]).contains("unknown manipulator scene")
+    );
+}
+
+struct Server(Child, String);
+
+impl Server {
+    fn start(data: &Path) -> Self {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_ispace"))
+            .args(["serve", "--bind", "127.0.0.1:0", "--data", path(data)])
+            .env_remove("ISPACE_TOKEN")
+            .stdout(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
+        let url = line.trim().strip_prefix("listening on ").expect(&line).to_owned();
+        Self(child, url)
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn status(result: Result<serde_json::Value, ClientError>) -> u16 {
+    match result {
+        Err(ClientError::Status { status, .. }) => status,
+        other => panic!("expected an error status, got {other:?}"),
+    }
+}
+
+#[test]
+fn the_server_registers_arms_and_serves_their_joints() {
+    let dir = tempfile::tempdir().unwrap();
+    let (input, truth) = ispace::manipulator::example_input(fixtures::manipulator::Example::Two, 1, 3);
+    let data = dir.path().join("data");
+    {
+        let server = Server::start(&data);
+        let client = Client::new(&server.1, None);
+        let setup = serde_json::to_value(&input.setup).unwrap();
+        assert_eq!(status(client.post_json("/manipulators/arm1/observations", &serde_json::json!({}))), 404);
+        assert_eq!(status(client.put_json("/manipulators/bad%20id", &setup)), 400);
+        assert_eq!(status(client.put_json("/manipulators/arm1", &serde_json::json!({"robot": 1}))), 400);
+        let mut broken = setup.clone();
+        broken["robot"]["markers"][0]["link"] = serde_json::json!(9);
+        assert_eq!(status(client.put_json("/manipulators/arm1", &broken)), 422);
+        let answer = client.put_json("/manipulators/arm1", &setup).unwrap();
+        assert_eq!(answer["joints"], 5);
+        for f in input.frames.iter().take(20) {
+            let body = serde_json::json!({"timestamp_ns": f.timestamp_ns, "markers": f.markers});
+            let joints = client.post_json("/manipulators/arm1/observations", &body).unwrap();
+            let k = truth.frames.iter().position(|t| t.timestamp_ns == f.timestamp_ns).unwrap();
+            let e = (joints["theta"][1].as_f64().unwrap() - truth.frames[k].theta[1]).abs().to_degrees();
+            assert!(e < 1.0, "theta2 off by {e} deg: {joints}");
+        }
+        let few = serde_json::json!({"timestamp_ns": 9_000_000_000i64, "markers": {"P": [1.0, 2.0]}});
+        assert_eq!(status(client.post_json("/manipulators/arm1/observations", &few)), 422);
+        assert_eq!(status(client.post_bytes("/manipulators/arm1/observations", "text/plain", b"hi")), 415);
+        assert_eq!(
+            status(client.post_bytes("/manipulators/arm1/observations?timestamp_ns=1", "image/png", b"not a png")),
+            422
+        );
+        let robots = client.get("/robots").unwrap();
+        let arm = robots.as_array().unwrap().iter().find(|r| r["kind"] == "manipulator").unwrap();
+        assert_eq!(arm["id"], "arm1");
+        assert_eq!(arm["theta"].as_array().unwrap().len(), 5);
+        let history = client.get("/manipulators/arm1/joints").unwrap();
+        assert_eq!(history.as_array().unwrap().len(), 20);
+        let since = input.frames[9].timestamp_ns;
+        assert_eq!(
+            client.get(&format!("/manipulators/arm1/joints?since={since}")).unwrap().as_array().unwrap().len(),
+            10
+        );
+        // An image observation, run through sticker detection.
+        let camera = fixtures::manipulator::paper_camera(0.25);
+        let g = fixtures::manipulator::ScorbotGeometry::paper_estimate();
+        let (theta, gap) =
+            fixtures::manipulator::commanded_joints(&g, fixtures::manipulator::Example::Two, 3.0).unwrap();
+        let view = fixtures::manipulator::render(&camera, &g, &theta, gap, 4, 0);
+        let mut png = Vec::new();
+        view.image.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png).unwrap();
+        let mut small = input.setup.clone();
+        small.camera = Some(pose::manipulator::format::CameraJson::Simplified {
+            f: camera.intrinsics().fu,
+            l: fixtures::manipulator::PAPER_L_M,
+            resolution: [camera.resolution().width, camera.resolution().height],
+            principal_point: None,
+        });
+        client.put_json("/manipulators/seen", &serde_json::to_value(&small).unwrap()).unwrap();
+        let joints =
+            client.post_bytes("/manipulators/seen/observations?timestamp_ns=3000000000", "image/png", &png).unwrap();
+        assert_eq!(joints["markers_used"].as_array().unwrap().len(), 4, "{joints}");
+        assert!((joints["theta"][0].as_f64().unwrap() - theta[0]).abs().to_degrees() < 1.0, "{joints}");
+        let openapi = client.get("/openapi.json").unwrap();
+        assert!(openapi["paths"]["/manipulators/{id}/observations"]["post"].is_object());
+    }
+    // The registration survives a restart (the history does not).
+    let server = Server::start(&data);
+    let list = Client::new(&server.1, None).get("/manipulators").unwrap();
+    let ids: Vec<&str> = list.as_array().unwrap().iter().map(|a| a["id"].as_str().unwrap()).collect();
+    assert_eq!(ids, ["arm1", "seen"]);
+}
