@@ -54,6 +54,78 @@ fn the_chain_reproduces_the_closed_form_markers() {
 }
 
 #[test]
+fn cold_starts_find_poses_anywhere_in_the_workspace() {
+    // Every pose of the identification set, noiseless, with no previous frame.
+    let set = fx::identification_set(60, 5);
+    let arm = scorbot();
+    let cameras = [fx::paper_camera(1.0)];
+    let mut ambiguous = 0;
+    for (k, p) in set.poses.iter().enumerate() {
+        let truth = Joints { theta_rad: p.theta.to_vec(), gap_m: p.gap };
+        let px = pose::manipulator::solve::project_markers(&arm, &cameras, &truth);
+        let obs: Vec<MarkerObservation> = px[0]
+            .iter()
+            .enumerate()
+            .map(|(m, p)| MarkerObservation { camera: 0, marker: m, pixel: p.unwrap() })
+            .collect();
+        let sol = pose::manipulator::solve(&arm, &cameras, &obs, None, &SolveParams::default()).unwrap();
+        // Converged to the truth, up to a small fraction of each joint's standard deviation
+        // (a poorly determined joint ends its flat valley slowly), or flagged ambiguous.
+        for (j, (est, tru)) in sol.joints.theta_rad.iter().zip(&p.theta).enumerate() {
+            let Some(std) = sol.std[j] else { continue };
+            let tolerance = (0.05 * std).max(1e-5);
+            assert!(
+                (est - tru).abs() < tolerance || sol.ambiguous,
+                "pose {k} theta{}: {est} vs {tru} (std {std}), chi2 {} consistent {}, {:?} vs {:?}",
+                j + 1,
+                sol.chi2,
+                sol.consistent,
+                sol.joints,
+                p.theta
+            );
+        }
+        ambiguous += usize::from(sol.ambiguous);
+    }
+    // From one camera some poses have a second pose that fits within the noise: flagged,
+    // and few.
+    println!("{ambiguous} of {} cold solves ambiguous", set.poses.len());
+    assert!(ambiguous * 5 <= set.poses.len(), "{ambiguous} ambiguous");
+}
+
+#[test]
+fn planned_paths_and_numeric_ik_match_the_closed_form() {
+    use pose::manipulator::path::{Approach, ToolPath, ToolTarget, inverse_kinematics};
+    let arm = scorbot();
+    let g = fx::ScorbotGeometry::paper_estimate();
+    let cm = |x: f64, y: f64, z: f64| Point3::new(x / 100.0, y / 100.0, z / 100.0);
+    // Example 1's tool path through its waypoints, by the general 6x6 quintic.
+    let path =
+        ToolPath::new(&[(0.0, cm(6.0, 10.0, 6.0)), (8.0, cm(8.0, 13.0, 3.0)), (14.0, cm(9.0, 14.0, 3.0))]).unwrap();
+    let mut start = vec![1.0, -1.9, 2.5, -1.4, 0.0];
+    for k in 0..=40 {
+        let t = f64::from(k) * 0.5;
+        let (tool, _, _) = fx::command(Example::One, t);
+        assert!((path.at(t) - tool).norm() < 1e-12, "path at {t} s");
+        let target = ToolTarget { position: tool, approach: Approach::BelowHorizontal(-fx::TOOL_PITCH_RAD) };
+        let theta = inverse_kinematics(&arm, &target, &start).unwrap();
+        let closed = fx::inverse_kinematics(&g, &tool, fx::TOOL_PITCH_RAD).unwrap();
+        for j in 0..4 {
+            assert!((theta[j] - closed[j]).abs() < 1e-6, "{t} s joint {}: {} vs {}", j + 1, theta[j], closed[j]);
+        }
+        start = theta;
+    }
+}
+
+#[test]
+fn the_shipped_scorbot_description_is_the_built_in_one() {
+    let text = include_str!("../../examples/manipulator/scorbot.json");
+    let setup: pose::manipulator::format::SetupJson = serde_json::from_str(text).unwrap();
+    let checked = setup.setup().unwrap();
+    assert_eq!(checked.arm, scorbot());
+    assert_eq!(checked.cameras.len(), 1);
+}
+
+#[test]
 fn examples_reach_the_cramer_rao_bound() {
     for which in [Example::One, Example::Two] {
         let r = report(which, vec![fx::paper_camera(1.0)], 7);

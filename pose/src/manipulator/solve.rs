@@ -84,9 +84,12 @@ pub struct Solution {
 /// within a turn, the gap within its range.
 const PRIOR_STD_RAD: f64 = std::f64::consts::PI;
 /// LM iterations of each spread start before the most promising are kept.
-const PROBE_ITERATIONS: usize = 6;
+const PROBE_ITERATIONS: usize = 8;
 /// Spread starts run to convergence.
-const PROBES_KEPT: usize = 3;
+const PROBES_KEPT: usize = 8;
+/// The cold-start grids, (samples per joint, joints), tried in turn until the markers are
+/// explained: 81 starts, then 625.
+const COLD_GRIDS: [(usize, usize); 2] = [(3, 4), (5, 4)];
 /// z of the 99.9 % normal quantile, for the chi-square consistency test.
 const Z_999: f64 = 3.09;
 
@@ -283,13 +286,14 @@ pub fn mirror_starts(arm: &Arm, x: &[f64]) -> Vec<Vec<f64>> {
     out
 }
 
-/// Starts spread over the first joints' ranges, for a frame with no previous solution.
-fn cold_starts(arm: &Arm) -> Vec<Vec<f64>> {
+/// Starts spread over the first `joints` joints' ranges (`samples` cell centres each), for
+/// a frame with no usable previous solution.
+fn cold_starts(arm: &Arm, samples: usize, joints: usize) -> Vec<Vec<f64>> {
     let (lo, hi) = arm.bounds();
     let nv = arm.variable_count();
     let mid: Vec<f64> = lo.iter().zip(&hi).map(|(l, h)| 0.5 * (l + h)).collect();
-    let grid = [0.125, 0.375, 0.625, 0.875];
-    let spread = arm.joint_count().min(3);
+    let grid: Vec<f64> = (0..samples).map(|i| (i as f64 + 0.5) / samples as f64).collect();
+    let spread = arm.joint_count().min(joints);
     let mut out = Vec::new();
     let total = grid.len().pow(spread as u32);
     for code in 0..total {
@@ -340,8 +344,9 @@ pub fn solve(
         Scratch { r: DVector::zeros(equations), j: DMatrix::zeros(equations, nv), columns: vec![Vector3::zeros(); nv] };
     let mut iterations = 0;
     // Spread starts, each run a few iterations; the most promising are then run to the end.
-    let probe = |scratch: &mut Scratch, iterations: &mut usize| -> Vec<Vec<f64>> {
-        let mut probes: Vec<(Vec<f64>, f64)> = cold_starts(arm)
+    // Spread starts, each run a few iterations; the most promising are then run to the end.
+    let probe = |samples: usize, joints: usize, scratch: &mut Scratch, iterations: &mut usize| -> Vec<Vec<f64>> {
+        let mut probes: Vec<(Vec<f64>, f64)> = cold_starts(arm, samples, joints)
             .iter()
             .filter_map(|x| {
                 let (y, c, it, _) = problem.refine(x, PROBE_ITERATIONS, scratch)?;
@@ -352,59 +357,83 @@ pub fn solve(
         probes.sort_by(|a, b| a.1.total_cmp(&b.1));
         probes.into_iter().take(PROBES_KEPT).map(|p| p.0).collect()
     };
-    let starts: Vec<Vec<f64>> = match start {
-        Some(joints) => {
-            let mut x = joints.theta_rad.clone();
-            x.resize(n, 0.0);
-            x.push(joints.gap_m);
-            vec![x]
-        }
-        None => probe(&mut scratch, &mut iterations),
-    };
     let mut best: Option<(Vec<f64>, f64, bool)> = None;
-    let consider =
+    // Every refined solution, for the ambiguity check: one view can admit other poses than
+    // the elbow mirror.
+    let mut found: Vec<(Vec<f64>, f64)> = Vec::new();
+    let mut consider =
         |x: &[f64], best: &mut Option<(Vec<f64>, f64, bool)>, scratch: &mut Scratch, iterations: &mut usize| {
             if let Some((y, cost, it, converged)) = problem.refine(x, params.max_iterations, scratch) {
                 *iterations += it;
+                found.push((y.clone(), cost));
                 if best.as_ref().is_none_or(|b| cost < b.1) {
                     *best = Some((y, cost, converged));
                 }
             }
         };
-    for x in &starts {
-        consider(x, &mut best, &mut scratch, &mut iterations);
-    }
-    // A poor fit from the previous frame: theta_n may have been unobservable there (so its
-    // value was a guess), and the gap is bounded below, so a start half a turn off stalls at
-    // gap = 0. Try quarter turns of theta_n, then the spread starts.
     let threshold = chi2_quantile_999(equations.saturating_sub(needed));
-    if start.is_some() && best.as_ref().is_none_or(|b| b.1 > threshold) {
-        let base = starts[0].clone();
-        for turn in [0.5, -0.5, 1.0] {
-            let mut x = base.clone();
-            x[n - 1] += turn * std::f64::consts::PI;
-            consider(&x, &mut best, &mut scratch, &mut iterations);
+    let fits = |best: &Option<(Vec<f64>, f64, bool)>| best.as_ref().is_some_and(|b| b.1 <= threshold);
+    let start_x: Option<Vec<f64>> = start.map(|joints| {
+        let mut x = joints.theta_rad.clone();
+        x.resize(n, 0.0);
+        x.push(joints.gap_m);
+        x
+    });
+    let grids: &[(usize, usize)] = if let Some(base) = &start_x {
+        consider(base, &mut best, &mut scratch, &mut iterations);
+        // A fit from the previous frame far worse than the noise allows: theta_n may have been
+        // unobservable there (its value a guess), and the gap is bounded below, so a start half
+        // a turn off stalls at gap = 0; or the arm moved further than one frame should. Try
+        // quarter turns of theta_n, then the coarse grid. A fit only somewhat above the
+        // threshold is the test's expected false alarm, not a wrong basin.
+        let far_off = best.as_ref().is_none_or(|b| b.1 > (2.0 * threshold).max(threshold + 25.0));
+        // At the gap's lower bound the roll cannot turn the finger towards its marker (the
+        // gradient vanishes there) and the gap cannot go negative: a corner, left by turning.
+        let cornered = structural[n] && best.as_ref().is_some_and(|b| b.0[n] <= problem.lo[n] + 1e-9 && b.1 > 0.0);
+        if far_off || cornered {
+            for turn in [0.5, -0.5, 1.0] {
+                let mut x = base.clone();
+                x[n - 1] += turn * std::f64::consts::PI;
+                consider(&x, &mut best, &mut scratch, &mut iterations);
+            }
         }
-        for x in probe(&mut scratch, &mut iterations) {
+        if far_off && !fits(&best) { &COLD_GRIDS[..1] } else { &[] }
+    } else {
+        &COLD_GRIDS
+    };
+    // A coarse grid over the first four joints, then, with no start and the markers still not
+    // explained, a finer one.
+    for &(samples, joints) in grids {
+        if fits(&best) {
+            break;
+        }
+        for x in probe(samples, joints, &mut scratch, &mut iterations) {
             consider(&x, &mut best, &mut scratch, &mut iterations);
         }
     }
     let Some((mut x, mut cost, mut converged)) = best else {
         return Err(ManipulatorError::NoPose("every start put a marker behind a camera".into()));
     };
-    // The mirror: solve from the elbow-flipped pose, keep the better, flag a tie.
-    let mut alternative = None;
+    // The mirror: solve from the elbow-flipped pose, keep the better, flag a tie; the other
+    // starts' solutions compete for the alternative too.
+    let structural_std: Vec<Option<f64>> = structural.iter().map(|s| s.then_some(0.0)).collect();
+    let mut alternative: Option<(Vec<f64>, f64)> = None;
+    for (y, c) in found {
+        if !same_pose(&x, &y, &structural_std, n, params.same_pose_rad) && alternative.as_ref().is_none_or(|a| c < a.1)
+        {
+            alternative = Some((y, c));
+        }
+    }
     for flipped in mirror_starts(arm, &x) {
         let Some((y, c, it, conv)) = problem.refine(&flipped, params.max_iterations, &mut scratch) else { continue };
         iterations += it;
-        let structural_std: Vec<Option<f64>> = structural.iter().map(|s| s.then_some(0.0)).collect();
         if same_pose(&x, &y, &structural_std, n, params.same_pose_rad) {
             continue;
         }
         if c < cost {
             alternative = Some((x.clone(), cost));
             (x, cost, converged) = (y, c, conv);
-        } else if alternative.as_ref().is_none_or(|a: &(Vec<f64>, f64)| c < a.1) {
+        } else if alternative.as_ref().is_none_or(|a| c < a.1) {
             alternative = Some((y, c));
         }
     }
@@ -423,7 +452,7 @@ pub fn solve(
     // determined one) rather than wherever the damped steps left it: it moves no marker but
     // the one whose residual it absorbed, so the others are unaffected.
     let mut reported = x.clone();
-    if let Some(start) = starts.first().filter(|_| start.is_some()) {
+    if let Some(start) = &start_x {
         for v in 0..nv {
             if std[v].is_none() {
                 reported[v] = start[v];
@@ -674,6 +703,21 @@ mod tests {
         for v in 0..6 {
             assert!(b.std[v].unwrap() < a.std[v].unwrap(), "variable {v}: {:?} vs {:?}", b.std, a.std);
         }
+    }
+
+    #[test]
+    fn without_the_elbow_marker_the_mirror_is_flagged() {
+        // P, R and S fix the wrist and the tool but not the elbow: both elbows fit exactly.
+        let arm = scorbot();
+        let cameras = [paper_camera()];
+        let obs = observe(&arm, &cameras, &truth(), &[]);
+        let sol = solve(&arm, &cameras, &obs[1..], Some(&truth()), &SolveParams::default()).unwrap();
+        assert!(sol.ambiguous, "{sol:?}");
+        let other = sol.alternative.unwrap();
+        assert!((other.theta_rad[2] + truth().theta_rad[2]).abs() < 1e-4, "the other elbow: {other:?}");
+        // With B the data decide.
+        let sol = solve(&arm, &cameras, &obs, Some(&truth()), &SolveParams::default()).unwrap();
+        assert!(!sol.ambiguous && sol.alternative.is_none());
     }
 
     #[test]
