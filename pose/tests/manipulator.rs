@@ -289,3 +289,54 @@ mod detection {
         assert!(worst <= 0.5, "worst centroid error {worst:.2} px");
     }
 }
+
+/// Whatever the input, the parsers and the solver answer with a value or an error, never a
+/// panic, and a returned pose is finite and within the joint limits.
+mod never_panics {
+    use super::*;
+    use pose::manipulator::format::{ManipulatorJson, MarkersJson};
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+
+        #[test]
+        fn arbitrary_marker_pixels(pixels in proptest::collection::vec((0usize..4, -5000.0f64..9000.0, -5000.0f64..9000.0), 0..8),
+                                   start in proptest::option::of(proptest::collection::vec(-4.0f64..4.0, 6))) {
+            let arm = scorbot();
+            let cameras = [fx::paper_camera(0.25)];
+            let observations: Vec<MarkerObservation> =
+                pixels.iter().map(|(m, u, v)| MarkerObservation { camera: 0, marker: *m, pixel: [*u, *v] }).collect();
+            let start = start.map(|s| Joints { theta_rad: s[..5].to_vec(), gap_m: s[5] });
+            if let Ok(sol) = pose::manipulator::solve(&arm, &cameras, &observations, start.as_ref(), &SolveParams::default()) {
+                let (lo, hi) = arm.bounds();
+                let mut x = sol.joints.theta_rad.clone();
+                x.push(sol.joints.gap_m);
+                for (v, value) in x.iter().enumerate() {
+                    prop_assert!(value.is_finite());
+                    // A held (undetermined) variable keeps the start, which may lie anywhere.
+                    if sol.std[v].is_some() {
+                        prop_assert!(*value >= lo[v] - 1e-9 && *value <= hi[v] + 1e-9, "variable {v} = {value}");
+                    }
+                }
+                prop_assert!(sol.residual_rms_px.is_finite());
+            }
+        }
+
+        #[test]
+        fn arbitrary_json_documents(text in "\\PC{0,200}") {
+            let _ = serde_json::from_str::<ManipulatorJson>(&text).map(|m| m.setup.setup());
+            let _ = serde_json::from_str::<MarkersJson>(&text);
+        }
+
+        #[test]
+        fn mutated_descriptions(row in 0usize..5, value in prop_oneof![Just(f64::NAN), Just(f64::INFINITY), -1e6f64..1e6]) {
+            let mut json = serde_json::to_value(pose::manipulator::format::RobotJson::from_arm(&scorbot())).unwrap();
+            json["dh"][row]["a"] = serde_json::json!(value);
+            json["dh"][row]["limits"] = serde_json::json!([value, 0.5]);
+            if let Ok(robot) = serde_json::from_value::<pose::manipulator::format::RobotJson>(json) {
+                let _ = robot.to_arm(nalgebra::Isometry3::identity());
+            }
+        }
+    }
+}

@@ -153,6 +153,9 @@ pub fn binarise(image: &RgbImage, range: &RgbRange) -> GrayImage {
 
 /// Sets every background pixel not 4-connected to the image border (a hole) to foreground.
 pub fn fill_holes(mask: &mut GrayImage) {
+    if mask.width() == 0 || mask.height() == 0 {
+        return;
+    }
     let inverted = GrayImage::from_fn(mask.width(), mask.height(), |x, y| Luma([255 - mask.get_pixel(x, y).0[0]]));
     let labels = connected_components(&inverted, Connectivity::Four, Luma([0u8]));
     let (w, h) = (mask.width(), mask.height());
@@ -226,6 +229,9 @@ pub fn blobs(mask: &GrayImage) -> Vec<Blob> {
 /// too small to hold the opening's square cannot survive it and is skipped at once, so the
 /// cost follows what is in the thresholds, not the image size.
 pub fn detect_marker(image: &RgbImage, range: &RgbRange, params: &DetectParams) -> MarkerDetection {
+    if image.width() == 0 || image.height() == 0 {
+        return MarkerDetection::Missing { rejected: 0, reason: "empty image".into() };
+    }
     let mask = binarise(image, range);
     // Noise elimination: an opening whose radius grows with the sticker (isolated pixels and
     // thin lines go, a sticker keeps its shape).
@@ -383,6 +389,21 @@ mod tests {
         assert!(matches!(&unsure, MarkerDetection::Ambiguous { candidates } if candidates.len() == 2), "{unsure:?}");
         assert!(unsure.resolve([62.0, 69.0], 30.0).is_some_and(|c| (c[0] - 60.3).abs() < 0.5));
         assert!(unsure.resolve([105.0, 55.0], 100.0).is_none(), "half way between: not clear");
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig { cases: 48, ..Default::default() })]
+        /// Any image, any size (0 included), any sticker size: an answer, never a panic.
+        #[test]
+        fn arbitrary_images(w in 0u32..40, h in 0u32..40, seed in 0u64..1000, radius in proptest::option::of(0.0f64..30.0)) {
+            let image = RgbImage::from_fn(w, h, |x, y| {
+                let v = (u64::from(x) * 31 + u64::from(y) * 17 + seed).wrapping_mul(2654435761);
+                Rgb([(v >> 3) as u8, (v >> 11) as u8, (v >> 19) as u8])
+            });
+            for range in default_thresholds().values() {
+                let _ = detect_marker(&image, range, &DetectParams { expected_radius_px: radius, ..DetectParams::default() });
+            }
+        }
     }
 
     #[test]
