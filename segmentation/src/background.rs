@@ -18,8 +18,9 @@
 //!
 //! **Silhouettes.** Foreground where `|A - Â|` exceeds `k` times the per-pixel residual level
 //! learnt in training (never below the sensor noise measured from the data); candidates that
-//! are a darker copy of the background texture (ratio in a shadow band and high normalised
-//! cross-correlation) are shadows, not robots; then opening, closing, hole filling and removal
+//! are a darker copy of the background (ratio in a shadow band, and a high normalised
+//! cross-correlation with its texture or, for colour frames, its chromaticity) are shadows,
+//! not robots; then opening, closing, hole filling and removal
 //! of components too small to be a robot. Every size is relative to the image size, every
 //! level to the measured noise.
 
@@ -190,7 +191,64 @@ pub struct BackgroundModel {
     training: TrainingMode,
     /// Frames seen by [`BackgroundModel::update`] since the last applied update.
     pending_updates: usize,
+    /// The background's chromaticity, when colour training frames were given.
+    chroma: Option<ChromaModel>,
 }
+
+/// A colour frame's 8-bit RGB, kept for its chromaticity `(r, g) / (r + g + b)` (scaled to
+/// 0..=255): what a shadow keeps (it dims the light, not its colour), unlike a robot of another
+/// colour. The chromaticity is computed where the shadow test asks for it, not for every pixel
+/// of every frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChromaImage {
+    width: u32,
+    height: u32,
+    rgb: Vec<u8>,
+}
+
+impl ChromaImage {
+    /// From interleaved 8-bit RGB (taken over, not copied); `None` when the buffer does not
+    /// hold `width x height` pixels.
+    pub fn from_rgb8(width: u32, height: u32, rgb: Vec<u8>) -> Option<Self> {
+        (rgb.len() == width as usize * height as usize * 3).then_some(Self { width, height, rgb })
+    }
+
+    /// `(width, height)`.
+    pub fn dimensions(&self) -> (u32, u32) {
+        (self.width, self.height)
+    }
+
+    /// The chromaticity of pixel `i` (row-major).
+    #[inline]
+    fn rg(&self, i: usize) -> [u8; 2] {
+        let p = &self.rgb[3 * i..3 * i + 3];
+        let sum = u32::from(p[0]) + u32::from(p[1]) + u32::from(p[2]);
+        if sum == 0 {
+            return [85, 85];
+        }
+        let scale = 255.0 / sum as f32;
+        [(f32::from(p[0]) * scale) as u8, (f32::from(p[1]) * scale) as u8]
+    }
+}
+
+/// The background's chromaticity: per-pixel median over the training frames, and the
+/// chromaticity noise measured between them (chroma units, 0..=255).
+#[derive(Debug, Clone)]
+struct ChromaModel {
+    median: Vec<[u8; 2]>,
+    noise: f32,
+}
+
+/// Most colour frames the chromaticity median is taken over.
+const CHROMA_TRAINING_FRAMES: usize = 15;
+/// A shadowed pixel's chromaticity stays within this many chroma noise levels of the
+/// background's (scaled up as the shadow darkens: chromaticity noise grows as the signal falls).
+const CHROMA_SIGMAS: f32 = 4.0;
+/// Largest chromaticity tolerance (chroma units of 1/255) the shadow test may use: about a
+/// quarter of the difference between a saturated colour and grey.
+const CHROMA_MAX_TOLERANCE: f32 = 16.0;
+/// Least brightness, in sensor noise levels, at which a pixel's chromaticity is trusted.
+const CHROMA_MIN_LEVEL_SIGMAS: f32 = 10.0;
 
 /// Which frames of a sequence of `total` frames to train on: the first
 /// [`LEADING_TRAINING_FRAMES`] in a row (where an empty start shows itself), then frames
@@ -398,7 +456,18 @@ impl BackgroundModel {
             }
         };
         let inv_sigma = sigma.iter().map(|s| 1.0 / s).collect();
-        Ok(Self { params, width, height, mean, basis, inv_sigma, noise_sigma, training: mode, pending_updates: 0 })
+        Ok(Self {
+            params,
+            width,
+            height,
+            mean,
+            basis,
+            inv_sigma,
+            noise_sigma,
+            training: mode,
+            pending_updates: 0,
+            chroma: None,
+        })
     }
 
     /// How the model was trained.
@@ -459,6 +528,55 @@ impl BackgroundModel {
         }
     }
 
+    /// Learns the background's chromaticity from colour training frames (those of
+    /// [`Self::train`]; frames of another size are ignored): the per-pixel median, robust to
+    /// robots present in fewer than half of them, and the chromaticity noise from the spread
+    /// about it (median absolute deviation). With it, the shadow test also accepts a darker
+    /// pixel whose colour is the background's, which is what decides where a shadow is too
+    /// dark for the texture correlation to rise above the sensor noise.
+    pub fn learn_chroma(&mut self, frames: &[&ChromaImage]) {
+        let frames: Vec<&&ChromaImage> =
+            frames.iter().filter(|f| f.dimensions() == (self.width, self.height)).collect();
+        if frames.is_empty() {
+            return;
+        }
+        // At most CHROMA_TRAINING_FRAMES of them, spread evenly (they are spread over the
+        // sequence already): enough for a median robust to a robot present in fewer than half.
+        let step = frames.len().div_ceil(CHROMA_TRAINING_FRAMES).max(1);
+        let frames: Vec<&&ChromaImage> = frames.into_iter().step_by(step).collect();
+        let pixels = (self.width * self.height) as usize;
+        // Per frame, every pixel's chromaticity, computed once in memory order.
+        let rg: Vec<Vec<[u8; 2]>> = frames.iter().map(|f| (0..pixels).map(|p| f.rg(p)).collect()).collect();
+        let mut columns = [vec![0u8; frames.len()], vec![0u8; frames.len()]];
+        let half = frames.len() / 2;
+        let median: Vec<[u8; 2]> = (0..pixels)
+            .map(|p| {
+                for (k, f) in rg.iter().enumerate() {
+                    columns[0][k] = f[p][0];
+                    columns[1][k] = f[p][1];
+                }
+                [*columns[0].select_nth_unstable(half).1, *columns[1].select_nth_unstable(half).1]
+            })
+            .collect();
+        // Chromaticity noise: the median absolute deviation over a sample of pixels and
+        // frames, as a standard deviation (x 1.4826), never below one quantisation step.
+        let mut deviations: Vec<f32> = (0..pixels)
+            .step_by(7)
+            .flat_map(|p| {
+                let m = median[p];
+                rg.iter().map(move |f| (f32::from(f[p][0]) - f32::from(m[0])).abs())
+            })
+            .collect();
+        deviations.sort_by(f32::total_cmp);
+        let noise = (1.4826 * deviations.get(deviations.len() / 2).copied().unwrap_or(1.0)).max(1.0);
+        self.chroma = Some(ChromaModel { median, noise });
+    }
+
+    /// Whether the model has learnt the background's colour.
+    pub fn has_chroma(&self) -> bool {
+        self.chroma.is_some()
+    }
+
     /// The silhouette of the robots in `frame`. A frame of another size gives an error.
     pub fn segment(&self, frame: &LumaImage) -> Result<Silhouette, BackgroundError> {
         self.segment_with(frame, &mut SegmentScratch::default())
@@ -466,6 +584,17 @@ impl BackgroundModel {
 
     /// [`Self::segment`] with reusable buffers.
     pub fn segment_with(&self, frame: &LumaImage, scratch: &mut SegmentScratch) -> Result<Silhouette, BackgroundError> {
+        self.segment_colour(frame, None, scratch)
+    }
+
+    /// [`Self::segment_with`] with the frame's chromaticity, which the shadow test uses when
+    /// the model has learnt the background's (see [`Self::learn_chroma`]).
+    pub fn segment_colour(
+        &self,
+        frame: &LumaImage,
+        chroma: Option<&ChromaImage>,
+        scratch: &mut SegmentScratch,
+    ) -> Result<Silhouette, BackgroundError> {
         if frame.dimensions() != (self.width, self.height) {
             return Err(BackgroundError::SizeMismatch {
                 index: 0,
@@ -486,6 +615,10 @@ impl BackgroundModel {
         candidate.resize(w * h, 0);
         let mut shadow_pixels = 0;
         let (lo, hi) = self.params.shadow_ratio;
+        let colour = match (&self.chroma, chroma) {
+            (Some(model), Some(frame)) if frame.dimensions() == (self.width, self.height) => Some((model, frame)),
+            _ => None,
+        };
         let mut seeds = Vec::new();
         for (i, out) in candidate.iter_mut().enumerate() {
             let residual = a[i] - expected[i];
@@ -494,7 +627,37 @@ impl BackgroundModel {
                 continue;
             }
             let ratio = a[i] / expected[i].max(1e-4);
-            if residual < 0.0 && ratio >= lo && ratio <= hi && ncc(a, expected, w, h, i) >= self.params.shadow_ncc {
+            // Chromaticity means nothing in near-black pixels (a robot's unlit face): there
+            // it is noise over a tiny sum, so only pixels well above the noise may pass on it.
+            let same_colour = |ratio: f32| {
+                a[i] > CHROMA_MIN_LEVEL_SIGMAS * self.noise_sigma * g
+                    && colour.is_some_and(|(model, frame)| {
+                        // The 3x3 window's mean chromaticity difference: a third of a single
+                        // pixel's noise, which is what separates a shadow (its scatter grows
+                        // as it darkens) from a robot of another colour.
+                        let (x, y) = (i % w, i / w);
+                        let (mut dr, mut dg, mut n) = (0.0f32, 0.0f32, 0.0f32);
+                        for yy in y.saturating_sub(1)..=(y + 1).min(h - 1) {
+                            for xx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
+                                let j = yy * w + xx;
+                                let (m, f) = (model.median[j], frame.rg(j));
+                                dr += f32::from(f[0]) - f32::from(m[0]);
+                                dg += f32::from(f[1]) - f32::from(m[1]);
+                                n += 1.0;
+                            }
+                        }
+                        let distance = (dr.abs() + dg.abs()) / n;
+                        // Where the chromaticity noise itself reaches the colour differences
+                        // that tell a robot from the floor, the test abstains.
+                        let tolerance = CHROMA_SIGMAS * model.noise / (n.sqrt() * ratio.max(lo));
+                        tolerance <= CHROMA_MAX_TOLERANCE && distance <= tolerance
+                    })
+            };
+            if residual < 0.0
+                && ratio >= lo
+                && ratio <= hi
+                && (ncc(a, expected, w, h, i) >= self.params.shadow_ncc || same_colour(ratio))
+            {
                 shadow_pixels += 1;
                 continue;
             }
@@ -570,9 +733,10 @@ impl BackgroundModel {
         });
         let rate = (self.params.update_rate * stride as f32).min(1.0);
         let g = silhouette.gain;
+        let shadow_top = self.params.shadow_ratio.1;
         let Some((gx0, gy0, guard)) = guard else {
             for (m, v) in self.mean.iter_mut().zip(frame.as_raw()) {
-                *m += rate * (v / g - *m);
+                absorb(m, v / g, rate, shadow_top);
             }
             return;
         };
@@ -583,9 +747,19 @@ impl BackgroundModel {
                 if guarded && x >= gx0 && x < gx0 + gw && guard.as_raw()[(y - gy0) * gw + (x - gx0)] != 0 {
                     continue;
                 }
-                *m += rate * (v / g - *m);
+                absorb(m, v / g, rate, shadow_top);
             }
         }
+    }
+}
+
+/// One pixel of the slow update: the mean follows the frame, except where the frame is
+/// darker than the shadow band's top (a shadow the silhouette explained away, or a robot
+/// edge): learning those would bake the shadow into the background, and the floor it
+/// leaves would then show up as foreground.
+fn absorb(mean: &mut f32, value: f32, rate: f32, shadow_top: f32) {
+    if value >= shadow_top * *mean {
+        *mean += rate * (value - *mean);
     }
 }
 
@@ -820,6 +994,79 @@ mod tests {
         // Windows straddling the shadow's edge correlate poorly; the clean-up removes those.
         assert!(s.shadow_pixels > 700, "{} of 900 shadow pixels explained", s.shadow_pixels);
         assert!(s.foreground_fraction < 0.01, "shadow taken as foreground: {}", s.foreground_fraction);
+    }
+
+    /// A flat, colourful scene whose texture is too faint for the correlation test: a darker
+    /// patch of the same colour is a shadow, a darker patch of another colour is a robot,
+    /// and so is a near-black one (its chromaticity is noise).
+    #[test]
+    fn the_background_colour_decides_where_the_texture_cannot() {
+        let (w, h) = (96u32, 72u32);
+        let rgb_of = |f: &dyn Fn(u32, u32) -> [f32; 3], seed: u32| -> (LumaImage, ChromaImage) {
+            let mut bytes = Vec::with_capacity((w * h * 3) as usize);
+            let mut luma = Vec::with_capacity((w * h) as usize);
+            for y in 0..h {
+                for x in 0..w {
+                    let n = |c: u32| {
+                        let k = (x.wrapping_mul(73_856_093)
+                            ^ y.wrapping_mul(19_349_663)
+                            ^ (seed * 3 + c).wrapping_mul(83_492_791))
+                            % 10_007;
+                        0.004 * ((k as f32 / 10_007.0) - 0.5) * 3.46
+                    };
+                    let p = f(x, y);
+                    let v = [p[0] + n(0), p[1] + n(1), p[2] + n(2)].map(|c| (c.clamp(0.0, 1.0) * 255.0).round() as u8);
+                    luma.push((0.299 * f32::from(v[0]) + 0.587 * f32::from(v[1]) + 0.114 * f32::from(v[2])) / 255.0);
+                    bytes.extend_from_slice(&v);
+                }
+            }
+            (LumaImage::from_raw(w, h, luma).unwrap(), ChromaImage::from_rgb8(w, h, bytes).unwrap())
+        };
+        let floor = |_: u32, _: u32| [0.55, 0.45, 0.30];
+        let training: Vec<(LumaImage, ChromaImage)> = (0..8).map(|i| rgb_of(&floor, i)).collect();
+        let mut model =
+            BackgroundModel::train(&training.iter().map(|t| &t.0).collect::<Vec<_>>(), BackgroundParams::default())
+                .unwrap();
+        let inside = |x: u32, y: u32, x0: u32| (x0..x0 + 20).contains(&x) && (20..45).contains(&y);
+        let scene = |x: u32, y: u32| {
+            if inside(x, y, 8) {
+                [0.55 * 0.45, 0.45 * 0.45, 0.30 * 0.45] // shadow: the floor at 45 %
+            } else if inside(x, y, 38) {
+                [0.08, 0.20, 0.30] // a bluish robot, as dark
+            } else if inside(x, y, 68) {
+                [0.02, 0.015, 0.01] // a near-black robot
+            } else {
+                floor(x, y)
+            }
+        };
+        let (frame, chroma) = rgb_of(&scene, 99);
+        let grey_only = model.segment(&frame).unwrap();
+        model.learn_chroma(&training.iter().map(|t| &t.1).collect::<Vec<_>>());
+        let mut scratch = SegmentScratch::default();
+        let coloured = model.segment_colour(&frame, Some(&chroma), &mut scratch).unwrap();
+        let fraction = |s: &Silhouette, x0: u32| {
+            let n = (20..45)
+                .flat_map(|y| (x0..x0 + 20).map(move |x| (x, y)))
+                .filter(|&(x, y)| s.mask.get_pixel(x, y).0[0] != 0)
+                .count();
+            n as f32 / 500.0
+        };
+        // Without colour the flat shadow cannot be told from a robot.
+        assert!(fraction(&grey_only, 8) > 0.5, "{}", fraction(&grey_only, 8));
+        assert!(fraction(&coloured, 8) < 0.05, "shadow kept as foreground: {}", fraction(&coloured, 8));
+        assert!(fraction(&coloured, 38) > 0.9, "robot lost: {}", fraction(&coloured, 38));
+        assert!(fraction(&coloured, 68) > 0.9, "black robot lost: {}", fraction(&coloured, 68));
+    }
+
+    #[test]
+    fn the_slow_update_does_not_learn_a_shadow() {
+        let mut mean = 0.5;
+        for _ in 0..200 {
+            absorb(&mut mean, 0.25, 0.1, 0.93);
+        }
+        assert_eq!(mean, 0.5, "a pixel in shadow stays what it was");
+        absorb(&mut mean, 0.6, 0.5, 0.93);
+        assert!((mean - 0.55).abs() < 1e-6, "brightening is followed");
     }
 
     #[test]

@@ -25,7 +25,9 @@ pub mod levelset;
 pub mod motion;
 pub mod pyramid;
 
-pub use background::{BackgroundMethod, BackgroundModel, BackgroundParams, SegmentScratch, Silhouette, TrainingMode};
+pub use background::{
+    BackgroundMethod, BackgroundModel, BackgroundParams, ChromaImage, SegmentScratch, Silhouette, TrainingMode,
+};
 
 /// A grey image with intensities in [0, 1].
 pub type LumaImage = image::ImageBuffer<image::Luma<f32>, Vec<f32>>;

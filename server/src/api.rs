@@ -891,11 +891,13 @@ async fn post_frameset(
         return Err(Problem::new(StatusCode::BAD_REQUEST, "the frame-set has no images"));
     }
     let decoding_cameras = cameras.clone();
-    let images = tokio::task::spawn_blocking(move || -> Result<Vec<Option<LumaImage>>, Problem> {
+    type Decoded = (Vec<Option<LumaImage>>, Vec<Option<crate::sequence::ChromaImage>>);
+    let (images, chroma) = tokio::task::spawn_blocking(move || -> Result<Decoded, Problem> {
         let mut images: Vec<Option<LumaImage>> = vec![None; decoding_cameras.len()];
+        let mut chroma = vec![None; decoding_cameras.len()];
         for (index, data) in parts {
             let id = &decoding_cameras.ids()[index];
-            let image = crate::sequence::decode_luma(&data)
+            let (image, colour) = crate::sequence::decode_frame(&data)
                 .map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, format!("camera {id}: {e}")))?;
             let r = decoding_cameras.cameras()[index].resolution();
             if image.dimensions() != (r.width, r.height) {
@@ -911,8 +913,9 @@ async fn post_frameset(
                 ));
             }
             images[index] = Some(image);
+            chroma[index] = colour;
         }
-        Ok(images)
+        Ok((images, chroma))
     })
     .await
     .map_err(Problem::internal)??;
@@ -921,7 +924,7 @@ async fn post_frameset(
     let body = serde_json::json!({"timestamp_ns": timestamp_ns, "cameras": received});
     state
         .live
-        .send(LiveMessage::FrameSet(FrameSet { timestamp_ns, images }))
+        .send(LiveMessage::FrameSet(FrameSet { timestamp_ns, images, chroma }))
         .map_err(|_| Problem::internal("the live worker has stopped"))?;
     Ok((StatusCode::ACCEPTED, Json(body)).into_response())
 }

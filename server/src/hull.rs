@@ -110,10 +110,13 @@ impl HullStage {
             .enumerate()
             .map(|(c, stream)| {
                 // Unreadable training frames are skipped (and reported), not fatal.
-                let (mut frames, mut skipped) = (Vec::new(), Vec::new());
+                let (mut frames, mut colour, mut skipped) = (Vec::new(), Vec::new(), Vec::new());
                 for i in training_indices(stream.frames.len()) {
-                    match sequence.load(c, &stream.frames[i]) {
-                        Ok(frame) => frames.push(frame),
+                    match sequence.load_colour(c, &stream.frames[i]) {
+                        Ok((frame, chroma)) => {
+                            frames.push(frame);
+                            colour.extend(chroma);
+                        }
                         Err(e) => skipped.push(format!("training frame left out: {e}")),
                     }
                 }
@@ -121,8 +124,12 @@ impl HullStage {
                     return Err(HullError::NoTrainingFrames(stream.id.clone()));
                 }
                 let refs: Vec<&LumaImage> = frames.iter().collect();
-                let model = BackgroundModel::train(&refs, background.clone())
+                let mut model = BackgroundModel::train(&refs, background.clone())
                     .map_err(|source| HullError::Background { camera: stream.id.clone(), source })?;
+                // Colour frames: the shadow test may also use the background's colour.
+                if colour.len() == frames.len() {
+                    model.learn_chroma(&colour.iter().collect::<Vec<_>>());
+                }
                 Ok((model, skipped))
             })
             .collect::<Result<Vec<_>, _>>()?;
@@ -179,12 +186,16 @@ impl HullStage {
         let results: Vec<(Option<Silhouette>, CameraStatus)> = set
             .images
             .par_iter()
+            .enumerate()
             .zip(self.models.par_iter())
             .zip(self.previous.par_iter())
             .zip(self.scratch.par_iter_mut())
-            .map(|(((image, model), previous), scratch)| {
+            .map(|((((c, image), model), previous), scratch)| {
                 let Some(image) = image else { return (None, CameraStatus::Missing) };
-                let Ok(silhouette) = model.segment_with(image, scratch) else { return (None, CameraStatus::Missing) };
+                let chroma = set.chroma.get(c).and_then(Option::as_ref);
+                let Ok(silhouette) = model.segment_colour(image, chroma, scratch) else {
+                    return (None, CameraStatus::Missing);
+                };
                 let frozen = previous
                     .as_ref()
                     .is_some_and(|p| is_frozen(p, &frozen_sample(image.as_raw()), model.noise_sigma()));

@@ -82,8 +82,13 @@ impl LiveTracker {
             if frames.is_empty() {
                 return Err(HullError::NoTrainingFrames(id.clone()));
             }
-            let model = BackgroundModel::train(&frames, self.params.background.clone())
+            let mut model = BackgroundModel::train(&frames, self.params.background.clone())
                 .map_err(|source| HullError::Background { camera: id.clone(), source })?;
+            let colour: Vec<&crate::sequence::ChromaImage> =
+                self.training.iter().filter_map(|s| s.chroma.get(c)?.as_ref()).collect();
+            if colour.len() == frames.len() {
+                model.learn_chroma(&colour);
+            }
             models.push(model);
         }
         let stage = HullStage::with_models(self.cameras.clone(), models, self.params.hull.clone())?;

@@ -32,6 +32,7 @@ use visualhull::sensor_yaml::{self, SensorConfig};
 
 /// A grey image with intensities in [0, 1] (BT.601 luma of RGB input).
 pub type LumaImage = ImageBuffer<Luma<f32>, Vec<f32>>;
+pub use segmentation::ChromaImage;
 
 /// One row of a camera's `data.csv`.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -72,6 +73,8 @@ pub struct FrameSet {
     pub timestamp_ns: u64,
     /// Per camera, its luminance image.
     pub images: Vec<Option<LumaImage>>,
+    /// Per camera, its chromaticity when the frame is in colour (for the shadow test).
+    pub chroma: Vec<Option<ChromaImage>>,
 }
 
 /// An opened sequence.
@@ -147,12 +150,28 @@ fn read_stream(dir: &Path, id: String) -> Result<CameraStream, SequenceError> {
 
 /// Decodes an image file to luminance in [0, 1].
 pub fn decode_luma(bytes: &[u8]) -> Result<LumaImage, String> {
+    Ok(decode_frame(bytes)?.0)
+}
+
+/// Decodes an image file to luminance in [0, 1] and, for a colour image, its RGB for the
+/// shadow test's chromaticity.
+pub fn decode_frame(bytes: &[u8]) -> Result<(LumaImage, Option<ChromaImage>), String> {
     let image = image::ImageReader::new(std::io::Cursor::new(bytes))
         .with_guessed_format()
         .map_err(|e| e.to_string())?
         .decode()
         .map_err(|e| e.to_string())?;
-    Ok(to_luma(&image))
+    let luma = to_luma(&image);
+    let (w, h) = (image.width(), image.height());
+    let chroma = match image {
+        DynamicImage::ImageLuma8(_)
+        | DynamicImage::ImageLuma16(_)
+        | DynamicImage::ImageLumaA8(_)
+        | DynamicImage::ImageLumaA16(_) => None,
+        DynamicImage::ImageRgb8(rgb) => ChromaImage::from_rgb8(w, h, rgb.into_raw()),
+        other => ChromaImage::from_rgb8(w, h, other.to_rgb8().into_raw()),
+    };
+    Ok((luma, chroma))
 }
 
 /// Luminance of any decoded image: BT.601 weights on RGB, grey as it is, alpha ignored.
@@ -273,11 +292,20 @@ impl Sequence {
     /// Decodes one frame of camera `camera` to luminance, checking its size against
     /// `sensor.yaml`.
     pub fn load(&self, camera: usize, frame: &FrameRef) -> Result<LumaImage, SequenceError> {
+        Ok(self.load_colour(camera, frame)?.0)
+    }
+
+    /// [`Self::load`] with the frame's chromaticity when it is in colour.
+    pub fn load_colour(
+        &self,
+        camera: usize,
+        frame: &FrameRef,
+    ) -> Result<(LumaImage, Option<ChromaImage>), SequenceError> {
         let stream =
             self.streams.get(camera).ok_or(SequenceError::NoSuchCamera { index: camera, count: self.streams.len() })?;
         let csv = stream.csv_path();
         let bytes = std::fs::read(&frame.file).map_err(SequenceError::io(&frame.file))?;
-        let image = decode_luma(&bytes).map_err(|message| SequenceError::Decode {
+        let (image, chroma) = decode_frame(&bytes).map_err(|message| SequenceError::Decode {
             file: frame.file.clone(),
             csv: csv.clone(),
             row: frame.row,
@@ -295,7 +323,7 @@ impl Sequence {
                 expected_height: expected.height,
             });
         }
-        Ok(image)
+        Ok((image, chroma))
     }
 
     /// Decodes the frames of one frame-set, cameras in parallel.
@@ -308,20 +336,21 @@ impl Sequence {
     /// the error of) any frame that cannot be read, so one corrupt file costs one camera's
     /// view of one instant rather than the whole run.
     pub fn load_frame_set_lenient(&self, set: &FrameSetIndex) -> (FrameSet, Vec<SequenceError>) {
-        let results: Vec<Result<Option<LumaImage>, SequenceError>> = set
+        type Decoded = Option<(LumaImage, Option<ChromaImage>)>;
+        let results: Vec<Result<Decoded, SequenceError>> = set
             .frames
             .par_iter()
             .enumerate()
             .map(|(camera, index)| match index {
                 Some(i) => match self.streams.get(camera).and_then(|s| s.frames.get(*i)) {
-                    Some(frame) => self.load(camera, frame).map(Some),
+                    Some(frame) => self.load_colour(camera, frame).map(Some),
                     None => Err(SequenceError::NoSuchCamera { index: camera, count: self.streams.len() }),
                 },
                 None => Ok(None),
             })
             .collect();
         let mut errors = Vec::new();
-        let images = results
+        let (images, chroma) = results
             .into_iter()
             .map(|r| {
                 r.unwrap_or_else(|e| {
@@ -329,8 +358,12 @@ impl Sequence {
                     None
                 })
             })
-            .collect();
-        (FrameSet { timestamp_ns: set.timestamp_ns, images }, errors)
+            .map(|d| match d {
+                Some((luma, chroma)) => (Some(luma), chroma),
+                None => (None, None),
+            })
+            .unzip();
+        (FrameSet { timestamp_ns: set.timestamp_ns, images, chroma }, errors)
     }
 
     /// Path of the ground-truth file (which may not exist).
