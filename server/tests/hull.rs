@@ -10,9 +10,9 @@ use ispace::sequence::{FrameFormat, Sequence};
 use std::path::{Path, PathBuf};
 use visualhull::Resolution;
 
-/// At 320x240 a pixel is about 1.6 cm on the floor, twice as coarse as at 640x480: allow
-/// more than the 640x480 figures (15 mm XY, 3 cm depth; `ispace bench` measures those).
-const MAX_MEDIAN_XY_M: f64 = 0.025;
+/// At 320x240 a pixel is about 1.6 cm on the floor, twice as coarse as at 640x480; with the
+/// colour shadow test the median is about 10 mm there (22 mm without it, on the same frames).
+const MAX_MEDIAN_XY_M: f64 = 0.015;
 const MAX_MEDIAN_DEPTH_M: f64 = 0.045;
 /// How far the depth initialisation may be above that of the hull of the true masks.
 const DEPTH_ABOVE_FLOOR_M: f64 = 0.012;
@@ -41,7 +41,7 @@ fn single_robot_found_where_it_is_and_nothing_in_the_empty_room() {
         assert!(frame.candidates.is_empty(), "candidates in the empty room at {}", frame.timestamp_ns);
     }
     let f = run.silhouette_f_measure().unwrap();
-    assert!(f >= 0.9, "silhouette F-measure {f}");
+    assert!(f >= 0.95, "silhouette F-measure {f}");
     let scores = run.scores.as_ref().unwrap();
     assert_eq!(scores.frames_all_found, scores.frames_with_robots, "{}", scores.summary());
     assert_eq!(scores.false_positives, 0, "{}", scores.summary());
