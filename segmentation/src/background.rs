@@ -157,6 +157,9 @@ pub struct Silhouette {
     pub gain: f32,
     /// Candidate pixels explained away as shadows.
     pub shadow_pixels: usize,
+    /// Indices (row-major) of every pixel the model did not explain as background (shadows
+    /// and all candidates, kept or cleaned away): the slow update must not learn them.
+    pub unexplained: Vec<u32>,
 }
 
 /// Reusable buffers of [`BackgroundModel::segment_with`]. Keeping one per camera avoids
@@ -614,6 +617,7 @@ impl BackgroundModel {
         candidate.clear();
         candidate.resize(w * h, 0);
         let mut shadow_pixels = 0;
+        let mut unexplained = Vec::new();
         let (lo, hi) = self.params.shadow_ratio;
         let colour = match (&self.chroma, chroma) {
             (Some(model), Some(frame)) if frame.dimensions() == (self.width, self.height) => Some((model, frame)),
@@ -626,6 +630,7 @@ impl BackgroundModel {
             if level <= weak {
                 continue;
             }
+            unexplained.push(i as u32);
             let ratio = a[i] / expected[i].max(1e-4);
             // Chromaticity means nothing in near-black pixels (a robot's unlit face): there
             // it is noise over a tiny sum, so only pixels well above the noise may pass on it.
@@ -691,7 +696,13 @@ impl BackgroundModel {
         }
         let mask = clean_up(candidate, w, h, self.params.min_component_fraction, &mut scratch.erosion);
         let foreground = mask.as_raw().iter().filter(|v| **v != 0).count();
-        Ok(Silhouette { foreground_fraction: foreground as f32 / (w * h) as f32, mask, gain: g, shadow_pixels })
+        Ok(Silhouette {
+            foreground_fraction: foreground as f32 / (w * h) as f32,
+            mask,
+            gain: g,
+            shadow_pixels,
+            unexplained,
+        })
     }
 
     /// Slow update of the mean on pixels outside the silhouette (dilated by the clean-up
@@ -733,10 +744,20 @@ impl BackgroundModel {
         });
         let rate = (self.params.update_rate * stride as f32).min(1.0);
         let g = silhouette.gain;
-        let shadow_top = self.params.shadow_ratio.1;
+        // Only what looked like background is learnt: a shadow (or a candidate the clean-up
+        // removed, such as a shadow's edge) baked into the mean would leave, once gone, a
+        // patch of floor that shows up as foreground.
+        let mut in_shadow = vec![false; w * h];
+        for &i in &silhouette.unexplained {
+            if let Some(flag) = in_shadow.get_mut(i as usize) {
+                *flag = true;
+            }
+        }
         let Some((gx0, gy0, guard)) = guard else {
-            for (m, v) in self.mean.iter_mut().zip(frame.as_raw()) {
-                absorb(m, v / g, rate, shadow_top);
+            for ((m, v), shadow) in self.mean.iter_mut().zip(frame.as_raw()).zip(&in_shadow) {
+                if !shadow {
+                    *m += rate * (v / g - *m);
+                }
             }
             return;
         };
@@ -744,22 +765,14 @@ impl BackgroundModel {
         for (y, (means, values)) in self.mean.chunks_exact_mut(w).zip(frame.as_raw().chunks_exact(w)).enumerate() {
             let guarded = y >= gy0 && y < gy0 + gh;
             for (x, (m, v)) in means.iter_mut().zip(values).enumerate() {
-                if guarded && x >= gx0 && x < gx0 + gw && guard.as_raw()[(y - gy0) * gw + (x - gx0)] != 0 {
+                if in_shadow[y * w + x]
+                    || guarded && x >= gx0 && x < gx0 + gw && guard.as_raw()[(y - gy0) * gw + (x - gx0)] != 0
+                {
                     continue;
                 }
-                absorb(m, v / g, rate, shadow_top);
+                *m += rate * (v / g - *m);
             }
         }
-    }
-}
-
-/// One pixel of the slow update: the mean follows the frame, except where the frame is
-/// darker than the shadow band's top (a shadow the silhouette explained away, or a robot
-/// edge): learning those would bake the shadow into the background, and the floor it
-/// leaves would then show up as foreground.
-fn absorb(mean: &mut f32, value: f32, rate: f32, shadow_top: f32) {
-    if value >= shadow_top * *mean {
-        *mean += rate * (value - *mean);
     }
 }
 
@@ -1060,13 +1073,22 @@ mod tests {
 
     #[test]
     fn the_slow_update_does_not_learn_a_shadow() {
-        let mut mean = 0.5;
-        for _ in 0..200 {
-            absorb(&mut mean, 0.25, 0.1, 0.93);
+        let base = image(96, 72, texture);
+        let frames: Vec<LumaImage> = (0..6).map(|i| noisy(&base, i, 0.005)).collect();
+        let mut model =
+            BackgroundModel::train(&frames.iter().collect::<Vec<_>>(), BackgroundParams::default()).unwrap();
+        let shadowed = image(96, 72, |x, y| {
+            let v = base.get_pixel(x, y).0[0];
+            if (10..40).contains(&x) && (10..40).contains(&y) { 0.5 * v } else { v }
+        });
+        for k in 0..200 {
+            let frame = noisy(&shadowed, 100 + k, 0.005);
+            let s = model.segment(&frame).unwrap();
+            model.update(&frame, &s);
         }
-        assert_eq!(mean, 0.5, "a pixel in shadow stays what it was");
-        absorb(&mut mean, 0.6, 0.5, 0.93);
-        assert!((mean - 0.55).abs() < 1e-6, "brightening is followed");
+        // The shadow leaves: the floor under it is background again, not foreground.
+        let s = model.segment(&noisy(&base, 999, 0.005)).unwrap();
+        assert!(s.foreground_fraction < 0.01, "the shadow was learnt: {} foreground", s.foreground_fraction);
     }
 
     #[test]
