@@ -9,44 +9,13 @@ use fixtures::{Preset, Scene, SceneConfig};
 use ispace::client::{Client, ClientError};
 use ispace::fixture::write_fixture;
 use ispace::sequence::FrameFormat;
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 use visualhull::Resolution;
 
-struct Server {
-    child: Child,
-    url: String,
-}
-
-impl Server {
-    fn start(data: &Path, extra: &[&str]) -> Self {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_ispace"))
-            .args(["serve", "--bind", "127.0.0.1:0", "--data", data.to_str().unwrap()])
-            .args(extra)
-            .env_remove("ISPACE_TOKEN")
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .unwrap();
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
-        let url = line.trim().strip_prefix("listening on ").expect(&line).to_owned();
-        Self { child, url }
-    }
-
-    fn client(&self, token: Option<&str>) -> Client {
-        Client::new(&self.url, token.map(str::to_owned))
-    }
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
+mod common;
+use common::Server;
 
 fn fixture(dir: &Path, frames: usize) -> PathBuf {
     let config = SceneConfig { frames, resolution: Resolution { width: 320, height: 240 }, ..SceneConfig::default() };
@@ -230,8 +199,7 @@ fn a_job_killed_mid_way_finishes_after_a_restart_and_earlier_results_stay() {
         second_id = client.post_sequence(&long, &|_| {}).unwrap()["id"].as_str().unwrap().to_owned();
         wait_for(&client, &second_id, &|j| j["state"] == "running" && j["frames_done"].as_u64().unwrap() >= 3);
         // SIGKILL: no chance to clean up.
-        server.child.kill().unwrap();
-        server.child.wait().unwrap();
+        server.kill();
     }
     let server = Server::start(&data, &[]);
     let client = server.client(None);

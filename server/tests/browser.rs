@@ -7,9 +7,11 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly by design
 
+mod common;
+use common::Server;
+
 use fixtures::{Preset, Scene, SceneConfig};
 use ispace::client::Client;
-use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -36,17 +38,11 @@ fn chromedriver() -> Option<String> {
     found.map(str::to_owned)
 }
 
-fn start_server(data: &Path) -> (Process, String) {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_ispace"))
-        .args(["serve", "--bind", "127.0.0.1:0", "--data", data.to_str().unwrap()])
-        .env_remove("ISPACE_TOKEN")
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
-    let url = line.trim().strip_prefix("listening on ").expect(&line).to_owned();
-    (Process(child), url)
+/// A server on `data` and its address.
+fn start_server(data: &Path) -> (Server, String) {
+    let server = Server::start(data, &[]);
+    let url = server.url.clone();
+    (server, url)
 }
 
 async fn browser(driver: &str) -> (Process, fantoccini::Client) {

@@ -3,11 +3,13 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly by design
 
+mod common;
+use common::Server;
+
 use ispace::client::{Client, ClientError};
 use ispace::manipulator::{JointsJson, TruthJson};
-use std::io::{BufRead, BufReader};
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 
 fn ispace(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_ispace")).args(args).output().unwrap()
@@ -151,30 +153,6 @@ fn bad_inputs_get_clear_errors() {
     );
 }
 
-struct Server(Child, String);
-
-impl Server {
-    fn start(data: &Path) -> Self {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_ispace"))
-            .args(["serve", "--bind", "127.0.0.1:0", "--data", path(data)])
-            .env_remove("ISPACE_TOKEN")
-            .stdout(Stdio::piped())
-            .spawn()
-            .unwrap();
-        let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
-        let url = line.trim().strip_prefix("listening on ").expect(&line).to_owned();
-        Self(child, url)
-    }
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 fn status(result: Result<serde_json::Value, ClientError>) -> u16 {
     match result {
         Err(ClientError::Status { status, .. }) => status,
@@ -188,8 +166,8 @@ fn the_server_registers_arms_and_serves_their_joints() {
     let (input, truth) = ispace::manipulator::example_input(fixtures::manipulator::Example::Two, 1, 3);
     let data = dir.path().join("data");
     {
-        let server = Server::start(&data);
-        let client = Client::new(&server.1, None);
+        let server = Server::start(&data, &[]);
+        let client = Client::new(&server.url, None);
         let setup = serde_json::to_value(&input.setup).unwrap();
         assert_eq!(status(client.post_json("/manipulators/arm1/observations", &serde_json::json!({}))), 404);
         assert_eq!(status(client.put_json("/manipulators/bad%20id", &setup)), 400);
@@ -248,8 +226,8 @@ fn the_server_registers_arms_and_serves_their_joints() {
         assert!(openapi["paths"]["/manipulators/{id}/observations"]["post"].is_object());
     }
     // The registration survives a restart (the history does not).
-    let server = Server::start(&data);
-    let list = Client::new(&server.1, None).get("/manipulators").unwrap();
+    let server = Server::start(&data, &[]);
+    let list = Client::new(&server.url, None).get("/manipulators").unwrap();
     let ids: Vec<&str> = list.as_array().unwrap().iter().map(|a| a["id"].as_str().unwrap()).collect();
     assert_eq!(ids, ["arm1", "seen"]);
 }

@@ -1,0 +1,52 @@
+//! Shared by the test binaries that talk to a real server: one `ispace serve` process on an
+//! ephemeral loopback port, killed when dropped.
+
+#![allow(dead_code, clippy::unwrap_used, clippy::expect_used)] // not every binary uses all; tests fail loudly
+
+use ispace::client::Client;
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+
+/// A running `ispace serve`.
+pub struct Server {
+    child: Child,
+    /// Its base address (`http://127.0.0.1:PORT`).
+    pub url: String,
+}
+
+impl Server {
+    /// Starts a server on `data` with extra arguments, once it prints its address.
+    pub fn start(data: &Path, extra: &[&str]) -> Self {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_ispace"))
+            .args(["serve", "--bind", "127.0.0.1:0", "--data", data.to_str().unwrap()])
+            .args(extra)
+            .env_remove("ISPACE_TOKEN")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .unwrap();
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
+        let url = line.trim().strip_prefix("listening on ").expect(&line).to_owned();
+        Self { child, url }
+    }
+
+    /// SIGKILL and reap: no chance to clean up.
+    pub fn kill(&mut self) {
+        self.child.kill().unwrap();
+        self.child.wait().unwrap();
+    }
+
+    /// A client of it.
+    pub fn client(&self, token: Option<&str>) -> Client {
+        Client::new(&self.url, token.map(str::to_owned))
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
