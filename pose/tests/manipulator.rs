@@ -15,16 +15,7 @@ fn truth_frames(seq: &fx::ArmSequence) -> Vec<TruthFrame> {
         .map(|f| TruthFrame {
             timestamp_ns: f.timestamp_ns,
             truth: Joints { theta_rad: f.theta.to_vec(), gap_m: f.gap },
-            observations: f
-                .pixels
-                .iter()
-                .enumerate()
-                .flat_map(|(c, per)| {
-                    per.iter().enumerate().filter_map(move |(m, p)| {
-                        p.map(|p| MarkerObservation { camera: c, marker: m, pixel: [p.x, p.y] })
-                    })
-                })
-                .collect(),
+            observations: MarkerObservation::from_pixels(&f.pixels),
         })
         .collect()
 }
@@ -63,11 +54,7 @@ fn cold_starts_find_poses_anywhere_in_the_workspace() {
     for (k, p) in set.poses.iter().enumerate() {
         let truth = Joints { theta_rad: p.theta.to_vec(), gap_m: p.gap };
         let px = pose::manipulator::solve::project_markers(&arm, &cameras, &truth);
-        let obs: Vec<MarkerObservation> = px[0]
-            .iter()
-            .enumerate()
-            .map(|(m, p)| MarkerObservation { camera: 0, marker: m, pixel: p.unwrap() })
-            .collect();
+        let obs = MarkerObservation::from_pixels(&px);
         let sol = pose::manipulator::solve(&arm, &cameras, &obs, None, &SolveParams::default()).unwrap();
         // Converged to the truth, up to a small fraction of each joint's standard deviation
         // (a poorly determined joint ends its flat valley slowly), or flagged ambiguous.

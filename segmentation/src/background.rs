@@ -575,11 +575,6 @@ impl BackgroundModel {
         self.chroma = Some(ChromaModel { median, noise });
     }
 
-    /// Whether the model has learnt the background's colour.
-    pub fn has_chroma(&self) -> bool {
-        self.chroma.is_some()
-    }
-
     /// The silhouette of the robots in `frame`. A frame of another size gives an error.
     pub fn segment(&self, frame: &LumaImage) -> Result<Silhouette, BackgroundError> {
         self.segment_with(frame, &mut SegmentScratch::default())

@@ -289,9 +289,9 @@ struct FixtureArgs {
     /// Image size, WIDTHxHEIGHT.
     #[arg(long, default_value = "640x480", value_parser = parse_size)]
     size: Resolution,
-    /// Number of cameras.
-    #[arg(long, default_value_t = 4)]
-    cameras: usize,
+    /// Number of cameras (default 4 for the room scenes, 1 for the manipulator ones).
+    #[arg(long)]
+    cameras: Option<usize>,
     /// Seed of textures, noise and calibration jitter.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -420,7 +420,7 @@ fn fixture(args: FixtureArgs) -> Result<()> {
         if args.out_dir.exists() {
             bail!("{}: already exists; choose another folder or remove it", args.out_dir.display());
         }
-        let cameras = if args.cameras == 4 { 1 } else { args.cameras };
+        let cameras = args.cameras.unwrap_or(1);
         let summary = ispace::manipulator::write_fixture(scene, &args.out_dir, cameras, args.frames, args.seed)
             .with_context(|| format!("writing {}", args.out_dir.display()))?;
         println!("wrote {} ({}: {summary})", args.out_dir.display(), args.scene);
@@ -430,7 +430,7 @@ fn fixture(args: FixtureArgs) -> Result<()> {
     let config = SceneConfig {
         frames: args.frames,
         resolution: args.size,
-        cameras: args.cameras,
+        cameras: args.cameras.unwrap_or(4),
         seed: args.seed,
         rate_hz: args.rate,
     };

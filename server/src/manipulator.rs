@@ -11,7 +11,7 @@ use fixtures::manipulator::{self as fx, Example};
 use image::RgbImage;
 use pose::manipulator::detect::{MarkerDetection, detect_markers};
 use pose::manipulator::format::{
-    CameraJson, FrameJson, JointsFrameJson, ManipulatorJson, MarkersJson, RobotJson, Setup, SetupJson,
+    CameraJson, FrameJson, JointsFrameJson, ManipulatorJson, MarkersJson, RobotJson, Setup, SetupJson, row_major,
 };
 use pose::manipulator::identify::{IdentifyJson, StaticPoseJson, scorbot_parameters};
 use pose::manipulator::scale::{ScaleInput, ScalePoint};
@@ -180,8 +180,14 @@ impl ManipulatorSession {
         notes: Vec<String>,
     ) -> JointsFrameJson {
         let arm = &self.setup.arm;
-        let mut used: Vec<String> = observations.iter().map(|o| arm.markers[o.marker].name.clone()).collect();
-        used.dedup();
+        // Each marker once, in the description's order, however many cameras saw it.
+        let used: Vec<String> = arm
+            .markers
+            .iter()
+            .enumerate()
+            .filter(|(m, _)| observations.iter().any(|o| o.marker == *m))
+            .map(|(_, marker)| marker.name.clone())
+            .collect();
         let names = variable_names(arm.joint_count());
         match solve(arm, &self.setup.cameras, observations, self.previous.as_ref(), &self.params) {
             Ok(sol) => {
@@ -362,14 +368,12 @@ fn camera_json(camera: &visualhull::Camera, simplified: bool) -> CameraJson {
         };
     }
     let d = camera.distortion();
-    let pose = camera.world_from_camera();
-    let m = pose.to_homogeneous();
     CameraJson::Pinhole {
         intrinsics: [k.fu, k.fv, k.cu, k.cv],
         resolution: [r.width, r.height],
         distortion_model: Some("radial-tangential".into()),
         distortion_coefficients: vec![d.k1, d.k2, d.p1, d.p2],
-        t_world_camera: (0..4).flat_map(|i| (0..4).map(move |j| m[(i, j)])).collect(),
+        t_world_camera: row_major(&camera.world_from_camera().to_homogeneous()),
     }
 }
 
@@ -581,16 +585,7 @@ pub mod bench {
             .map(|f| TruthFrame {
                 timestamp_ns: f.timestamp_ns,
                 truth: Joints { theta_rad: f.theta.to_vec(), gap_m: f.gap },
-                observations: f
-                    .pixels
-                    .iter()
-                    .enumerate()
-                    .flat_map(|(c, per)| {
-                        per.iter().enumerate().filter_map(move |(m, p)| {
-                            p.map(|p| MarkerObservation { camera: c, marker: m, pixel: [p.x, p.y] })
-                        })
-                    })
-                    .collect(),
+                observations: MarkerObservation::from_pixels(&f.pixels),
             })
             .collect()
     }

@@ -103,7 +103,7 @@ impl Arm {
             return bad("no markers".into());
         }
         for (i, m) in self.markers.iter().enumerate() {
-            if m.markers_named_twice(&self.markers[..i]) {
+            if self.markers[..i].iter().any(|earlier| earlier.name == m.name) {
                 return bad(format!("marker {:?} is listed twice", m.name));
             }
             if m.link > self.dh.len() {
@@ -213,12 +213,6 @@ impl Arm {
         lo.push(self.gap_range_m[0]);
         hi.push(self.gap_range_m[1]);
         (lo, hi)
-    }
-}
-
-impl Marker {
-    fn markers_named_twice(&self, earlier: &[Marker]) -> bool {
-        earlier.iter().any(|m| m.name == self.name)
     }
 }
 

@@ -195,9 +195,9 @@ fn isometry_from_row_major(field: &str, values: &[f64]) -> Result<Isometry3<f64>
     Ok(Isometry3::from_parts(pose.translation, UnitQuaternion::from_rotation_matrix(&pose.rotation)))
 }
 
-/// The 16 row-major numbers of a pose.
-pub fn row_major(pose: &Isometry3<f64>) -> Vec<f64> {
-    let m = pose.to_homogeneous();
+/// The 16 row-major numbers of a homogeneous pose matrix, as `T_world_camera` and
+/// `T_world_base` are written.
+pub fn row_major(m: &Matrix4<f64>) -> Vec<f64> {
     (0..4).flat_map(|r| (0..4).map(move |c| m[(r, c)])).collect()
 }
 

@@ -85,6 +85,16 @@ enum DhField {
     ThetaOffset,
 }
 
+/// Central-difference step of the parameter Jacobian (1 µm, or 1 µrad).
+const FD_STEP: f64 = 1e-6;
+
+/// An arm at some parameters and at each parameter moved either way by [`FD_STEP`].
+struct ParameterArms {
+    arm: Arm,
+    plus: Vec<Arm>,
+    minus: Vec<Arm>,
+}
+
 /// A parameter: its fields with their signs.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Parameter {
@@ -288,23 +298,37 @@ impl Identification {
         &self.setup.cameras
     }
 
-    /// Whitened residuals of pose `i` at parameters `beta` and joint values `x`, with the
-    /// Jacobian in `x` and (by central differences, 1 µm or 1 µrad) in `beta`.
-    fn pose_terms(&self, beta: &[f64], i: usize, x: &[f64]) -> Option<(DVector<f64>, DMatrix<f64>, DMatrix<f64>)> {
+    /// The arm at parameters `beta`, and at each parameter moved by ±[`FD_STEP`]: built once
+    /// per evaluation, shared by every pose.
+    fn arms_at(&self, beta: &[f64]) -> ParameterArms {
+        let moved = |k: usize, by: f64| {
+            let mut b = beta.to_vec();
+            b[k] += by;
+            self.arm_with(&b)
+        };
+        ParameterArms {
+            arm: self.arm_with(beta),
+            plus: (0..beta.len()).map(|k| moved(k, FD_STEP)).collect(),
+            minus: (0..beta.len()).map(|k| moved(k, -FD_STEP)).collect(),
+        }
+    }
+
+    /// Whitened residuals of pose `i` at the parameters of `arms` and joint values `x`, with
+    /// the Jacobian in `x` and (by central differences) in the parameters.
+    fn pose_terms(
+        &self,
+        arms: &ParameterArms,
+        i: usize,
+        x: &[f64],
+    ) -> Option<(DVector<f64>, DMatrix<f64>, DMatrix<f64>)> {
         let pose = &self.poses[i];
         let sigma = self.setup.pixel_sigma;
-        let arm = self.arm_with(beta);
-        let (r, jx) = whitened_reprojection(&arm, self.cameras(), &pose.observations, x, sigma)?;
-        let mut jb = DMatrix::zeros(r.len(), beta.len());
-        const H: f64 = 1e-6;
-        for k in 0..beta.len() {
-            let mut plus = beta.to_vec();
-            let mut minus = beta.to_vec();
-            plus[k] += H;
-            minus[k] -= H;
-            let (rp, _) = whitened_reprojection(&self.arm_with(&plus), self.cameras(), &pose.observations, x, sigma)?;
-            let (rm, _) = whitened_reprojection(&self.arm_with(&minus), self.cameras(), &pose.observations, x, sigma)?;
-            jb.set_column(k, &((rp - rm) / (2.0 * H)));
+        let (r, jx) = whitened_reprojection(&arms.arm, self.cameras(), &pose.observations, x, sigma)?;
+        let mut jb = DMatrix::zeros(r.len(), arms.plus.len());
+        for (k, (plus, minus)) in arms.plus.iter().zip(&arms.minus).enumerate() {
+            let (rp, _) = whitened_reprojection(plus, self.cameras(), &pose.observations, x, sigma)?;
+            let (rm, _) = whitened_reprojection(minus, self.cameras(), &pose.observations, x, sigma)?;
+            jb.set_column(k, &((rp - rm) / (2.0 * FD_STEP)));
         }
         Some((r, jx, jb))
     }
@@ -375,8 +399,9 @@ pub fn identify(problem: &Identification) -> Result<IdentificationReport, Manipu
         let mut jtj = DMatrix::zeros(p, p);
         let mut jtr = DVector::zeros(p);
         let mut ssr = 0.0;
+        let arms = problem.arms_at(beta);
         for (i, pose) in problem.poses.iter().enumerate() {
-            let (r, _, jb) = problem.pose_terms(beta, i, &pose.reading)?;
+            let (r, _, jb) = problem.pose_terms(&arms, i, &pose.reading)?;
             ssr += r.norm_squared();
             jtj += jb.transpose() * &jb;
             jtr += jb.transpose() * &r;
@@ -432,8 +457,9 @@ pub fn identify_errors_in_variables(problem: &Identification) -> Result<Identifi
     let evaluate = |beta: &[f64], xs: &[Vec<f64>]| -> Option<(f64, Terms)> {
         let mut cost = 0.0;
         let mut terms = Vec::with_capacity(xs.len());
+        let arms = problem.arms_at(beta);
         for (i, x) in xs.iter().enumerate() {
-            let t = problem.pose_terms(beta, i, x)?;
+            let t = problem.pose_terms(&arms, i, x)?;
             cost += t.0.norm_squared();
             for (v, (value, reading)) in x.iter().zip(&problem.poses[i].reading).enumerate() {
                 cost += ((value - reading) / problem.reading_sigma(v)).powi(2);

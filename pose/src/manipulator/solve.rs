@@ -52,6 +52,24 @@ pub struct MarkerObservation {
     pub pixel: [f64; 2],
 }
 
+impl MarkerObservation {
+    /// The observations of one frame from per-camera lists of marker pixels (index = marker
+    /// in the description; `None` where a camera does not see it).
+    pub fn from_pixels<Q: Copy + Into<[f64; 2]>, P: AsRef<[Option<Q>]>>(per_camera: &[P]) -> Vec<Self> {
+        per_camera
+            .iter()
+            .enumerate()
+            .flat_map(|(camera, pixels)| {
+                pixels
+                    .as_ref()
+                    .iter()
+                    .enumerate()
+                    .filter_map(move |(marker, p)| p.map(|pixel| Self { camera, marker, pixel: pixel.into() }))
+            })
+            .collect()
+    }
+}
+
 /// The solver's answer for one frame.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Solution {

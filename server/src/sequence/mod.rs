@@ -148,11 +148,6 @@ fn read_stream(dir: &Path, id: String) -> Result<CameraStream, SequenceError> {
     Ok(CameraStream { id, dir: dir.to_owned(), sensor, frames })
 }
 
-/// Decodes an image file to luminance in [0, 1].
-pub fn decode_luma(bytes: &[u8]) -> Result<LumaImage, String> {
-    Ok(decode_frame(bytes)?.0)
-}
-
 /// Decodes an image file to luminance in [0, 1] and, for a colour image, its RGB for the
 /// shadow test's chromaticity.
 pub fn decode_frame(bytes: &[u8]) -> Result<(LumaImage, Option<ChromaImage>), String> {
