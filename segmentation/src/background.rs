@@ -250,6 +250,9 @@ const CHROMA_SIGMAS: f32 = 4.0;
 /// Largest chromaticity tolerance (chroma units of 1/255) the shadow test may use: about a
 /// quarter of the difference between a saturated colour and grey.
 const CHROMA_MAX_TOLERANCE: f32 = 16.0;
+/// A pixel next to a robot's silhouette whose chromaticity differs from the background's by
+/// more than this many chroma noise levels is the robot's, whatever its brightness.
+const CHROMA_FOREGROUND_SIGMAS: f32 = 8.0;
 /// Least brightness, in sensor noise levels, at which a pixel's chromaticity is trusted.
 const CHROMA_MIN_LEVEL_SIGMAS: f32 = 10.0;
 
@@ -606,8 +609,12 @@ impl BackgroundModel {
         let inv_g = 1.0 / g;
         let a = frame.as_raw();
         let (strong, weak) = (self.params.threshold_sigmas, self.params.weak_threshold_sigmas);
-        // 0: background, WEAK: weak candidate, 255: strong candidate.
+        // UNTESTED: background by brightness, WEAK: weak candidate, TESTED: background by
+        // brightness and colour, SHADOW: a shadow, 255: strong candidate.
+        const UNTESTED: u8 = 0;
         const WEAK: u8 = 1;
+        const TESTED: u8 = 2;
+        const SHADOW: u8 = 3;
         let candidate = &mut scratch.candidate;
         candidate.clear();
         candidate.resize(w * h, 0);
@@ -659,6 +666,9 @@ impl BackgroundModel {
                 && (ncc(a, expected, w, h, i) >= self.params.shadow_ncc || same_colour(ratio))
             {
                 shadow_pixels += 1;
+                // Explained: the colour growth below must not take it back (a shadow's rim
+                // pixels carry some of the robot's colour).
+                *out = SHADOW;
                 continue;
             }
             if level > strong {
@@ -668,8 +678,32 @@ impl BackgroundModel {
                 *out = WEAK;
             }
         }
-        // Grow the strong candidates through 8-connected weak ones.
+        // Grow the strong candidates through 8-connected weak ones and, in colour, through
+        // pixels whose brightness matches the background's but whose colour does not (a
+        // robot's face that happens to have the floor's luminance). The colour test runs only
+        // on the pixels the growth reaches, so it costs what the robots' outlines cost.
         let data = candidate.as_mut_slice();
+        let colour_differs = |j: usize| {
+            let Some((model, frame)) = colour else { return false };
+            if a[j] <= CHROMA_MIN_LEVEL_SIGMAS * self.noise_sigma * g
+                || expected[j] <= CHROMA_MIN_LEVEL_SIGMAS * self.noise_sigma * g
+            {
+                return false;
+            }
+            // Every pixel of the 3x3 window must differ: a pixel on a robot's outline mixes
+            // the robot's colour into the floor's and would grow the silhouette by its rim.
+            let (x, y) = (j % w, j / w);
+            if x == 0 || y == 0 || x + 1 == w || y + 1 == h {
+                return false;
+            }
+            [j - w - 1, j - w, j - w + 1, j - 1, j, j + 1, j + w - 1, j + w, j + w + 1].iter().all(|&k| {
+                let (m, f) = (model.median[k], frame.rg(k));
+                let distance = (f32::from(f[0]) - f32::from(m[0])).abs() + (f32::from(f[1]) - f32::from(m[1])).abs();
+                // Chromaticity noise grows as the pixel darkens below the typical background.
+                let darkening = (expected[k] / a[k].max(1e-4)).max(1.0);
+                distance > CHROMA_FOREGROUND_SIGMAS * model.noise * darkening
+            })
+        };
         while let Some(i) = seeds.pop() {
             let (x, y) = (i % w, i / w);
             for (dx, dy) in [(-1i64, -1i64), (0, -1), (1, -1), (-1, 0), (1, 0), (-1, 1), (0, 1), (1, 1)] {
@@ -681,11 +715,19 @@ impl BackgroundModel {
                 if data[j] == WEAK {
                     data[j] = 255;
                     seeds.push(j);
+                } else if data[j] == UNTESTED {
+                    if colour_differs(j) {
+                        data[j] = 255;
+                        seeds.push(j);
+                        unexplained.push(j as u32);
+                    } else {
+                        data[j] = TESTED;
+                    }
                 }
             }
         }
         for v in data.iter_mut() {
-            if *v == WEAK {
+            if *v != 255 {
                 *v = 0;
             }
         }
@@ -1064,6 +1106,38 @@ mod tests {
         assert!(fraction(&coloured, 8) < 0.05, "shadow kept as foreground: {}", fraction(&coloured, 8));
         assert!(fraction(&coloured, 38) > 0.9, "robot lost: {}", fraction(&coloured, 38));
         assert!(fraction(&coloured, 68) > 0.9, "black robot lost: {}", fraction(&coloured, 68));
+
+        // A robot whose top face has the floor's luminance in another colour, above a darker
+        // face: brightness finds only the dark face, colour grows into the top.
+        let camouflaged = |x: u32, y: u32| {
+            if (30..60).contains(&x) && (10..30).contains(&y) {
+                [0.25, 0.55, 0.60] // luma 0.466 against the floor's 0.463
+            } else if (30..60).contains(&x) && (30..50).contains(&y) {
+                [0.08, 0.20, 0.30]
+            } else {
+                floor(x, y)
+            }
+        };
+        let (frame, chroma) = rgb_of(&camouflaged, 7);
+        let top = |s: &Silhouette| {
+            let n = (10..30)
+                .flat_map(|y| (30..60).map(move |x| (x, y)))
+                .filter(|&(x, y)| s.mask.get_pixel(x, y).0[0] != 0)
+                .count();
+            n as f32 / 600.0
+        };
+        let grey = model.segment(&frame).unwrap();
+        let colour = model.segment_colour(&frame, Some(&chroma), &mut scratch).unwrap();
+        assert!(top(&grey) < 0.3, "luminance alone found the top face: {}", top(&grey));
+        // (Its one-pixel outline is left out: 3 of 20 rows and columns' worth, 11 %.)
+        assert!(top(&colour) > 0.85, "colour missed the top face: {}", top(&colour));
+        // Nothing beyond the robot: the growth stops at the floor's colour.
+        let outside = colour
+            .mask
+            .enumerate_pixels()
+            .filter(|(x, y, v)| v.0[0] != 0 && !((29..61).contains(x) && (9..51).contains(y)))
+            .count();
+        assert!(outside == 0, "{outside} floor pixels taken");
     }
 
     #[test]
