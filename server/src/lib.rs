@@ -33,6 +33,7 @@ pub mod live;
 pub mod locate;
 pub mod manipulator;
 pub mod onboard;
+pub mod position;
 pub mod sequence;
 pub mod store;
 pub mod track;

@@ -13,14 +13,16 @@
 //! then separates their silhouettes by their different motions, which is what the seed's
 //! motion segmentation is for.
 //!
-//! **Positions.** A robot's position is the centroid of its hull carved again from the final
-//! curves (each voxel must project into the robot's refined region in every camera that
+//! **Positions.** A robot's floor position is the centroid of its hull carved again from the
+//! final curves (each voxel must project into the robot's refined region in every camera that
 //! sees it, one miss tolerated from four cameras), without the hull's phantom roof and floor
-//! skirt ([`visualhull::hull::body_centre`]). Its velocity is the motion's, moved to that
-//! point. (Carving further by the refined depths was tried and made positions worse: depth
+//! skirt ([`visualhull::hull::body_centre`]); its height is that of the point the rays
+//! through its regions' centroids meet ([`crate::position`]), which the phantom roof does
+//! not lift. Its velocity is the motion's, moved to that point. (Carving further by the refined depths was tried and made positions worse: depth
 //! from a robot's own motion is observable only to some centimetres at 4 m.)
 
 use crate::hull::{CameraStatus, HullError, HullFrame, HullStage};
+use crate::position::{BodyFootprint, centroid_position};
 use crate::sequence::{FrameSet, Sequence};
 use crate::track::{Measurement, TrackState, Tracker, TrackerParams};
 use nalgebra::{Point3, Rotation3, Vector3};
@@ -119,6 +121,8 @@ pub struct LocatedFrame {
     pub timestamp_ns: u64,
     /// Confirmed robots seen in it.
     pub robots: Vec<TrackState>,
+    /// Tracks started in it, not confirmed yet (a robot's first frame, or a spurious blob).
+    pub tentative: Vec<TrackState>,
     /// The greedy loop's outcome (none for the last frame-set or without robots).
     pub greedy: Option<GreedyOutcome>,
     /// Per camera, its final labels and depths (for `--debug-dir`).
@@ -237,10 +241,12 @@ impl Locator {
         let measurements: Vec<Measurement> = candidates.iter().map(|c| hull_measurement(c, tables)).collect();
         let floor = FloorOccupancy::of(candidates, tables.spec());
         let (_, robots) = self.tracker.update(frame.timestamp_ns, &measurements);
+        let tentative = self.tracker.tentative(frame.timestamp_ns);
         times.tracking = started.elapsed();
         LocatedFrame {
             timestamp_ns: frame.timestamp_ns,
             robots,
+            tentative,
             greedy: None,
             segmentation: vec![None; frame.status.len()],
             status: frame.status.clone(),
@@ -338,7 +344,16 @@ impl Locator {
             .zip(&outcome.regions)
             .map(|(candidate, region)| {
                 let label = region.label;
-                let position = refined_position(candidate, label, &states, tables).unwrap_or(candidate.centroid_m);
+                let body = refined_voxels(candidate, label, &states, tables);
+                let hull_position = visualhull::hull::body_centre(tables.spec(), &body).unwrap_or(candidate.centroid_m);
+                let footprint = BodyFootprint::of(tables.spec(), &body);
+                // XY from the refined hull (an intersection: one camera's rim error does not
+                // move it), height from the regions' triangulated centroids (the hull's height
+                // carries its phantom roof): 5.1 / 7.8 mm XY / 3D on `single` against 6.0 / 8.4
+                // for the triangulation alone and 5.1 / 10.4 for the refined hull alone.
+                let position = centroid_position(label, &states, &self.geometry, hull_position, footprint.as_ref())
+                    .filter(|p| inside_grown_box(p, candidate, 0.1))
+                    .map_or(hull_position, |p| Point3::new(hull_position.x, hull_position.y, p.z));
                 let mut m = hull_measurement(candidate, tables);
                 m.position_m = position;
                 // A motion faster than the pipeline is sized for is a failed alignment, not a
@@ -359,10 +374,12 @@ impl Locator {
             })
             .collect();
         let (ids, robots) = self.tracker.update(frame.timestamp_ns, &measurements);
+        let tentative = self.tracker.tentative(frame.timestamp_ns);
         times.tracking = tracking_started.elapsed();
         LocatedFrame {
             timestamp_ns: frame.timestamp_ns,
             robots,
+            tentative,
             greedy: Some(outcome),
             segmentation: states,
             status: frame.status.clone(),
@@ -482,14 +499,14 @@ fn candidate_of(voxels: Vec<u32>, spec: &visualhull::hull::GridSpec) -> RobotCan
 /// when nothing survives. (Carving a box grown around the candidate instead, so that the
 /// curves could win back what the silhouettes missed, raised the hull's roof: 22 mm 3D
 /// error on `single` against 15.6.)
-fn refined_position(
+fn refined_voxels(
     candidate: &RobotCandidate,
     label: u8,
     states: &[Option<CameraState>],
     tables: &VoxelTables,
-) -> Option<Point3<f64>> {
+) -> Vec<u32> {
     let params = tables.params();
-    let kept: Vec<u32> = candidate
+    candidate
         .voxels
         .iter()
         .copied()
@@ -503,8 +520,15 @@ fn refined_position(
             let allowed_misses = usize::from(seen >= params.tolerate_miss_from);
             seen > 0 && inside + allowed_misses >= seen
         })
-        .collect();
-    visualhull::hull::body_centre(tables.spec(), &kept)
+        .collect()
+}
+
+/// Whether `p` lies in the candidate's box grown by `margin_m` (a triangulated centre outside
+/// it came from regions that are not this robot's).
+fn inside_grown_box(p: &Point3<f64>, candidate: &RobotCandidate, margin_m: f64) -> bool {
+    let grow = Vector3::repeat(margin_m);
+    let (lo, hi) = (candidate.bbox_min_m - grow, candidate.bbox_max_m + grow);
+    (0..3).all(|i| p[i] >= lo[i] && p[i] <= hi[i])
 }
 
 /// One robot in the trajectory JSON (design README).
@@ -678,6 +702,19 @@ pub fn run_locate(
         Ok(())
     };
     let mut decode_times = std::collections::VecDeque::new();
+    // Each result waits for the next one: a track confirmed there reports its first frame
+    // here too (offline, the confirmation need not cost a robot its first frame).
+    let mut held: Option<(LocatedFrame, Duration)> = None;
+    let mut record = |run: &mut LocateRun, next: Option<(LocatedFrame, Duration)>| -> Result<(), HullError> {
+        if let Some((mut frame, decode)) = held.take() {
+            if let Some((next, _)) = &next {
+                backfill_first_frames(&mut frame, next);
+            }
+            record(run, frame, decode)?;
+        }
+        held = next;
+        Ok(())
+    };
     for (k, index) in sequence.frame_sets().iter().enumerate() {
         let decode_started = Instant::now();
         let (set, unreadable) = sequence.load_frame_set_lenient(index);
@@ -687,13 +724,24 @@ pub fn run_locate(
         }
         if let Some(frame) = locator.push(&set) {
             let decode = decode_times.pop_front().unwrap_or_default();
-            record(&mut run, frame, decode)?;
+            record(&mut run, Some((frame, decode)))?;
         }
         progress(k + 1);
     }
     if let Some(frame) = locator.finish() {
         let decode = decode_times.pop_front().unwrap_or_default();
-        record(&mut run, frame, decode)?;
+        record(&mut run, Some((frame, decode)))?;
     }
+    record(&mut run, None)?;
     Ok(run)
+}
+
+/// Adds to `frame` the tentative tracks that `next` reports confirmed.
+fn backfill_first_frames(frame: &mut LocatedFrame, next: &LocatedFrame) {
+    for state in &frame.tentative {
+        let confirmed = next.robots.iter().any(|r| r.id == state.id);
+        if confirmed && frame.robots.iter().all(|r| r.id != state.id) {
+            frame.robots.push(*state);
+        }
+    }
 }

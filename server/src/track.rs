@@ -120,6 +120,16 @@ impl Tracker {
         Self { params, tracks: Vec::new(), next_id: 1 }
     }
 
+    /// The tracks started or updated at `timestamp_ns` that are not confirmed yet: what an
+    /// offline run reports for a robot's first frame once its track is confirmed.
+    pub fn tentative(&self, timestamp_ns: u64) -> Vec<TrackState> {
+        self.tracks
+            .iter()
+            .filter(|t| t.hits < self.params.confirm_hits && t.last_seen_ns == timestamp_ns)
+            .map(state_of)
+            .collect()
+    }
+
     /// Predicted states of the confirmed tracks at `timestamp_ns` (does not change them).
     pub fn predict(&self, timestamp_ns: u64) -> Vec<TrackState> {
         self.tracks

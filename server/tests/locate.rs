@@ -43,8 +43,8 @@ fn a_robot_entering_the_empty_room_is_tracked_with_its_motion() {
     let scores = run.scores.as_ref().unwrap();
     assert_eq!(scores.id_switches, 0);
     assert_eq!(scores.false_positives, 0);
-    // The frame it enters in is tentative (confirmed on its second sighting).
-    assert!(scores.missed <= 1, "{} missed", scores.missed);
+    // Confirmed on its second sighting, the track is reported from the frame it entered in.
+    assert_eq!(scores.missed, 0, "{} missed", scores.missed);
     let xy = scores.rmse_xy_m().unwrap();
     let v = scores.rmse_velocity_m_per_frame().unwrap();
     let w = scores.rmse_yaw_rate_rad_s().unwrap();

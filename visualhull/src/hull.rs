@@ -552,6 +552,35 @@ const ROOF_AREA_FRACTION: f64 = 0.6;
 /// that ground truth uses for z); the XY centroid leaves out the bottom 4 cm, where floor
 /// shadows carve a skirt. `None` for no voxels.
 pub fn body_centre(spec: &GridSpec, voxels: &[u32]) -> Option<Point3<f64>> {
+    let body = body_layers(spec, voxels)?;
+    let (mut sum, mut n) = (Vector3::zeros(), 0usize);
+    for &id in voxels {
+        let z = spec.coords(id)[2];
+        if z >= body.skirt_top && z <= body.roof_layer {
+            sum += spec.centre(id).coords;
+            n += 1;
+        }
+    }
+    let c = sum / n.max(1) as f64;
+    Some(Point3::new(c.x, c.y, 0.5 * (body.bottom_m + body.top_m)))
+}
+
+/// Where, in a component's layers, the robot's body is: above the floor-shadow skirt, up to
+/// the last layer below the phantom roof (see [`body_centre`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BodyLayers {
+    /// First grid layer above the skirt.
+    pub skirt_top: usize,
+    /// Last grid layer of the body.
+    pub roof_layer: usize,
+    /// Bottom of the lowest voxel (m).
+    pub bottom_m: f64,
+    /// The top, interpolated within the last layer by its area (m).
+    pub top_m: f64,
+}
+
+/// The body's layers of a set of hull voxels; `None` for no voxels.
+pub fn body_layers(spec: &GridSpec, voxels: &[u32]) -> Option<BodyLayers> {
     let (mut z_lo, mut z_hi) = (usize::MAX, 0usize);
     for &id in voxels {
         let z = spec.coords(id)[2];
@@ -578,18 +607,9 @@ pub fn body_centre(spec: &GridSpec, voxels: &[u32]) -> Option<Point3<f64>> {
     let bottom_m = spec.origin_m.z + z_lo as f64 * spec.cell_m;
     let top_m = spec.origin_m.z + (z_lo + last) as f64 * spec.cell_m + fill * spec.cell_m;
     // Shadows on the floor are foreground in every camera and carve into a skirt one or two
-    // voxels high around the robot's foot; the XY centroid leaves those layers out.
+    // voxels high around the robot's foot.
     let skirt = ((SKIRT_HEIGHT_M / spec.cell_m).ceil() as usize).min(last);
-    let (mut sum, mut n) = (Vector3::zeros(), 0usize);
-    for &id in voxels {
-        let layer = spec.coords(id)[2] - z_lo;
-        if layer >= skirt && layer <= last {
-            sum += spec.centre(id).coords;
-            n += 1;
-        }
-    }
-    let c = sum / n.max(1) as f64;
-    Some(Point3::new(c.x, c.y, 0.5 * (bottom_m + top_m)))
+    Some(BodyLayers { skirt_top: z_lo + skirt, roof_layer: z_lo + last, bottom_m, top_m })
 }
 
 /// Fraction of a component's height that its cores must reach: robots standing side by side

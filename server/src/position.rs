@@ -1,0 +1,341 @@
+//! A robot's position from its refined regions: the rays through the centroids of its image
+//! regions, triangulated over the cameras that see it whole.
+//!
+//! **Why not the hull's centroid.** Four silhouettes carve a convex body into the body plus
+//! phantom wedges at the corners no camera looks between; the wedges depend on where the
+//! cameras stand relative to the robot, so the hull's centroid is pulled by some millimetres
+//! in a direction that turns as the robot drives (the hull-only tracker's 6-10 mm). The image
+//! of a centrally symmetric body (a box, a cylinder, a wheeled base seen from above) under an
+//! affine camera is centrally symmetric about the image of its centre, so each region's
+//! centroid lies on the ray through the body's centre up to the perspective term, about
+//! `size² / (12 distance)` (2-3 mm at 4 m for a 40 cm robot, of opposite sign from opposite
+//! cameras). Triangulating those rays needs no model of the robot's shape.
+//!
+//! A region cut by the image border or touching another robot's region (one of them occludes
+//! the other) has a centroid off its body's; those cameras are left out, and with fewer than
+//! two left the caller keeps the hull's position.
+
+use nalgebra::{Matrix3, Point3, Vector3};
+use rayon::prelude::*;
+use segmentation::constraint::CameraGeometry;
+use segmentation::greedy::CameraState;
+use visualhull::hull::{GridSpec, body_layers};
+
+/// A region this small is not measured (its centroid is a few pixels' noise).
+const MIN_REGION_PIXELS: usize = 40;
+
+/// The floor columns a robot's body occupies (its hull's voxels above the floor-shadow skirt
+/// and below the phantom roof), up to the body's top: what tells a pixel of the robot from a
+/// pixel of the dark floor at its foot, which no brightness or colour test can (a contact
+/// shadow too dark for either) and which would pull the region's centroid down and towards
+/// the camera.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BodyFootprint {
+    origin_m: [f64; 2],
+    cell_m: f64,
+    size: [usize; 2],
+    occupied: Vec<bool>,
+    floor_m: f64,
+    top_m: f64,
+}
+
+impl BodyFootprint {
+    /// The footprint of a component's voxels; `None` when it has none.
+    pub fn of(spec: &GridSpec, voxels: &[u32]) -> Option<Self> {
+        let body = body_layers(spec, voxels)?;
+        let dims = spec.dims();
+        let mut occupied = vec![false; dims[0] * dims[1]];
+        for &id in voxels {
+            let c = spec.coords(id);
+            if c[2] >= body.skirt_top && c[2] <= body.roof_layer {
+                occupied[c[1] * dims[0] + c[0]] = true;
+            }
+        }
+        Some(Self {
+            origin_m: [spec.origin_m.x, spec.origin_m.y],
+            cell_m: spec.cell_m,
+            size: [dims[0], dims[1]],
+            occupied,
+            floor_m: body.bottom_m,
+            top_m: body.top_m,
+        })
+    }
+
+    fn holds(&self, x: f64, y: f64) -> bool {
+        let (fx, fy) = ((x - self.origin_m[0]) / self.cell_m, (y - self.origin_m[1]) / self.cell_m);
+        if fx < 0.0 || fy < 0.0 {
+            return false;
+        }
+        let (ix, iy) = (fx as usize, fy as usize);
+        ix < self.size[0] && iy < self.size[1] && self.occupied[iy * self.size[0] + ix]
+    }
+
+    /// Whether the ray from `origin` along `direction` passes through the body's columns
+    /// between its top and the floor (sampled every half cell).
+    pub fn meets(&self, origin: &Point3<f64>, direction: &Vector3<f64>) -> bool {
+        if direction.z >= -1e-9 {
+            // A ray that does not go down never reaches the floor; nothing to tell.
+            return true;
+        }
+        let t_top = ((self.top_m - origin.z) / direction.z).max(0.0);
+        let t_floor = (self.floor_m - origin.z) / direction.z;
+        if t_floor <= t_top {
+            return true;
+        }
+        let horizontal = direction.xy().norm() * (t_floor - t_top);
+        let steps = ((horizontal / (0.5 * self.cell_m)).ceil() as usize).clamp(1, 4096);
+        (0..=steps).any(|k| {
+            let t = t_top + (t_floor - t_top) * k as f64 / steps as f64;
+            let p = origin + direction * t;
+            self.holds(p.x, p.y)
+        })
+    }
+}
+
+/// One camera's region of a robot: the pixels that measure its centroid, and whether the
+/// region is whole.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RegionPixels {
+    /// Row-major indices of the region's pixels whose rays meet the body.
+    pub kept: Vec<u32>,
+    /// Pixels in the region.
+    pub pixels: usize,
+    /// Of them, pixels whose ray reaches the floor without meeting the body (left out).
+    pub floor_pixels: usize,
+    /// The region reaches the image border.
+    pub touches_border: bool,
+    /// The region borders another robot's region.
+    pub touches_other: bool,
+}
+
+/// Where the body's centre was last estimated to be, seen from one camera: the point of the
+/// para-perspective projection (along this ray onto the plane at this depth).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ParaPerspective {
+    /// Normalised ray `(x/z, y/z)` of the centre.
+    pub ray: [f64; 2],
+    /// The centre's camera-frame depth (m).
+    pub depth_m: f64,
+}
+
+impl RegionPixels {
+    /// Region `label` of one camera's final labels, with its occlusion flags and, given the
+    /// body's footprint, without the floor at its foot. `None` when the region is empty or
+    /// any of its pixels has no ray.
+    pub fn gather(
+        state: &CameraState,
+        geometry: &CameraGeometry,
+        label: u8,
+        footprint: Option<&BodyFootprint>,
+    ) -> Option<Self> {
+        let labels = &state.labels;
+        let (w, h) = labels.dimensions();
+        let raw = labels.as_raw();
+        let rays = &geometry.levels.first()?.rays;
+        let crop = state.crop;
+        let camera_centre = Point3::from(-geometry.rotation.tr_mul(&geometry.translation));
+        let mut region =
+            Self { kept: Vec::new(), pixels: 0, floor_pixels: 0, touches_border: false, touches_other: false };
+        for y in crop.y0..crop.y1.min(h) {
+            for x in crop.x0..crop.x1.min(w) {
+                let i = (y * w + x) as usize;
+                if raw[i] != label {
+                    continue;
+                }
+                let ray = rays.get(i)?;
+                if !ray[0].is_finite() || !ray[1].is_finite() {
+                    return None;
+                }
+                region.pixels += 1;
+                region.touches_border |= x == 0 || y == 0 || x + 1 == w || y + 1 == h;
+                let neighbour = |j: usize| raw[j] != 0 && raw[j] != label;
+                region.touches_other |= (x > 0 && neighbour(i - 1))
+                    || (x + 1 < w && neighbour(i + 1))
+                    || (y > 0 && neighbour(i - w as usize))
+                    || (y + 1 < h && neighbour(i + w as usize));
+                if let Some(footprint) = footprint {
+                    let direction = geometry.rotation.tr_mul(&Vector3::new(f64::from(ray[0]), f64::from(ray[1]), 1.0));
+                    if !footprint.meets(&camera_centre, &direction) {
+                        region.floor_pixels += 1;
+                        continue;
+                    }
+                }
+                region.kept.push(i as u32);
+            }
+        }
+        (region.pixels > 0).then_some(region)
+    }
+
+    /// Whether the centroid can be trusted to lie on the ray through the body's centre.
+    pub fn whole(&self) -> bool {
+        // Most of a region on the floor means the footprint is not this region's body.
+        self.kept.len() >= MIN_REGION_PIXELS
+            && 2 * self.floor_pixels < self.pixels
+            && !self.touches_border
+            && !self.touches_other
+    }
+
+    /// The mean normalised ray of the kept pixels; under the para-perspective projection
+    /// about `centre` when given, each pixel's point at its depth moved along the centre's
+    /// ray onto the centre's depth plane and weighted by its patch's area there, `(z/z_c)^2`
+    /// (pixels without a depth are taken at the centre's). `None` without kept pixels.
+    pub fn centroid(
+        &self,
+        state: &CameraState,
+        geometry: &CameraGeometry,
+        centre: Option<ParaPerspective>,
+    ) -> Option<[f64; 2]> {
+        let rays = &geometry.levels.first()?.rays;
+        let depth = state.depth.as_raw();
+        let (mut sx, mut sy, mut sw) = (0.0f64, 0.0f64, 0.0f64);
+        for &i in &self.kept {
+            let i = i as usize;
+            let (rx, ry) = (f64::from(rays[i][0]), f64::from(rays[i][1]));
+            match centre {
+                Some(c) => {
+                    let z = f64::from(depth.get(i).copied().unwrap_or(0.0));
+                    let z = if z > 0.0 { z } else { c.depth_m };
+                    let (weight, scale) = (z * z, z / c.depth_m);
+                    sx += weight * (scale * rx + (1.0 - scale) * c.ray[0]);
+                    sy += weight * (scale * ry + (1.0 - scale) * c.ray[1]);
+                    sw += weight;
+                }
+                None => {
+                    sx += rx;
+                    sy += ry;
+                    sw += 1.0;
+                }
+            }
+        }
+        (sw > 0.0).then(|| [sx / sw, sy / sw])
+    }
+}
+
+/// The point nearest, in the image, to every camera's centroid ray: least squares on
+/// `(R X + T)_x - u (R X + T)_z = 0` and its `y` row, each camera's rows divided by the
+/// point's depth in it so that the residuals are normalised image offsets (iterated twice
+/// from `near`). `None` with fewer than two cameras or a degenerate (parallel-ray) system.
+pub fn triangulate(observations: &[(&CameraGeometry, [f64; 2])], near: Point3<f64>) -> Option<Point3<f64>> {
+    if observations.len() < 2 {
+        return None;
+    }
+    let mut estimate = near;
+    for _ in 0..3 {
+        let (mut ata, mut atb) = (Matrix3::zeros(), Vector3::zeros());
+        for (geometry, [u, v]) in observations {
+            let r = &geometry.rotation;
+            let t = &geometry.translation;
+            let depth = geometry.to_camera(&estimate).z;
+            if depth <= 1e-3 {
+                return None;
+            }
+            let weight = 1.0 / (depth * depth);
+            for (row, m) in [(0usize, *u), (1usize, *v)] {
+                let a =
+                    Vector3::new(r[(row, 0)] - m * r[(2, 0)], r[(row, 1)] - m * r[(2, 1)], r[(row, 2)] - m * r[(2, 2)]);
+                let b = m * t.z - t[row];
+                ata += weight * a * a.transpose();
+                atb += weight * a * b;
+            }
+        }
+        let solved = ata.cholesky()?.solve(&atb);
+        if !solved.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        estimate = Point3::from(solved);
+    }
+    Some(estimate)
+}
+
+/// The robot's centre from the centroids of region `label` in every camera that sees it
+/// whole; `None` when fewer than two do.
+pub fn centroid_position(
+    label: u8,
+    states: &[Option<CameraState>],
+    geometry: &[CameraGeometry],
+    near: Point3<f64>,
+    footprint: Option<&BodyFootprint>,
+) -> Option<Point3<f64>> {
+    // Per camera in parallel: the floor test marches every pixel's ray.
+    let regions: Vec<(&CameraState, &CameraGeometry, RegionPixels)> = states
+        .par_iter()
+        .zip(geometry.par_iter())
+        .filter_map(|(state, geometry)| {
+            let state = state.as_ref()?;
+            let region = RegionPixels::gather(state, geometry, label, footprint)?;
+            region.whole().then_some((state, geometry, region))
+        })
+        .collect();
+    let observe = |centre: Option<Point3<f64>>| -> Vec<(&CameraGeometry, [f64; 2])> {
+        regions
+            .iter()
+            .filter_map(|(state, geometry, region)| {
+                let para = centre.and_then(|p| {
+                    let pc = geometry.to_camera(&p);
+                    (pc.z > 1e-3).then(|| ParaPerspective { ray: [pc.x / pc.z, pc.y / pc.z], depth_m: pc.z })
+                });
+                Some((*geometry, region.centroid(state, geometry, para)?))
+            })
+            .collect()
+    };
+    let mut estimate = triangulate(&observe(None), near)?;
+    // The perspective term: each centroid again under the para-perspective projection about
+    // the current estimate, whose image of a centrally symmetric body is symmetric about the
+    // centre's image (two passes: the correction is second order in size / distance).
+    for _ in 0..2 {
+        estimate = triangulate(&observe(Some(estimate)), estimate)?;
+    }
+    Some(estimate)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use fixtures::{Preset, Renderer, Scene, SceneConfig};
+    use image::GrayImage;
+    use visualhull::hull::DepthMap;
+
+    fn state_of(mask: &GrayImage, depth: &DepthMap) -> CameraState {
+        CameraState::new(mask.clone(), depth.clone(), mask.clone())
+    }
+
+    /// The rays through the true regions' centroids meet within millimetres of the boxes'
+    /// centres, as the perspective bound in the module's comment says, for every frame of a
+    /// driving robot (the hull's centroid is off by 6-10 mm on the same frames).
+    #[test]
+    fn true_regions_triangulate_to_the_box_centre() {
+        let scene = Scene::preset(Preset::Single, &SceneConfig { frames: 70, ..SceneConfig::default() }).unwrap();
+        let renderer = Renderer::new(&scene);
+        let geometry: Vec<CameraGeometry> = scene.cameras.cameras().iter().map(|c| CameraGeometry::new(c, 1)).collect();
+        let (mut worst_xy, mut worst_z, mut sum_sq_xy, mut frames) = (0.0f64, 0.0f64, 0.0f64, 0);
+        for frame in (10..70).step_by(6) {
+            let Some(truth) = scene.robot_states(frame).first().copied() else { continue };
+            let states: Vec<Option<CameraState>> = (0..geometry.len())
+                .map(|c| {
+                    let view = renderer.render(frame, c);
+                    Some(state_of(&view.mask, &view.depth))
+                })
+                .collect();
+            let near = truth.centre + Vector3::new(0.05, -0.05, 0.05);
+            let p = centroid_position(truth.id, &states, &geometry, near, None).expect("four whole views");
+            let e = p - truth.centre;
+            worst_xy = worst_xy.max(e.xy().norm());
+            worst_z = worst_z.max(e.z.abs());
+            sum_sq_xy += e.xy().norm_squared();
+            frames += 1;
+        }
+        let rms_xy = (sum_sq_xy / frames.max(1) as f64).sqrt();
+        println!(
+            "{frames} frames: XY RMS {:.1} mm, worst {:.1} mm; worst Z {:.1} mm",
+            rms_xy * 1e3,
+            worst_xy * 1e3,
+            worst_z * 1e3
+        );
+        // Measured: XY RMS 2.9 mm, worst 5.1 mm, Z worst 2.9 mm (the plain centroids, without
+        // the para-perspective pass: Z worst 7.2 mm).
+        assert!(frames >= 9);
+        assert!(rms_xy < 0.0035, "XY RMS {rms_xy}");
+        assert!(worst_xy < 0.006, "XY {worst_xy}");
+        assert!(worst_z < 0.004, "Z {worst_z}");
+    }
+}
