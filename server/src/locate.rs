@@ -5,7 +5,7 @@
 //!
 //! A frame-set's robots are known once the next frame-set has arrived (the motion is
 //! estimated between the two), so [`Locator::push`] returns the previous frame-set's result
-//! and [`Locator::finish`] the last one (from its hull and the tracker's prediction).
+//! and [`Locator::finish`] the last one (solved against the frame-set before it).
 //!
 //! **Fused candidates.** When two robots pass close, their hulls fuse into one component.
 //! The tracker knows where each should be: a component holding the predictions of several
@@ -151,6 +151,8 @@ pub struct Locator {
     tracker: Tracker,
     params: LocateParams,
     pending: Option<Pending>,
+    /// The frame-set before `pending`: what the last one is solved against.
+    before: Option<Pending>,
     /// Spare pyramids, reused.
     spare: Vec<Option<Pyramid>>,
 }
@@ -186,7 +188,16 @@ impl Locator {
         let levels = if params.pyramid { pyramid_levels(cameras, params.max_speed_m_s, rate_hz) } else { 1 };
         let geometry = cameras.cameras().par_iter().map(|c| CameraGeometry::new(c, levels)).collect();
         let spare = vec![None; cameras.len()];
-        Self { stage, geometry, levels, tracker: Tracker::new(params.tracker), params, pending: None, spare }
+        Self {
+            stage,
+            geometry,
+            levels,
+            tracker: Tracker::new(params.tracker),
+            params,
+            pending: None,
+            before: None,
+            spare,
+        }
     }
 
     /// The hull stage (background models, tables).
@@ -215,17 +226,24 @@ impl Locator {
         let current = Pending { frame, pyramids, times };
         let result = self.pending.take().map(|previous| {
             let result = self.solve(&previous, &current);
-            self.spare = previous.pyramids;
+            if let Some(older) = self.before.replace(previous) {
+                self.spare = older.pyramids;
+            }
             result
         });
         self.pending = Some(current);
         result
     }
 
-    /// The last frame-set's result (no next frame: hull positions and predicted velocity).
+    /// The last frame-set's result: with no next frame-set, its motion and curves are solved
+    /// against the one before it (the motion backwards in time); hull positions when it is
+    /// the only one.
     pub fn finish(&mut self) -> Option<LocatedFrame> {
         let last = self.pending.take()?;
-        Some(self.locate_by_hull(&last.frame, &last.frame.candidates, last.times))
+        match self.before.take() {
+            Some(before) => Some(self.solve(&last, &before)),
+            None => Some(self.locate_by_hull(&last.frame, &last.frame.candidates, last.times)),
+        }
     }
 
     /// A frame-set located from its hull candidates alone (no motion): the ablation, the
@@ -258,13 +276,14 @@ impl Locator {
 
     fn solve(&mut self, previous: &Pending, current: &Pending) -> LocatedFrame {
         let frame = &previous.frame;
-        let dt_s = (current.frame.timestamp_ns.saturating_sub(frame.timestamp_ns)) as f64 * 1e-9;
+        // Negative for the last frame-set, solved against the one before it.
+        let dt_s = (current.frame.timestamp_ns as f64 - frame.timestamp_ns as f64) * 1e-9;
         let tables = self.stage.tables();
         let predictions = self.tracker.predict(frame.timestamp_ns);
         let (candidates, hints) = split_fused(&frame.candidates, &predictions, tables);
         let split = candidates.len() != frame.candidates.len();
 
-        if self.params.hull_only || candidates.is_empty() || dt_s <= 0.0 {
+        if self.params.hull_only || candidates.is_empty() || dt_s.abs() < 1e-6 {
             return self.locate_by_hull(frame, &candidates, previous.times);
         }
         // Initial curves and depths: the hull stage's, or the split candidates' projections.
@@ -358,16 +377,18 @@ impl Locator {
                 m.position_m = position;
                 // A motion faster than the pipeline is sized for is a failed alignment, not a
                 // measurement.
-                let max_step_m = self.params.max_speed_m_s * dt_s * 1.5;
+                let max_step_m = self.params.max_speed_m_s * dt_s.abs() * 1.5;
                 let estimate = region.motion.as_ref().ok().filter(|e| e.motion.translation.norm() <= max_step_m);
                 if let Some(estimate) = estimate {
                     let (v_interval, w_interval) = estimate.motion.twist();
                     let (v_centre, w) = (v_interval / dt_s, w_interval / dt_s);
                     let v = v_centre + w.cross(&(position - estimate.motion.centre));
-                    let sigma_v = (estimate.covariance[(0, 0)] + estimate.covariance[(1, 1)]).max(0.0).sqrt() / dt_s;
-                    let sigma_w = estimate.covariance[(5, 5)].max(0.0).sqrt() / dt_s;
-                    m.velocity = Some((v, sigma_v.max(1e-4 / dt_s)));
-                    m.yaw_rate = Some((w.z, sigma_w.max(1e-4 / dt_s)));
+                    let interval_s = dt_s.abs();
+                    let sigma_v =
+                        (estimate.covariance[(0, 0)] + estimate.covariance[(1, 1)]).max(0.0).sqrt() / interval_s;
+                    let sigma_w = estimate.covariance[(5, 5)].max(0.0).sqrt() / interval_s;
+                    m.velocity = Some((v, sigma_v.max(1e-4 / interval_s)));
+                    m.yaw_rate = Some((w.z, sigma_w.max(1e-4 / interval_s)));
                     m.angular_velocity = Some(w);
                 }
                 m

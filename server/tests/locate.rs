@@ -51,6 +51,15 @@ fn a_robot_entering_the_empty_room_is_tracked_with_its_motion() {
     assert!(xy <= MAX_RMSE_XY_M, "XY RMSE {xy} m");
     assert!(v <= MAX_RMSE_VELOCITY_M_PER_FRAME, "velocity RMSE {v} m/frame");
     assert!(w <= MAX_RMSE_YAW_RATE_RAD_S, "yaw-rate RMSE {w} rad/s");
+    // The last frame-set has no next one: its motion, solved against the one before, is as
+    // good as the others' (it was a hull-only finite difference, 5 mm/frame off).
+    let last = run.trajectory.frames.last().unwrap();
+    let truth = sequence.ground_truth().unwrap().unwrap();
+    let row = truth.iter().find(|r| r.timestamp_ns == last.timestamp_ns).unwrap();
+    let frame_s = sequence.frame_period_ns().unwrap() as f64 * 1e-9;
+    let v = last.robots[0].velocity;
+    let error = ((v[0] - row.velocity_m_s[0]).hypot(v[1] - row.velocity_m_s[1])) * frame_s;
+    assert!(error <= MAX_RMSE_VELOCITY_M_PER_FRAME, "last frame's velocity off by {error} m/frame");
     // The greedy loop converges, and its motions are not refused on a textured robot.
     let mean = run.iterations.iter().sum::<usize>() as f64 / run.iterations.len() as f64;
     assert!(mean <= 8.0, "{mean} iterations on average");
