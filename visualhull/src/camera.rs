@@ -128,6 +128,20 @@ impl Distortion {
         Self { k1: 0.0, k2: 0.0, p1: 0.0, p2: 0.0, k3: 0.0 }
     }
 
+    /// Maps undistorted normalised coordinates to distorted ones (what [`Self::apply`]
+    /// gives, without the Jacobian: the voxel tables project millions of points).
+    #[inline]
+    pub fn distort(&self, x: Vector2<f64>) -> Vector2<f64> {
+        let (xn, yn) = (x.x, x.y);
+        let r2 = xn * xn + yn * yn;
+        let radial = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3));
+        let xy = xn * yn;
+        Vector2::new(
+            xn * radial + 2.0 * self.p1 * xy + self.p2 * (r2 + 2.0 * xn * xn),
+            yn * radial + self.p1 * (r2 + 2.0 * yn * yn) + 2.0 * self.p2 * xy,
+        )
+    }
+
     /// Maps undistorted normalised coordinates to distorted ones, with the 2x2 Jacobian.
     pub fn apply(&self, x: Vector2<f64>) -> (Vector2<f64>, Matrix2<f64>) {
         let (xn, yn) = (x.x, x.y);
@@ -307,8 +321,7 @@ impl Camera {
     /// Projects a point given in camera coordinates.
     pub fn project_from_camera(&self, p_camera: &Point3<f64>) -> Option<Point2<f64>> {
         let normalised = self.normalise(p_camera)?;
-        let (distorted, _) = self.distortion.apply(normalised);
-        Some(self.to_pixel(distorted))
+        Some(self.to_pixel(self.distortion.distort(normalised)))
     }
 
     /// Projects a world point and returns `d pixel / d p_world` (2x3) beside the pixel.
@@ -570,6 +583,8 @@ mod tests {
             let dy = (d.apply(Vector2::new(x, y + h)).0 - d.apply(Vector2::new(x, y - h)).0) / (2.0 * h);
             proptest::prop_assert!((dx - j.column(0)).norm() < 1e-6);
             proptest::prop_assert!((dy - j.column(1)).norm() < 1e-6);
+            // The Jacobian-free mapping is the same one.
+            proptest::prop_assert!((d.distort(Vector2::new(x, y)) - d.apply(Vector2::new(x, y)).0).norm() < 1e-15);
         }
 
         #[test]

@@ -189,19 +189,15 @@ impl VoxelTables {
         let blocks = spec.blocks.iter().product::<usize>();
         let per_camera = |camera: &Camera| -> (Vec<u32>, Vec<BlockRect>) {
             let width = camera.resolution().width;
-            let pixel_of = |p: &Point3<f64>| -> Option<(f64, f64)> {
-                camera.project(p).filter(|px| camera.contains(px)).map(|px| (px.x, px.y))
-            };
+            let camera_from_world = camera.camera_from_world();
+            // A voxel's camera-frame centre is the block's first plus whole steps along the
+            // grid axes: three additions instead of a transform per voxel.
+            let steps = [Vector3::x(), Vector3::y(), Vector3::z()]
+                .map(|axis| camera_from_world.rotation * (axis * spec.cell_m));
             let results: Vec<(Vec<u32>, BlockRect)> = (0..blocks)
                 .into_par_iter()
                 .map(|b| {
                     let first = (b * BLOCK_VOXELS) as u32;
-                    let pixels: Vec<u32> = (first..first + BLOCK_VOXELS as u32)
-                        .map(|id| match pixel_of(&spec.centre(id)) {
-                            Some((u, v)) => v.round() as u32 * width + u.round() as u32,
-                            None => NOT_SEEN,
-                        })
-                        .collect();
                     // The block's image from its corners, edge and face midpoints (edges bow
                     // under distortion), clipped to the image.
                     let corner = spec.centre(first) - Vector3::repeat(0.5 * spec.cell_m);
@@ -238,6 +234,21 @@ impl VoxelTables {
                             whole,
                         }
                     };
+                    if rect.x0 > rect.x1 {
+                        // The block's image lies off the image: so do its voxels'.
+                        return (vec![NOT_SEEN; BLOCK_VOXELS], rect);
+                    }
+                    let base = camera_from_world * spec.centre(first);
+                    let pixels: Vec<u32> = (0..BLOCK_VOXELS)
+                        .map(|local| {
+                            let (x, y, z) = (local % BLOCK, (local / BLOCK) % BLOCK, local / (BLOCK * BLOCK));
+                            let p = base + steps[0] * x as f64 + steps[1] * y as f64 + steps[2] * z as f64;
+                            match camera.project_from_camera(&p).filter(|px| camera.contains(px)) {
+                                Some(px) => px.y.round() as u32 * width + px.x.round() as u32,
+                                None => NOT_SEEN,
+                            }
+                        })
+                        .collect();
                     (pixels, rect)
                 })
                 .collect();
