@@ -144,16 +144,48 @@ impl LevelSet {
 }
 
 /// Signed distance to the boundary of region `label` (negative inside), in pixels, with the
-/// boundary half-way between an inside and an outside pixel.
+/// boundary half-way between an inside and an outside pixel. Exact within
+/// [`EXACT_MARGIN_PX`] of the region (all the evolution ever reads: its band is a few pixels);
+/// further out the value is that margin, a lower bound, so that several robots' regions in
+/// one crop each cost what their own neighbourhood costs, not the whole crop. No pixel of
+/// `label`: [`FAR_PX`] everywhere.
 pub fn signed_distance(labels: &[u8], width: usize, height: usize, label: u8) -> Vec<f32> {
-    let inside: Vec<bool> = labels.iter().map(|&l| l == label).collect();
-    let to_inside = squared_distance_transform(&inside, width, height);
+    let n = width * height;
+    let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0usize, 0usize);
+    for (i, _) in labels.iter().enumerate().take(n).filter(|(_, l)| **l == label) {
+        let (x, y) = (i % width, i / width);
+        (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+    }
+    if x0 > x1 {
+        return vec![FAR_PX; n];
+    }
+    // The nearest outside pixel of an inside one lies within the box's one-pixel ring, the
+    // nearest inside pixel of an outside one within the box: distances in the grown box are
+    // those of the whole image.
+    let m = EXACT_MARGIN_PX;
+    let (gx0, gy0) = (x0.saturating_sub(m), y0.saturating_sub(m));
+    let (gx1, gy1) = ((x1 + m).min(width - 1), (y1 + m).min(height - 1));
+    let (gw, gh) = (gx1 - gx0 + 1, gy1 - gy0 + 1);
+    let inside: Vec<bool> = (0..gw * gh).map(|j| labels[(gy0 + j / gw) * width + gx0 + j % gw] == label).collect();
+    let to_inside = squared_distance_transform(&inside, gw, gh);
     let outside: Vec<bool> = inside.iter().map(|&b| !b).collect();
-    let to_outside = squared_distance_transform(&outside, width, height);
-    (0..width * height)
-        .map(|i| if inside[i] { 0.5 - to_outside[i].sqrt() } else { to_inside[i].sqrt() - 0.5 })
-        .collect()
+    let to_outside = squared_distance_transform(&outside, gw, gh);
+    let mut phi = vec![m as f32; n];
+    for j in 0..gw * gh {
+        let d = if inside[j] { 0.5 - to_outside[j].sqrt() } else { to_inside[j].sqrt() - 0.5 };
+        // An outside pixel of the grown box may be nearer to a border of the box than to the
+        // region: beyond the margin the lower bound stands.
+        phi[(gy0 + j / gw) * width + gx0 + j % gw] = if inside[j] { d } else { d.min(m as f32) };
+    }
+    phi
 }
+
+/// How far from a region [`signed_distance`] is exact (px): beyond the narrow band and the
+/// neighbours its differences read, with room to spare.
+pub const EXACT_MARGIN_PX: usize = 8;
+
+/// The signed distance where a region has no pixel at all.
+pub const FAR_PX: f32 = 1e5;
 
 /// Exact squared Euclidean distance from every pixel to the nearest `true` pixel
 /// (Felzenszwalb & Huttenlocher's two-pass lower envelope of parabolas); a large value when
@@ -233,6 +265,36 @@ mod tests {
                     .map(|j| { let (a, b) = ((j % width) as i64, (j / width) as i64); ((a - x).pow(2) + (b - y).pow(2)) as f32 })
                     .fold(f32::INFINITY, f32::min);
                 if any { prop_assert_eq!(found, brute); } else { prop_assert!(found >= 1e9); }
+            }
+        }
+    }
+
+    proptest! {
+        /// Within the margin the band-limited signed distance is the whole image's; beyond
+        /// it, a lower bound of at least the margin; the sign everywhere is the label's.
+        #[test]
+        fn the_signed_distance_is_exact_near_its_region(width in 1usize..40, height in 1usize..40, seed in 0u64..1000) {
+            let labels: Vec<u8> = (0..width * height)
+                .map(|i| {
+                    let (x, y) = ((i % width) as u64, (i / width) as u64);
+                    u8::from((x * 7 + y * 13 + seed).is_multiple_of(5) && x * 3 < width as u64 * 2)
+                })
+                .collect();
+            let phi = signed_distance(&labels, width, height, 1);
+            let inside: Vec<bool> = labels.iter().map(|&l| l == 1).collect();
+            if !inside.iter().any(|&b| b) {
+                prop_assert!(phi.iter().all(|&p| p == FAR_PX));
+                return Ok(());
+            }
+            let outside: Vec<bool> = inside.iter().map(|&b| !b).collect();
+            let (to_in, to_out) = (squared_distance_transform(&inside, width, height), squared_distance_transform(&outside, width, height));
+            for i in 0..width * height {
+                let exact = if inside[i] { 0.5 - to_out[i].sqrt() } else { to_in[i].sqrt() - 0.5 };
+                if exact.abs() <= EXACT_MARGIN_PX as f32 - 1.0 {
+                    prop_assert_eq!(phi[i], exact);
+                } else {
+                    prop_assert!(phi[i].signum() == exact.signum() && phi[i].abs() >= EXACT_MARGIN_PX as f32 - 1.0, "{} vs {}", phi[i], exact);
+                }
             }
         }
     }
