@@ -242,6 +242,9 @@ struct ChromaModel {
     noise: f32,
 }
 
+/// Most training frames the GPCA subspaces are fitted to.
+const GLRAM_FRAMES: usize = 20;
+
 /// Most colour frames the chromaticity median is taken over.
 const CHROMA_TRAINING_FRAMES: usize = 15;
 /// A shadowed pixel's chromaticity stays within this many chroma noise levels of the
@@ -434,7 +437,11 @@ impl BackgroundModel {
         let centred: Vec<Vec<f32>> =
             training.iter().map(|f| f.iter().zip(&mean).map(|(v, m)| v - m).collect()).collect();
         let basis = (params.method == BackgroundMethod::Gpca && centred.len() > 1).then(|| {
-            let refs: Vec<&[f32]> = centred.iter().map(Vec::as_slice).collect();
+            // The subspaces come from at most GLRAM_FRAMES of them, spread evenly (the fit's
+            // cost grows with the frames; the illumination modes it learns need far fewer
+            // than the robust training's 60); the residual levels below use all of them.
+            let step = centred.len().div_ceil(GLRAM_FRAMES).max(1);
+            let refs: Vec<&[f32]> = centred.iter().step_by(step).map(Vec::as_slice).collect();
             glram::fit(&refs, h, w, params.row_rank, params.col_rank, params.rounds)
         });
         // Residual level per pixel from the training frames.
