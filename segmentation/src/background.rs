@@ -242,6 +242,14 @@ struct ChromaModel {
     noise: f32,
 }
 
+impl ChromaModel {
+    /// Pixel `i`'s chromaticity in `frame` minus the background's (chroma units).
+    fn delta(&self, frame: &ChromaImage, i: usize) -> [f32; 2] {
+        let (m, f) = (self.median[i], frame.rg(i));
+        [f32::from(f[0]) - f32::from(m[0]), f32::from(f[1]) - f32::from(m[1])]
+    }
+}
+
 /// Most training frames the GPCA subspaces are fitted to.
 const GLRAM_FRAMES: usize = 20;
 
@@ -595,8 +603,9 @@ impl BackgroundModel {
         self.segment_colour(frame, None, scratch)
     }
 
-    /// [`Self::segment_with`] with the frame's chromaticity, which the shadow test uses when
-    /// the model has learnt the background's (see [`Self::learn_chroma`]).
+    /// [`Self::segment_with`] with the frame's chromaticity, used when the model has learnt
+    /// the background's (see [`Self::learn_chroma`]): by the shadow test, and to grow the
+    /// silhouette into pixels of the floor's brightness but another colour.
     pub fn segment_colour(
         &self,
         frame: &LumaImage,
@@ -653,10 +662,9 @@ impl BackgroundModel {
                         let (mut dr, mut dg, mut n) = (0.0f32, 0.0f32, 0.0f32);
                         for yy in y.saturating_sub(1)..=(y + 1).min(h - 1) {
                             for xx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
-                                let j = yy * w + xx;
-                                let (m, f) = (model.median[j], frame.rg(j));
-                                dr += f32::from(f[0]) - f32::from(m[0]);
-                                dg += f32::from(f[1]) - f32::from(m[1]);
+                                let [r, gr] = model.delta(frame, yy * w + xx);
+                                dr += r;
+                                dg += gr;
                                 n += 1.0;
                             }
                         }
@@ -704,8 +712,8 @@ impl BackgroundModel {
                 return false;
             }
             [j - w - 1, j - w, j - w + 1, j - 1, j, j + 1, j + w - 1, j + w, j + w + 1].iter().all(|&k| {
-                let (m, f) = (model.median[k], frame.rg(k));
-                let distance = (f32::from(f[0]) - f32::from(m[0])).abs() + (f32::from(f[1]) - f32::from(m[1])).abs();
+                let [dr, dg] = model.delta(frame, k);
+                let distance = dr.abs() + dg.abs();
                 // Chromaticity noise grows as the pixel darkens below the typical background.
                 let darkening = (expected[k] / a[k].max(1e-4)).max(1.0);
                 distance > CHROMA_FOREGROUND_SIGMAS * model.noise * darkening

@@ -18,8 +18,9 @@
 //! sees it, one miss tolerated from four cameras), without the hull's phantom roof and floor
 //! skirt ([`visualhull::hull::body_centre`]); its height is that of the point the rays
 //! through its regions' centroids meet ([`crate::position`]), which the phantom roof does
-//! not lift. Its velocity is the motion's, moved to that point. (Carving further by the refined depths was tried and made positions worse: depth
-//! from a robot's own motion is observable only to some centimetres at 4 m.)
+//! not lift. Its velocity is the motion's, moved to that point. (Carving further by the
+//! refined depths was tried and made positions worse: depth from a robot's own motion is
+//! observable only to some centimetres at 4 m.)
 
 use crate::hull::{CameraStatus, HullError, HullFrame, HullStage};
 use crate::position::{BodyFootprint, centroid_position};
@@ -364,12 +365,15 @@ impl Locator {
             .map(|(candidate, region)| {
                 let label = region.label;
                 let body = refined_voxels(candidate, label, &states, tables);
-                let hull_position = visualhull::hull::body_centre(tables.spec(), &body).unwrap_or(candidate.centroid_m);
-                let footprint = BodyFootprint::of(tables.spec(), &body);
+                let layers = visualhull::hull::body_layers(tables.spec(), &body);
+                let hull_position = layers
+                    .as_ref()
+                    .map_or(candidate.centroid_m, |l| visualhull::hull::body_centre_in(tables.spec(), &body, l));
+                let footprint = layers.as_ref().map(|l| BodyFootprint::of(tables.spec(), &body, l));
                 // XY from the refined hull (an intersection: one camera's rim error does not
                 // move it), height from the regions' triangulated centroids (the hull's height
-                // carries its phantom roof): 5.1 / 7.8 mm XY / 3D on `single` against 6.0 / 8.4
-                // for the triangulation alone and 5.1 / 10.4 for the refined hull alone.
+                // carries its phantom roof): per frame on `single`, before the tracker, 6.5 / 9.3
+                // mm XY / 3D for the triangulation alone, 6.5 / 9.9 for the refined hull alone.
                 let position = centroid_position(label, &states, &self.geometry, hull_position, footprint.as_ref())
                     .filter(|p| inside_grown_box(p, candidate, 0.1))
                     .map_or(hull_position, |p| Point3::new(hull_position.x, hull_position.y, p.z));

@@ -13,13 +13,15 @@
 //!
 //! A region cut by the image border or touching another robot's region (one of them occludes
 //! the other) has a centroid off its body's; those cameras are left out, and with fewer than
-//! two left the caller keeps the hull's position.
+//! two left the caller keeps the hull's position. On real regions (rims a pixel off) the
+//! triangulated floor position is no better than the refined hull's, so the locator takes
+//! only the height from here ([`crate::locate`]).
 
 use nalgebra::{Matrix3, Point3, Vector3};
 use rayon::prelude::*;
 use segmentation::constraint::CameraGeometry;
 use segmentation::greedy::CameraState;
-use visualhull::hull::{GridSpec, body_layers};
+use visualhull::hull::{BodyLayers, GridSpec};
 
 /// A region this small is not measured (its centroid is a few pixels' noise).
 const MIN_REGION_PIXELS: usize = 40;
@@ -40,9 +42,8 @@ pub struct BodyFootprint {
 }
 
 impl BodyFootprint {
-    /// The footprint of a component's voxels; `None` when it has none.
-    pub fn of(spec: &GridSpec, voxels: &[u32]) -> Option<Self> {
-        let body = body_layers(spec, voxels)?;
+    /// The footprint of a component's voxels, whose body layers are `body`.
+    pub fn of(spec: &GridSpec, voxels: &[u32], body: &BodyLayers) -> Self {
         let dims = spec.dims();
         let mut occupied = vec![false; dims[0] * dims[1]];
         for &id in voxels {
@@ -51,14 +52,14 @@ impl BodyFootprint {
                 occupied[c[1] * dims[0] + c[0]] = true;
             }
         }
-        Some(Self {
+        Self {
             origin_m: [spec.origin_m.x, spec.origin_m.y],
             cell_m: spec.cell_m,
             size: [dims[0], dims[1]],
             occupied,
             floor_m: body.bottom_m,
             top_m: body.top_m,
-        })
+        }
     }
 
     fn holds(&self, x: f64, y: f64) -> bool {
@@ -131,9 +132,9 @@ impl RegionPixels {
         let labels = &state.labels;
         let (w, h) = labels.dimensions();
         let raw = labels.as_raw();
-        let rays = &geometry.levels.first()?.rays;
+        let level = geometry.levels.first()?;
+        let (rays, camera_centre) = (&level.rays, level.camera.centre_in_world());
         let crop = state.crop;
-        let camera_centre = Point3::from(-geometry.rotation.tr_mul(&geometry.translation));
         let mut region =
             Self { kept: Vec::new(), pixels: 0, floor_pixels: 0, touches_border: false, touches_other: false };
         for y in crop.y0..crop.y1.min(h) {
@@ -213,8 +214,8 @@ impl RegionPixels {
 
 /// The point nearest, in the image, to every camera's centroid ray: least squares on
 /// `(R X + T)_x - u (R X + T)_z = 0` and its `y` row, each camera's rows divided by the
-/// point's depth in it so that the residuals are normalised image offsets (iterated twice
-/// from `near`). `None` with fewer than two cameras or a degenerate (parallel-ray) system.
+/// point's depth in it so that the residuals are normalised image offsets (the weights
+/// re-evaluated three times, from `near`). `None` with fewer than two cameras or a degenerate (parallel-ray) system.
 pub fn triangulate(observations: &[(&CameraGeometry, [f64; 2])], near: Point3<f64>) -> Option<Point3<f64>> {
     if observations.len() < 2 {
         return None;

@@ -563,7 +563,11 @@ const ROOF_AREA_FRACTION: f64 = 0.6;
 /// that ground truth uses for z); the XY centroid leaves out the bottom 4 cm, where floor
 /// shadows carve a skirt. `None` for no voxels.
 pub fn body_centre(spec: &GridSpec, voxels: &[u32]) -> Option<Point3<f64>> {
-    let body = body_layers(spec, voxels)?;
+    Some(body_centre_in(spec, voxels, &body_layers(spec, voxels)?))
+}
+
+/// [`body_centre`] with the voxels' [`BodyLayers`] already found.
+pub fn body_centre_in(spec: &GridSpec, voxels: &[u32], body: &BodyLayers) -> Point3<f64> {
     let (mut sum, mut n) = (Vector3::zeros(), 0usize);
     for &id in voxels {
         let z = spec.coords(id)[2];
@@ -573,7 +577,7 @@ pub fn body_centre(spec: &GridSpec, voxels: &[u32]) -> Option<Point3<f64>> {
         }
     }
     let c = sum / n.max(1) as f64;
-    Some(Point3::new(c.x, c.y, 0.5 * (body.bottom_m + body.top_m)))
+    Point3::new(c.x, c.y, 0.5 * (body.bottom_m + body.top_m))
 }
 
 /// Where, in a component's layers, the robot's body is: above the floor-shadow skirt, up to
