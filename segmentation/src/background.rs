@@ -367,6 +367,58 @@ fn box_blur(data: &[f32], width: usize, height: usize, r: usize) -> Vec<f32> {
     out
 }
 
+/// The gain-normalised frames, the sensor noise from the first two, and how many leading
+/// frames show the scene of the first one unchanged beyond that noise.
+fn leading_static_frames(frames: &[&LumaImage], params: &BackgroundParams) -> (Vec<Vec<f32>>, f32, usize) {
+    let Some(first) = frames.first() else { return (Vec::new(), MIN_NOISE, 0) };
+    let reference = first.as_raw();
+    let normalised: Vec<Vec<f32>> = frames
+        .iter()
+        .map(|f| {
+            let g = gain(f.as_raw(), reference);
+            f.as_raw().iter().map(|v| v / g).collect()
+        })
+        .collect();
+    let noise_sigma = if normalised.len() > 1 { noise_from_pair(&normalised[0], &normalised[1]) } else { MIN_NOISE };
+    let change_level = params.threshold_sigmas * std::f32::consts::SQRT_2 * noise_sigma;
+    let pixels = reference.len().max(1) as f32;
+    let changed_fraction =
+        |a: &[f32], b: &[f32]| a.iter().zip(b).filter(|(x, y)| (*x - *y).abs() > change_level).count() as f32 / pixels;
+    let mut static_prefix = 1;
+    while static_prefix < normalised.len()
+        && normalised[static_prefix].len() == normalised[0].len()
+        && changed_fraction(&normalised[static_prefix], &normalised[0]) < params.static_fraction
+    {
+        static_prefix += 1;
+    }
+    (normalised, noise_sigma, static_prefix)
+}
+
+/// The standard deviation of Gaussian noise from absolute deviations of integer-quantised
+/// values (chroma units), robust to a tenth of outliers (a robot crossing a training frame):
+/// the mean of the deviations below their 90th percentile, which is 0.657 sigma for a
+/// half-normal. The median absolute deviation, the usual robust choice, is itself an integer
+/// on such data and jumps by a factor of two between noise levels of 1 and 2 units.
+fn quantised_noise_sigma(deviations: &mut [f32]) -> f32 {
+    if deviations.is_empty() {
+        return 0.0;
+    }
+    let cut = (deviations.len() * 9 / 10).min(deviations.len() - 1);
+    let (below, at, _) = deviations.select_nth_unstable_by(cut, f32::total_cmp);
+    let limit = *at;
+    // Ties at the cut belong with the values below it (on integer data the cut is an integer
+    // that many deviations share): count them in up to the 90 %.
+    let sum: f32 = below.iter().sum::<f32>() + limit;
+    sum / (below.len() + 1) as f32 / 0.657
+}
+
+/// Whether a camera's first frames, in order, begin with the empty space (the test
+/// [`BackgroundModel::train`] applies): then training needs only them, and the frames spread
+/// over the rest of the sequence that a robust training takes need not be decoded at all.
+pub fn shows_empty_start(frames: &[&LumaImage], params: &BackgroundParams) -> bool {
+    leading_static_frames(frames, params).2 >= params.min_empty_frames
+}
+
 impl BackgroundModel {
     /// Trains a model on the first frames of one camera, deciding by itself whether they
     /// show the empty space (see the module documentation).
@@ -380,29 +432,9 @@ impl BackgroundModel {
         }
         let (w, h) = (width as usize, height as usize);
         let pixels = w * h;
-        let reference = first.as_raw();
-        // Gain-normalised frames.
-        let normalised: Vec<Vec<f32>> = frames
-            .iter()
-            .map(|f| {
-                let g = gain(f.as_raw(), reference);
-                f.as_raw().iter().map(|v| v / g).collect()
-            })
-            .collect();
-        let noise_sigma =
-            if normalised.len() > 1 { noise_from_pair(&normalised[0], &normalised[1]) } else { MIN_NOISE };
-        let change_level = params.threshold_sigmas * std::f32::consts::SQRT_2 * noise_sigma;
-        let changed_fraction = |a: &[f32], b: &[f32]| {
-            a.iter().zip(b).filter(|(x, y)| (*x - *y).abs() > change_level).count() as f32 / pixels as f32
-        };
-        let mut static_prefix = 1;
-        while static_prefix < normalised.len()
-            && changed_fraction(&normalised[static_prefix], &normalised[0]) < params.static_fraction
-        {
-            static_prefix += 1;
-        }
+        let (normalised, noise_sigma, static_prefix) = leading_static_frames(frames, &params);
         let (training, mode): (Vec<Vec<f32>>, TrainingMode) = if static_prefix >= params.min_empty_frames {
-            (normalised[..static_prefix].to_vec(), TrainingMode::EmptyFrames(static_prefix))
+            (normalised.into_iter().take(static_prefix).collect(), TrainingMode::EmptyFrames(static_prefix))
         } else {
             let mut column = vec![0.0f32; normalised.len()];
             let temporal_median: Vec<f32> = (0..pixels)
@@ -566,30 +598,32 @@ impl BackgroundModel {
         let step = frames.len().div_ceil(CHROMA_TRAINING_FRAMES).max(1);
         let frames: Vec<&&ChromaImage> = frames.into_iter().step_by(step).collect();
         let pixels = (self.width * self.height) as usize;
-        // Per frame, every pixel's chromaticity, computed once in memory order.
-        let rg: Vec<Vec<[u8; 2]>> = frames.iter().map(|f| (0..pixels).map(|p| f.rg(p)).collect()).collect();
         let mut columns = [vec![0u8; frames.len()], vec![0u8; frames.len()]];
         let half = frames.len() / 2;
+        // Per pixel, its chromaticity in every frame, sorted: on at most 15 values the
+        // insertion sort that `sort_unstable` runs on short slices beats a selection.
         let median: Vec<[u8; 2]> = (0..pixels)
             .map(|p| {
-                for (k, f) in rg.iter().enumerate() {
-                    columns[0][k] = f[p][0];
-                    columns[1][k] = f[p][1];
+                for (k, f) in frames.iter().enumerate() {
+                    [columns[0][k], columns[1][k]] = f.rg(p);
                 }
-                [*columns[0].select_nth_unstable(half).1, *columns[1].select_nth_unstable(half).1]
+                columns[0].sort_unstable();
+                columns[1].sort_unstable();
+                [columns[0][half], columns[1][half]]
             })
             .collect();
-        // Chromaticity noise: the median absolute deviation over a sample of pixels and
-        // frames, as a standard deviation (x 1.4826), never below one quantisation step.
+        // Chromaticity noise over a sample of pixels, both channels, every frame.
         let mut deviations: Vec<f32> = (0..pixels)
             .step_by(7)
             .flat_map(|p| {
                 let m = median[p];
-                rg.iter().map(move |f| (f32::from(f[p][0]) - f32::from(m[0])).abs())
+                frames.iter().flat_map(move |f| {
+                    let v = f.rg(p);
+                    [0, 1].map(|k| (f32::from(v[k]) - f32::from(m[k])).abs())
+                })
             })
             .collect();
-        deviations.sort_by(f32::total_cmp);
-        let noise = (1.4826 * deviations.get(deviations.len() / 2).copied().unwrap_or(1.0)).max(1.0);
+        let noise = quantised_noise_sigma(&mut deviations).max(1.0);
         self.chroma = Some(ChromaModel { median, noise });
     }
 
@@ -1011,6 +1045,33 @@ mod tests {
             let h = (x.wrapping_mul(73_856_093) ^ y.wrapping_mul(19_349_663) ^ seed.wrapping_mul(83_492_791)) % 10_007;
             base.get_pixel(x, y).0[0] + sigma * ((h as f32 / 10_007.0) - 0.5) * 3.46
         })
+    }
+
+    #[test]
+    fn chroma_noise_is_measured_through_the_quantisation() {
+        // Per pixel a true chromaticity off the integer grid, twelve frames truncated to
+        // integers as `ChromaImage` does, deviations from the per-pixel median of the integers;
+        // a twentieth of the values are a robot's. The median absolute deviation gives 1.48 or
+        // 2.97 for every sigma from 0.9 to 1.9; the estimate follows sigma.
+        for sigma in [0.9f32, 1.2, 1.5, 1.9, 3.0] {
+            let mut deviations = Vec::new();
+            for p in 0..4000u64 {
+                let base = 80.0 + (p % 97) as f32 / 97.0;
+                let values: Vec<f32> = (0..12u64)
+                    .map(|k| {
+                        let (z, _) = fixtures::noise::gaussian_pair(7, 3, p, k, 0);
+                        let robot = (p * 12 + k) % 20 == 0;
+                        if robot { 140.0 } else { (base + sigma * z).floor() }
+                    })
+                    .collect();
+                let mut sorted = values.clone();
+                sorted.sort_by(f32::total_cmp);
+                let median = sorted[6];
+                deviations.extend(values.iter().map(|v| (v - median).abs()));
+            }
+            let estimate = quantised_noise_sigma(&mut deviations);
+            assert!((estimate / sigma - 1.0).abs() < 0.15, "sigma {sigma}: estimated {estimate}");
+        }
     }
 
     #[test]

@@ -8,7 +8,9 @@
 
 use crate::sequence::{FrameSet, LumaImage, Sequence, SequenceError};
 use rayon::prelude::*;
-use segmentation::background::{frozen_sample, is_frozen, training_indices};
+use segmentation::background::{
+    ChromaImage, LEADING_TRAINING_FRAMES, frozen_sample, is_frozen, shows_empty_start, training_indices,
+};
 use segmentation::{BackgroundModel, BackgroundParams, SegmentScratch, Silhouette};
 use std::time::{Duration, Instant};
 use thiserror::Error;
@@ -111,14 +113,28 @@ impl HullStage {
             .map(|(c, stream)| {
                 // Unreadable training frames are skipped (and reported), not fatal.
                 let (mut frames, mut colour, mut skipped) = (Vec::new(), Vec::new(), Vec::new());
-                for i in training_indices(stream.frames.len()) {
-                    match sequence.load_colour(c, &stream.frames[i]) {
-                        Ok((frame, chroma)) => {
-                            frames.push(frame);
-                            colour.extend(chroma);
+                let decode = |indices: &[usize],
+                              frames: &mut Vec<LumaImage>,
+                              colour: &mut Vec<ChromaImage>,
+                              skipped: &mut Vec<String>| {
+                    for &i in indices {
+                        match sequence.load_colour(c, &stream.frames[i]) {
+                            Ok((frame, chroma)) => {
+                                frames.push(frame);
+                                colour.extend(chroma);
+                            }
+                            Err(e) => skipped.push(format!("training frame left out: {e}")),
                         }
-                        Err(e) => skipped.push(format!("training frame left out: {e}")),
                     }
+                };
+                // The leading frames first: when they show the empty space they are all the
+                // training takes, and the frames spread over the sequence for a robust
+                // training (four in five of them) are never decoded.
+                let indices = training_indices(stream.frames.len());
+                let (leading, spread) = indices.split_at(LEADING_TRAINING_FRAMES.min(indices.len()));
+                decode(leading, &mut frames, &mut colour, &mut skipped);
+                if !shows_empty_start(&frames.iter().collect::<Vec<_>>(), background) {
+                    decode(spread, &mut frames, &mut colour, &mut skipped);
                 }
                 if frames.is_empty() {
                     return Err(HullError::NoTrainingFrames(stream.id.clone()));
