@@ -157,6 +157,8 @@ pub struct Silhouette {
     pub gain: f32,
     /// Candidate pixels explained away as shadows.
     pub shadow_pixels: usize,
+    /// Their indices (row-major).
+    pub shadows: Vec<u32>,
     /// Indices (row-major) of every pixel the model did not explain as background (shadows
     /// and all candidates, kept or cleaned away): the slow update must not learn them.
     pub unexplained: Vec<u32>,
@@ -669,6 +671,7 @@ impl BackgroundModel {
         candidate.clear();
         candidate.resize(w * h, 0);
         let mut shadow_pixels = 0;
+        let mut shadows = Vec::new();
         let mut unexplained = Vec::new();
         let (lo, hi) = self.params.shadow_ratio;
         let colour = match (&self.chroma, chroma) {
@@ -715,6 +718,7 @@ impl BackgroundModel {
                 && (ncc(a, expected, w, h, i) >= self.params.shadow_ncc || same_colour(ratio))
             {
                 shadow_pixels += 1;
+                shadows.push(i as u32);
                 // Explained: the colour growth below must not take it back (a shadow's rim
                 // pixels carry some of the robot's colour).
                 *out = SHADOW;
@@ -787,6 +791,7 @@ impl BackgroundModel {
             mask,
             gain: g,
             shadow_pixels,
+            shadows,
             unexplained,
         })
     }

@@ -80,6 +80,9 @@ pub struct CameraState {
     pub hull_depth: DepthMap,
     /// The background model's silhouette (non-zero = foreground).
     pub silhouette: GrayImage,
+    /// Pixels (row-major indices) the background model explains as a shadow in either frame
+    /// of the pair: their change between the frames is the shadow's, not a motion's.
+    pub shadows: Vec<u32>,
     /// Every labelled pixel lies in this box.
     pub crop: PixelBox,
 }
@@ -90,7 +93,13 @@ impl CameraState {
         let (w, h) = labels.dimensions();
         let everything = PixelBox { x0: 0, y0: 0, x1: w, y1: h };
         let crop = label_boxes(&labels, everything, 255).iter().fold(PixelBox::default(), |a, b| a.union(b));
-        Self { hull_depth: depth.clone(), labels, depth, silhouette, crop }
+        Self { hull_depth: depth.clone(), labels, depth, silhouette, shadows: Vec::new(), crop }
+    }
+
+    /// With the pixels the background model explains as shadows in the pair's two frames.
+    pub fn with_shadows(mut self, shadows: Vec<u32>) -> Self {
+        self.shadows = shadows;
+        self
     }
 }
 
@@ -297,6 +306,13 @@ fn camera_steps(
     let reach = params.curves.band_px + 1.0;
     let in_band: Vec<bool> =
         (0..cw * ch).map(|li| (1..=regions).any(|k| level_set.phi(k).is_some_and(|p| p[li].abs() < reach))).collect();
+    let mut shadow = vec![false; cw * ch];
+    for &i in &state.shadows {
+        let (x, y) = (i % w, i / w);
+        if x >= crop.x0 && x < crop.x1 && y >= crop.y0 && y < crop.y1 {
+            shadow[(y - crop.y0) as usize * cw + (x - crop.x0) as usize] = true;
+        }
+    }
     let mut costs = vec![vec![0.0f32; cw * ch]; regions + 1];
     let depth_raw = state.depth.as_raw();
     #[allow(clippy::needless_range_loop)] // one pixel index into several cost planes
@@ -309,7 +325,11 @@ fn camera_steps(
         let gi = global(x, y);
         let foreground = state.silhouette.as_raw()[gi] != 0;
         let e0 = background_residual(gi);
-        costs[0][li] = (e0 * e0 * inv_var).min(cap) as f32 + if foreground { beta } else { 0.0 };
+        // A moving shadow changes the floor's brightness as a moving robot would, and a robot's
+        // motion carries its own cast shadow along: without this, the curves claim the strip
+        // of shadow at the robot's foot (a region half a pixel low, 4 mm in XY at 5 m).
+        let data0 = if shadow[li] { 0.0 } else { (e0 * e0 * inv_var).min(cap) as f32 };
+        costs[0][li] = data0 + if foreground { beta } else { 0.0 };
         for label in 1..=regions {
             let prior = if foreground { 0.0 } else { beta };
             let data = match (&motions[label], planes[label]) {

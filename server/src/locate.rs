@@ -306,12 +306,16 @@ impl Locator {
         };
         let mut states: Vec<Option<CameraState>> = projections
             .into_iter()
-            .zip(&frame.silhouettes)
+            .zip(frame.silhouettes.iter().zip(&current.frame.silhouettes))
             .zip(current.pyramids.iter().zip(&current.frame.status))
-            .map(|((projection, silhouette), (next, next_status))| {
+            .map(|((projection, (silhouette, next_silhouette)), (next, next_status))| {
                 let usable = next.is_some() && *next_status != CameraStatus::Missing;
                 match (projection, silhouette, usable) {
-                    (Some(p), Some(s), true) => Some(CameraState::new(p.labels, p.depth, s.mask.clone())),
+                    (Some(p), Some(s), true) => {
+                        let next_shadows = next_silhouette.as_ref().map_or(&[][..], |n| &n.shadows[..]);
+                        let shadows = [&s.shadows[..], next_shadows].concat();
+                        Some(CameraState::new(p.labels, p.depth, s.mask.clone()).with_shadows(shadows))
+                    }
                     _ => None,
                 }
             })
@@ -357,7 +361,6 @@ impl Locator {
         let greedy_started = Instant::now();
         let outcome = minimise(&frames, &mut states, &regions, &self.params.greedy);
         times.greedy = greedy_started.elapsed();
-
         let tracking_started = Instant::now();
         let measurements: Vec<Measurement> = candidates
             .iter()
@@ -370,13 +373,14 @@ impl Locator {
                     .as_ref()
                     .map_or(candidate.centroid_m, |l| visualhull::hull::body_centre_in(tables.spec(), &body, l));
                 let footprint = layers.as_ref().map(|l| BodyFootprint::of(tables.spec(), &body, l));
-                // XY from the refined hull (an intersection: one camera's rim error does not
-                // move it), height from the regions' triangulated centroids (the hull's height
-                // carries its phantom roof): per frame on `single`, before the tracker, 6.5 / 9.3
-                // mm XY / 3D for the triangulation alone, 6.5 / 9.9 for the refined hull alone.
+                // The rays through the regions' centroids, triangulated: on `single`, tracked,
+                // 4.8 / 6.0 mm XY / 3D against 5.2 / 6.4 for the refined hull's XY with the same
+                // height (every preset gains 0.4-1.5 mm). The hull's centroid is biased even from true masks (its phantom volume
+                // depends on where the robot stands among the cameras: 5.1 mm XY from the true
+                // masks, where the rays give 3.1); the refined hull stays the fallback.
                 let position = centroid_position(label, &states, &self.geometry, hull_position, footprint.as_ref())
                     .filter(|p| inside_grown_box(p, candidate, 0.1))
-                    .map_or(hull_position, |p| Point3::new(hull_position.x, hull_position.y, p.z));
+                    .unwrap_or(hull_position);
                 let mut m = hull_measurement(candidate, tables);
                 m.position_m = position;
                 // A motion faster than the pipeline is sized for is a failed alignment, not a

@@ -158,3 +158,57 @@ fn the_locate_command_writes_the_trajectory_and_prints_the_errors() {
             .ends_with("_contours.png"))
     );
 }
+
+/// Mean signed offset (px, image x and y) of the final regions' centroids from the true
+/// masks' over the frames and cameras where a robot shows whole.
+fn region_offsets(path: &std::path::Path) -> (f64, f64, usize) {
+    use ispace::locate::Locator;
+    let sequence = Sequence::open(path).unwrap();
+    let mut locator = Locator::for_sequence(&sequence, LocateParams::default()).unwrap();
+    let (mut sum, mut n) = ((0.0, 0.0), 0usize);
+    let mut measure = |frame: ispace::locate::LocatedFrame| {
+        for (c, state) in frame.segmentation.iter().enumerate() {
+            let Some(state) = state else { continue };
+            let truth =
+                path.join("truth").join(format!("cam{c}")).join("mask").join(format!("{}.png", frame.timestamp_ns));
+            let Ok(mask) = image::open(&truth) else { continue };
+            let mask = mask.to_luma8();
+            let centroid = |inside: &dyn Fn(usize) -> bool| {
+                let (w, mut s, mut k) = (mask.width() as usize, (0.0, 0.0), 0usize);
+                for i in 0..mask.as_raw().len() {
+                    if inside(i) {
+                        s = (s.0 + (i % w) as f64, s.1 + (i / w) as f64);
+                        k += 1;
+                    }
+                }
+                (k > 50).then(|| (s.0 / k as f64, s.1 / k as f64))
+            };
+            let labels = state.labels.as_raw();
+            let (Some(r), Some(t)) = (centroid(&|i| labels[i] != 0), centroid(&|i| mask.as_raw()[i] != 0)) else {
+                continue;
+            };
+            sum = (sum.0 + r.0 - t.0, sum.1 + r.1 - t.1);
+            n += 1;
+        }
+    };
+    for index in sequence.frame_sets() {
+        let set = sequence.load_frame_set(&index).unwrap();
+        if let Some(frame) = locator.push(&set) {
+            measure(frame);
+        }
+    }
+    (sum.0 / n.max(1) as f64, sum.1 / n.max(1) as f64, n)
+}
+
+#[test]
+fn the_curves_leave_the_robots_cast_shadow_to_the_background() {
+    // The light stands high on one side: each robot's shadow lies on the far side, and a
+    // region that takes the strip of it at the robot's foot sits low in every image. Here
+    // (320x240) the regions' centroids were (-0.13, +0.53) px off the true masks' before the
+    // curves knew shadows, and are (-0.06, -0.14) px off with it.
+    let (_dir, path) = fixture(Preset::Single, 24);
+    let (dx, dy, n) = region_offsets(&path);
+    eprintln!("region centroid offset from the true masks: {dx:.3}, {dy:.3} px over {n} views");
+    assert!(n >= 40, "{n} views");
+    assert!(dx.hypot(dy) <= 0.25, "regions off the true masks by ({dx:.3}, {dy:.3}) px");
+}
