@@ -12,6 +12,7 @@ use crate::{Camera, CameraArray};
 use image::{GrayImage, ImageBuffer, Luma};
 use nalgebra::{Point2, Point3, Vector3};
 use rayon::prelude::*;
+use std::sync::OnceLock;
 
 /// Voxels per block edge.
 const BLOCK: usize = 4;
@@ -177,24 +178,20 @@ pub struct VoxelTables {
     spec: GridSpec,
     params: HullParams,
     cameras: CameraArray,
-    pixels: Vec<Vec<u32>>,
+    /// Per camera and block, its voxels' pixels once projected.
+    pixels: Vec<Vec<OnceLock<Box<[u32]>>>>,
     rects: Vec<Vec<BlockRect>>,
     /// Per camera, the world direction of every pixel's ray (NaN where there is none).
     rays: Vec<Vec<[f32; 3]>>,
 }
 
 impl VoxelTables {
-    /// Precomputes the tables (parallel over blocks). Memory: 4 bytes per voxel and camera.
+    /// Precomputes every block's image rectangle and every pixel's ray (parallel); the
+    /// voxels' pixels follow block by block on first use (4 bytes per voxel and camera).
     pub fn new(cameras: &CameraArray, spec: GridSpec, params: HullParams) -> Self {
         let blocks = spec.blocks.iter().product::<usize>();
-        let per_camera = |camera: &Camera| -> (Vec<u32>, Vec<BlockRect>) {
-            let width = camera.resolution().width;
-            let camera_from_world = camera.camera_from_world();
-            // A voxel's camera-frame centre is the block's first plus whole steps along the
-            // grid axes: three additions instead of a transform per voxel.
-            let steps = [Vector3::x(), Vector3::y(), Vector3::z()]
-                .map(|axis| camera_from_world.rotation * (axis * spec.cell_m));
-            let results: Vec<(Vec<u32>, BlockRect)> = (0..blocks)
+        let per_camera = |camera: &Camera| -> Vec<BlockRect> {
+            (0..blocks)
                 .into_par_iter()
                 .map(|b| {
                     let first = (b * BLOCK_VOXELS) as u32;
@@ -218,7 +215,7 @@ impl VoxelTables {
                     let r = camera.resolution();
                     let (max_x, max_y) = (f64::from(r.width - 1), f64::from(r.height - 1));
                     let off_image = hi.0 + 1.0 < 0.0 || hi.1 + 1.0 < 0.0 || lo.0 - 1.0 > max_x || lo.1 - 1.0 > max_y;
-                    let rect = if behind {
+                    if behind {
                         // Part of the block is behind the camera: no safe rectangle; its
                         // voxels are decided one by one.
                         BlockRect { x0: 0, y0: 0, x1: max_x as u16, y1: max_y as u16, whole: false }
@@ -233,34 +230,15 @@ impl VoxelTables {
                             y1: clamp((hi.1 + 1.0).ceil(), max_y),
                             whole,
                         }
-                    };
-                    if rect.x0 > rect.x1 {
-                        // The block's image lies off the image: so do its voxels'.
-                        return (vec![NOT_SEEN; BLOCK_VOXELS], rect);
                     }
-                    let base = camera_from_world * spec.centre(first);
-                    let pixels: Vec<u32> = (0..BLOCK_VOXELS)
-                        .map(|local| {
-                            let (x, y, z) = (local % BLOCK, (local / BLOCK) % BLOCK, local / (BLOCK * BLOCK));
-                            let p = base + steps[0] * x as f64 + steps[1] * y as f64 + steps[2] * z as f64;
-                            match camera.project_from_camera(&p).filter(|px| camera.contains(px)) {
-                                Some(px) => px.y.round() as u32 * width + px.x.round() as u32,
-                                None => NOT_SEEN,
-                            }
-                        })
-                        .collect();
-                    (pixels, rect)
                 })
-                .collect();
-            let mut pixels = Vec::with_capacity(blocks * BLOCK_VOXELS);
-            let mut rects = Vec::with_capacity(blocks);
-            for (p, r) in results {
-                pixels.extend(p);
-                rects.push(r);
-            }
-            (pixels, rects)
+                .collect()
         };
-        let (pixels, rects) = cameras.cameras().iter().map(per_camera).unzip();
+        let rects: Vec<Vec<BlockRect>> = cameras.cameras().iter().map(per_camera).collect();
+        // The voxels' pixels are projected block by block on first use: robots visit a small
+        // part of the floor, and projecting all of it (17 million voxel-cameras for a 6 m room
+        // at 2 cm) was a third of the set-up.
+        let pixels = rects.iter().map(|r| (0..r.len()).map(|_| OnceLock::new()).collect()).collect();
         let rays = cameras
             .cameras()
             .iter()
@@ -297,12 +275,22 @@ impl VoxelTables {
     /// `camera`, `None` when that camera does not see it.
     #[inline]
     pub fn voxel_pixel(&self, camera: usize, id: u32) -> Option<u32> {
-        self.pixels.get(camera)?.get(id as usize).copied().filter(|p| *p != NOT_SEEN)
+        let (block, local) = (id as usize / BLOCK_VOXELS, id as usize % BLOCK_VOXELS);
+        self.block_pixels(camera, block)?.get(local).copied().filter(|p| *p != NOT_SEEN)
     }
 
-    /// Table memory in bytes.
+    /// The pixel of every voxel of block `block` in camera `camera` ([`NOT_SEEN`] where it
+    /// does not see it), projected on first use.
+    fn block_pixels(&self, camera: usize, block: usize) -> Option<&[u32]> {
+        let cell = self.pixels.get(camera)?.get(block)?;
+        let rect = self.rects.get(camera)?.get(block)?;
+        let camera = self.cameras.cameras().get(camera)?;
+        Some(cell.get_or_init(|| project_block(camera, &self.spec, block, rect)))
+    }
+
+    /// Table memory in bytes (voxel pixels of the blocks projected so far).
     pub fn memory_bytes(&self) -> usize {
-        self.pixels.iter().map(|p| p.len() * 4).sum::<usize>()
+        self.pixels.iter().flatten().filter_map(OnceLock::get).map(|p| p.len() * 4).sum::<usize>()
             + self.rects.iter().map(|r| r.len() * 8).sum::<usize>()
             + self.rays.iter().map(|r| r.len() * 12).sum::<usize>()
     }
@@ -347,11 +335,16 @@ impl VoxelTables {
                 }
                 let block_viable = possible >= needed.saturating_sub(max_misses) && certain_misses <= max_misses;
                 let first = b * BLOCK_VOXELS;
+                let pixels: Vec<Option<&[u32]>> = if block_viable {
+                    (0..silhouettes.len()).map(|c| self.block_pixels(c, b)).collect()
+                } else {
+                    Vec::new()
+                };
                 (first..first + BLOCK_VOXELS).filter(move |_| block_viable).filter_map(move |v| {
                     let (mut views, mut misses) = (0usize, 0usize);
                     for (c, s) in silhouettes.iter().enumerate() {
-                        let Some(mask) = s else { continue };
-                        let pixel = self.pixels[c][v];
+                        let (Some(mask), Some(Some(block))) = (s, pixels.get(c)) else { continue };
+                        let pixel = block[v - first];
                         if pixel == NOT_SEEN {
                             continue;
                         }
@@ -369,6 +362,31 @@ impl VoxelTables {
             .collect();
         OccupancyGrid { spec: self.spec.clone(), occupied }
     }
+}
+
+/// The pixel of every voxel of block `block` in `camera` ([`NOT_SEEN`] where it is off the
+/// image or behind the camera): voxel centres stepped in the camera frame from the block's
+/// first, three additions instead of a transform per voxel.
+fn project_block(camera: &Camera, spec: &GridSpec, block: usize, rect: &BlockRect) -> Box<[u32]> {
+    if rect.x0 > rect.x1 {
+        // The block's image lies off the image: so do its voxels'.
+        return vec![NOT_SEEN; BLOCK_VOXELS].into_boxed_slice();
+    }
+    let width = camera.resolution().width;
+    let camera_from_world = camera.camera_from_world();
+    let steps =
+        [Vector3::x(), Vector3::y(), Vector3::z()].map(|axis| camera_from_world.rotation * (axis * spec.cell_m));
+    let base = camera_from_world * spec.centre((block * BLOCK_VOXELS) as u32);
+    (0..BLOCK_VOXELS)
+        .map(|local| {
+            let (x, y, z) = (local % BLOCK, (local / BLOCK) % BLOCK, local / (BLOCK * BLOCK));
+            let p = base + steps[0] * x as f64 + steps[1] * y as f64 + steps[2] * z as f64;
+            match camera.project_from_camera(&p).filter(|px| camera.contains(px)) {
+                Some(px) => px.y.round() as u32 * width + px.x.round() as u32,
+                None => NOT_SEEN,
+            }
+        })
+        .collect()
 }
 
 /// Whether any pixel within `band` (L-infinity) of `pixel` is foreground.
