@@ -985,6 +985,51 @@ mod tests {
     }
 
     #[test]
+    fn voxel_pixels_projected_on_first_use_are_the_voxel_centres_images() {
+        // Blocks are projected lazily (stepping voxel centres in the camera frame): every
+        // voxel's pixel equals the direct projection of its centre, rounded, or none where
+        // the centre falls off the image; asking twice (cached) gives the same answer.
+        let cameras = ring(4);
+        let params = HullParams::default();
+        let spec = GridSpec::from_bounds(Point3::new(-2.5, -2.5, 0.0), Point3::new(2.5, 2.5, 1.0), params.cell_m);
+        let tables = VoxelTables::new(&cameras, spec.clone(), params);
+        assert_eq!(
+            tables.memory_bytes(),
+            tables.rays.iter().map(|r| r.len() * 12).sum::<usize>()
+                + tables.rects.iter().map(|r| r.len() * 8).sum::<usize>(),
+            "nothing projected yet"
+        );
+        let (mut seen, mut unseen) = (0, 0);
+        let width = cameras.cameras()[0].resolution().width;
+        for id in (0..spec.voxel_count() as u32).step_by(101) {
+            for (c, camera) in cameras.cameras().iter().enumerate() {
+                let direct = camera.project(&spec.centre(id)).filter(|px| camera.contains(px));
+                let cached = tables.voxel_pixel(c, id);
+                assert_eq!(tables.voxel_pixel(c, id), cached);
+                match (direct, cached) {
+                    (Some(px), Some(pixel)) => {
+                        let (u, v) = (f64::from(pixel % width), f64::from(pixel / width));
+                        // Rounding may differ only where the centre's image lies on a pixel
+                        // boundary (the stepped centre is off by rounding error, 1e-15 m).
+                        let on_boundary = |t: f64| (t.fract() - 0.5).abs() < 1e-6;
+                        let du = (u - px.x.round()).abs();
+                        let dv = (v - px.y.round()).abs();
+                        assert!(
+                            (du == 0.0 || (du == 1.0 && on_boundary(px.x)))
+                                && (dv == 0.0 || (dv == 1.0 && on_boundary(px.y))),
+                            "voxel {id}, camera {c}: ({u}, {v}) for {px}"
+                        );
+                        seen += 1;
+                    }
+                    (None, None) => unseen += 1,
+                    _ => panic!("voxel {id}, camera {c}: {direct:?} directly, {cached:?} from the table"),
+                }
+            }
+        }
+        assert!(seen > 1000 && unseen > 100, "{seen} seen, {unseen} unseen");
+    }
+
+    #[test]
     fn carving_an_analytic_box_contains_it_and_stays_close() {
         let cameras = ring(4);
         // The strict hull (no tolerated miss): this checks the geometry, not the tolerance.
