@@ -306,7 +306,16 @@ fn live_frame_sets_are_tracked_and_bad_ones_refused() {
     assert!(history.as_array().unwrap().len() >= 3, "{history}");
     let since = history[1]["timestamp_ns"].as_u64().unwrap();
     let later = client.get(&format!("/robots/{id}/trajectory?since={since}")).unwrap();
-    assert_eq!(later.as_array().unwrap().len(), history.as_array().unwrap().len() - 2);
+    // The points after `since`: those of the first answer from its third on, then any the
+    // live tracker has added since (it keeps processing between the two requests).
+    let (history, later) = (history.as_array().unwrap(), later.as_array().unwrap());
+    let times = |points: &[serde_json::Value]| -> Vec<u64> {
+        points.iter().map(|p| p["timestamp_ns"].as_u64().unwrap()).collect()
+    };
+    let (expected, got) = (times(&history[2..]), times(later));
+    assert!(got.len() >= expected.len(), "{got:?} after {since}, expected {expected:?} first");
+    assert_eq!(&got[..expected.len()], &expected[..]);
+    assert!(got.iter().all(|t| *t > since));
 }
 
 #[test]
