@@ -145,8 +145,10 @@ impl Pyramid {
 fn set_size(level: &mut PyramidLevel, w: usize, h: usize) {
     level.width = w;
     level.height = h;
+    // Every value is written before it is read (smoothing, halving, derivatives), so the
+    // buffers keep last frame's values instead of being zeroed: 3.7 MB of fills per camera
+    // and frame-set at 640x480.
     for buffer in [&mut level.image, &mut level.gx, &mut level.gy] {
-        buffer.clear();
         buffer.resize(w * h, 0.0);
     }
 }
@@ -154,8 +156,7 @@ fn set_size(level: &mut PyramidLevel, w: usize, h: usize) {
 /// Separable `[1 4 6 4 1] / 16` with mirrored borders.
 fn smooth(src: &[f32], w: usize, h: usize, tmp: &mut Vec<f32>, dst: &mut [f32]) {
     const K: [f32; 5] = [1.0 / 16.0, 4.0 / 16.0, 6.0 / 16.0, 4.0 / 16.0, 1.0 / 16.0];
-    tmp.clear();
-    tmp.resize(w * h, 0.0);
+    tmp.resize(w * h, 0.0); // every value written by the horizontal pass
     let mirror = |i: isize, n: usize| -> usize {
         let n = n as isize;
         let mut i = i;

@@ -96,6 +96,8 @@ pub struct HullStage {
     models: Vec<BackgroundModel>,
     scratch: Vec<SegmentScratch>,
     tables: VoxelTables,
+    /// The candidates' voxel labels, kept from frame-set to frame-set (a grid-sized buffer).
+    volume: CandidateVolume,
     /// Per camera, a pixel sample of its previous frame (frozen-camera test).
     previous: Vec<Option<Vec<f32>>>,
     /// Problems met while training.
@@ -183,7 +185,7 @@ impl HullStage {
         let tables = VoxelTables::new(&cameras, spec, hull);
         let previous = vec![None; cameras.len()];
         let scratch = vec![SegmentScratch::default(); models.len()];
-        Ok(Self { models, scratch, tables, previous, warnings })
+        Ok(Self { models, scratch, tables, volume: CandidateVolume::default(), previous, warnings })
     }
 
     /// The background models, per camera.
@@ -239,11 +241,12 @@ impl HullStage {
         let hull_done = Instant::now();
 
         let tables = &self.tables;
-        let volume = CandidateVolume::new(tables.spec(), &candidates);
+        self.volume.relabel(tables.spec(), &candidates);
+        let volume = &self.volume;
         let projections: Vec<Option<CandidateProjection>> = used
             .par_iter()
             .enumerate()
-            .map(|(c, mask)| mask.map(|m| tables.project_labelled(c, &candidates, &volume, m)))
+            .map(|(c, mask)| mask.map(|m| tables.project_labelled(c, &candidates, volume, m)))
             .collect();
         let depth_done = Instant::now();
 

@@ -891,21 +891,40 @@ fn first_voxel(
 
 /// Dense labels (1 + candidate index, 0 for none) of every voxel of the grid: what the depth
 /// initialisation's rays walk through.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct CandidateVolume {
     labels: Vec<u8>,
+    /// The voxels labelled now, so that relabelling clears them and not the whole grid.
+    labelled: Vec<u32>,
 }
 
 impl CandidateVolume {
     /// Labels the voxels of up to 254 candidates.
     pub fn new(spec: &GridSpec, candidates: &[RobotCandidate]) -> Self {
-        let mut labels = vec![0u8; spec.voxel_count()];
+        let mut volume = Self::default();
+        volume.relabel(spec, candidates);
+        volume
+    }
+
+    /// Labels the voxels of new candidates, reusing the grid-sized buffer: clearing the
+    /// previous candidates' voxels costs what they hold, not a 4 MB fill per frame-set.
+    pub fn relabel(&mut self, spec: &GridSpec, candidates: &[RobotCandidate]) {
+        if self.labels.len() == spec.voxel_count() {
+            for &v in &self.labelled {
+                self.labels[v as usize] = 0;
+            }
+        } else {
+            self.labels = vec![0u8; spec.voxel_count()];
+        }
+        self.labelled.clear();
         for (k, c) in candidates.iter().enumerate().take(254) {
             for &v in &c.voxels {
-                labels[v as usize] = (k + 1) as u8;
+                if let Some(label) = self.labels.get_mut(v as usize) {
+                    *label = (k + 1) as u8;
+                    self.labelled.push(v);
+                }
             }
         }
-        Self { labels }
     }
 }
 
@@ -1027,6 +1046,33 @@ mod tests {
             }
         }
         assert!(seen > 1000 && unseen > 100, "{seen} seen, {unseen} unseen");
+    }
+
+    #[test]
+    fn relabelling_a_candidate_volume_equals_labelling_afresh() {
+        let cameras = ring(4);
+        let params = HullParams { cell_m: 0.02, miss_band_px: 0, ..HullParams::default() };
+        let spec = GridSpec::from_bounds(Point3::new(-1.0, -1.0, 0.0), Point3::new(1.0, 1.0, 0.6), params.cell_m);
+        let tables = VoxelTables::new(&cameras, spec.clone(), params);
+        let mut masks = box_silhouettes(&cameras, Point3::new(-0.7, -0.7, 0.0), Point3::new(-0.4, -0.4, 0.3));
+        for (m, other) in
+            masks.iter_mut().zip(box_silhouettes(&cameras, Point3::new(0.3, 0.3, 0.0), Point3::new(0.6, 0.6, 0.3)))
+        {
+            for (a, b) in m.as_mut().iter_mut().zip(other.as_raw()) {
+                *a = (*a).max(*b);
+            }
+        }
+        let candidates = tables.carve(&masks.iter().map(Some).collect::<Vec<_>>()).components(0.004);
+        assert_eq!(candidates.len(), 2);
+        let mut volume = CandidateVolume::new(&spec, &candidates);
+        assert_eq!(
+            volume.labels.iter().filter(|l| **l != 0).count(),
+            candidates.iter().map(|c| c.voxels.len()).sum::<usize>()
+        );
+        volume.relabel(&spec, &candidates[1..]);
+        assert_eq!(volume.labels, CandidateVolume::new(&spec, &candidates[1..]).labels);
+        volume.relabel(&spec, &[]);
+        assert!(volume.labels.iter().all(|l| *l == 0));
     }
 
     #[test]
