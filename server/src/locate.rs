@@ -225,8 +225,8 @@ impl Locator {
         });
         let times = LocateTimes { hull: hull_time, pyramids: started.elapsed() - hull_time, ..LocateTimes::default() };
         let current = Pending { frame, pyramids, times };
-        let result = self.pending.take().map(|previous| {
-            let result = self.solve(&previous, &current);
+        let result = self.pending.take().map(|mut previous| {
+            let result = self.solve(&mut previous, &current);
             if let Some(older) = self.before.replace(previous) {
                 self.spare = older.pyramids;
             }
@@ -240,9 +240,9 @@ impl Locator {
     /// against the one before it (the motion backwards in time); hull positions when it is
     /// the only one.
     pub fn finish(&mut self) -> Option<LocatedFrame> {
-        let last = self.pending.take()?;
+        let mut last = self.pending.take()?;
         match self.before.take() {
-            Some(before) => Some(self.solve(&last, &before)),
+            Some(before) => Some(self.solve(&mut last, &before)),
             None => Some(self.locate_by_hull(&last.frame, &last.frame.candidates, last.times)),
         }
     }
@@ -275,7 +275,11 @@ impl Locator {
         }
     }
 
-    fn solve(&mut self, previous: &Pending, current: &Pending) -> LocatedFrame {
+    /// Solves `previous` against `current`; the hull stage's initial projections of
+    /// `previous` are moved into the greedy loop's states (nothing reads them afterwards).
+    fn solve(&mut self, previous: &mut Pending, current: &Pending) -> LocatedFrame {
+        let initial = std::mem::take(&mut previous.frame.projections);
+        let previous = &*previous;
         let frame = &previous.frame;
         // Negative for the last frame-set, solved against the one before it.
         let dt_s = (current.frame.timestamp_ns as f64 - frame.timestamp_ns as f64) * 1e-9;
@@ -302,7 +306,7 @@ impl Locator {
                 })
                 .collect()
         } else {
-            frame.projections.clone()
+            initial
         };
         let mut states: Vec<Option<CameraState>> = projections
             .into_iter()
