@@ -181,6 +181,9 @@ pub struct VoxelTables {
     /// Per camera and block, its voxels' pixels once projected.
     pixels: Vec<Vec<OnceLock<Box<[u32]>>>>,
     rects: Vec<Vec<BlockRect>>,
+    /// Per camera, the union of the rectangles of every super-block (`SUPER`^3 blocks): one
+    /// test clears a whole stretch of empty floor.
+    super_rects: Vec<Vec<BlockRect>>,
     /// Per camera, the world direction of every pixel's ray (NaN where there is none).
     rays: Vec<Vec<[f32; 3]>>,
 }
@@ -239,6 +242,7 @@ impl VoxelTables {
         // part of the floor, and projecting all of it (17 million voxel-cameras for a 6 m room
         // at 2 cm) was a third of the set-up.
         let pixels = rects.iter().map(|r| (0..r.len()).map(|_| OnceLock::new()).collect()).collect();
+        let super_rects = rects.iter().map(|r| super_block_rects(&spec, r)).collect();
         let rays = cameras
             .cameras()
             .iter()
@@ -253,7 +257,7 @@ impl VoxelTables {
                     .collect()
             })
             .collect();
-        Self { spec, params, cameras: cameras.clone(), pixels, rects, rays }
+        Self { spec, params, cameras: cameras.clone(), pixels, rects, super_rects, rays }
     }
 
     /// The grid.
@@ -291,7 +295,7 @@ impl VoxelTables {
     /// Table memory in bytes (voxel pixels of the blocks projected so far).
     pub fn memory_bytes(&self) -> usize {
         self.pixels.iter().flatten().filter_map(OnceLock::get).map(|p| p.len() * 4).sum::<usize>()
-            + self.rects.iter().map(|r| r.len() * 8).sum::<usize>()
+            + self.rects.iter().chain(&self.super_rects).map(|r| r.len() * 8).sum::<usize>()
             + self.rays.iter().map(|r| r.len() * 12).sum::<usize>()
     }
 
@@ -311,29 +315,44 @@ impl VoxelTables {
         // With cameras left out, carve with those that remain (two at least: one view cannot
         // localise anything) rather than return an empty grid.
         let needed = self.params.min_views.min(present).max(2).min(self.cameras.len());
-        let blocks = self.spec.blocks.iter().product::<usize>();
         let integrals = &integrals;
-        let occupied: Vec<u32> = (0..blocks)
-            .into_par_iter()
-            .flat_map_iter(|b| {
-                // Conservative block test: enough cameras may see foreground in it, and not
-                // too many cameras see it whole without any foreground.
-                let (mut possible, mut certain_misses) = (0, 0);
-                for (c, integral) in integrals.iter().enumerate() {
-                    let Some(integral) = integral else { continue };
-                    let rect = self.rects[c][b];
-                    if rect.x0 > rect.x1 {
-                        continue; // the camera does not see this block
-                    }
-                    if integral.sum(rect.grown(band as u16, integral)) > 0 {
-                        possible += 1;
-                    } else if rect.whole {
-                        certain_misses += 1;
-                    }
-                    // A partly visible block without foreground in view: its visible voxels
-                    // miss this camera, the others are not seen by it; neither counts here.
+        // Conservative test of a block or super-block from its rectangles: enough cameras may
+        // see foreground in it, and not too many see it whole without any. A super-block's
+        // rectangle holds its blocks', so a super-block that fails holds no block that passes.
+        let viable = |rects: &[Vec<BlockRect>], b: usize| {
+            let (mut possible, mut certain_misses) = (0, 0);
+            for (c, integral) in integrals.iter().enumerate() {
+                let Some(integral) = integral else { continue };
+                let rect = rects[c][b];
+                if rect.x0 > rect.x1 {
+                    continue; // the camera does not see this block
                 }
-                let block_viable = possible >= needed.saturating_sub(max_misses) && certain_misses <= max_misses;
+                if integral.sum(rect.grown(band as u16, integral)) > 0 {
+                    possible += 1;
+                } else if rect.whole {
+                    certain_misses += 1;
+                }
+                // A partly visible block without foreground in view: its visible voxels
+                // miss this camera, the others are not seen by it; neither counts here.
+            }
+            possible >= needed.saturating_sub(max_misses) && certain_misses <= max_misses
+        };
+        let [bx, by, bz] = self.spec.blocks;
+        let supers = super_dims(self.spec.blocks);
+        let mut occupied: Vec<u32> = (0..supers.iter().product::<usize>())
+            .into_par_iter()
+            .filter(|&sb| viable(&self.super_rects, sb))
+            .flat_map_iter(|sb| {
+                let (sx, sy, sz) = (sb % supers[0], (sb / supers[0]) % supers[1], sb / (supers[0] * supers[1]));
+                let zs = sz * SUPER..(sz * SUPER + SUPER).min(bz);
+                zs.flat_map(move |z| {
+                    (sy * SUPER..(sy * SUPER + SUPER).min(by)).flat_map(move |y| {
+                        (sx * SUPER..(sx * SUPER + SUPER).min(bx)).map(move |x| (z * by + y) * bx + x)
+                    })
+                })
+            })
+            .flat_map_iter(|b| {
+                let block_viable = viable(&self.rects, b);
                 let first = b * BLOCK_VOXELS;
                 let pixels: Vec<Option<&[u32]>> = if block_viable {
                     (0..silhouettes.len()).map(|c| self.block_pixels(c, b)).collect()
@@ -360,8 +379,55 @@ impl VoxelTables {
                 })
             })
             .collect();
+        // Super-blocks visit the voxels out of id order; the grid keeps them sorted.
+        occupied.par_sort_unstable();
         OccupancyGrid { spec: self.spec.clone(), occupied }
     }
+}
+
+/// Blocks per super-block along each axis.
+const SUPER: usize = 4;
+
+/// Super-blocks along x, y, z for a grid of `blocks`.
+fn super_dims(blocks: [usize; 3]) -> [usize; 3] {
+    blocks.map(|n| n.div_ceil(SUPER))
+}
+
+/// Per super-block, the union of its blocks' rectangles in one camera: unseen when no block
+/// is seen, whole only when every block is.
+fn super_block_rects(spec: &GridSpec, rects: &[BlockRect]) -> Vec<BlockRect> {
+    let [bx, by, bz] = spec.blocks;
+    let supers = super_dims(spec.blocks);
+    let mut out = vec![UNSEEN_RECT; supers.iter().product()];
+    let mut all_whole = vec![true; out.len()];
+    for z in 0..bz {
+        for y in 0..by {
+            for x in 0..bx {
+                let sb = ((z / SUPER) * supers[1] + y / SUPER) * supers[0] + x / SUPER;
+                let r = rects[(z * by + y) * bx + x];
+                all_whole[sb] &= r.whole && r.x0 <= r.x1;
+                if r.x0 > r.x1 {
+                    continue;
+                }
+                let u = &mut out[sb];
+                *u = if u.x0 > u.x1 {
+                    r
+                } else {
+                    BlockRect {
+                        x0: u.x0.min(r.x0),
+                        y0: u.y0.min(r.y0),
+                        x1: u.x1.max(r.x1),
+                        y1: u.y1.max(r.y1),
+                        whole: false,
+                    }
+                };
+            }
+        }
+    }
+    for (u, whole) in out.iter_mut().zip(all_whole) {
+        u.whole = whole && u.x0 <= u.x1;
+    }
+    out
 }
 
 /// The pixel of every voxel of block `block` in `camera` ([`NOT_SEEN`] where it is off the
@@ -1015,7 +1081,7 @@ mod tests {
         assert_eq!(
             tables.memory_bytes(),
             tables.rays.iter().map(|r| r.len() * 12).sum::<usize>()
-                + tables.rects.iter().map(|r| r.len() * 8).sum::<usize>(),
+                + tables.rects.iter().chain(&tables.super_rects).map(|r| r.len() * 8).sum::<usize>(),
             "nothing projected yet"
         );
         let (mut seen, mut unseen) = (0, 0);
@@ -1046,6 +1112,56 @@ mod tests {
             }
         }
         assert!(seen > 1000 && unseen > 100, "{seen} seen, {unseen} unseen");
+    }
+
+    #[test]
+    fn block_and_super_block_culling_changes_no_voxel() {
+        // The carving tests super-blocks, then blocks, then voxels; the culling must only
+        // save work. Reference: every voxel of the grid through the per-voxel rule alone,
+        // with the tolerated miss and its band, on two boxes and with one camera absent.
+        let cameras = ring(4);
+        let params = HullParams { cell_m: 0.02, ..HullParams::default() };
+        let spec = GridSpec::from_bounds(Point3::new(-1.0, -1.0, 0.0), Point3::new(1.0, 1.0, 0.6), params.cell_m);
+        let tables = VoxelTables::new(&cameras, spec.clone(), params.clone());
+        let mut masks = box_silhouettes(&cameras, Point3::new(-0.7, -0.6, 0.0), Point3::new(-0.3, -0.3, 0.3));
+        for (m, other) in
+            masks.iter_mut().zip(box_silhouettes(&cameras, Point3::new(0.2, 0.3, 0.0), Point3::new(0.6, 0.6, 0.25)))
+        {
+            for (a, b) in m.as_mut().iter_mut().zip(other.as_raw()) {
+                *a = (*a).max(*b);
+            }
+        }
+        for absent in [None, Some(2)] {
+            let given: Vec<Option<&GrayImage>> =
+                masks.iter().enumerate().map(|(c, m)| (Some(c) != absent).then_some(m)).collect();
+            let present = given.iter().filter(|m| m.is_some()).count();
+            let needed = params.min_views.min(present).max(2);
+            let band = i64::from(params.miss_band_px);
+            let reference: Vec<u32> = (0..spec.voxel_count() as u32)
+                .filter(|&v| {
+                    let (mut views, mut misses) = (0, 0);
+                    for (c, mask) in given.iter().enumerate() {
+                        let (Some(mask), Some(pixel)) = (mask, tables.voxel_pixel(c, v)) else { continue };
+                        views += 1;
+                        if mask.as_raw()[pixel as usize] == 0 {
+                            if !near_foreground(mask, pixel, band) {
+                                return false;
+                            }
+                            misses += 1;
+                        }
+                    }
+                    views >= needed && misses <= params.allowed_misses(views)
+                })
+                .collect();
+            let carved = tables.carve(&given);
+            assert!(reference.len() > 1000, "{} voxels", reference.len());
+            assert!(
+                carved.occupied() == &reference[..],
+                "camera {absent:?} absent: {} voxels carved, {} by the per-voxel rule",
+                carved.occupied().len(),
+                reference.len()
+            );
+        }
     }
 
     #[test]
