@@ -1060,6 +1060,17 @@ mod tests {
             .collect()
     }
 
+    /// Silhouettes of two analytic boxes (each given by its low and high corners).
+    fn two_box_silhouettes(cameras: &CameraArray, a: [Point3<f64>; 2], b: [Point3<f64>; 2]) -> Vec<GrayImage> {
+        let mut masks = box_silhouettes(cameras, a[0], a[1]);
+        for (m, other) in masks.iter_mut().zip(box_silhouettes(cameras, b[0], b[1])) {
+            for (x, y) in m.as_mut().iter_mut().zip(other.as_raw()) {
+                *x = (*x).max(*y);
+            }
+        }
+        masks
+    }
+
     #[test]
     fn block_major_ids_round_trip() {
         let spec = GridSpec::from_bounds(Point3::new(-1.0, -1.0, 0.0), Point3::new(1.0, 0.5, 0.3), 0.05);
@@ -1123,14 +1134,11 @@ mod tests {
         let params = HullParams { cell_m: 0.02, ..HullParams::default() };
         let spec = GridSpec::from_bounds(Point3::new(-1.0, -1.0, 0.0), Point3::new(1.0, 1.0, 0.6), params.cell_m);
         let tables = VoxelTables::new(&cameras, spec.clone(), params.clone());
-        let mut masks = box_silhouettes(&cameras, Point3::new(-0.7, -0.6, 0.0), Point3::new(-0.3, -0.3, 0.3));
-        for (m, other) in
-            masks.iter_mut().zip(box_silhouettes(&cameras, Point3::new(0.2, 0.3, 0.0), Point3::new(0.6, 0.6, 0.25)))
-        {
-            for (a, b) in m.as_mut().iter_mut().zip(other.as_raw()) {
-                *a = (*a).max(*b);
-            }
-        }
+        let masks = two_box_silhouettes(
+            &cameras,
+            [Point3::new(-0.7, -0.6, 0.0), Point3::new(-0.3, -0.3, 0.3)],
+            [Point3::new(0.2, 0.3, 0.0), Point3::new(0.6, 0.6, 0.25)],
+        );
         for absent in [None, Some(2)] {
             let given: Vec<Option<&GrayImage>> =
                 masks.iter().enumerate().map(|(c, m)| (Some(c) != absent).then_some(m)).collect();
@@ -1170,14 +1178,11 @@ mod tests {
         let params = HullParams { cell_m: 0.02, miss_band_px: 0, ..HullParams::default() };
         let spec = GridSpec::from_bounds(Point3::new(-1.0, -1.0, 0.0), Point3::new(1.0, 1.0, 0.6), params.cell_m);
         let tables = VoxelTables::new(&cameras, spec.clone(), params);
-        let mut masks = box_silhouettes(&cameras, Point3::new(-0.7, -0.7, 0.0), Point3::new(-0.4, -0.4, 0.3));
-        for (m, other) in
-            masks.iter_mut().zip(box_silhouettes(&cameras, Point3::new(0.3, 0.3, 0.0), Point3::new(0.6, 0.6, 0.3)))
-        {
-            for (a, b) in m.as_mut().iter_mut().zip(other.as_raw()) {
-                *a = (*a).max(*b);
-            }
-        }
+        let masks = two_box_silhouettes(
+            &cameras,
+            [Point3::new(-0.7, -0.7, 0.0), Point3::new(-0.4, -0.4, 0.3)],
+            [Point3::new(0.3, 0.3, 0.0), Point3::new(0.6, 0.6, 0.3)],
+        );
         let candidates = tables.carve(&masks.iter().map(Some).collect::<Vec<_>>()).components(0.004);
         assert_eq!(candidates.len(), 2);
         let mut volume = CandidateVolume::new(&spec, &candidates);
