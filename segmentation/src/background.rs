@@ -178,7 +178,7 @@ pub struct SegmentScratch {
 struct ErosionScratch {
     horizontal: Vec<bool>,
     eroded: Vec<bool>,
-    prefix: Vec<u32>,
+    row_any: Vec<bool>,
     counts: Vec<u32>,
 }
 
@@ -903,46 +903,67 @@ type PixelBox = (usize, usize, usize, usize);
 fn erosion_survivors_bbox(data: &[u8], w: usize, h: usize, r: usize, scratch: &mut ErosionScratch) -> Option<PixelBox> {
     // Windows are clipped at the image border (outside counts as foreground), as imageproc's
     // erosion does.
-    let all_set = |prefix: &[u32], i: usize, n: usize| {
-        let (lo, hi) = (i.saturating_sub(r), (i + r).min(n - 1));
-        (prefix[hi + 1] - prefix[lo]) as usize == hi - lo + 1
-    };
-    let ErosionScratch { horizontal, eroded, prefix, counts } = scratch;
+    let ErosionScratch { horizontal, eroded, row_any, counts } = scratch;
     horizontal.clear();
     horizontal.resize(w * h, false);
-    prefix.clear();
-    prefix.resize(w + 1, 0);
+    row_any.clear();
+    row_any.resize(h, false);
+    // Horizontal, by runs: a pixel of the run [s, e) survives when its clipped window lies in
+    // the run, i.e. from s + r (s itself at the left border) to before e - r (e at the right).
     for y in 0..h {
-        for x in 0..w {
-            prefix[x + 1] = prefix[x] + u32::from(data[y * w + x] != 0);
-        }
-        for x in 0..w {
-            horizontal[y * w + x] = all_set(prefix, x, w);
+        let row = &data[y * w..(y + 1) * w];
+        let out = &mut horizontal[y * w..(y + 1) * w];
+        let mut x = 0;
+        while x < w {
+            if row[x] == 0 {
+                x += 1;
+                continue;
+            }
+            let s = x;
+            while x < w && row[x] != 0 {
+                x += 1;
+            }
+            let lo = if s == 0 { 0 } else { s + r };
+            let hi = if x == w { w } else { x.saturating_sub(r) };
+            if lo < hi {
+                out[lo..hi].fill(true);
+                row_any[y] = true;
+            }
         }
     }
     // Vertical: a sliding window over rows, per-column counts of horizontal survivors
-    // (row-major, so the pass streams through memory).
+    // (row-major, so the pass streams through memory). Rows without survivors add nothing,
+    // and a window holding one of them erodes every column: both are skipped, so the pass
+    // costs what the robots' rows cost.
     let mut bbox: Option<PixelBox> = None;
     eroded.clear();
     eroded.resize(w * h, false);
     counts.clear();
     counts.resize(w, 0);
-    let add_row = |counts: &mut [u32], y: usize, sign: i32| {
+    let mut nonempty = 0u32;
+    let add_row = |counts: &mut [u32], nonempty: &mut u32, y: usize, sign: i32| {
+        if !row_any[y] {
+            return;
+        }
+        *nonempty = (*nonempty as i32 + sign) as u32;
         for (c, v) in counts.iter_mut().zip(&horizontal[y * w..(y + 1) * w]) {
             *c = (*c as i32 + sign * i32::from(*v)) as u32;
         }
     };
     for y in 0..r.min(h) {
-        add_row(counts, y, 1);
+        add_row(counts, &mut nonempty, y, 1);
     }
     for y in 0..h {
         if y + r < h {
-            add_row(counts, y + r, 1);
+            add_row(counts, &mut nonempty, y + r, 1);
         }
         if y > r {
-            add_row(counts, y - r - 1, -1);
+            add_row(counts, &mut nonempty, y - r - 1, -1);
         }
         let window = ((y + r).min(h - 1) - y.saturating_sub(r) + 1) as u32;
+        if nonempty < window {
+            continue;
+        }
         for x in 0..w {
             if counts[x] == window {
                 eroded[y * w + x] = true;
