@@ -13,14 +13,16 @@
 //! then separates their silhouettes by their different motions, which is what the seed's
 //! motion segmentation is for.
 //!
-//! **Positions.** A robot's floor position is the centroid of its hull carved again from the
-//! final curves (each voxel must project into the robot's refined region in every camera that
-//! sees it, one miss tolerated from four cameras), without the hull's phantom roof and floor
-//! skirt ([`visualhull::hull::body_centre`]); its height is that of the point the rays
-//! through its regions' centroids meet ([`crate::position`]), which the phantom roof does
-//! not lift. Its velocity is the motion's, moved to that point. (Carving further by the
-//! refined depths was tried and made positions worse: depth from a robot's own motion is
-//! observable only to some centimetres at 4 m.)
+//! **Positions.** A robot's position is the point the rays through its regions' centroids
+//! meet, over the cameras that see it whole ([`crate::position`]); when fewer than two do,
+//! the centroid of its hull carved again from the final curves (each voxel must project into
+//! the robot's refined region in every camera that sees it, one miss tolerated from four
+//! cameras), without the hull's phantom roof and floor skirt
+//! ([`visualhull::hull::body_centre`]). That refined hull also gives the body's footprint
+//! which tells the robot's pixels from the dark floor at its foot. Its velocity is the
+//! motion's, moved to that point. (Carving further by the refined depths was tried and made
+//! positions worse: depth from a robot's own motion is observable only to some centimetres
+//! at 4 m.)
 
 use crate::hull::{CameraStatus, HullError, HullFrame, HullStage};
 use crate::position::{BodyFootprint, centroid_position};
@@ -378,10 +380,11 @@ impl Locator {
                     .map_or(candidate.centroid_m, |l| visualhull::hull::body_centre_in(tables.spec(), &body, l));
                 let footprint = layers.as_ref().map(|l| BodyFootprint::of(tables.spec(), &body, l));
                 // The rays through the regions' centroids, triangulated: on `single`, tracked,
-                // 4.8 / 6.0 mm XY / 3D against 5.2 / 6.4 for the refined hull's XY with the same
-                // height (every preset gains 0.4-1.5 mm). The hull's centroid is biased even from true masks (its phantom volume
-                // depends on where the robot stands among the cameras: 5.1 mm XY from the true
-                // masks, where the rays give 3.1); the refined hull stays the fallback.
+                // 4.8 / 6.0 mm XY / 3D against 5.2 / 6.4 for the refined hull's XY with the
+                // same height (every preset gains 0.4-1.5 mm). The hull's centroid is biased
+                // even from true masks (its phantom volume depends on where the robot stands
+                // among the cameras: 5.1 mm XY from the true masks, where the rays give 3.1);
+                // the refined hull stays the fallback.
                 let position = centroid_position(label, &states, &self.geometry, hull_position, footprint.as_ref())
                     .filter(|p| inside_grown_box(p, candidate, 0.1))
                     .unwrap_or(hull_position);
@@ -526,10 +529,9 @@ fn candidate_of(voxels: Vec<u32>, spec: &visualhull::hull::GridSpec) -> RobotCan
     }
 }
 
-/// The body centre ([`visualhull::hull::body_centre`]) of a candidate's voxels that survive
-/// carving by the refined regions: each must project into region `label` in every camera
-/// that sees it, one miss tolerated from [`HullParams::tolerate_miss_from`] cameras. `None`
-/// when nothing survives. (Carving a box grown around the candidate instead, so that the
+/// The candidate's voxels that survive carving by the refined regions: each must project
+/// into region `label` in every camera that sees it, one miss tolerated from
+/// [`HullParams::tolerate_miss_from`] cameras; empty when nothing survives. (Carving a box grown around the candidate instead, so that the
 /// curves could win back what the silhouettes missed, raised the hull's roof: 22 mm 3D
 /// error on `single` against 15.6.)
 fn refined_voxels(
