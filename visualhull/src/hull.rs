@@ -1060,6 +1060,14 @@ mod tests {
             .collect()
     }
 
+    /// Four ring cameras and their tables over a 2 x 2 x 0.6 m grid.
+    fn ring_tables(params: HullParams) -> (CameraArray, GridSpec, VoxelTables) {
+        let cameras = ring(4);
+        let spec = GridSpec::from_bounds(Point3::new(-1.0, -1.0, 0.0), Point3::new(1.0, 1.0, 0.6), params.cell_m);
+        let tables = VoxelTables::new(&cameras, spec.clone(), params);
+        (cameras, spec, tables)
+    }
+
     /// Silhouettes of two analytic boxes (each given by its low and high corners).
     fn two_box_silhouettes(cameras: &CameraArray, a: [Point3<f64>; 2], b: [Point3<f64>; 2]) -> Vec<GrayImage> {
         let mut masks = box_silhouettes(cameras, a[0], a[1]);
@@ -1130,10 +1138,8 @@ mod tests {
         // The carving tests super-blocks, then blocks, then voxels; the culling must only
         // save work. Reference: every voxel of the grid through the per-voxel rule alone,
         // with the tolerated miss and its band, on two boxes and with one camera absent.
-        let cameras = ring(4);
         let params = HullParams { cell_m: 0.02, ..HullParams::default() };
-        let spec = GridSpec::from_bounds(Point3::new(-1.0, -1.0, 0.0), Point3::new(1.0, 1.0, 0.6), params.cell_m);
-        let tables = VoxelTables::new(&cameras, spec.clone(), params.clone());
+        let (cameras, spec, tables) = ring_tables(params.clone());
         let masks = two_box_silhouettes(
             &cameras,
             [Point3::new(-0.7, -0.6, 0.0), Point3::new(-0.3, -0.3, 0.3)],
@@ -1174,10 +1180,8 @@ mod tests {
 
     #[test]
     fn relabelling_a_candidate_volume_equals_labelling_afresh() {
-        let cameras = ring(4);
-        let params = HullParams { cell_m: 0.02, miss_band_px: 0, ..HullParams::default() };
-        let spec = GridSpec::from_bounds(Point3::new(-1.0, -1.0, 0.0), Point3::new(1.0, 1.0, 0.6), params.cell_m);
-        let tables = VoxelTables::new(&cameras, spec.clone(), params);
+        let (cameras, spec, tables) =
+            ring_tables(HullParams { cell_m: 0.02, miss_band_px: 0, ..HullParams::default() });
         let masks = two_box_silhouettes(
             &cameras,
             [Point3::new(-0.7, -0.7, 0.0), Point3::new(-0.4, -0.4, 0.3)],
@@ -1198,11 +1202,9 @@ mod tests {
 
     #[test]
     fn carving_an_analytic_box_contains_it_and_stays_close() {
-        let cameras = ring(4);
         // The strict hull (no tolerated miss): this checks the geometry, not the tolerance.
-        let params = HullParams { cell_m: 0.02, miss_band_px: 0, ..HullParams::default() };
-        let spec = GridSpec::from_bounds(Point3::new(-1.0, -1.0, 0.0), Point3::new(1.0, 1.0, 0.6), params.cell_m);
-        let tables = VoxelTables::new(&cameras, spec.clone(), params);
+        let (cameras, spec, tables) =
+            ring_tables(HullParams { cell_m: 0.02, miss_band_px: 0, ..HullParams::default() });
         let (lo, hi) = (Point3::new(0.1, -0.3, 0.0), Point3::new(0.55, 0.05, 0.3));
         let masks = box_silhouettes(&cameras, lo, hi);
         let grid = tables.carve(&masks.iter().map(Some).collect::<Vec<_>>());
@@ -1268,10 +1270,7 @@ mod tests {
 
     #[test]
     fn empty_space_and_a_missing_camera() {
-        let cameras = ring(4);
-        let params = HullParams::default();
-        let spec = GridSpec::from_bounds(Point3::new(-1.0, -1.0, 0.0), Point3::new(1.0, 1.0, 0.6), params.cell_m);
-        let tables = VoxelTables::new(&cameras, spec, params);
+        let (cameras, _, tables) = ring_tables(HullParams::default());
         let empty: Vec<GrayImage> = (0..4).map(|_| GrayImage::new(320, 240)).collect();
         assert!(tables.carve(&empty.iter().map(Some).collect::<Vec<_>>()).occupied().is_empty());
         // With three cameras present no miss is tolerated, and the box is still found.
