@@ -22,7 +22,7 @@ use nalgebra::{
     IsometryMatrix3, Matrix2x3, Matrix3, Matrix6, Point2, Point3, Rotation3, Translation3, Vector3, Vector6,
 };
 use thiserror::Error;
-use visualhull::calibration::{CalibrationError, Landmark, estimate_pose};
+use visualhull::calibration::{CalibrationError, Landmark, PoseEstimate, estimate_pose};
 use visualhull::{Camera, Distortion, Intrinsics, Resolution};
 
 /// Pinhole intrinsics of the onboard camera (px); its images are taken as undistorted.
@@ -210,18 +210,29 @@ pub(crate) fn library_camera(camera: &OnboardCamera) -> Result<Camera, OnboardEr
     .map_err(|e| OnboardError::Camera(e.to_string()))
 }
 
+/// The one-frame solution (linear, then Levenberg-Marquardt) of every step that shows at
+/// least [`MIN_INITIAL_LANDMARKS`] landmarks, without odometry or any other step: what
+/// per-frame PnP gives, the reference the filters must beat. `None` for the other steps and
+/// for degenerate landmark sets.
+pub fn one_frame_poses(camera: &OnboardCamera, steps: &[Step]) -> Result<Vec<Option<PoseEstimate>>, OnboardError> {
+    let cam = library_camera(camera)?;
+    Ok(steps
+        .iter()
+        .map(|s| {
+            let landmarks: Vec<Landmark> =
+                s.observations.iter().map(|(w, p)| Landmark { world: *w, pixel: *p }).collect();
+            (landmarks.len() >= MIN_INITIAL_LANDMARKS).then(|| estimate_pose(&cam, &landmarks).ok()).flatten()
+        })
+        .collect())
+}
+
 /// The odometry noise (per-axis σ of translation in m and rotation in rad, per step) from the
 /// data: wherever two consecutive steps each show enough landmarks for a one-frame solution,
 /// the reported motion is compared with the motion between the two solutions. The spread of
 /// the differences (robustly, 1.4826 MAD) minus what the one-frame solutions' own
 /// covariances explain is the odometry's. `None` when fewer than 5 such pairs exist.
 pub fn odometry_noise_from_data(camera: &OnboardCamera, steps: &[Step]) -> Option<(f64, f64)> {
-    let cam = library_camera(camera).ok()?;
-    let solve = |s: &Step| {
-        let landmarks: Vec<Landmark> = s.observations.iter().map(|(w, p)| Landmark { world: *w, pixel: *p }).collect();
-        (landmarks.len() >= MIN_INITIAL_LANDMARKS).then(|| estimate_pose(&cam, &landmarks).ok()).flatten()
-    };
-    let solutions: Vec<_> = steps.iter().map(solve).collect();
+    let solutions = one_frame_poses(camera, steps).ok()?;
     let (mut dt, mut dr, mut pnp_t, mut pnp_r) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for (k, step) in steps.iter().enumerate().skip(1) {
         let (Some(odometry), Some(a), Some(b)) = (&step.odometry, &solutions[k - 1], &solutions[k]) else { continue };
@@ -535,6 +546,46 @@ mod tests {
             );
             assert!(ekf_p <= bound * batch_p && ekf_r <= bound * batch_r, "{which:?}");
             assert!(smooth_p <= 1.5 * batch_p && smooth_r <= 1.5 * batch_r, "{which:?}: smoothed");
+        }
+    }
+
+    /// The premise: fused with odometry, the filter does at least as well as per-frame
+    /// PnP wherever PnP has a pose, on every experiment and seed; and PnP has none where a
+    /// step shows fewer than 6 landmarks.
+    #[test]
+    fn the_ekf_does_at_least_as_well_as_per_frame_pnp() {
+        for seed in [1, 2, 3] {
+            for which in [Experiment::Accurate, Experiment::Sparse, Experiment::DistortedOdometry] {
+                let s = experiment(which, seed);
+                let (k, steps) = steps_of(&s);
+                let pnp = one_frame_poses(&k, &steps).unwrap();
+                for (p, step) in pnp.iter().zip(&steps) {
+                    assert_eq!(p.is_some(), step.observations.len() >= MIN_INITIAL_LANDMARKS);
+                }
+                let ekf = track_ekf_smoothed(&k, &steps, &EkfParams::default()).unwrap();
+                let (mut e_ekf, mut e_pnp, mut n) = ((0.0, 0.0), (0.0, 0.0), 0.0);
+                for ((p, e), t) in pnp.iter().zip(&ekf).zip(&s.truth) {
+                    let Some(p) = p else { continue };
+                    let error = |pose: &IsometryMatrix3<f64>| {
+                        (
+                            (pose.translation.vector - t.translation.vector).norm(),
+                            pose.rotation.rotation_to(&t.rotation).angle(),
+                        )
+                    };
+                    let (a, b) = (error(&e.world_from_camera), error(&p.world_from_camera));
+                    e_ekf = (e_ekf.0 + a.0, e_ekf.1 + a.1);
+                    e_pnp = (e_pnp.0 + b.0, e_pnp.1 + b.1);
+                    n += 1.0;
+                }
+                println!(
+                    "{which:?} seed {seed}: ekf {:.2} mm {:.3} mrad, PnP {:.2} mm {:.3} mrad over {n} steps",
+                    e_ekf.0 / n * 1e3,
+                    e_ekf.1 / n * 1e3,
+                    e_pnp.0 / n * 1e3,
+                    e_pnp.1 / n * 1e3
+                );
+                assert!(e_ekf.0 <= e_pnp.0 && e_ekf.1 <= e_pnp.1, "{which:?} seed {seed}");
+            }
         }
     }
 

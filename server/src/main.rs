@@ -369,8 +369,8 @@ fn onboard(args: OnboardArgs) -> Result<()> {
 
 fn onboard_bench(args: OnboardBenchArgs) -> Result<()> {
     use fixtures::onboard::{Experiment, experiment};
-    use pose::onboard::{EkfParams, batch_optimum, track_ekf, track_ekf_smoothed};
-    println!("experiment       method        mean mm  mean mrad  final mm  final mrad");
+    use pose::onboard::{EkfParams, batch_optimum, one_frame_poses, track_ekf, track_ekf_smoothed};
+    println!("experiment       method          steps  mean mm  mean mrad  final mm  final mrad");
     for (name, which) in [
         ("exp1 accurate", Experiment::Accurate),
         ("exp2 sparse", Experiment::Sparse),
@@ -380,27 +380,43 @@ fn onboard_bench(args: OnboardBenchArgs) -> Result<()> {
         let (camera, steps) = ispace::onboard::scenario_steps(&s);
         let params = EkfParams::default();
         let smoothed: Vec<_> =
-            track_ekf_smoothed(&camera, &steps, &params)?.iter().map(|p| p.world_from_camera).collect();
-        let causal: Vec<_> = track_ekf(&camera, &steps, &params)?.iter().map(|p| p.world_from_camera).collect();
-        let batch = batch_optimum(&camera, &steps, &params, &smoothed)?;
-        let furtak: Vec<_> = pose::furtak::track_furtak(&camera, &steps)?.iter().map(|p| p.world_from_camera).collect();
-        for (method, poses) in
-            [("ekf", &smoothed), ("ekf --causal", &causal), ("furtak", &furtak), ("batch optimum", &batch)]
-        {
+            track_ekf_smoothed(&camera, &steps, &params)?.iter().map(|p| Some(p.world_from_camera)).collect();
+        let causal: Vec<_> = track_ekf(&camera, &steps, &params)?.iter().map(|p| Some(p.world_from_camera)).collect();
+        let estimates: Vec<_> = smoothed.iter().flatten().copied().collect();
+        let batch: Vec<_> = batch_optimum(&camera, &steps, &params, &estimates)?.into_iter().map(Some).collect();
+        let furtak: Vec<_> =
+            pose::furtak::track_furtak(&camera, &steps)?.iter().map(|p| Some(p.world_from_camera)).collect();
+        // Per-frame PnP: only the steps with enough landmarks have a pose.
+        let one_frame: Vec<_> =
+            one_frame_poses(&camera, &steps)?.iter().map(|p| p.as_ref().map(|p| p.world_from_camera)).collect();
+        for (method, poses) in [
+            ("ekf", &smoothed),
+            ("ekf --causal", &causal),
+            ("furtak", &furtak),
+            ("one-frame PnP", &one_frame),
+            ("batch optimum", &batch),
+        ] {
             let errors: Vec<(f64, f64)> = poses
                 .iter()
                 .zip(&s.truth)
-                .map(|(p, t)| {
+                .filter_map(|(p, t)| {
+                    let p = p.as_ref()?;
                     let cos = ((p.rotation.matrix().transpose() * t.rotation.matrix()).trace() - 1.0) / 2.0;
-                    ((p.translation.vector - t.translation.vector).norm(), cos.clamp(-1.0, 1.0).acos())
+                    Some(((p.translation.vector - t.translation.vector).norm(), cos.clamp(-1.0, 1.0).acos()))
                 })
                 .collect();
             let n = errors.len().max(1) as f64;
             let (mean_p, mean_r) =
                 (errors.iter().map(|e| e.0).sum::<f64>() / n, errors.iter().map(|e| e.1).sum::<f64>() / n);
-            let (last_p, last_r) = errors.last().copied().unwrap_or((f64::NAN, f64::NAN));
+            let last = poses.last().and_then(|p| p.as_ref()).zip(s.truth.last()).map(|(p, t)| {
+                let cos = ((p.rotation.matrix().transpose() * t.rotation.matrix()).trace() - 1.0) / 2.0;
+                ((p.translation.vector - t.translation.vector).norm(), cos.clamp(-1.0, 1.0).acos())
+            });
+            let (last_p, last_r) = last.unwrap_or((f64::NAN, f64::NAN));
             println!(
-                "{name:<16} {method:<13} {:>7.2}  {:>9.3}  {:>8.2}  {:>10.3}",
+                "{name:<16} {method:<14} {:>3}/{:<3} {:>7.2}  {:>9.3}  {:>8.2}  {:>10.3}",
+                errors.len(),
+                poses.len(),
                 mean_p * 1e3,
                 mean_r * 1e3,
                 last_p * 1e3,
