@@ -414,6 +414,39 @@ fn quantised_noise_sigma(deviations: &mut [f32]) -> f32 {
     sum / (below.len() + 1) as f32 / 0.657
 }
 
+/// Pixels whose medians are sorted side by side: the compare-exchanges run on this many
+/// lanes at once (a vector register's worth of bytes, twice).
+const MEDIAN_LANES: usize = 64;
+
+/// Per pixel, the median chromaticity over `frames` (the upper median for an even count):
+/// each block of [`MEDIAN_LANES`] pixels is sorted across the frames by odd-even
+/// transposition, whose compare-exchanges are a `min` and a `max` on whole lanes, so the
+/// sort runs on vectors (a per-pixel sort of 12 bytes cost 90-120 ms per 640x480 camera).
+fn chroma_medians(frames: &[&&ChromaImage], pixels: usize) -> Vec<[u8; 2]> {
+    let n = frames.len();
+    let half = n / 2;
+    let mut lanes = vec![[[0u8; MEDIAN_LANES]; 2]; n];
+    let mut median = Vec::with_capacity(pixels);
+    for start in (0..pixels).step_by(MEDIAN_LANES) {
+        let count = MEDIAN_LANES.min(pixels - start);
+        for (frame, [red, green]) in frames.iter().zip(lanes.iter_mut()) {
+            for (j, (r, g)) in red.iter_mut().zip(green.iter_mut()).take(count).enumerate() {
+                [*r, *g] = frame.rg(start + j);
+            }
+        }
+        for pass in 0..n {
+            for i in (pass % 2..n.saturating_sub(1)).step_by(2) {
+                let (low, high) = lanes.split_at_mut(i + 1);
+                for (a, b) in low[i].iter_mut().flatten().zip(high[0].iter_mut().flatten()) {
+                    (*a, *b) = ((*a).min(*b), (*a).max(*b));
+                }
+            }
+        }
+        median.extend((0..count).map(|j| [lanes[half][0][j], lanes[half][1][j]]));
+    }
+    median
+}
+
 /// Whether a camera's first frames, in order, begin with the empty space (the test
 /// [`BackgroundModel::train`] applies): then training needs only them, and the frames spread
 /// over the rest of the sequence that a robust training takes need not be decoded at all.
@@ -600,20 +633,7 @@ impl BackgroundModel {
         let step = frames.len().div_ceil(CHROMA_TRAINING_FRAMES).max(1);
         let frames: Vec<&&ChromaImage> = frames.into_iter().step_by(step).collect();
         let pixels = (self.width * self.height) as usize;
-        let mut columns = [vec![0u8; frames.len()], vec![0u8; frames.len()]];
-        let half = frames.len() / 2;
-        // Per pixel, its chromaticity in every frame, sorted: on at most 15 values the
-        // insertion sort that `sort_unstable` runs on short slices beats a selection.
-        let median: Vec<[u8; 2]> = (0..pixels)
-            .map(|p| {
-                for (k, f) in frames.iter().enumerate() {
-                    [columns[0][k], columns[1][k]] = f.rg(p);
-                }
-                columns[0].sort_unstable();
-                columns[1].sort_unstable();
-                [columns[0][half], columns[1][half]]
-            })
-            .collect();
+        let median = chroma_medians(&frames, pixels);
         // Chromaticity noise over a sample of pixels, both channels, every frame.
         let mut deviations: Vec<f32> = (0..pixels)
             .step_by(7)
@@ -1282,6 +1302,33 @@ mod tests {
     }
 
     proptest::proptest! {
+        /// The lane-wise transposition sort gives every pixel the median a sort of its own
+        /// values gives, for any frame count and a pixel count off the lane width.
+        #[test]
+        fn chroma_medians_equal_a_per_pixel_sort(frames in 1usize..16, width in 1u32..150, seed in 0u64..1000) {
+            let height = 3;
+            let images: Vec<ChromaImage> = (0..frames)
+                .map(|k| {
+                    let rgb = (0..width * height * 3)
+                        .map(|i| (fixtures::noise::hash4(seed, k as u64, u64::from(i), 0, 0) % 256) as u8)
+                        .collect();
+                    ChromaImage::from_rgb8(width, height, rgb).unwrap()
+                })
+                .collect();
+            let refs: Vec<&ChromaImage> = images.iter().collect();
+            let refs: Vec<&&ChromaImage> = refs.iter().collect();
+            let pixels = (width * height) as usize;
+            let medians = chroma_medians(&refs, pixels);
+            proptest::prop_assert_eq!(medians.len(), pixels);
+            for (p, m) in medians.iter().enumerate() {
+                for (channel, median) in m.iter().enumerate() {
+                    let mut values: Vec<u8> = images.iter().map(|f| f.rg(p)[channel]).collect();
+                    values.sort_unstable();
+                    proptest::prop_assert_eq!(*median, values[frames / 2]);
+                }
+            }
+        }
+
         /// The cropped clean-up equals the whole-image one (its slow twin) on random blobs,
         /// holes and speckle.
         #[test]
