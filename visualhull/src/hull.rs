@@ -194,19 +194,28 @@ impl VoxelTables {
     pub fn new(cameras: &CameraArray, spec: GridSpec, params: HullParams) -> Self {
         let blocks = spec.blocks.iter().product::<usize>();
         let per_camera = |camera: &Camera| -> Vec<BlockRect> {
+            // The block's image from its corners, edge and face midpoints (edges bow under
+            // distortion), clipped to the image. Neighbouring blocks share those points: they
+            // form a lattice at half-block steps, projected once (an eighth of 27 per block).
+            let [bx, by, bz] = spec.blocks;
+            let lattice = [2 * bx + 1, 2 * by + 1, 2 * bz + 1];
+            let half_block = 0.5 * spec.cell_m * BLOCK as f64;
+            let projected: Vec<Option<Point2<f64>>> = (0..lattice.iter().product::<usize>())
+                .into_par_iter()
+                .map(|l| {
+                    let (lx, ly, lz) = (l % lattice[0], (l / lattice[0]) % lattice[1], l / (lattice[0] * lattice[1]));
+                    camera.project(&(spec.origin_m + Vector3::new(lx as f64, ly as f64, lz as f64) * half_block))
+                })
+                .collect();
             (0..blocks)
                 .into_par_iter()
                 .map(|b| {
-                    let first = (b * BLOCK_VOXELS) as u32;
-                    // The block's image from its corners, edge and face midpoints (edges bow
-                    // under distortion), clipped to the image.
-                    let corner = spec.centre(first) - Vector3::repeat(0.5 * spec.cell_m);
-                    let size = spec.cell_m * BLOCK as f64;
+                    let (bxi, byi, bzi) = (b % bx, (b / bx) % by, b / (bx * by));
                     let (mut lo, mut hi) = ((f64::INFINITY, f64::INFINITY), (f64::NEG_INFINITY, f64::NEG_INFINITY));
                     let (mut whole, mut behind) = (true, false);
                     for i in 0..27 {
-                        let offset = Vector3::new((i % 3) as f64, ((i / 3) % 3) as f64, (i / 9) as f64) * (0.5 * size);
-                        match camera.project(&(corner + offset)) {
+                        let (lx, ly, lz) = (2 * bxi + i % 3, 2 * byi + (i / 3) % 3, 2 * bzi + i / 9);
+                        match projected[(lz * lattice[1] + ly) * lattice[0] + lx] {
                             Some(px) => {
                                 whole &= camera.contains(&px);
                                 lo = (lo.0.min(px.x), lo.1.min(px.y));
