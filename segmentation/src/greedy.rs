@@ -14,6 +14,10 @@
 //! beyond the paper, the background model's verdict: a pixel the silhouette calls background
 //! costs a robot region `silhouette_weight`, and vice versa. Without it a flat robot face
 //! (where `psi = 0` for every motion) could be claimed by the background at no cost.
+//!
+//! The curves of regions whose boxes (grown by `crop_margin_px`) do not meet evolve on crops
+//! of their own, competing only with the background: robots apart in the image cannot
+//! contest a pixel, and one crop spanning them all would cost the area between them.
 
 use crate::constraint::RigidMotion;
 use crate::depth::{DepthParams, DepthReport, depth_plane, plane_depth, refine_depth};
@@ -268,27 +272,25 @@ fn camera_steps(
         report.mean_change_m /= report.pixels as f64;
     }
 
-    // Step 3: curves on the crop around every region.
-    let crop = state.crop.grown(params.crop_margin_px, w, h);
-    let (cw, ch) = ((crop.x1 - crop.x0) as usize, (crop.y1 - crop.y0) as usize);
-    let (Some(first), Some(second), Some(rays)) =
-        (frames.first.level(0), frames.second.level(0), frames.geometry.levels.first())
-    else {
+    // Step 3: curves, on a crop around each group of regions close enough to compete.
+    let (Some(first), Some(second)) = (frames.first.level(0), frames.second.level(0)) else {
         return (report, 0, 0);
     };
+    let groups = curve_groups(&boxes, params.crop_margin_px, w, h);
     let planes: Vec<Option<[f64; 3]>> = (0..=regions)
         .map(|l| {
             if l == 0 { None } else { boxes.get(l).and_then(|b| depth_plane(&state.labels, &state.depth, l as u8, *b)) }
         })
         .collect();
-    let global = |x: usize, y: usize| (y + crop.y0 as usize) * w as usize + x + crop.x0 as usize;
     // The background residual sets the noise scale of every cost in this camera.
     let background_residual = |gi: usize| f64::from(frames.gain * second.image[gi] - first.image[gi]);
-    let mut magnitudes: Vec<f64> = (0..cw * ch)
-        .filter_map(|li| {
-            let gi = global(li % cw, li / cw);
-            (state.silhouette.as_raw()[gi] == 0).then(|| background_residual(gi).abs())
+    let mut magnitudes: Vec<f64> = groups
+        .iter()
+        .flat_map(|(crop, _)| {
+            (crop.y0..crop.y1).flat_map(move |y| (crop.x0..crop.x1).map(move |x| (y * w + x) as usize))
         })
+        .filter(|&gi| state.silhouette.as_raw()[gi] == 0)
+        .map(|gi| background_residual(gi).abs())
         .collect();
     let floor = f64::from(frames.noise_sigma) * 0.3;
     let sigma = if magnitudes.is_empty() {
@@ -297,15 +299,80 @@ fn camera_steps(
         let mid = magnitudes.len() / 2;
         (1.4826 * *magnitudes.select_nth_unstable_by(mid, f64::total_cmp).1).max(floor)
     };
-    let inv_var = 1.0 / (sigma * sigma);
-    let cap = f64::from(params.cost_cap);
-    let beta = params.silhouette_weight;
+    let costs = CurveCosts { motions, planes: &planes, inv_var: 1.0 / (sigma * sigma) };
+    let (mut changed, mut total, mut searched) = (0, 0, PixelBox::default());
+    for (crop, members) in &groups {
+        let (c, t) = evolve_group(state, frames, &costs, params, *crop, members);
+        changed += c;
+        total += t;
+        searched = searched.union(crop);
+    }
+    state.crop = label_boxes(&state.labels, searched, regions).iter().fold(PixelBox::default(), |a, b| a.union(b));
+    (report, changed, total)
+}
+
+/// The regions of one camera in groups whose crops (their boxes grown by `margin`) do not
+/// meet: regions apart in the image cannot compete for a pixel, and evolving them on one crop
+/// spanning both made every pass cost the area between them (two robots across the image cost
+/// 2.5 times one). Each group with its crop, the union of its members' grown boxes; labels
+/// (1-based) with an empty box are left out.
+fn curve_groups(boxes: &[PixelBox], margin: u32, width: u32, height: u32) -> Vec<(PixelBox, Vec<usize>)> {
+    let mut groups: Vec<(PixelBox, Vec<usize>)> = boxes
+        .iter()
+        .enumerate()
+        .skip(1)
+        .filter(|(_, b)| !b.is_empty())
+        .map(|(label, b)| (b.grown(margin, width, height), vec![label]))
+        .collect();
+    // Merging two groups grows their crop, which may then meet a third: repeat until none meet.
+    while let Some((i, j)) = (0..groups.len())
+        .flat_map(|i| (i + 1..groups.len()).map(move |j| (i, j)))
+        .find(|&(i, j)| groups[i].0.intersects(&groups[j].0))
+    {
+        let (crop, members) = groups.swap_remove(j);
+        groups[i].0 = groups[i].0.union(&crop);
+        groups[i].1.extend(members);
+    }
+    groups
+}
+
+/// What the curve costs of a camera are made of: the regions' motions and depth planes (by
+/// label) and the inverse variance of the background residual.
+struct CurveCosts<'a> {
+    motions: &'a [Option<RigidMotion>],
+    planes: &'a [Option<[f64; 3]>],
+    inv_var: f64,
+}
+
+/// Step 3 on one group's crop: the level sets of `members` (labels) against the background,
+/// written back into the state. Returns (changed, total) robot pixels of the crop.
+fn evolve_group(
+    state: &mut CameraState,
+    frames: &CameraFrames<'_>,
+    costs_of: &CurveCosts<'_>,
+    params: &GreedyParams,
+    crop: PixelBox,
+    members: &[usize],
+) -> (usize, usize) {
+    let (w, _) = state.labels.dimensions();
+    let (cw, ch) = ((crop.x1 - crop.x0) as usize, (crop.y1 - crop.y0) as usize);
+    let (Some(first), Some(second), Some(rays)) =
+        (frames.first.level(0), frames.second.level(0), frames.geometry.levels.first())
+    else {
+        return (0, 0);
+    };
+    let global = |x: usize, y: usize| (y + crop.y0 as usize) * w as usize + x + crop.x0 as usize;
+    let background_residual = |gi: usize| f64::from(frames.gain * second.image[gi] - first.image[gi]);
+    let (inv_var, cap, beta) = (costs_of.inv_var, f64::from(params.cost_cap), params.silhouette_weight);
+    // Local labels: 0 background, k the k-th member (no other region reaches the crop).
+    let local_of = |label: u8| members.iter().position(|&m| m == usize::from(label)).map_or(0, |k| k as u8 + 1);
     let labels_raw = state.labels.as_raw();
-    let mut crop_labels: Vec<u8> = (0..cw * ch).map(|li| labels_raw[global(li % cw, li / cw)]).collect();
-    let mut level_set = LevelSet::from_labels(&crop_labels, cw, ch, regions);
+    let mut crop_labels: Vec<u8> = (0..cw * ch).map(|li| local_of(labels_raw[global(li % cw, li / cw)])).collect();
+    let mut level_set = LevelSet::from_labels(&crop_labels, cw, ch, members.len());
     let reach = params.curves.band_px + 1.0;
-    let in_band: Vec<bool> =
-        (0..cw * ch).map(|li| (1..=regions).any(|k| level_set.phi(k).is_some_and(|p| p[li].abs() < reach))).collect();
+    let in_band: Vec<bool> = (0..cw * ch)
+        .map(|li| (1..=members.len()).any(|k| level_set.phi(k).is_some_and(|p| p[li].abs() < reach)))
+        .collect();
     let mut shadow = vec![false; cw * ch];
     for &i in &state.shadows {
         let (x, y) = (i % w, i / w);
@@ -313,7 +380,7 @@ fn camera_steps(
             shadow[(y - crop.y0) as usize * cw + (x - crop.x0) as usize] = true;
         }
     }
-    let mut costs = vec![vec![0.0f32; cw * ch]; regions + 1];
+    let mut costs = vec![vec![0.0f32; cw * ch]; members.len() + 1];
     let depth_raw = state.depth.as_raw();
     #[allow(clippy::needless_range_loop)] // one pixel index into several cost planes
     for li in 0..cw * ch {
@@ -330,9 +397,9 @@ fn camera_steps(
         // of shadow at the robot's foot (a region half a pixel low, 4 mm in XY at 5 m).
         let data0 = if shadow[li] { 0.0 } else { (e0 * e0 * inv_var).min(cap) as f32 };
         costs[0][li] = data0 + if foreground { beta } else { 0.0 };
-        for label in 1..=regions {
+        for (k, &label) in members.iter().enumerate() {
             let prior = if foreground { 0.0 } else { beta };
-            let data = match (&motions[label], planes[label]) {
+            let data = match (&costs_of.motions[label], costs_of.planes[label]) {
                 (Some(motion), Some(plane)) => {
                     let own = labels_raw[gi] == label as u8 && depth_raw[gi] > 0.0;
                     let pixel = Point2::new(f64::from(x as u32 + crop.x0), f64::from(y as u32 + crop.y0));
@@ -349,7 +416,7 @@ fn camera_steps(
                     }
                 }
             };
-            costs[label][li] = data as f32 + prior;
+            costs[k + 1][li] = data as f32 + prior;
         }
     }
     level_set.evolve(&costs, &params.curves);
@@ -365,19 +432,19 @@ fn camera_steps(
             continue;
         }
         changed += 1;
-        state.labels.as_mut()[gi] = new;
-        let depth = if new == 0 {
+        let label = if new == 0 { 0 } else { members[usize::from(new) - 1] };
+        state.labels.as_mut()[gi] = label as u8;
+        let depth = if label == 0 {
             0.0
         } else {
             let pixel = Point2::new(f64::from((li % cw) as u32 + crop.x0), f64::from((li / cw) as u32 + crop.y0));
-            let z = planes[usize::from(new)].map_or(0.0, |p| plane_depth(&p, pixel));
+            let z = costs_of.planes[label].map_or(0.0, |p| plane_depth(&p, pixel));
             let lower = f64::from(hull[gi]) - params.depth.hull_slack_m;
             if hull[gi] > 0.0 { z.max(lower) } else { z }
         };
         state.depth.as_mut()[gi] = depth as f32;
     }
-    state.crop = label_boxes(&state.labels, crop, regions).iter().fold(PixelBox::default(), |a, b| a.union(b));
-    (report, changed, total)
+    (changed, total)
 }
 
 /// `gain I_{t+1}(pi(M P)) - I_t(x)` for the level-0 pixel `gi` at depth `z`.
@@ -391,4 +458,39 @@ fn warped_residual(frames: &CameraFrames<'_>, ray: [f32; 2], z: f64, motion: &Ri
     let pixel = rays.camera.project_from_camera(&Point3::from(moved))?;
     let value = frames.second.level(0)?.value_at(pixel.x as f32, pixel.y as f32)?;
     Some(f64::from(frames.gain * value - frames.first.level(0)?.image[gi]))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn b(x0: u32, y0: u32, x1: u32, y1: u32) -> PixelBox {
+        PixelBox { x0, y0, x1, y1 }
+    }
+
+    #[test]
+    fn regions_apart_evolve_on_crops_of_their_own_and_near_ones_share_one() {
+        // Label 0 (background) has no box; label 3 is absent from this camera.
+        let boxes = [PixelBox::default(), b(10, 10, 30, 30), b(200, 10, 220, 30), PixelBox::default()];
+        let groups = curve_groups(&boxes, 8, 320, 240);
+        assert_eq!(groups, vec![(b(2, 2, 38, 38), vec![1]), (b(192, 2, 228, 38), vec![2])]);
+
+        // Grown by 8 px the two boxes meet (a 12 px gap): one group, one crop.
+        let boxes = [PixelBox::default(), b(10, 10, 30, 30), b(42, 10, 60, 30)];
+        let groups = curve_groups(&boxes, 8, 320, 240);
+        assert_eq!(groups, vec![(b(2, 2, 68, 38), vec![1, 2])]);
+
+        // Regions 1 and 3 meet at a corner; their merged crop reaches region 2, which meets
+        // neither alone: all three end in one group, and no two crops share a pixel.
+        let boxes =
+            [PixelBox::default(), b(10, 10, 30, 30), b(44, 10, 50, 20), b(32, 32, 50, 50), b(300, 200, 310, 230)];
+        let groups = curve_groups(&boxes, 4, 320, 240);
+        assert_eq!(groups.len(), 2);
+        let mut members: Vec<usize> = groups[0].1.clone();
+        members.sort_unstable();
+        assert_eq!(members, vec![1, 2, 3]);
+        assert_eq!(groups[1].1, vec![4]);
+        assert!(!groups[0].0.intersects(&groups[1].0));
+        assert_eq!(groups[1].0, b(296, 196, 314, 234));
+    }
 }

@@ -57,6 +57,16 @@ impl PixelBox {
         }
     }
 
+    /// Whether the two boxes share a pixel.
+    pub fn intersects(&self, other: &Self) -> bool {
+        !self.is_empty()
+            && !other.is_empty()
+            && self.x0 < other.x1
+            && other.x0 < self.x1
+            && self.y0 < other.y1
+            && other.y0 < self.y1
+    }
+
     /// Grown by `margin` pixels on every side, clipped to `width x height`.
     pub fn grown(&self, margin: u32, width: u32, height: u32) -> Self {
         Self {
