@@ -313,9 +313,8 @@ fn camera_steps(
 
 /// The regions of one camera in groups whose crops (their boxes grown by `margin`) do not
 /// meet: regions apart in the image cannot compete for a pixel, and evolving them on one crop
-/// spanning both made every pass cost the area between them (two robots across the image cost
-/// 2.5 times one). Each group with its crop, the union of its members' grown boxes; labels
-/// (1-based) with an empty box are left out.
+/// spanning both made every pass cost the area between them. Each group with its crop, the
+/// union of its members' grown boxes; labels (1-based) with an empty box are left out.
 fn curve_groups(boxes: &[PixelBox], margin: u32, width: u32, height: u32) -> Vec<(PixelBox, Vec<usize>)> {
     let mut groups: Vec<(PixelBox, Vec<usize>)> = boxes
         .iter()
