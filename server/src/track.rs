@@ -3,7 +3,8 @@
 //! measured positions with the measured velocities (seed 001's motion `rho_k`).
 //!
 //! Per axis the state is `(p, v)` with white-acceleration process noise; a measurement is a
-//! position, optionally with a velocity. The yaw rate has its own random-walk filter. A
+//! position, optionally with a velocity. The yaw rate has its own random-walk filter, and the
+//! prediction turns the floor-plane velocity at that rate (a coordinated turn). A
 //! measurement no track claims starts a tentative track, confirmed on its second hit (one
 //! spurious blob never gets an id); a track unmatched for [`TrackerParams::max_missed_s`] is
 //! dropped, so a robot that leaves and comes back later gets a new id.
@@ -148,8 +149,17 @@ impl Tracker {
             return;
         }
         let dt = (timestamp_ns - track.time_ns) as f64 * 1e-9;
+        let v = Vector2::new(track.axes[0].x[1], track.axes[1].x[1]);
         for axis in &mut track.axes {
             axis.predict(dt, self.params.acceleration_m_s2);
+        }
+        // The floor-plane velocity turns at the filtered yaw rate over the interval (a
+        // coordinated turn): the step is the arc's chord, not the tangent, which runs outside
+        // a curve by theta / 2 of the step (2.5 mm per frame for `fast`, 0.1 rad per frame).
+        let (step, turned) = turn(v, track.yaw_rate.0 * dt, dt);
+        for (i, axis) in track.axes.iter_mut().take(2).enumerate() {
+            axis.x[0] += step[i] - v[i] * dt;
+            axis.x[1] = turned[i];
         }
         track.yaw_rate.1 += dt * self.params.yaw_acceleration_rad_s2.powi(2);
         track.time_ns = timestamp_ns;
@@ -226,6 +236,17 @@ impl Tracker {
         self.tracks = tracks;
         (ids, seen)
     }
+}
+
+/// Over `dt`, a floor-plane velocity `v` turning by `theta` at a constant rate: the step
+/// (the chord of the arc) and the final velocity. The step is `dt J(theta) v` with
+/// `J = [[sin t / t, -(1 - cos t) / t], [(1 - cos t) / t, sin t / t]]`.
+fn turn(v: Vector2<f64>, theta: f64, dt: f64) -> (Vector2<f64>, Vector2<f64>) {
+    let (sin, cos) = theta.sin_cos();
+    let (a, b) =
+        if theta.abs() < 1e-6 { (1.0 - theta * theta / 6.0, theta / 2.0) } else { (sin / theta, (1.0 - cos) / theta) };
+    let step = Vector2::new(a * v.x - b * v.y, b * v.x + a * v.y) * dt;
+    (step, Vector2::new(cos * v.x - sin * v.y, sin * v.x + cos * v.y))
 }
 
 fn start(id: u32, timestamp_ns: u64, m: &Measurement) -> Track {
@@ -336,5 +357,29 @@ mod tests {
         }
         let worst = errors.iter().cloned().fold(0.0, f64::max);
         assert!(worst < 0.004, "worst {worst}");
+    }
+
+    #[test]
+    fn a_turning_robot_is_predicted_along_its_arc() {
+        // 0.75 m/s on a circle of 0.5 m (1.5 rad/s, 0.1 rad per frame at 15 Hz), measured
+        // exactly: the prediction one frame ahead lands on the circle. Along the tangent it
+        // would be 2.5 mm outside.
+        let (radius, rate, dt) = (0.5f64, 1.5f64, 1.0 / 15.0);
+        let point = |t: f64| Point3::new(radius * (rate * t).cos(), radius * (rate * t).sin(), 0.15);
+        let velocity = |t: f64| Vector3::new(-radius * rate * (rate * t).sin(), radius * rate * (rate * t).cos(), 0.0);
+        let mut tracker = Tracker::new(TrackerParams::default());
+        let mut worst = 0.0f64;
+        for k in 0..30u64 {
+            let t = k as f64 * dt;
+            if k > 5 {
+                let predicted = tracker.predict((t * 1e9).round() as u64);
+                worst = worst.max((predicted[0].position_m - point(t)).norm());
+            }
+            let mut m = at(point(t).x, point(t).y);
+            m.velocity = Some((velocity(t), 1e-4));
+            m.yaw_rate = Some((rate, 1e-4));
+            tracker.update((t * 1e9).round() as u64, &[m]);
+        }
+        assert!(worst < 5e-4, "worst prediction error {worst} m");
     }
 }
