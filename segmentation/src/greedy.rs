@@ -46,7 +46,9 @@ pub struct GreedyParams {
     pub motion_tolerance_m: f64,
     /// ... no more than this fraction of the robots' pixels changes region ...
     pub label_tolerance: f64,
-    /// ... and the depths change by less than this on average (m).
+    /// ... and the depths change by less than this on average (m). A motion or depth change
+    /// that has stopped shrinking (by a fifth per iteration) counts as below its tolerance:
+    /// it is the noise level of the data, which a fixed tolerance cannot know.
     pub depth_tolerance_m: f64,
     /// Cost of disagreeing with the background model's silhouette (noise-normalised units).
     pub silhouette_weight: f32,
@@ -72,6 +74,10 @@ impl Default for GreedyParams {
         }
     }
 }
+
+/// Motion and depth changes that shrink by less than this factor from one iteration to the
+/// next have settled (see [`minimise`]).
+const STALL_RATIO: f64 = 0.8;
 
 /// One camera's segmentation state through the loop.
 #[derive(Debug, Clone)]
@@ -154,6 +160,7 @@ pub fn minimise(
         .collect();
     let mut converged = false;
     let mut iterations = 0;
+    let mut previous_change = (f64::INFINITY, f64::INFINITY);
     for iteration in 0..params.max_iterations {
         iterations = iteration + 1;
         // Step 1: motions (coarse-to-fine on the first pass, then refinement at full
@@ -199,11 +206,15 @@ pub fn minimise(
             });
         let depth_change = if depth_pixels > 0 { depth_sum / depth_pixels as f64 } else { 0.0 };
         let label_change = if pixels > 0 { changed as f64 / pixels as f64 } else { 0.0 };
-        if iteration > 0
-            && motion_change <= params.motion_tolerance_m
-            && label_change <= params.label_tolerance
-            && depth_change <= params.depth_tolerance_m
-        {
+        // The motions and the depth descent settle at the level their data's noise allows,
+        // which no fixed tolerance knows: a change that has stopped shrinking (by less than a
+        // fifth since the last iteration) is that level, and counts as converged too.
+        let settled =
+            |change: f64, previous: f64, tolerance: f64| change <= tolerance || change > STALL_RATIO * previous;
+        let motion_settled = settled(motion_change, previous_change.0, params.motion_tolerance_m);
+        let depth_settled = settled(depth_change, previous_change.1, params.depth_tolerance_m);
+        previous_change = (motion_change, depth_change);
+        if iteration > 0 && motion_settled && label_change <= params.label_tolerance && depth_settled {
             converged = true;
             break;
         }

@@ -60,9 +60,11 @@ fn a_robot_entering_the_empty_room_is_tracked_with_its_motion() {
     let v = last.robots[0].velocity;
     let error = ((v[0] - row.velocity_m_s[0]).hypot(v[1] - row.velocity_m_s[1])) * frame_s;
     assert!(error <= MAX_RMSE_VELOCITY_M_PER_FRAME, "last frame's velocity off by {error} m/frame");
-    // The greedy loop converges, and its motions are not refused on a textured robot.
+    // The greedy loop converges within the seed's figure (5.97 on average) at this
+    // resolution too, where the depths settle above any fixed tolerance (6.5 iterations with
+    // one at 320x240), and its motions are not refused on a textured robot.
     let mean = run.iterations.iter().sum::<usize>() as f64 / run.iterations.len() as f64;
-    assert!(mean <= 8.0, "{mean} iterations on average");
+    assert!(mean <= 6.0, "{mean} iterations on average");
     assert!(run.refused.is_empty(), "{:?}", run.refused);
 }
 
