@@ -379,8 +379,8 @@ impl Locator {
                     .as_ref()
                     .map_or(candidate.centroid_m, |l| visualhull::hull::body_centre_in(tables.spec(), &body, l));
                 let footprint = layers.as_ref().map(|l| BodyFootprint::of(tables.spec(), &body, l));
-                // The rays through the regions' centroids, triangulated: on `single`, tracked,
-                // 4.8 / 6.0 mm XY / 3D against 5.2 / 6.4 for the refined hull's XY with the
+                // The rays through the regions' centroids, triangulated: on `single`, tracked (when
+                // introduced), 4.8 / 6.0 mm XY / 3D against 5.2 / 6.4 for the refined hull's XY with the
                 // same height (every preset gains 0.4-1.5 mm). The hull's centroid is biased
                 // even from true masks (its phantom volume depends on where the robot stands
                 // among the cameras: 5.1 mm XY from the true masks, where the rays give 3.1);
@@ -402,7 +402,14 @@ impl Locator {
                     let sigma_v =
                         (estimate.covariance[(0, 0)] + estimate.covariance[(1, 1)]).max(0.0).sqrt() / interval_s;
                     let sigma_w = estimate.covariance[(5, 5)].max(0.0).sqrt() / interval_s;
-                    m.velocity = Some((v, sigma_v.max(1e-4 / interval_s)));
+                    // The least-squares covariance knows the pixel noise, not the model's
+                    // errors (shading that changes as the robot turns, depth, the outline):
+                    // on the fixtures it claims 0.04 mm per frame where the velocities are
+                    // 0.9 mm off, and a filter that believes it integrates their bias (at
+                    // 30 Hz, 8 mm of drift across single's path). A motion is not measured
+                    // better than a fraction of a pixel of its finest view.
+                    let floor = motion_floor_m(&self.geometry, &position).map_or(0.0, |f| f / interval_s);
+                    m.velocity = Some((v, sigma_v.max(1e-4 / interval_s).max(floor)));
                     m.yaw_rate = Some((w.z, sigma_w.max(1e-4 / interval_s)));
                     m.angular_velocity = Some(w);
                 }
@@ -424,6 +431,22 @@ impl Locator {
             times,
         }
     }
+}
+
+/// Smallest error of a measured motion, in pixels of the camera that sees the robot finest:
+/// a quarter pixel, the accuracy image alignment reaches on real data with its model errors.
+const MOTION_FLOOR_PX: f64 = 0.25;
+
+/// [`MOTION_FLOOR_PX`] in metres at `position`: the pixel footprint of the nearest view.
+fn motion_floor_m(geometry: &[CameraGeometry], position: &Point3<f64>) -> Option<f64> {
+    geometry
+        .iter()
+        .filter_map(|g| {
+            let z = g.to_camera(position).z;
+            let fu = g.levels.first()?.camera.intrinsics().fu;
+            (z > 0.0 && fu > 0.0).then(|| MOTION_FLOOR_PX * z / fu)
+        })
+        .reduce(f64::min)
 }
 
 /// Typical per-axis error of a hull centroid: a third of a voxel.
