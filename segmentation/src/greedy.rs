@@ -76,8 +76,16 @@ impl Default for GreedyParams {
 }
 
 /// Motion and depth changes that shrink by less than this factor from one iteration to the
-/// next have settled (see [`minimise`]).
+/// next have settled (see [`settled`]).
 const STALL_RATIO: f64 = 0.8;
+
+/// Whether an iteration's `change` has settled: below its `tolerance`, or no longer shrinking
+/// from the `previous` iteration's. The motions and the depth descent settle at the level
+/// their data's noise allows, which no fixed tolerance knows. An infinite change (a motion
+/// found or refused) has not settled.
+fn settled(change: f64, previous: f64, tolerance: f64) -> bool {
+    change <= tolerance || (change.is_finite() && change > STALL_RATIO * previous)
+}
 
 /// One camera's segmentation state through the loop.
 #[derive(Debug, Clone)]
@@ -206,11 +214,6 @@ pub fn minimise(
             });
         let depth_change = if depth_pixels > 0 { depth_sum / depth_pixels as f64 } else { 0.0 };
         let label_change = if pixels > 0 { changed as f64 / pixels as f64 } else { 0.0 };
-        // The motions and the depth descent settle at the level their data's noise allows,
-        // which no fixed tolerance knows: a change that has stopped shrinking (by less than a
-        // fifth since the last iteration) is that level, and counts as converged too.
-        let settled =
-            |change: f64, previous: f64, tolerance: f64| change <= tolerance || change > STALL_RATIO * previous;
         let motion_settled = settled(motion_change, previous_change.0, params.motion_tolerance_m);
         let depth_settled = settled(depth_change, previous_change.1, params.depth_tolerance_m);
         previous_change = (motion_change, depth_change);
@@ -476,6 +479,16 @@ mod tests {
 
     fn b(x0: u32, y0: u32, x1: u32, y1: u32) -> PixelBox {
         PixelBox { x0, y0, x1, y1 }
+    }
+
+    #[test]
+    fn a_change_settles_below_its_tolerance_or_once_it_stops_shrinking() {
+        assert!(settled(0.5, 10.0, 1.0), "below the tolerance");
+        assert!(!settled(1.5, 2.4, 1.0), "still shrinking by more than a fifth");
+        assert!(settled(2.0, 2.4, 1.0), "stalled above the tolerance");
+        assert!(!settled(5.0, f64::INFINITY, 1.0), "the first change has nothing to stall against");
+        assert!(!settled(f64::INFINITY, f64::INFINITY, 1.0), "a motion found or refused");
+        assert!(!settled(f64::INFINITY, 0.3, 1.0), "a motion found or refused after a settled one");
     }
 
     #[test]
