@@ -379,9 +379,10 @@ impl Locator {
                     .as_ref()
                     .map_or(candidate.centroid_m, |l| visualhull::hull::body_centre_in(tables.spec(), &body, l));
                 let footprint = layers.as_ref().map(|l| BodyFootprint::of(tables.spec(), &body, l));
-                // The rays through the regions' centroids, triangulated: on `single`, tracked (when
-                // introduced), 4.8 / 6.0 mm XY / 3D against 5.2 / 6.4 for the refined hull's XY with the
-                // same height (every preset gains 0.4-1.5 mm). The hull's centroid is biased
+                // The rays through the regions' centroids, triangulated: on `single`, tracked
+                // (when introduced), 4.8 / 6.0 mm XY / 3D against 5.2 / 6.4 for the refined
+                // hull's XY with the same height (every preset gains 0.4-1.5 mm). The hull's
+                // centroid is biased
                 // even from true masks (its phantom volume depends on where the robot stands
                 // among the cameras: 5.1 mm XY from the true masks, where the rays give 3.1);
                 // the refined hull stays the fallback.
@@ -554,9 +555,9 @@ fn candidate_of(voxels: Vec<u32>, spec: &visualhull::hull::GridSpec) -> RobotCan
 
 /// The candidate's voxels that survive carving by the refined regions: each must project
 /// into region `label` in every camera that sees it, one miss tolerated from
-/// [`HullParams::tolerate_miss_from`] cameras; empty when nothing survives. (Carving a box grown around the candidate instead, so that the
-/// curves could win back what the silhouettes missed, raised the hull's roof: 22 mm 3D
-/// error on `single` against 15.6.)
+/// [`HullParams::tolerate_miss_from`] cameras; empty when nothing survives. (Carving a box
+/// grown around the candidate instead, so that the curves could win back what the
+/// silhouettes missed, raised the hull's roof: 22 mm 3D error on `single` against 15.6.)
 fn refined_voxels(
     candidate: &RobotCandidate,
     label: u8,

@@ -396,22 +396,17 @@ fn onboard_bench(args: OnboardBenchArgs) -> Result<()> {
             ("one-frame PnP", &one_frame),
             ("batch optimum", &batch),
         ] {
-            let errors: Vec<(f64, f64)> = poses
-                .iter()
-                .zip(&s.truth)
-                .filter_map(|(p, t)| {
-                    let p = p.as_ref()?;
-                    let cos = ((p.rotation.matrix().transpose() * t.rotation.matrix()).trace() - 1.0) / 2.0;
-                    Some(((p.translation.vector - t.translation.vector).norm(), cos.clamp(-1.0, 1.0).acos()))
+            // Position (m) and rotation (rad) error of a pose, where there is one.
+            let error = |p: &Option<nalgebra::IsometryMatrix3<f64>>, t: &nalgebra::IsometryMatrix3<f64>| {
+                p.as_ref().map(|p| {
+                    ((p.translation.vector - t.translation.vector).norm(), p.rotation.rotation_to(&t.rotation).angle())
                 })
-                .collect();
+            };
+            let errors: Vec<(f64, f64)> = poses.iter().zip(&s.truth).filter_map(|(p, t)| error(p, t)).collect();
             let n = errors.len().max(1) as f64;
             let (mean_p, mean_r) =
                 (errors.iter().map(|e| e.0).sum::<f64>() / n, errors.iter().map(|e| e.1).sum::<f64>() / n);
-            let last = poses.last().and_then(|p| p.as_ref()).zip(s.truth.last()).map(|(p, t)| {
-                let cos = ((p.rotation.matrix().transpose() * t.rotation.matrix()).trace() - 1.0) / 2.0;
-                ((p.translation.vector - t.translation.vector).norm(), cos.clamp(-1.0, 1.0).acos())
-            });
+            let last = poses.last().zip(s.truth.last()).and_then(|(p, t)| error(p, t));
             let (last_p, last_r) = last.unwrap_or((f64::NAN, f64::NAN));
             println!(
                 "{name:<16} {method:<14} {:>3}/{:<3} {:>7.2}  {:>9.3}  {:>8.2}  {:>10.3}",
