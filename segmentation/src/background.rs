@@ -227,13 +227,26 @@ impl ChromaImage {
     #[inline]
     fn rg(&self, i: usize) -> [u8; 2] {
         let p = &self.rgb[3 * i..3 * i + 3];
-        let sum = u32::from(p[0]) + u32::from(p[1]) + u32::from(p[2]);
-        if sum == 0 {
-            return [85, 85];
-        }
-        let scale = 255.0 / sum as f32;
-        [(f32::from(p[0]) * scale) as u8, (f32::from(p[1]) * scale) as u8]
+        chromaticity(p[0], p[1], p[2])
     }
+
+    /// The chromaticities of the pixels from `start` on, as many as `red` holds (`green` as
+    /// long): one branch-free loop, which vectorises.
+    fn rg_into(&self, start: usize, red: &mut [u8], green: &mut [u8]) {
+        let rgb = &self.rgb[3 * start..3 * (start + red.len())];
+        for ((p, r), g) in rgb.chunks_exact(3).zip(red.iter_mut()).zip(green.iter_mut()) {
+            [*r, *g] = chromaticity(p[0], p[1], p[2]);
+        }
+    }
+}
+
+/// `(r, g) / (r + g + b)` scaled to 0..=255; black (no colour) is grey's (85, 85).
+#[inline]
+fn chromaticity(r: u8, g: u8, b: u8) -> [u8; 2] {
+    let sum = f32::from(r) + f32::from(g) + f32::from(b);
+    let scale = if sum > 0.0 { 255.0 / sum } else { 0.0 };
+    let grey = if sum > 0.0 { 0 } else { 85 };
+    [(f32::from(r) * scale) as u8 + grey, (f32::from(g) * scale) as u8 + grey]
 }
 
 /// The background's chromaticity: per-pixel median over the training frames, and the
@@ -401,18 +414,29 @@ fn leading_static_frames(frames: &[&LumaImage], params: &BackgroundParams) -> (V
 /// the mean of the deviations below their 90th percentile, which is 0.657 sigma for a
 /// half-normal. The median absolute deviation, the usual robust choice, is itself an integer
 /// on such data and jumps by a factor of two between noise levels of 1 and 2 units.
-fn quantised_noise_sigma(deviations: &mut [f32]) -> f32 {
-    if deviations.is_empty() {
+fn quantised_noise_sigma(histogram: &[u64; 256]) -> f32 {
+    let total: u64 = histogram.iter().sum();
+    if total == 0 {
         return 0.0;
     }
-    let cut = (deviations.len() * 9 / 10).min(deviations.len() - 1);
-    let (below, at, _) = deviations.select_nth_unstable_by(cut, f32::total_cmp);
-    let limit = *at;
-    // Ties at the cut belong with the values below it (on integer data the cut is an integer
-    // that many deviations share): count them in up to the 90 %.
-    let sum: f32 = below.iter().sum::<f32>() + limit;
-    sum / (below.len() + 1) as f32 / 0.657
+    // The smallest `cut + 1` deviations: ties at the cut belong with the values below it (on
+    // integer data the cut is an integer that many deviations share).
+    let mut wanted = (total * 9 / 10).min(total - 1) + 1;
+    let kept = wanted;
+    let mut sum = 0u64;
+    for (value, &count) in histogram.iter().enumerate() {
+        let take = count.min(wanted);
+        sum += take * value as u64;
+        wanted -= take;
+        if wanted == 0 {
+            break;
+        }
+    }
+    sum as f32 / kept as f32 / 0.657
 }
+
+/// Pixels per block of the silhouette's first scan (see [`BackgroundModel::segment_colour`]).
+const SCAN_BLOCK: usize = 64;
 
 /// Pixels whose medians are sorted side by side: the compare-exchanges run on this many
 /// lanes at once (a vector register's worth of bytes, twice).
@@ -425,26 +449,37 @@ const MEDIAN_LANES: usize = 64;
 fn chroma_medians(frames: &[&&ChromaImage], pixels: usize) -> Vec<[u8; 2]> {
     let n = frames.len();
     let half = n / 2;
-    let mut lanes = vec![[[0u8; MEDIAN_LANES]; 2]; n];
+    // Per frame one block: red chromaticities in the first half, green in the second.
+    let mut lanes = vec![[0u8; 2 * MEDIAN_LANES]; n];
     let mut median = Vec::with_capacity(pixels);
     for start in (0..pixels).step_by(MEDIAN_LANES) {
         let count = MEDIAN_LANES.min(pixels - start);
-        for (frame, [red, green]) in frames.iter().zip(lanes.iter_mut()) {
-            for (j, (r, g)) in red.iter_mut().zip(green.iter_mut()).take(count).enumerate() {
-                [*r, *g] = frame.rg(start + j);
-            }
+        for (frame, block) in frames.iter().zip(lanes.iter_mut()) {
+            let (red, green) = block.split_at_mut(MEDIAN_LANES);
+            frame.rg_into(start, &mut red[..count], &mut green[..count]);
         }
         for pass in 0..n {
             for i in (pass % 2..n.saturating_sub(1)).step_by(2) {
                 let (low, high) = lanes.split_at_mut(i + 1);
-                for (a, b) in low[i].iter_mut().flatten().zip(high[0].iter_mut().flatten()) {
-                    (*a, *b) = ((*a).min(*b), (*a).max(*b));
-                }
+                compare_exchange(&mut low[i], &mut high[0]);
             }
         }
-        median.extend((0..count).map(|j| [lanes[half][0][j], lanes[half][1][j]]));
+        let (red, green) = lanes[half].split_at(MEDIAN_LANES);
+        median.extend(red.iter().zip(green).take(count).map(|(&r, &g)| [r, g]));
     }
     median
+}
+
+/// Lane-wise `(min, max)` of two blocks: indexed loops over fixed-size arrays, which the
+/// compiler turns into a few vector `min`/`max` instructions (iterator adaptors such as
+/// `flatten` keep it from doing so).
+#[inline]
+fn compare_exchange(low: &mut [u8; 2 * MEDIAN_LANES], high: &mut [u8; 2 * MEDIAN_LANES]) {
+    for k in 0..2 * MEDIAN_LANES {
+        let (a, b) = (low[k], high[k]);
+        low[k] = a.min(b);
+        high[k] = a.max(b);
+    }
 }
 
 /// Whether a camera's first frames, in order, begin with the empty space (the test
@@ -635,17 +670,17 @@ impl BackgroundModel {
         let pixels = (self.width * self.height) as usize;
         let median = chroma_medians(&frames, pixels);
         // Chromaticity noise over a sample of pixels, both channels, every frame.
-        let mut deviations: Vec<f32> = (0..pixels)
-            .step_by(7)
-            .flat_map(|p| {
-                let m = median[p];
-                frames.iter().flat_map(move |f| {
-                    let v = f.rg(p);
-                    [0, 1].map(|k| (f32::from(v[k]) - f32::from(m[k])).abs())
-                })
-            })
-            .collect();
-        let noise = quantised_noise_sigma(&mut deviations).max(1.0);
+        let mut histogram = [0u64; 256];
+        for p in (0..pixels).step_by(7) {
+            let m = median[p];
+            for f in &frames {
+                let v = f.rg(p);
+                for k in 0..2 {
+                    histogram[usize::from(v[k].abs_diff(m[k]))] += 1;
+                }
+            }
+        }
+        let noise = quantised_noise_sigma(&histogram).max(1.0);
         self.chroma = Some(ChromaModel { median, noise });
     }
 
@@ -699,56 +734,73 @@ impl BackgroundModel {
             _ => None,
         };
         let mut seeds = Vec::new();
-        for (i, out) in candidate.iter_mut().enumerate() {
-            let residual = a[i] - expected[i];
-            let level = residual.abs() * self.inv_sigma[i] * inv_g;
-            if level <= weak {
+        // Most of a frame is background: blocks with no pixel over the weak level are
+        // skipped by a branch-free scan (vectorised). Its bound is a hair below the exact test
+        // so that rounding never skips a pixel that test would take.
+        let scan_level = weak * g * (1.0 - 1e-5);
+        for (block, outs) in candidate.chunks_mut(SCAN_BLOCK).enumerate() {
+            let start = block * SCAN_BLOCK;
+            let range = start..start + outs.len();
+            let any = a[range.clone()]
+                .iter()
+                .zip(&expected[range.clone()])
+                .zip(&self.inv_sigma[range])
+                .fold(false, |any, ((v, e), s)| any | ((v - e).abs() * s > scan_level));
+            if !any {
                 continue;
             }
-            unexplained.push(i as u32);
-            let ratio = a[i] / expected[i].max(1e-4);
-            // Chromaticity means nothing in near-black pixels (a robot's unlit face): there
-            // it is noise over a tiny sum, so only pixels well above the noise may pass on it.
-            let same_colour = |ratio: f32| {
-                a[i] > CHROMA_MIN_LEVEL_SIGMAS * self.noise_sigma * g
-                    && colour.is_some_and(|(model, frame)| {
-                        // The 3x3 window's mean chromaticity difference: a third of a single
-                        // pixel's noise, which is what separates a shadow (its scatter grows
-                        // as it darkens) from a robot of another colour.
-                        let (x, y) = (i % w, i / w);
-                        let (mut dr, mut dg, mut n) = (0.0f32, 0.0f32, 0.0f32);
-                        for yy in y.saturating_sub(1)..=(y + 1).min(h - 1) {
-                            for xx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
-                                let [r, gr] = model.delta(frame, yy * w + xx);
-                                dr += r;
-                                dg += gr;
-                                n += 1.0;
+            for (offset, out) in outs.iter_mut().enumerate() {
+                let i = start + offset;
+                let residual = a[i] - expected[i];
+                let level = residual.abs() * self.inv_sigma[i] * inv_g;
+                if level <= weak {
+                    continue;
+                }
+                unexplained.push(i as u32);
+                let ratio = a[i] / expected[i].max(1e-4);
+                // Chromaticity means nothing in near-black pixels (a robot's unlit face): there
+                // it is noise over a tiny sum, so only pixels well above the noise may pass on it.
+                let same_colour = |ratio: f32| {
+                    a[i] > CHROMA_MIN_LEVEL_SIGMAS * self.noise_sigma * g
+                        && colour.is_some_and(|(model, frame)| {
+                            // The 3x3 window's mean chromaticity difference: a third of a single
+                            // pixel's noise, which is what separates a shadow (its scatter grows
+                            // as it darkens) from a robot of another colour.
+                            let (x, y) = (i % w, i / w);
+                            let (mut dr, mut dg, mut n) = (0.0f32, 0.0f32, 0.0f32);
+                            for yy in y.saturating_sub(1)..=(y + 1).min(h - 1) {
+                                for xx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
+                                    let [r, gr] = model.delta(frame, yy * w + xx);
+                                    dr += r;
+                                    dg += gr;
+                                    n += 1.0;
+                                }
                             }
-                        }
-                        let distance = (dr.abs() + dg.abs()) / n;
-                        // Where the chromaticity noise itself reaches the colour differences
-                        // that tell a robot from the floor, the test abstains.
-                        let tolerance = CHROMA_SIGMAS * model.noise / (n.sqrt() * ratio.max(lo));
-                        tolerance <= CHROMA_MAX_TOLERANCE && distance <= tolerance
-                    })
-            };
-            if residual < 0.0
-                && ratio >= lo
-                && ratio <= hi
-                && (ncc(a, expected, w, h, i) >= self.params.shadow_ncc || same_colour(ratio))
-            {
-                shadow_pixels += 1;
-                shadows.push(i as u32);
-                // Explained: the colour growth below must not take it back (a shadow's rim
-                // pixels carry some of the robot's colour).
-                *out = SHADOW;
-                continue;
-            }
-            if level > strong {
-                *out = 255;
-                seeds.push(i);
-            } else {
-                *out = WEAK;
+                            let distance = (dr.abs() + dg.abs()) / n;
+                            // Where the chromaticity noise itself reaches the colour differences
+                            // that tell a robot from the floor, the test abstains.
+                            let tolerance = CHROMA_SIGMAS * model.noise / (n.sqrt() * ratio.max(lo));
+                            tolerance <= CHROMA_MAX_TOLERANCE && distance <= tolerance
+                        })
+                };
+                if residual < 0.0
+                    && ratio >= lo
+                    && ratio <= hi
+                    && (ncc(a, expected, w, h, i) >= self.params.shadow_ncc || same_colour(ratio))
+                {
+                    shadow_pixels += 1;
+                    shadows.push(i as u32);
+                    // Explained: the colour growth below must not take it back (a shadow's rim
+                    // pixels carry some of the robot's colour).
+                    *out = SHADOW;
+                    continue;
+                }
+                if level > strong {
+                    *out = 255;
+                    seeds.push(i);
+                } else {
+                    *out = WEAK;
+                }
             }
         }
         // Grow the strong candidates through 8-connected weak ones and, in colour, through
@@ -1100,7 +1152,7 @@ mod tests {
         // a twentieth of the values are a robot's. The median absolute deviation gives 1.48 or
         // 2.97 for every sigma from 0.9 to 1.9; the estimate follows sigma.
         for sigma in [0.9f32, 1.2, 1.5, 1.9, 3.0] {
-            let mut deviations = Vec::new();
+            let mut histogram = [0u64; 256];
             for p in 0..4000u64 {
                 let base = 80.0 + (p % 97) as f32 / 97.0;
                 let values: Vec<f32> = (0..12u64)
@@ -1113,11 +1165,39 @@ mod tests {
                 let mut sorted = values.clone();
                 sorted.sort_by(f32::total_cmp);
                 let median = sorted[6];
-                deviations.extend(values.iter().map(|v| (v - median).abs()));
+                for v in &values {
+                    histogram[(v - median).abs() as usize] += 1;
+                }
             }
-            let estimate = quantised_noise_sigma(&mut deviations);
+            let estimate = quantised_noise_sigma(&histogram);
             assert!((estimate / sigma - 1.0).abs() < 0.15, "sigma {sigma}: estimated {estimate}");
         }
+    }
+
+    #[test]
+    fn the_block_scan_skips_no_pixel_over_the_weak_level() {
+        // A noisier frame than the training's, on an image whose size is no multiple of the
+        // scan block: many pixels sit near the weak level, isolated or in small groups. Every
+        // pixel the plain per-pixel test finds over that level must be among the unexplained.
+        let base = image(97, 51, texture);
+        let frames: Vec<LumaImage> = (0..8).map(|i| noisy(&base, i, 0.01)).collect();
+        let refs: Vec<&LumaImage> = frames.iter().collect();
+        let model = BackgroundModel::train(&refs, BackgroundParams::default()).unwrap();
+        let frame = noisy(&base, 1234, 0.014);
+        let mut scratch = SegmentScratch::default();
+        let silhouette = model.segment_colour(&frame, None, &mut scratch).unwrap();
+        let inv_g = 1.0 / silhouette.gain;
+        let over: Vec<u32> = (0..frame.as_raw().len())
+            .filter(|&i| {
+                (frame.as_raw()[i] - scratch.expected[i]).abs() * model.inv_sigma[i] * inv_g
+                    > model.params.weak_threshold_sigmas
+            })
+            .map(|i| i as u32)
+            .collect();
+        assert!(over.len() > 20, "only {} pixels over the weak level", over.len());
+        let unexplained: std::collections::HashSet<u32> = silhouette.unexplained.iter().copied().collect();
+        let missed = over.iter().filter(|i| !unexplained.contains(i)).count();
+        assert_eq!(missed, 0, "{missed} of {} pixels over the weak level skipped", over.len());
     }
 
     #[test]
