@@ -435,8 +435,9 @@ fn quantised_noise_sigma(histogram: &[u64; 256]) -> f32 {
     sum as f32 / kept as f32 / 0.657
 }
 
-/// Pixels per block of the silhouette's first scan (see [`BackgroundModel::segment_colour`]).
-const SCAN_BLOCK: usize = 64;
+/// Pixels per block of the silhouette's scan for marked pixels (see
+/// [`BackgroundModel::segment_colour`]): a vector register's worth of bytes.
+const SCAN_BLOCK: usize = 32;
 
 /// Pixels whose medians are sorted side by side: the compare-exchanges run on this many
 /// lanes at once (a vector register's worth of bytes, twice).
@@ -734,22 +735,24 @@ impl BackgroundModel {
             _ => None,
         };
         let mut seeds = Vec::new();
-        // Most of a frame is background: blocks with no pixel over the weak level are
-        // skipped by a branch-free scan (vectorised). Its bound is a hair below the exact test
-        // so that rounding never skips a pixel that test would take.
+        // Most pixels are background: a branch-free pass (vectorised) marks those over the
+        // weak level, and only they take the tests below, found by skipping unmarked blocks
+        // with an OR over each. The mark's bound is a hair below the exact test so that
+        // rounding never skips a pixel that test would take.
         let scan_level = weak * g * (1.0 - 1e-5);
+        for ((out, v), (e, s)) in candidate.iter_mut().zip(a).zip(expected.iter().zip(&self.inv_sigma)) {
+            *out = u8::from((v - e).abs() * s > scan_level);
+        }
         for (block, outs) in candidate.chunks_mut(SCAN_BLOCK).enumerate() {
-            let start = block * SCAN_BLOCK;
-            let range = start..start + outs.len();
-            let any = a[range.clone()]
-                .iter()
-                .zip(&expected[range.clone()])
-                .zip(&self.inv_sigma[range])
-                .fold(false, |any, ((v, e), s)| any | ((v - e).abs() * s > scan_level));
-            if !any {
+            if outs.iter().fold(0u8, |any, &v| any | v) == 0 {
                 continue;
             }
+            let start = block * SCAN_BLOCK;
             for (offset, out) in outs.iter_mut().enumerate() {
+                if *out == 0 {
+                    continue;
+                }
+                *out = UNTESTED;
                 let i = start + offset;
                 let residual = a[i] - expected[i];
                 let level = residual.abs() * self.inv_sigma[i] * inv_g;
@@ -852,12 +855,11 @@ impl BackgroundModel {
             }
         }
         for v in data.iter_mut() {
-            if *v != 255 {
-                *v = 0;
-            }
+            // Branch-free, so that it vectorises.
+            *v = u8::from(*v == 255).wrapping_neg();
         }
         let mask = clean_up(candidate, w, h, self.params.min_component_fraction, &mut scratch.erosion);
-        let foreground = mask.as_raw().iter().filter(|v| **v != 0).count();
+        let foreground: usize = mask.as_raw().iter().map(|&v| usize::from(v != 0)).sum();
         Ok(Silhouette {
             foreground_fraction: foreground as f32 / (w * h) as f32,
             mask,
@@ -987,6 +989,11 @@ fn erosion_survivors_bbox(data: &[u8], w: usize, h: usize, r: usize, scratch: &m
         let out = &mut horizontal[y * w..(y + 1) * w];
         let mut x = 0;
         while x < w {
+            // Empty stretches 32 bytes at a time (an OR over a vector), most of every row.
+            if x + 32 <= w && row[x..x + 32].iter().fold(0u8, |any, &v| any | v) == 0 {
+                x += 32;
+                continue;
+            }
             if row[x] == 0 {
                 x += 1;
                 continue;
