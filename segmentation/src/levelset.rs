@@ -39,13 +39,15 @@ pub struct LevelSet {
     width: usize,
     height: usize,
     phi: Vec<Vec<f32>>,
+    /// The functions have evolved since they were last signed distances.
+    evolved: bool,
 }
 
 impl LevelSet {
     /// Signed distances of each region `1..=regions` of a label crop (0 = background).
     pub fn from_labels(labels: &[u8], width: usize, height: usize, regions: usize) -> Self {
         let phi = (1..=regions).map(|k| signed_distance(labels, width, height, k as u8)).collect();
-        Self { width, height, phi }
+        Self { width, height, phi, evolved: false }
     }
 
     /// The level-set function of region `k` (1-based).
@@ -67,11 +69,17 @@ impl LevelSet {
     }
 
     /// Evolves every region against the costs `costs[j]` (`j = 0` background, `j = k` region
-    /// k), each `width x height`.
+    /// k), each `width x height`. Afterwards the functions' zero levels are the new curves;
+    /// they are re-initialised to signed distances between steps, and at the start of the
+    /// next evolution, not after the last step: reading the regions off
+    /// ([`Self::labels_into`]) does not need it.
     pub fn evolve(&mut self, costs: &[Vec<f32>], params: &CurveParams) {
         let (w, h) = (self.width, self.height);
         if w < 3 || h < 3 || costs.len() != self.phi.len() + 1 {
             return;
+        }
+        if self.evolved {
+            self.reinitialise();
         }
         // Per region the competition speed `xi_k - min_{j != k} xi_j`, fixed during the steps.
         let speeds: Vec<Vec<f32>> = (1..costs.len())
@@ -128,10 +136,13 @@ impl LevelSet {
                 }
                 phi.copy_from_slice(&next);
             }
-            if (step + 1) % params.reinit_every.max(1) == 0 || step + 1 == params.steps {
+            // Between steps only: after the last one the regions are read off the signs
+            // (`labels_into`), which a re-initialisation would leave as they are.
+            if step + 1 < params.steps && (step + 1) % params.reinit_every.max(1) == 0 {
                 self.reinitialise();
             }
         }
+        self.evolved = params.steps > 0;
     }
 
     /// Resets every function to the signed distance of its current zero level, keeping the
