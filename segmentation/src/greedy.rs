@@ -56,6 +56,11 @@ pub struct GreedyParams {
     pub cost_cap: f32,
     /// Pixels around the robots that the curves may claim.
     pub crop_margin_px: u32,
+    /// The coarsest pyramid level of the motion's refinements after the first iteration.
+    /// They start from the last solution, good to a fraction of a pixel, and the curves and
+    /// depths change it by little more: the second level's reach (a few pixels) is ample,
+    /// and the coarser levels cost 10-15 % of the loop for nothing.
+    pub refine_coarsest_level: usize,
 }
 
 impl Default for GreedyParams {
@@ -71,6 +76,7 @@ impl Default for GreedyParams {
             silhouette_weight: 2.0,
             cost_cap: 9.0,
             crop_margin_px: 8,
+            refine_coarsest_level: 1,
         }
     }
 }
@@ -171,8 +177,8 @@ pub fn minimise(
     let mut previous_change = (f64::INFINITY, f64::INFINITY);
     for iteration in 0..params.max_iterations {
         iterations = iteration + 1;
-        // Step 1: motions (coarse-to-fine on the first pass, then refinement at full
-        // resolution from the previous solution).
+        // Step 1: motions (coarse-to-fine on the first pass, then refinement on the finest
+        // levels from the previous solution).
         let mut motion_change = 0.0f64;
         for (region, outcome) in regions.iter().zip(outcomes.iter_mut()) {
             let views = region_views(frames, states, region.label);
@@ -180,6 +186,7 @@ pub fn minimise(
             let mut motion_params = params.motion;
             if iteration > 0 {
                 motion_params.iterations_per_level = motion_params.iterations_per_level.min(3);
+                motion_params.coarsest_level = params.refine_coarsest_level;
             }
             let estimate = estimate_motion(&views, region.label, start, &motion_params);
             if let (Ok(new), Ok(old)) = (&estimate, &outcome.motion) {

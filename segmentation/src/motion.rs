@@ -123,6 +123,9 @@ pub struct MotionParams {
     pub min_samples_per_dof: usize,
     /// Largest accepted condition number of the scaled normal matrix.
     pub max_condition: f64,
+    /// The coarsest pyramid level used: all of them from an uncertain start; a refinement
+    /// from a solution good to a fraction of a pixel needs the finest only.
+    pub coarsest_level: usize,
 }
 
 impl Default for MotionParams {
@@ -135,6 +138,7 @@ impl Default for MotionParams {
             huber_k: 1.345,
             min_samples_per_dof: 20,
             max_condition: 1e7,
+            coarsest_level: usize::MAX,
         }
     }
 }
@@ -207,7 +211,7 @@ pub fn estimate_motion(
     let mut iterations = 0;
     let mut last = None;
     let mut residuals = Vec::new();
-    for level in (0..levels).rev() {
+    for level in (0..levels.min(params.coarsest_level.saturating_add(1))).rev() {
         let samples = collect_samples(views, label, &motion.centre, level, params.max_samples_per_camera);
         let textured = samples.len();
         let needed = params.min_samples_per_dof * columns.len();

@@ -19,6 +19,12 @@ fn luma(rgb: &image::RgbImage) -> LumaImage {
 }
 
 fn motion_error(preset: Preset, frame: usize, step: usize, pyramid: bool) -> (f64, f64) {
+    motion_error_from(preset, frame, step, pyramid, None)
+}
+
+/// `refine_from`: start near the true motion (off by this translation, m) with the motion's
+/// coarsest level at 1, as the greedy loop's refinements do; `None`: from rest, every level.
+fn motion_error_from(preset: Preset, frame: usize, step: usize, pyramid: bool, refine_from: Option<f64>) -> (f64, f64) {
     let config =
         SceneConfig { frames: 40, resolution: Resolution { width: 320, height: 240 }, ..SceneConfig::default() };
     let scene = Scene::preset(preset, &config).unwrap();
@@ -45,10 +51,17 @@ fn motion_error(preset: Preset, frame: usize, step: usize, pyramid: bool) -> (f6
         .collect();
     let (s0, s1) = (&scene.robot_states(frame)[0], &scene.robot_states(frame + step)[0]);
     let centre = Point3::from(s0.centre.coords + Vector3::new(0.01, -0.02, 0.0));
-    let estimate = estimate_motion(&views, 1, RigidMotion::identity(centre), &MotionParams::default()).unwrap();
     // The true motion about `centre`: rotation by the yaw change, the box centre moved.
     let rotation = Rotation3::from_axis_angle(&Vector3::z_axis(), s1.yaw_rad - s0.yaw_rad);
     let truth = RigidMotion { centre: s0.centre, translation: s1.centre - s0.centre, rotation }.about(centre);
+    let (start, params) = match refine_from {
+        None => (RigidMotion::identity(centre), MotionParams::default()),
+        Some(offset_m) => (
+            RigidMotion { translation: truth.translation + Vector3::new(offset_m, -offset_m, 0.0), ..truth },
+            MotionParams { coarsest_level: 1, ..MotionParams::default() },
+        ),
+    };
+    let estimate = estimate_motion(&views, 1, start, &params).unwrap();
     let dt = (estimate.motion.translation - truth.translation).norm();
     let dr = (estimate.motion.rotation.inverse() * truth.rotation).angle();
     (dt, dr)
@@ -70,4 +83,16 @@ fn the_pyramid_recovers_a_large_motion_that_one_level_does_not() {
     assert!(dt < 6e-3, "with the pyramid: {dt} m of about 0.21 m");
     let (flat, _) = motion_error(Preset::Fast, 20, 2, false);
     assert!(flat > 2.0 * dt, "one level {flat} vs pyramid {dt}");
+}
+
+#[test]
+fn a_refinement_from_near_the_solution_needs_only_the_two_finest_levels() {
+    // The greedy loop's later iterations start from the last motion. From 4 mm off (a third
+    // of a pixel at 320x240) the two finest levels find the optimum the whole pyramid finds
+    // from rest.
+    let (full, full_rotation) = motion_error(Preset::Fast, 20, 1, true);
+    let (refined, refined_rotation) = motion_error_from(Preset::Fast, 20, 1, true, Some(0.004));
+    assert!(full < 2e-3, "translation error {full} m per frame from rest");
+    assert!((refined - full).abs() < 2e-4, "refined {refined} m vs {full} m from rest");
+    assert!((refined_rotation - full_rotation).abs() < 1e-3, "refined {refined_rotation} vs {full_rotation} rad");
 }
