@@ -425,21 +425,30 @@ pub fn label_boxes(labels: &GrayImage, crop: PixelBox, count: usize) -> Vec<Pixe
     let mut boxes = vec![PixelBox::default(); count + 1];
     let w = labels.width() as usize;
     let raw = labels.as_raw();
+    let x1 = crop.x1.min(labels.width()) as usize;
+    let x0 = (crop.x0 as usize).min(x1);
     for y in crop.y0..crop.y1.min(labels.height()) {
-        let row = &raw[y as usize * w..(y as usize + 1) * w];
-        for x in crop.x0..crop.x1.min(labels.width()) {
-            let l = usize::from(row[x as usize]);
-            if l == 0 || l > count {
+        let row = &raw[y as usize * w + x0..y as usize * w + x1];
+        // Most rows and stretches hold no region: 32 labels at a time, an OR over a vector.
+        for (chunk_index, chunk) in row.chunks(32).enumerate() {
+            if chunk.iter().fold(0u8, |any, &l| any | l) == 0 {
                 continue;
             }
-            let b = &mut boxes[l];
-            if b.is_empty() {
-                *b = PixelBox { x0: x, y0: y, x1: x + 1, y1: y + 1 };
-            } else {
-                b.x0 = b.x0.min(x);
-                b.y0 = b.y0.min(y);
-                b.x1 = b.x1.max(x + 1);
-                b.y1 = b.y1.max(y + 1);
+            for (offset, &l) in chunk.iter().enumerate() {
+                let l = usize::from(l);
+                if l == 0 || l > count {
+                    continue;
+                }
+                let x = (x0 + chunk_index * 32 + offset) as u32;
+                let b = &mut boxes[l];
+                if b.is_empty() {
+                    *b = PixelBox { x0: x, y0: y, x1: x + 1, y1: y + 1 };
+                } else {
+                    b.x0 = b.x0.min(x);
+                    b.y0 = b.y0.min(y);
+                    b.x1 = b.x1.max(x + 1);
+                    b.y1 = b.y1.max(y + 1);
+                }
             }
         }
     }
@@ -449,6 +458,35 @@ pub fn label_boxes(labels: &GrayImage, crop: PixelBox, count: usize) -> Vec<Pixe
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #[test]
+        fn label_boxes_match_a_plain_scan(
+            width in 1u32..90,
+            height in 1u32..12,
+            seed in 0u64..1000,
+            crop in (0u32..100, 0u32..14, 0u32..100, 0u32..14),
+        ) {
+            // Sparse labels 0..=4 (count 3: label 4 is beyond it and ignored).
+            let labels = GrayImage::from_fn(width, height, |x, y| {
+                let h = (u64::from(x) * 7919 + u64::from(y) * 104_729 + seed * 1_299_709) % 97;
+                image::Luma([if h < 5 { (h % 5) as u8 } else { 0 }])
+            });
+            let crop = PixelBox { x0: crop.0, y0: crop.1, x1: crop.2, y1: crop.3 };
+            let mut expected = vec![PixelBox::default(); 4];
+            for y in crop.y0..crop.y1.min(height) {
+                for x in crop.x0..crop.x1.min(width) {
+                    let l = usize::from(labels.get_pixel(x, y).0[0]);
+                    if l == 0 || l > 3 {
+                        continue;
+                    }
+                    expected[l] = expected[l].union(&PixelBox { x0: x, y0: y, x1: x + 1, y1: y + 1 });
+                }
+            }
+            prop_assert_eq!(label_boxes(&labels, crop, 3), expected);
+        }
+    }
 
     /// Motion recovery on synthetic rows with a known rho: exact without noise, for both
     /// models (the planar model on rows whose other unknowns are zero).
