@@ -56,6 +56,9 @@ pub struct LocateParams {
     pub pyramid: bool,
     /// Ablation: hull centroids only, velocities by finite differences in the tracker.
     pub hull_only: bool,
+    /// Offline runs ([`run_locate`]): revise every track by the fixed-interval smoother once
+    /// the sequence is in (off: the causal filter's estimates, as a live run reports them).
+    pub smooth: bool,
 }
 
 impl Default for LocateParams {
@@ -68,6 +71,7 @@ impl Default for LocateParams {
             max_speed_m_s: 2.0,
             pyramid: true,
             hull_only: false,
+            smooth: true,
         }
     }
 }
@@ -603,6 +607,18 @@ pub struct RobotJson {
     pub angular_velocity: [f64; 3],
 }
 
+impl RobotJson {
+    /// A track's state as written.
+    pub fn of(state: &TrackState) -> Self {
+        Self {
+            id: state.id,
+            position: state.position_m.coords.into(),
+            velocity: state.velocity_m_s.into(),
+            angular_velocity: state.angular_velocity_rad_s.into(),
+        }
+    }
+}
+
 /// One frame-set in the trajectory JSON.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TrajectoryFrameJson {
@@ -622,19 +638,7 @@ pub struct TrajectoryJson {
 impl LocatedFrame {
     /// This frame-set in the trajectory JSON.
     pub fn to_json(&self) -> TrajectoryFrameJson {
-        TrajectoryFrameJson {
-            timestamp_ns: self.timestamp_ns,
-            robots: self
-                .robots
-                .iter()
-                .map(|r| RobotJson {
-                    id: r.id,
-                    position: r.position_m.coords.into(),
-                    velocity: r.velocity_m_s.into(),
-                    angular_velocity: r.angular_velocity_rad_s.into(),
-                })
-                .collect(),
-        }
+        TrajectoryFrameJson { timestamp_ns: self.timestamp_ns, robots: self.robots.iter().map(RobotJson::of).collect() }
     }
 
     /// PNGs for a person to look at: `<dir>/<camera>/<timestamp>_{regions,contours,depth}.png`
@@ -711,7 +715,11 @@ pub fn run_locate(
     progress: &dyn Fn(usize),
 ) -> Result<LocateRun, HullError> {
     let setup_started = Instant::now();
+    let smooth = params.smooth;
     let mut locator = Locator::for_sequence(sequence, params)?;
+    if smooth {
+        locator.tracker = Tracker::with_history(locator.params.tracker);
+    }
     let setup = setup_started.elapsed();
     let truth = sequence.ground_truth()?;
     let frame_s = sequence.frame_period_ns().map_or(1.0 / 15.0, |p| p as f64 * 1e-9);
@@ -738,24 +746,10 @@ pub fn run_locate(
                 }
             }
         }
-        if let (Some(scores), Some(truth)) = (run.scores.as_mut(), truth.as_ref()) {
-            let rows: Vec<_> =
-                truth.iter().filter(|r| r.timestamp_ns.abs_diff(frame.timestamp_ns) <= tolerance).copied().collect();
-            let estimates: Vec<crate::evaluate::ScoredRobot> = frame
-                .robots
-                .iter()
-                .map(|r| crate::evaluate::ScoredRobot {
-                    id: r.id,
-                    position_m: r.position_m,
-                    velocity_m_s: r.velocity_m_s,
-                    yaw_rate_rad_s: r.angular_velocity_rad_s.z,
-                })
-                .collect();
-            scores.add(&estimates, &rows, frame_s);
-        }
         if let Some(dir) = debug_dir {
             frame.write_debug(dir, &cameras)?;
         }
+        // Scored once every frame is in: the smoother revises them.
         run.trajectory.frames.push(frame.to_json());
         run.times.push((decode, frame.times));
         Ok(())
@@ -792,6 +786,33 @@ pub fn run_locate(
         record(&mut run, Some((frame, decode)))?;
     }
     record(&mut run, None)?;
+    if smooth {
+        let smoothed = locator.tracker.smoothed();
+        for frame in &mut run.trajectory.frames {
+            for robot in &mut frame.robots {
+                if let Some(state) = smoothed.get(&(robot.id, frame.timestamp_ns)) {
+                    *robot = RobotJson::of(state);
+                }
+            }
+        }
+    }
+    if let (Some(scores), Some(truth)) = (run.scores.as_mut(), truth.as_ref()) {
+        for frame in &run.trajectory.frames {
+            let rows: Vec<_> =
+                truth.iter().filter(|r| r.timestamp_ns.abs_diff(frame.timestamp_ns) <= tolerance).copied().collect();
+            let estimates: Vec<crate::evaluate::ScoredRobot> = frame
+                .robots
+                .iter()
+                .map(|r| crate::evaluate::ScoredRobot {
+                    id: r.id,
+                    position_m: Point3::from(Vector3::from(r.position)),
+                    velocity_m_s: Vector3::from(r.velocity),
+                    yaw_rate_rad_s: r.angular_velocity[2],
+                })
+                .collect();
+            scores.add(&estimates, &rows, frame_s);
+        }
+    }
     Ok(run)
 }
 

@@ -258,6 +258,10 @@ struct LocateArgs {
     /// Ablation: no coarse-to-fine pyramid (the paper's single linearisation).
     #[arg(long)]
     no_pyramid: bool,
+    /// Report the causal filter's estimates, as a live run would, instead of the tracks
+    /// smoothed over the whole sequence.
+    #[arg(long)]
+    causal: bool,
 }
 
 #[derive(clap::Args)]
@@ -660,7 +664,12 @@ fn locate(args: LocateArgs) -> Result<()> {
     if let Some(ids) = &args.cameras {
         sequence = sequence.with_cameras(ids)?;
     }
-    let params = LocateParams { hull_only: args.hull_only, pyramid: !args.no_pyramid, ..LocateParams::default() };
+    let params = LocateParams {
+        hull_only: args.hull_only,
+        pyramid: !args.no_pyramid,
+        smooth: !args.causal,
+        ..LocateParams::default()
+    };
     let total = sequence.frame_sets().len();
     let bar = progress_bar(total as u64, "locate");
     let run = run_locate(&sequence, params, args.debug_dir.as_deref(), &|done| bar.set_position(done as u64))?;

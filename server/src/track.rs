@@ -8,8 +8,16 @@
 //! measurement no track claims starts a tentative track, confirmed on its second hit (one
 //! spurious blob never gets an id); a track unmatched for [`TrackerParams::max_missed_s`] is
 //! dropped, so a robot that leaves and comes back later gets a new id.
+//!
+//! Offline ([`Tracker::with_history`]) every track keeps its filter's predictions and
+//! estimates, and [`Tracker::smoothed`] runs the Rauch-Tung-Striebel smoother over them:
+//! each estimate then uses the measurements after it as well as before. A causal filter that
+//! fuses a biased velocity (a motion that underestimates a turn) carries the position ahead by
+//! the bias times its memory; the backward pass carries it back by as much, so the smoothed
+//! track keeps the positions' accuracy and the velocities' smoothness without the lag.
 
 use nalgebra::{Matrix2, Point3, Vector2, Vector3};
+use std::collections::HashMap;
 
 /// Tracker settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -99,6 +107,24 @@ struct Track {
     hits: usize,
     last_seen_ns: u64,
     time_ns: u64,
+    /// Offline only: the filter's steps, oldest first.
+    history: Vec<Step>,
+}
+
+/// One filter step of one track, as the smoother needs it.
+#[derive(Debug, Clone)]
+struct Step {
+    time_ns: u64,
+    /// Time since the previous step (s); 0 for the first.
+    dt_s: f64,
+    /// Per axis and the yaw rate, the prediction into this step (the estimate itself for the
+    /// first step).
+    predicted: ([Axis; 3], (f64, f64)),
+    /// The same after this step's measurement (the prediction when there was none).
+    estimated: ([Axis; 3], (f64, f64)),
+    /// Whether a measurement was applied (only those steps are reported).
+    measured: bool,
+    tilt: Vector3<f64>,
 }
 
 impl Track {
@@ -113,12 +139,50 @@ pub struct Tracker {
     params: TrackerParams,
     tracks: Vec<Track>,
     next_id: u32,
+    /// Whether tracks keep their steps for [`Self::smoothed`].
+    keep_history: bool,
+    /// Dropped tracks' histories (offline only).
+    finished: Vec<(u32, Vec<Step>)>,
 }
 
 impl Tracker {
     /// An empty tracker.
     pub fn new(params: TrackerParams) -> Self {
-        Self { params, tracks: Vec::new(), next_id: 1 }
+        Self { params, tracks: Vec::new(), next_id: 1, keep_history: false, finished: Vec::new() }
+    }
+
+    /// A tracker for a recorded sequence: it keeps every track's steps, so that
+    /// [`Self::smoothed`] can revise them once the whole sequence is in (memory grows with
+    /// the sequence; a live tracker must not keep them).
+    pub fn with_history(params: TrackerParams) -> Self {
+        Self { keep_history: true, ..Self::new(params) }
+    }
+
+    /// The smoothed state of every track at every step it was measured, by (id, time):
+    /// the Rauch-Tung-Striebel backward pass over each track's filter steps (see the module
+    /// documentation). Empty without [`Self::with_history`].
+    pub fn smoothed(&self) -> HashMap<(u32, u64), TrackState> {
+        let mut out = HashMap::new();
+        let histories =
+            self.finished.iter().map(|(id, h)| (*id, h)).chain(self.tracks.iter().map(|t| (t.id, &t.history)));
+        for (id, history) in histories {
+            for (step, (axes, yaw_rate)) in history.iter().zip(smooth(history)) {
+                if step.measured {
+                    let track = Track {
+                        id,
+                        axes,
+                        yaw_rate,
+                        tilt: step.tilt,
+                        hits: 0,
+                        last_seen_ns: step.time_ns,
+                        time_ns: step.time_ns,
+                        history: Vec::new(),
+                    };
+                    out.insert((id, step.time_ns), state_of(&track));
+                }
+            }
+        }
+        out
     }
 
     /// The tracks started or updated at `timestamp_ns` that are not confirmed yet: what an
@@ -170,13 +234,20 @@ impl Tracker {
     /// dropped), and the states of the confirmed tracks seen.
     pub fn update(&mut self, timestamp_ns: u64, measurements: &[Measurement]) -> (Vec<u32>, Vec<TrackState>) {
         let tracks = std::mem::take(&mut self.tracks);
-        let mut tracks: Vec<Track> = tracks
+        let (mut tracks, dropped): (Vec<Track>, Vec<Track>) = tracks
             .into_iter()
-            .filter(|t| (timestamp_ns.saturating_sub(t.last_seen_ns)) as f64 * 1e-9 <= self.params.max_missed_s)
-            .collect();
-        for t in &mut tracks {
-            self.advance(t, timestamp_ns);
+            .partition(|t| (timestamp_ns.saturating_sub(t.last_seen_ns)) as f64 * 1e-9 <= self.params.max_missed_s);
+        if self.keep_history {
+            self.finished.extend(dropped.into_iter().map(|t| (t.id, t.history)));
         }
+        // Per track, the time of its last step and its prediction into this one.
+        let mut predictions = Vec::with_capacity(tracks.len());
+        for t in &mut tracks {
+            let previous_ns = t.time_ns;
+            self.advance(t, timestamp_ns);
+            predictions.push((previous_ns, (t.axes.clone(), t.yaw_rate)));
+        }
+        let known = tracks.len();
         // Gated nearest-neighbour association, closest pairs first.
         let mut pairs = Vec::new();
         for (m, measurement) in measurements.iter().enumerate() {
@@ -233,6 +304,30 @@ impl Tracker {
                 seen.push(state_of(track));
             }
         }
+        if self.keep_history {
+            for (index, track) in tracks.iter_mut().enumerate() {
+                let measured = track.last_seen_ns == timestamp_ns;
+                let estimated = (track.axes.clone(), track.yaw_rate);
+                let (dt_s, predicted) = match predictions.get(index).filter(|_| index < known) {
+                    Some((previous_ns, predicted)) if track.history.last().is_some() => {
+                        (timestamp_ns.saturating_sub(*previous_ns) as f64 * 1e-9, predicted.clone())
+                    }
+                    // A new track: its first estimate is its own prediction.
+                    _ => (0.0, estimated.clone()),
+                };
+                if track.history.last().is_some_and(|last| last.time_ns == timestamp_ns) {
+                    continue;
+                }
+                track.history.push(Step {
+                    time_ns: timestamp_ns,
+                    dt_s,
+                    predicted,
+                    estimated,
+                    measured,
+                    tilt: track.tilt,
+                });
+            }
+        }
         self.tracks = tracks;
         (ids, seen)
     }
@@ -259,6 +354,7 @@ fn start(id: u32, timestamp_ns: u64, m: &Measurement) -> Track {
         hits: 0,
         last_seen_ns: timestamp_ns,
         time_ns: timestamp_ns,
+        history: Vec::new(),
     }
 }
 
@@ -277,6 +373,32 @@ fn apply(track: &mut Track, m: &Measurement) {
     if let Some(w) = m.angular_velocity {
         track.tilt = Vector3::new(w.x, w.y, 0.0);
     }
+}
+
+/// Rauch-Tung-Striebel over one track's steps: per axis `C = P_k F^T P_{k+1|k}^-1`,
+/// `x_k|N = x_k + C (x_{k+1|N} - x_{k+1|k})` with the constant-velocity `F`, the yaw rate
+/// as a random walk. The predictions are the filter's own (its coordinated turn included).
+fn smooth(history: &[Step]) -> Vec<([Axis; 3], (f64, f64))> {
+    let mut out: Vec<([Axis; 3], (f64, f64))> = history.iter().map(|s| s.estimated.clone()).collect();
+    for k in (0..history.len().saturating_sub(1)).rev() {
+        let next = &history[k + 1];
+        let f = Matrix2::new(1.0, next.dt_s, 0.0, 1.0);
+        let (later_axes, later_yaw) = out[k + 1].clone();
+        let (axes, yaw) = &mut out[k];
+        for ((axis, predicted), later) in axes.iter_mut().zip(&next.predicted.0).zip(&later_axes) {
+            let Some(inverse) = predicted.p.try_inverse() else { continue };
+            let gain = axis.p * f.transpose() * inverse;
+            axis.x += gain * (later.x - predicted.x);
+            axis.p += gain * (later.p - predicted.p) * gain.transpose();
+        }
+        let (predicted_rate, predicted_var) = next.predicted.1;
+        if predicted_var > 0.0 {
+            let gain = yaw.1 / predicted_var;
+            yaw.0 += gain * (later_yaw.0 - predicted_rate);
+            yaw.1 += gain * gain * (later_yaw.1 - predicted_var);
+        }
+    }
+    out
 }
 
 fn state_of(t: &Track) -> TrackState {
@@ -381,5 +503,66 @@ mod tests {
             tracker.update((t * 1e9).round() as u64, &[m]);
         }
         assert!(worst < 5e-4, "worst prediction error {worst} m");
+    }
+
+    #[test]
+    fn the_smoother_removes_the_lag_a_biased_velocity_causes() {
+        // Along x at 0.3 m/s with +-4 mm of position noise; the measured velocity leans 10 %
+        // to +y (a motion that underestimates a turn). The causal filter carries the position
+        // towards +y by the bias times its memory; the smoothed track does not.
+        let run = |tracker: &mut Tracker| {
+            let mut causal = Vec::new();
+            for k in 0..90u64 {
+                let t = k as f64 / 15.0;
+                let noise = 0.004 * if k % 2 == 0 { 1.0 } else { -1.0 };
+                let mut m = at(0.3 * t, noise);
+                m.velocity = Some((Vector3::new(0.3, 0.03, 0.0), 0.03));
+                let (_, seen) = tracker.update((t * 1e9).round() as u64, &[m]);
+                if let Some(state) = seen.first() {
+                    causal.push(((t * 1e9).round() as u64, state.id, state.position_m.y));
+                }
+            }
+            causal
+        };
+        let mut tracker = Tracker::with_history(TrackerParams::default());
+        let causal = run(&mut tracker);
+        let smoothed = tracker.smoothed();
+        let middle = &causal[20..70];
+        let mean = |values: &mut dyn Iterator<Item = f64>| {
+            let v: Vec<f64> = values.collect();
+            v.iter().sum::<f64>() / v.len() as f64
+        };
+        let causal_bias = mean(&mut middle.iter().map(|(_, _, y)| *y));
+        let smoothed_bias = mean(&mut middle.iter().map(|(t, id, _)| smoothed[&(*id, *t)].position_m.y));
+        assert!(causal_bias > 0.002, "the causal filter leans {causal_bias} m");
+        assert!(smoothed_bias.abs() < 0.25 * causal_bias, "smoothed {smoothed_bias} m vs causal {causal_bias} m");
+        // Every reported step has a smoothed state, and a tracker without history has none.
+        assert_eq!(smoothed.len(), causal.len() + 1, "the tentative first step is smoothed too");
+        let mut live = Tracker::new(TrackerParams::default());
+        run(&mut live);
+        assert!(live.smoothed().is_empty());
+    }
+
+    #[test]
+    fn smoothing_exact_measurements_changes_nothing() {
+        let mut tracker = Tracker::with_history(TrackerParams::default());
+        let mut reported = Vec::new();
+        for k in 0..30u64 {
+            let t = k as f64 / 15.0;
+            let mut m = at(0.2 * t, -0.1 * t);
+            m.velocity = Some((Vector3::new(0.2, -0.1, 0.0), 1e-4));
+            let (_, seen) = tracker.update((t * 1e9).round() as u64, &[m]);
+            reported.extend(seen.iter().map(|s| ((t * 1e9).round() as u64, s.id, t)));
+        }
+        let smoothed = tracker.smoothed();
+        for (time, id, t) in reported {
+            let s = smoothed[&(id, time)];
+            assert!(
+                (s.position_m - Point3::new(0.2 * t, -0.1 * t, 0.15)).norm() < 1e-6,
+                "at {t} s: {:?}",
+                s.position_m
+            );
+            assert!((s.velocity_m_s - Vector3::new(0.2, -0.1, 0.0)).norm() < 1e-4);
+        }
     }
 }
