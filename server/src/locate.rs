@@ -454,7 +454,10 @@ fn motion_floor_m(geometry: &[CameraGeometry], position: &Point3<f64>) -> Option
         .reduce(f64::min)
 }
 
-/// Typical per-axis error of a hull centroid: a third of a voxel.
+/// A hull candidate as a measurement. The position's per-axis sigma is one voxel: a hull
+/// centroid's error, and kept for the rays' positions too, whose errors (3-5 mm on the
+/// fixtures) drift slowly with the robot's place: trusted more (half a pixel or a pixel of
+/// the nearest view), the filter follows that drift and every preset gets worse.
 fn hull_measurement(candidate: &RobotCandidate, tables: &VoxelTables) -> Measurement {
     Measurement {
         position_m: candidate.centroid_m,
