@@ -507,7 +507,7 @@ pub const ENDPOINTS: &[Endpoint] = &[
     Endpoint {
         method: "get",
         path: "/sequences/{id}/trajectory",
-        summary: "The trajectory JSON of a done job",
+        summary: "The trajectory JSON of a done job (tracks smoothed over the whole recording)",
         body: None,
         responses: &[200, 404, 409],
     },
