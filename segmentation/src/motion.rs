@@ -313,7 +313,7 @@ fn collect_samples(
                         continue;
                     }
                     let i = ly as usize * image.width + lx as usize;
-                    let (gx, gy) = (image.gx[i], image.gy[i]);
+                    let (gx, gy) = image.gradient(i);
                     if gx.hypot(gy) < min_gradient {
                         continue;
                     }

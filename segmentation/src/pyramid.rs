@@ -4,14 +4,16 @@
 //! of σ = 1 px): the brightness constraint needs derivatives of a smooth image, and the same
 //! kernel is the anti-alias filter before halving. Level `l + 1` is the 2x2 average of the
 //! smoothed level `l`, smoothed again. Derivatives are central differences of the smoothed
-//! level. A pixel of level `l` covers `2^l x 2^l` pixels of level 0; its centre is at
+//! level (one-sided at the border), taken where they are read: the motion and depth steps
+//! read them at the robots' pixels only, and storing them for every pixel tripled the
+//! pyramid's memory traffic, which is what its construction is bound by. A pixel of level `l` covers `2^l x 2^l` pixels of level 0; its centre is at
 //! `(x + 0.5) 2^l - 0.5` in level-0 pixels (OpenCV pixel centres).
 //!
 //! Buffers are reused from frame to frame ([`Pyramid::rebuild`]): no allocation in steady state.
 
 use crate::LumaImage;
 
-/// One level: the smoothed image and its derivatives, row-major.
+/// One level: the smoothed image, row-major, and its derivatives on demand.
 #[derive(Debug, Clone, Default)]
 pub struct PyramidLevel {
     /// Width in pixels.
@@ -20,10 +22,6 @@ pub struct PyramidLevel {
     pub height: usize,
     /// Smoothed intensities.
     pub image: Vec<f32>,
-    /// d/dx of `image` (per pixel of this level).
-    pub gx: Vec<f32>,
-    /// d/dy of `image`.
-    pub gy: Vec<f32>,
 }
 
 /// A value and its gradient sampled at a sub-pixel position.
@@ -50,11 +48,38 @@ impl PyramidLevel {
     #[inline]
     pub fn sample(&self, x: f32, y: f32) -> Option<Sample> {
         let (i, fx, fy) = self.cell(x, y)?;
-        Some(Sample {
-            value: bilinear(&self.image, i, self.width, fx, fy),
-            gx: bilinear(&self.gx, i, self.width, fx, fy),
-            gy: bilinear(&self.gy, i, self.width, fx, fy),
-        })
+        let w = self.width;
+        let corners = [self.gradient(i), self.gradient(i + 1), self.gradient(i + w), self.gradient(i + w + 1)];
+        let mix = |k: usize| {
+            let (a, b, c, d) = (corners[0], corners[1], corners[2], corners[3]);
+            let pick = |g: (f32, f32)| if k == 0 { g.0 } else { g.1 };
+            let top = pick(a) + fx * (pick(b) - pick(a));
+            let bottom = pick(c) + fx * (pick(d) - pick(c));
+            top + fy * (bottom - top)
+        };
+        Some(Sample { value: bilinear(&self.image, i, w, fx, fy), gx: mix(0), gy: mix(1) })
+    }
+
+    /// `(d/dx, d/dy)` of the smoothed image at pixel `i` (row-major): central differences,
+    /// one-sided at the border.
+    #[inline]
+    pub fn gradient(&self, i: usize) -> (f32, f32) {
+        let (w, h) = (self.width, self.height);
+        let (x, y) = (i % w, i / w);
+        let image = &self.image;
+        let gx = if w < 2 {
+            0.0
+        } else if x == 0 {
+            image[i + 1] - image[i]
+        } else if x + 1 == w {
+            image[i] - image[i - 1]
+        } else {
+            0.5 * (image[i + 1] - image[i - 1])
+        };
+        let (up, down) = (y.saturating_sub(1), (y + 1).min(h - 1));
+        let dy = (down - up).max(1) as f32;
+        let gy = (image[down * w + x] - image[up * w + x]) / dy;
+        (gx, gy)
     }
 
     #[inline]
@@ -83,6 +108,7 @@ fn bilinear(data: &[f32], i: usize, width: usize, fx: f32, fy: f32) -> f32 {
 pub struct Pyramid {
     levels: Vec<PyramidLevel>,
     scratch: Vec<f32>,
+    halved: Vec<f32>,
 }
 
 /// How many levels a frame of `width x height` needs so that an image motion of
@@ -113,21 +139,19 @@ impl Pyramid {
         let levels = levels.max(1);
         self.levels.resize_with(levels, PyramidLevel::default);
         let (w, h) = (frame.width() as usize, frame.height() as usize);
-        let Self { levels: all, scratch } = self;
+        let Self { levels: all, scratch, halved } = self;
         let first = &mut all[0];
         set_size(first, w, h);
         smooth(frame.as_raw(), w, h, scratch, &mut first.image);
-        gradients(first);
         for l in 1..levels {
             let (done, rest) = all.split_at_mut(l);
             let previous = &done[l - 1];
             let level = &mut rest[0];
             let (w2, h2) = ((previous.width / 2).max(1), (previous.height / 2).max(1));
             set_size(level, w2, h2);
-            // Halve into `gx` (free until the derivatives are taken), then smooth into `image`.
-            halve(previous, &mut level.gx);
-            smooth(&level.gx, w2, h2, scratch, &mut level.image);
-            gradients(level);
+            halved.resize(w2 * h2, 0.0); // every value written by the halving
+            halve(previous, halved);
+            smooth(halved, w2, h2, scratch, &mut level.image);
         }
     }
 
@@ -145,12 +169,9 @@ impl Pyramid {
 fn set_size(level: &mut PyramidLevel, w: usize, h: usize) {
     level.width = w;
     level.height = h;
-    // Every value is written before it is read (smoothing, halving, derivatives), so the
-    // buffers keep last frame's values instead of being zeroed: 3.7 MB of fills per camera
-    // and frame-set at 640x480.
-    for buffer in [&mut level.image, &mut level.gx, &mut level.gy] {
-        buffer.resize(w * h, 0.0);
-    }
+    // Every value is written before it is read (smoothing), so the buffer keeps last frame's
+    // values instead of being zeroed.
+    level.image.resize(w * h, 0.0);
 }
 
 /// Separable `[1 4 6 4 1] / 16` with mirrored borders.
@@ -207,30 +228,6 @@ fn halve(previous: &PyramidLevel, dst: &mut [f32]) {
     }
 }
 
-/// Central differences (one-sided at the border).
-fn gradients(level: &mut PyramidLevel) {
-    let (w, h) = (level.width, level.height);
-    let PyramidLevel { image, gx, gy, .. } = level;
-    for y in 0..h {
-        let (yu, yd) = (y.saturating_sub(1), (y + 1).min(h - 1));
-        let dy = (yd - yu).max(1) as f32;
-        let (up, row, down) = (&image[yu * w..yu * w + w], &image[y * w..y * w + w], &image[yd * w..yd * w + w]);
-        let (gx_row, gy_row) = (&mut gx[y * w..y * w + w], &mut gy[y * w..y * w + w]);
-        for x in 0..w {
-            gy_row[x] = (down[x] - up[x]) / dy;
-        }
-        if w >= 2 {
-            gx_row[0] = row[1] - row[0];
-            gx_row[w - 1] = row[w - 1] - row[w - 2];
-        } else {
-            gx_row[0] = 0.0;
-        }
-        for x in 1..w.saturating_sub(1) {
-            gx_row[x] = 0.5 * (row[x + 1] - row[x - 1]);
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -248,8 +245,9 @@ mod tests {
             for y in 5..level.height - 5 {
                 for x in 5..level.width - 5 {
                     let i = y * level.width + x;
-                    assert!((level.gx[i] - 0.004 * scale).abs() < 1e-5, "level {l}");
-                    assert!((level.gy[i] + 0.002 * scale).abs() < 1e-5, "level {l}");
+                    let (gx, gy) = level.gradient(i);
+                    assert!((gx - 0.004 * scale).abs() < 1e-5, "level {l}");
+                    assert!((gy + 0.002 * scale).abs() < 1e-5, "level {l}");
                 }
             }
         }
