@@ -1,6 +1,5 @@
 //! Pyramid construction (smoothing and halving; derivatives are taken where read) of one
-//! rendered 640x480 frame,
-//! four levels as `ispace locate` builds at 15 Hz, one core.
+//! rendered 640x480 frame, four levels as `ispace locate` builds at 15 Hz, one core.
 //!
 //! `cargo bench -p segmentation --bench pyramid`.
 
