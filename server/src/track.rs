@@ -565,4 +565,30 @@ mod tests {
             assert!((s.velocity_m_s - Vector3::new(0.2, -0.1, 0.0)).norm() < 1e-4);
         }
     }
+
+    #[test]
+    fn a_dropped_track_keeps_its_smoothed_steps() {
+        // A robot seen for 1 s, gone for 2 s (its track dropped), then another elsewhere:
+        // both tracks' measured steps are smoothed, under their own ids.
+        let mut tracker = Tracker::with_history(TrackerParams::default());
+        let mut reported = Vec::new();
+        for k in 0..45u64 {
+            let t = k as f64 / 15.0;
+            let m = match k {
+                0..15 => vec![at(0.1 * t, 0.0)],
+                15..40 => vec![],
+                _ => vec![at(1.0, 1.0 + 0.1 * t)],
+            };
+            let (_, seen) = tracker.update((t * 1e9).round() as u64, &m);
+            reported.extend(seen.iter().map(|s| (s.id, (t * 1e9).round() as u64)));
+        }
+        let ids: std::collections::BTreeSet<u32> = reported.iter().map(|(id, _)| *id).collect();
+        assert_eq!(ids.len(), 2, "{ids:?}");
+        let smoothed = tracker.smoothed();
+        for key in &reported {
+            assert!(smoothed.contains_key(key), "{key:?} not smoothed");
+        }
+        // Unmeasured (predicted-only) steps of the first track are not reported.
+        assert!(smoothed.keys().all(|(_, t)| *t < 1_000_000_000 || *t >= 2_600_000_000));
+    }
 }
