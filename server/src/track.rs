@@ -240,14 +240,15 @@ impl Tracker {
         if self.keep_history {
             self.finished.extend(dropped.into_iter().map(|t| (t.id, t.history)));
         }
-        // Per track, the time of its last step and its prediction into this one.
-        let mut predictions = Vec::with_capacity(tracks.len());
+        // Offline, per track the time of its last step and its prediction into this one.
+        let mut predictions = Vec::new();
         for t in &mut tracks {
             let previous_ns = t.time_ns;
             self.advance(t, timestamp_ns);
-            predictions.push((previous_ns, (t.axes.clone(), t.yaw_rate)));
+            if self.keep_history {
+                predictions.push((previous_ns, (t.axes.clone(), t.yaw_rate)));
+            }
         }
-        let known = tracks.len();
         // Gated nearest-neighbour association, closest pairs first.
         let mut pairs = Vec::new();
         for (m, measurement) in measurements.iter().enumerate() {
@@ -308,7 +309,8 @@ impl Tracker {
             for (index, track) in tracks.iter_mut().enumerate() {
                 let measured = track.last_seen_ns == timestamp_ns;
                 let estimated = (track.axes.clone(), track.yaw_rate);
-                let (dt_s, predicted) = match predictions.get(index).filter(|_| index < known) {
+                // Tracks started now come after those predicted, and have no entry.
+                let (dt_s, predicted) = match predictions.get(index) {
                     Some((previous_ns, predicted)) if track.history.last().is_some() => {
                         (timestamp_ns.saturating_sub(*previous_ns) as f64 * 1e-9, predicted.clone())
                     }
