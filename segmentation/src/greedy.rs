@@ -267,11 +267,18 @@ fn camera_steps(
     if state.crop.is_empty() || regions == 0 {
         return (DepthReport::default(), 0, 0);
     }
+    // Where both frames' pyramids hold exact values (all of the image unless they were
+    // built around the robots only): the steps read level 0 directly.
+    let known = match (frames.first.level(0), frames.second.level(0)) {
+        (Some(a), Some(b)) => exact_box(a).intersection(&exact_box(b)),
+        _ => PixelBox::default(),
+    };
     // Step 2: depth per region.
     let boxes = label_boxes(&state.labels, state.crop, regions);
     let mut report = DepthReport::default();
     for (label, motion) in motions.iter().enumerate().skip(1) {
         let (Some(motion), Some(&crop)) = (motion, boxes.get(label)) else { continue };
+        let crop = crop.intersection(&known);
         if crop.is_empty() {
             continue;
         }
@@ -297,7 +304,11 @@ fn camera_steps(
     let (Some(first), Some(second)) = (frames.first.level(0), frames.second.level(0)) else {
         return (report, 0, 0);
     };
-    let groups = curve_groups(&boxes, params.crop_margin_px, w, h);
+    let groups: Vec<(PixelBox, Vec<usize>)> = curve_groups(&boxes, params.crop_margin_px, w, h)
+        .into_iter()
+        .map(|(crop, members)| (crop.intersection(&known), members))
+        .filter(|(crop, _)| !crop.is_empty())
+        .collect();
     let planes: Vec<Option<[f64; 3]>> = (0..=regions)
         .map(|l| {
             if l == 0 { None } else { boxes.get(l).and_then(|b| depth_plane(&state.labels, &state.depth, l as u8, *b)) }
@@ -465,6 +476,13 @@ fn evolve_group(
         state.depth.as_mut()[gi] = depth as f32;
     }
     (changed, total)
+}
+
+/// A level's exact window as a level-0 pixel box (level 0's own).
+fn exact_box(level: &crate::pyramid::PyramidLevel) -> PixelBox {
+    let e = level.exact;
+    let clamp = |v: usize| u32::try_from(v).unwrap_or(u32::MAX);
+    PixelBox { x0: clamp(e.x0), y0: clamp(e.y0), x1: clamp(e.x1), y1: clamp(e.y1) }
 }
 
 /// `gain I_{t+1}(pi(M P)) - I_t(x)` for the level-0 pixel `gi` at depth `z`.

@@ -57,6 +57,17 @@ impl PixelBox {
         }
     }
 
+    /// The pixels both hold (empty when they do not meet).
+    pub fn intersection(&self, other: &Self) -> Self {
+        let b = Self {
+            x0: self.x0.max(other.x0),
+            y0: self.y0.max(other.y0),
+            x1: self.x1.min(other.x1),
+            y1: self.y1.min(other.y1),
+        };
+        if b.is_empty() { Self::default() } else { b }
+    }
+
     /// Whether the two boxes share a pixel.
     pub fn intersects(&self, other: &Self) -> bool {
         !self.is_empty()
@@ -306,6 +317,10 @@ fn collect_samples(
                         && at(cx, cy - reach)
                         && at(cx, cy + reach))
                     {
+                        continue;
+                    }
+                    // Only where the template's pyramid is exact.
+                    if !image.exact.contains(lx as usize, ly as usize) {
                         continue;
                     }
                     let z = f64::from(depth[cy as usize * w0 as usize + cx as usize]);

@@ -20,8 +20,63 @@ pub struct PyramidLevel {
     pub width: usize,
     /// Height in pixels.
     pub height: usize,
-    /// Smoothed intensities.
+    /// Smoothed intensities (exact inside [`Self::exact`]; elsewhere stale or unset).
     pub image: Vec<f32>,
+    /// Where the intensities and their derivatives are exact: the whole level, or the part a
+    /// window given to [`Pyramid::rebuild_within`] covers.
+    pub exact: Window,
+}
+
+/// A rectangle of pixels `[x0, x1) x [y0, y1)` of one level.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Window {
+    /// Left column.
+    pub x0: usize,
+    /// Top row.
+    pub y0: usize,
+    /// One past the right column.
+    pub x1: usize,
+    /// One past the bottom row.
+    pub y1: usize,
+}
+
+impl Window {
+    /// The whole of a `width x height` image.
+    pub fn whole(width: usize, height: usize) -> Self {
+        Self { x0: 0, y0: 0, x1: width, y1: height }
+    }
+
+    /// Whether pixel `(x, y)` lies inside.
+    #[inline]
+    pub fn contains(&self, x: usize, y: usize) -> bool {
+        x >= self.x0 && x < self.x1 && y >= self.y0 && y < self.y1
+    }
+
+    fn is_empty(&self) -> bool {
+        self.x1 <= self.x0 || self.y1 <= self.y0
+    }
+
+    /// Shrunk by `by` on every side that is not the border of a `width x height` image (at the
+    /// border the mirrored or one-sided operators stay inside).
+    fn shrunk(&self, by: usize, width: usize, height: usize) -> Self {
+        Self {
+            x0: if self.x0 == 0 { 0 } else { self.x0 + by },
+            y0: if self.y0 == 0 { 0 } else { self.y0 + by },
+            x1: if self.x1 == width { width } else { self.x1.saturating_sub(by) },
+            y1: if self.y1 == height { height } else { self.y1.saturating_sub(by) },
+        }
+    }
+
+    /// The pixels of the next level down (half size) whose 2x2 parents all lie inside.
+    fn halved(&self, width: usize, height: usize) -> Self {
+        let (w2, h2) = ((width / 2).max(1), (height / 2).max(1));
+        Self {
+            x0: self.x0.div_ceil(2),
+            y0: self.y0.div_ceil(2),
+            x1: if self.x1 == width { w2 } else { self.x1 / 2 },
+            y1: if self.y1 == height { h2 } else { self.y1 / 2 },
+        }
+    }
 }
 
 /// A value and its gradient sampled at a sub-pixel position.
@@ -89,7 +144,8 @@ impl PyramidLevel {
             return None;
         }
         let (x0, y0) = (x as usize, y as usize);
-        if x0 + 1 >= self.width || y0 + 1 >= self.height {
+        let e = &self.exact;
+        if x0 < e.x0 || y0 < e.y0 || x0 + 1 >= e.x1 || y0 + 1 >= e.y1 {
             return None;
         }
         Some((y0 * self.width + x0, x - x0 as f32, y - y0 as f32))
@@ -136,22 +192,41 @@ impl Pyramid {
 
     /// Rebuilds in place from a new frame, reusing the buffers.
     pub fn rebuild(&mut self, frame: &LumaImage, levels: usize) {
+        let whole = Window::whole(frame.width() as usize, frame.height() as usize);
+        self.rebuild_within(frame, levels, whole);
+    }
+
+    /// [`Self::rebuild`] for the pixels of `window` (level 0) only: every level is computed
+    /// over the part of it that window covers, and its [`PyramidLevel::exact`] says where
+    /// the result is what the whole frame's pyramid would hold (a few pixels in from the
+    /// window's edges at each level, none at the image's border). Samples elsewhere are
+    /// refused. The robots fill a small part of a frame, and only their neighbourhood is
+    /// ever read.
+    pub fn rebuild_within(&mut self, frame: &LumaImage, levels: usize, window: Window) {
         let levels = levels.max(1);
         self.levels.resize_with(levels, PyramidLevel::default);
         let (w, h) = (frame.width() as usize, frame.height() as usize);
+        let window = Window { x0: window.x0.min(w), y0: window.y0.min(h), x1: window.x1.min(w), y1: window.y1.min(h) };
         let Self { levels: all, scratch, halved } = self;
         let first = &mut all[0];
         set_size(first, w, h);
-        smooth(frame.as_raw(), w, h, scratch, &mut first.image);
+        // The frame is whole, so the smoothed values are exact over the whole window.
+        smooth(frame.as_raw(), w, h, scratch, &mut first.image, window);
+        let mut computed = window;
+        first.exact = window.shrunk(1, w, h);
         for l in 1..levels {
             let (done, rest) = all.split_at_mut(l);
             let previous = &done[l - 1];
             let level = &mut rest[0];
             let (w2, h2) = ((previous.width / 2).max(1), (previous.height / 2).max(1));
             set_size(level, w2, h2);
-            halved.resize(w2 * h2, 0.0); // every value written by the halving
-            halve(previous, halved);
-            smooth(halved, w2, h2, scratch, &mut level.image);
+            halved.resize(w2 * h2, 0.0); // every value read is written by the halving
+            let parents = computed.halved(previous.width, previous.height);
+            halve(previous, halved, parents);
+            smooth(halved, w2, h2, scratch, &mut level.image, parents);
+            // The 5-tap passes read two pixels past the halved window.
+            computed = parents.shrunk(2, w2, h2);
+            level.exact = computed.shrunk(1, w2, h2);
         }
     }
 
@@ -175,9 +250,12 @@ fn set_size(level: &mut PyramidLevel, w: usize, h: usize) {
 }
 
 /// Separable `[1 4 6 4 1] / 16` with mirrored borders.
-fn smooth(src: &[f32], w: usize, h: usize, tmp: &mut Vec<f32>, dst: &mut [f32]) {
+fn smooth(src: &[f32], w: usize, h: usize, tmp: &mut Vec<f32>, dst: &mut [f32], window: Window) {
     const K: [f32; 5] = [1.0 / 16.0, 4.0 / 16.0, 6.0 / 16.0, 4.0 / 16.0, 1.0 / 16.0];
-    tmp.resize(w * h, 0.0); // every value written by the horizontal pass
+    tmp.resize(w * h, 0.0); // every value read is written by the horizontal pass
+    if window.is_empty() {
+        return;
+    }
     let mirror = |i: isize, n: usize| -> usize {
         let n = n as isize;
         let mut i = i;
@@ -189,24 +267,26 @@ fn smooth(src: &[f32], w: usize, h: usize, tmp: &mut Vec<f32>, dst: &mut [f32]) 
         }
         i.clamp(0, n - 1) as usize
     };
-    for y in 0..h {
+    let (x0, x1) = (window.x0, window.x1);
+    // The vertical pass reads two rows either side of the window.
+    for y in window.y0.saturating_sub(2)..(window.y1 + 2).min(h) {
         let row = &src[y * w..(y + 1) * w];
         let out = &mut tmp[y * w..(y + 1) * w];
         if w >= 5 {
-            for x in 2..w - 2 {
+            for x in x0.max(2)..x1.min(w - 2) {
                 out[x] = K[0] * (row[x - 2] + row[x + 2]) + K[1] * (row[x - 1] + row[x + 1]) + K[2] * row[x];
             }
         }
-        for x in (0..w.min(2)).chain(w.saturating_sub(2).max(2.min(w))..w) {
+        for x in (0..w.min(2)).chain(w.saturating_sub(2).max(2.min(w))..w).filter(|x| (x0..x1).contains(x)) {
             let xi = x as isize;
             out[x] = (0..5).map(|k| K[k] * row[mirror(xi + k as isize - 2, w)]).sum();
         }
     }
-    for y in 0..h {
+    for y in window.y0..window.y1 {
         let yi = y as isize;
         let rows = [-2isize, -1, 0, 1, 2].map(|d| mirror(yi + d, h) * w);
         let out = &mut dst[y * w..(y + 1) * w];
-        for x in 0..w {
+        for x in x0..x1 {
             out[x] = K[0] * (tmp[rows[0] + x] + tmp[rows[4] + x])
                 + K[1] * (tmp[rows[1] + x] + tmp[rows[3] + x])
                 + K[2] * tmp[rows[2] + x];
@@ -215,12 +295,15 @@ fn smooth(src: &[f32], w: usize, h: usize, tmp: &mut Vec<f32>, dst: &mut [f32]) 
 }
 
 /// 2x2 average of the previous level's smoothed image.
-fn halve(previous: &PyramidLevel, dst: &mut [f32]) {
+fn halve(previous: &PyramidLevel, dst: &mut [f32], window: Window) {
     let (pw, w2) = (previous.width, (previous.width / 2).max(1));
+    // The smoothing reads two pixels past the window (stale there: outside `exact`).
     let h2 = (previous.height / 2).max(1);
-    for y in 0..h2 {
+    let (xs, ys) =
+        (window.x0.saturating_sub(2)..(window.x1 + 2).min(w2), window.y0.saturating_sub(2)..(window.y1 + 2).min(h2));
+    for y in ys {
         let (r0, r1) = ((2 * y).min(previous.height - 1) * pw, (2 * y + 1).min(previous.height - 1) * pw);
-        for x in 0..w2 {
+        for x in xs.clone() {
             let (c0, c1) = ((2 * x).min(pw - 1), (2 * x + 1).min(pw - 1));
             let p = &previous.image;
             dst[y * w2 + x] = 0.25 * (p[r0 + c0] + p[r0 + c1] + p[r1 + c0] + p[r1 + c1]);
@@ -252,6 +335,53 @@ mod tests {
             }
         }
         assert_eq!((pyramid.levels()[2].width, pyramid.levels()[2].height), (16, 12));
+    }
+
+    #[test]
+    fn a_pyramid_built_within_a_window_equals_the_whole_one_where_it_is_exact() {
+        // A textured frame whose size is odd at every level, windows inside, at the borders
+        // and empty; a stale pyramid is rebuilt (its old values must not leak in).
+        let frame = LumaImage::from_fn(203, 151, |x, y| {
+            image::Luma([0.5
+                + 0.3 * ((x as f32 * 0.31).sin() * (y as f32 * 0.17).cos())
+                + 0.001 * ((x * y) % 7) as f32])
+        });
+        let whole = Pyramid::new(&frame, 4);
+        let stale = Pyramid::new(&LumaImage::from_fn(203, 151, |_, _| image::Luma([9.0])), 4);
+        let windows = [
+            Window { x0: 60, y0: 40, x1: 150, y1: 110 },
+            Window { x0: 0, y0: 0, x1: 90, y1: 70 },
+            Window { x0: 120, y0: 80, x1: 203, y1: 151 },
+            Window::default(),
+        ];
+        for window in windows {
+            let mut part = stale.clone();
+            part.rebuild_within(&frame, 4, window);
+            for (l, (a, b)) in part.levels().iter().zip(whole.levels()).enumerate() {
+                let e = a.exact;
+                assert!(e.x0 >= window.x0 >> l && e.y0 >= window.y0 >> l, "level {l}: {e:?} outside {window:?}");
+                let mut checked = 0;
+                for y in e.y0..e.y1 {
+                    for x in e.x0..e.x1 {
+                        let i = y * a.width + x;
+                        assert_eq!(a.image[i].to_bits(), b.image[i].to_bits(), "level {l} at ({x}, {y})");
+                        assert_eq!(a.gradient(i), b.gradient(i), "level {l} at ({x}, {y})");
+                        checked += 1;
+                    }
+                }
+                if window.is_empty() {
+                    assert_eq!(checked, 0);
+                } else if l < 2 {
+                    // A 90 px window loses about four pixels per level at each edge: by level
+                    // 3 (11 px across) nothing is left, which is what the locator's margin is for.
+                    assert!(checked > 0, "level {l} of {window:?}: nothing exact");
+                }
+                // Just outside the exact part, samples are refused.
+                if e.x0 > 0 && !e.is_empty() {
+                    assert!(a.sample(e.x0 as f32 - 0.5, (e.y0 + e.y1) as f32 / 2.0).is_none());
+                }
+            }
+        }
     }
 
     #[test]

@@ -33,8 +33,8 @@ use rayon::prelude::*;
 use segmentation::BackgroundParams;
 use segmentation::constraint::{CameraGeometry, RigidMotion};
 use segmentation::greedy::{CameraState, GreedyOutcome, GreedyParams, RegionInit, minimise};
-use segmentation::motion::CameraFrames;
-use segmentation::pyramid::{Pyramid, levels_for};
+use segmentation::motion::{CameraFrames, PixelBox, label_boxes};
+use segmentation::pyramid::{Pyramid, Window, levels_for};
 use std::time::{Duration, Instant};
 use visualhull::hull::{CandidateProjection, CandidateVolume, HullParams, RobotCandidate, VoxelTables};
 
@@ -162,6 +162,8 @@ pub struct Locator {
     before: Option<Pending>,
     /// Spare pyramids, reused.
     spare: Vec<Option<Pyramid>>,
+    /// Per camera, the box of the last frame-set's robot candidates (level-0 pixels).
+    last_boxes: Vec<Option<PixelBox>>,
 }
 
 /// Pyramid levels a camera needs for a robot at `speed_m_s` and `rate_hz`.
@@ -195,7 +197,9 @@ impl Locator {
         let levels = if params.pyramid { pyramid_levels(cameras, params.max_speed_m_s, rate_hz) } else { 1 };
         let geometry = cameras.cameras().par_iter().map(|c| CameraGeometry::new(c, levels)).collect();
         let spare = vec![None; cameras.len()];
+        let last_boxes = vec![None; cameras.len()];
         Self {
+            last_boxes,
             stage,
             geometry,
             levels,
@@ -225,10 +229,13 @@ impl Locator {
         let levels = self.levels;
         let mut pyramids = std::mem::take(&mut self.spare);
         pyramids.resize_with(set.images.len(), || None);
-        pyramids.par_iter_mut().zip(set.images.par_iter()).for_each(|(pyramid, image)| match image {
-            Some(image) => pyramid.get_or_insert_with(Pyramid::default).rebuild(image, levels),
-            None => *pyramid = None,
-        });
+        let windows = self.pyramid_windows(&frame);
+        pyramids.par_iter_mut().zip(set.images.par_iter()).zip(windows.par_iter()).for_each(
+            |((pyramid, image), window)| match image {
+                Some(image) => pyramid.get_or_insert_with(Pyramid::default).rebuild_within(image, levels, *window),
+                None => *pyramid = None,
+            },
+        );
         let times = LocateTimes { hull: hull_time, pyramids: started.elapsed() - hull_time, ..LocateTimes::default() };
         let current = Pending { frame, pyramids, times };
         let result = self.pending.take().map(|mut previous| {
@@ -279,6 +286,42 @@ impl Locator {
             floor,
             times,
         }
+    }
+
+    /// Per camera, the part of frame-set `frame`'s image its pyramid is built over: around
+    /// its robot candidates and the previous frame-set's. A frame's pyramid is read around
+    /// its own robots (as the pair's first frame) and around where the previous frame's
+    /// robots moved to (as the second); the curves reach a crop margin beyond a region, and
+    /// each coarser level loses about four of its pixels at the window's edges (smoothing,
+    /// halving, derivatives), which the margin covers. Empty without robots in either.
+    fn pyramid_windows(&mut self, frame: &HullFrame) -> Vec<Window> {
+        let rim: usize = (1..self.levels).map(|l| 4usize << l).sum::<usize>() + 1;
+        let margin = u32::try_from(rim).unwrap_or(u32::MAX) + 2 * self.params.greedy.crop_margin_px + 8;
+        self.last_boxes.resize(frame.projections.len(), None);
+        frame
+            .projections
+            .iter()
+            .zip(self.last_boxes.iter_mut())
+            .map(|(projection, last)| {
+                let now = projection.as_ref().and_then(|p| {
+                    let (w, h) = p.labels.dimensions();
+                    let everything = PixelBox { x0: 0, y0: 0, x1: w, y1: h };
+                    let b = label_boxes(&p.labels, everything, 255).iter().fold(PixelBox::default(), |a, b| a.union(b));
+                    (!b.is_empty()).then_some((b, (w, h)))
+                });
+                let window = match (now, *last) {
+                    (Some((b, (w, h))), Some(before)) => Some((b.union(&before), (w, h))),
+                    (Some((b, size)), None) => Some((b, size)),
+                    (None, Some(before)) => Some((before, (u32::MAX, u32::MAX))),
+                    (None, None) => None,
+                };
+                *last = now.map(|(b, _)| b);
+                window.map_or(Window::default(), |(b, (w, h))| {
+                    let g = b.grown(margin, w, h);
+                    Window { x0: g.x0 as usize, y0: g.y0 as usize, x1: g.x1 as usize, y1: g.y1 as usize }
+                })
+            })
+            .collect()
     }
 
     /// Solves `previous` against `current`; the hull stage's initial projections of
