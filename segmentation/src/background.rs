@@ -171,6 +171,8 @@ pub struct SegmentScratch {
     centred: Vec<f32>,
     expected: Vec<f32>,
     candidate: Vec<u8>,
+    /// The pixels over the weak level's bound, row-major.
+    marked: Vec<u32>,
     erosion: ErosionScratch,
 }
 
@@ -435,7 +437,7 @@ fn quantised_noise_sigma(histogram: &[u64; 256]) -> f32 {
     sum as f32 / kept as f32 / 0.657
 }
 
-/// Pixels per block of the silhouette's scan for marked pixels (see
+/// Pixels per block of the silhouette's search for marked pixels (see
 /// [`BackgroundModel::segment_colour`]): a vector register's worth of bytes.
 const SCAN_BLOCK: usize = 32;
 
@@ -724,6 +726,7 @@ impl BackgroundModel {
         const TESTED: u8 = 2;
         const SHADOW: u8 = 3;
         let candidate = &mut scratch.candidate;
+        let marked = &mut scratch.marked;
         candidate.clear();
         candidate.resize(w * h, 0);
         let mut shadow_pixels = 0;
@@ -743,67 +746,66 @@ impl BackgroundModel {
         for ((out, v), (e, s)) in candidate.iter_mut().zip(a).zip(expected.iter().zip(&self.inv_sigma)) {
             *out = u8::from((v - e).abs() * s > scan_level);
         }
-        for (block, outs) in candidate.chunks_mut(SCAN_BLOCK).enumerate() {
-            if outs.iter().fold(0u8, |any, &v| any | v) == 0 {
+        marked.clear();
+        for (block, outs) in candidate.chunks(SCAN_BLOCK).enumerate() {
+            if outs.iter().fold(0u8, |any, &v| any | v) != 0 {
+                let start = block * SCAN_BLOCK;
+                marked.extend(outs.iter().enumerate().filter(|(_, m)| **m != 0).map(|(k, _)| (start + k) as u32));
+            }
+        }
+        for &i in marked.iter() {
+            let i = i as usize;
+            let out = &mut candidate[i];
+            *out = UNTESTED;
+            let residual = a[i] - expected[i];
+            let level = residual.abs() * self.inv_sigma[i] * inv_g;
+            if level <= weak {
                 continue;
             }
-            let start = block * SCAN_BLOCK;
-            for (offset, out) in outs.iter_mut().enumerate() {
-                if *out == 0 {
-                    continue;
-                }
-                *out = UNTESTED;
-                let i = start + offset;
-                let residual = a[i] - expected[i];
-                let level = residual.abs() * self.inv_sigma[i] * inv_g;
-                if level <= weak {
-                    continue;
-                }
-                unexplained.push(i as u32);
-                let ratio = a[i] / expected[i].max(1e-4);
-                // Chromaticity means nothing in near-black pixels (a robot's unlit face): there
-                // it is noise over a tiny sum, so only pixels well above the noise may pass on it.
-                let same_colour = |ratio: f32| {
-                    a[i] > CHROMA_MIN_LEVEL_SIGMAS * self.noise_sigma * g
-                        && colour.is_some_and(|(model, frame)| {
-                            // The 3x3 window's mean chromaticity difference: a third of a single
-                            // pixel's noise, which is what separates a shadow (its scatter grows
-                            // as it darkens) from a robot of another colour.
-                            let (x, y) = (i % w, i / w);
-                            let (mut dr, mut dg, mut n) = (0.0f32, 0.0f32, 0.0f32);
-                            for yy in y.saturating_sub(1)..=(y + 1).min(h - 1) {
-                                for xx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
-                                    let [r, gr] = model.delta(frame, yy * w + xx);
-                                    dr += r;
-                                    dg += gr;
-                                    n += 1.0;
-                                }
+            unexplained.push(i as u32);
+            let ratio = a[i] / expected[i].max(1e-4);
+            // Chromaticity means nothing in near-black pixels (a robot's unlit face): there
+            // it is noise over a tiny sum, so only pixels well above the noise may pass on it.
+            let same_colour = |ratio: f32| {
+                a[i] > CHROMA_MIN_LEVEL_SIGMAS * self.noise_sigma * g
+                    && colour.is_some_and(|(model, frame)| {
+                        // The 3x3 window's mean chromaticity difference: a third of a single
+                        // pixel's noise, which is what separates a shadow (its scatter grows
+                        // as it darkens) from a robot of another colour.
+                        let (x, y) = (i % w, i / w);
+                        let (mut dr, mut dg, mut n) = (0.0f32, 0.0f32, 0.0f32);
+                        for yy in y.saturating_sub(1)..=(y + 1).min(h - 1) {
+                            for xx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
+                                let [r, gr] = model.delta(frame, yy * w + xx);
+                                dr += r;
+                                dg += gr;
+                                n += 1.0;
                             }
-                            let distance = (dr.abs() + dg.abs()) / n;
-                            // Where the chromaticity noise itself reaches the colour differences
-                            // that tell a robot from the floor, the test abstains.
-                            let tolerance = CHROMA_SIGMAS * model.noise / (n.sqrt() * ratio.max(lo));
-                            tolerance <= CHROMA_MAX_TOLERANCE && distance <= tolerance
-                        })
-                };
-                if residual < 0.0
-                    && ratio >= lo
-                    && ratio <= hi
-                    && (ncc(a, expected, w, h, i) >= self.params.shadow_ncc || same_colour(ratio))
-                {
-                    shadow_pixels += 1;
-                    shadows.push(i as u32);
-                    // Explained: the colour growth below must not take it back (a shadow's rim
-                    // pixels carry some of the robot's colour).
-                    *out = SHADOW;
-                    continue;
-                }
-                if level > strong {
-                    *out = 255;
-                    seeds.push(i);
-                } else {
-                    *out = WEAK;
-                }
+                        }
+                        let distance = (dr.abs() + dg.abs()) / n;
+                        // Where the chromaticity noise itself reaches the colour differences
+                        // that tell a robot from the floor, the test abstains.
+                        let tolerance = CHROMA_SIGMAS * model.noise / (n.sqrt() * ratio.max(lo));
+                        tolerance <= CHROMA_MAX_TOLERANCE && distance <= tolerance
+                    })
+            };
+            if residual < 0.0
+                && ratio >= lo
+                && ratio <= hi
+                && (ncc(a, expected, w, h, i) >= self.params.shadow_ncc || same_colour(ratio))
+            {
+                shadow_pixels += 1;
+                shadows.push(i as u32);
+                // Explained: the colour growth below must not take it back (a shadow's rim
+                // pixels carry some of the robot's colour).
+                *out = SHADOW;
+                continue;
+            }
+            if level > strong {
+                *out = 255;
+                seeds.push(i);
+            } else {
+                *out = WEAK;
             }
         }
         // Grow the strong candidates through 8-connected weak ones and, in colour, through

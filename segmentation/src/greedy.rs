@@ -24,6 +24,7 @@ use crate::depth::{DepthParams, DepthReport, depth_plane, plane_depth, refine_de
 use crate::levelset::{CurveParams, LevelSet};
 use crate::motion::{
     CameraFrames, MotionError, MotionEstimate, MotionParams, PixelBox, RegionView, estimate_motion, label_boxes,
+    labelled_box,
 };
 use image::GrayImage;
 use nalgebra::{Point2, Point3};
@@ -116,7 +117,7 @@ impl CameraState {
     pub fn new(labels: GrayImage, depth: DepthMap, silhouette: GrayImage) -> Self {
         let (w, h) = labels.dimensions();
         let everything = PixelBox { x0: 0, y0: 0, x1: w, y1: h };
-        let crop = label_boxes(&labels, everything, 255).iter().fold(PixelBox::default(), |a, b| a.union(b));
+        let crop = labelled_box(&labels, everything, 255);
         Self { hull_depth: depth.clone(), labels, depth, silhouette, shadows: Vec::new(), crop }
     }
 
@@ -339,7 +340,7 @@ fn camera_steps(
         total += t;
         searched = searched.union(crop);
     }
-    state.crop = label_boxes(&state.labels, searched, regions).iter().fold(PixelBox::default(), |a, b| a.union(b));
+    state.crop = labelled_box(&state.labels, searched, regions);
     (report, changed, total)
 }
 

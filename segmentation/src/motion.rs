@@ -435,6 +435,11 @@ fn condition_number(h: &Matrix6<f64>, columns: &[usize]) -> f64 {
     if lo <= 0.0 { f64::INFINITY } else { hi / lo }
 }
 
+/// The box holding every pixel of labels `1..=count` inside `crop` (empty when there is none).
+pub fn labelled_box(labels: &GrayImage, crop: PixelBox, count: usize) -> PixelBox {
+    label_boxes(labels, crop, count).iter().fold(PixelBox::default(), |a, b| a.union(b))
+}
+
 /// The bounding box of every non-zero label inside `crop`, per label (index = label).
 pub fn label_boxes(labels: &GrayImage, crop: PixelBox, count: usize) -> Vec<PixelBox> {
     let mut boxes = vec![PixelBox::default(); count + 1];

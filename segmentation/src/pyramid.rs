@@ -6,10 +6,12 @@
 //! smoothed level `l`, smoothed again. Derivatives are central differences of the smoothed
 //! level (one-sided at the border), taken where they are read: the motion and depth steps
 //! read them at the robots' pixels only, and storing them for every pixel tripled the
-//! pyramid's memory traffic, which is what its construction is bound by. A pixel of level `l` covers `2^l x 2^l` pixels of level 0; its centre is at
-//! `(x + 0.5) 2^l - 0.5` in level-0 pixels (OpenCV pixel centres).
+//! pyramid's memory traffic, which is what its construction is bound by. A pixel of level
+//! `l` covers `2^l x 2^l` pixels of level 0; its centre is at `(x + 0.5) 2^l - 0.5` in
+//! level-0 pixels (OpenCV pixel centres).
 //!
-//! Buffers are reused from frame to frame ([`Pyramid::rebuild`]): no allocation in steady state.
+//! Buffers are reused from frame to frame ([`Pyramid::rebuild`]): no allocation in steady
+//! state. [`Pyramid::rebuild_within`] builds only a window around the robots.
 
 use crate::LumaImage;
 

@@ -33,7 +33,7 @@ use rayon::prelude::*;
 use segmentation::BackgroundParams;
 use segmentation::constraint::{CameraGeometry, RigidMotion};
 use segmentation::greedy::{CameraState, GreedyOutcome, GreedyParams, RegionInit, minimise};
-use segmentation::motion::{CameraFrames, PixelBox, label_boxes};
+use segmentation::motion::{CameraFrames, PixelBox, labelled_box};
 use segmentation::pyramid::{Pyramid, Window, levels_for};
 use std::time::{Duration, Instant};
 use visualhull::hull::{CandidateProjection, CandidateVolume, HullParams, RobotCandidate, VoxelTables};
@@ -302,24 +302,25 @@ impl Locator {
             .projections
             .iter()
             .zip(self.last_boxes.iter_mut())
-            .map(|(projection, last)| {
-                let now = projection.as_ref().and_then(|p| {
+            .zip(&self.geometry)
+            .map(|((projection, last), geometry)| {
+                let now = projection.as_ref().map(|p| {
                     let (w, h) = p.labels.dimensions();
-                    let everything = PixelBox { x0: 0, y0: 0, x1: w, y1: h };
-                    let b = label_boxes(&p.labels, everything, 255).iter().fold(PixelBox::default(), |a, b| a.union(b));
-                    (!b.is_empty()).then_some((b, (w, h)))
+                    labelled_box(&p.labels, PixelBox { x0: 0, y0: 0, x1: w, y1: h }, 255)
                 });
-                let window = match (now, *last) {
-                    (Some((b, (w, h))), Some(before)) => Some((b.union(&before), (w, h))),
-                    (Some((b, size)), None) => Some((b, size)),
-                    (None, Some(before)) => Some((before, (u32::MAX, u32::MAX))),
-                    (None, None) => None,
+                let now = now.filter(|b| !b.is_empty());
+                let robots = match (now, *last) {
+                    (Some(b), Some(before)) => b.union(&before),
+                    (Some(b), None) | (None, Some(b)) => b,
+                    (None, None) => PixelBox::default(),
                 };
-                *last = now.map(|(b, _)| b);
-                window.map_or(Window::default(), |(b, (w, h))| {
-                    let g = b.grown(margin, w, h);
-                    Window { x0: g.x0 as usize, y0: g.y0 as usize, x1: g.x1 as usize, y1: g.y1 as usize }
-                })
+                *last = now;
+                let (w, h) = geometry.levels.first().map_or((0, 0), |l| {
+                    let r = l.camera.resolution();
+                    (r.width, r.height)
+                });
+                let g = if robots.is_empty() { robots } else { robots.grown(margin, w, h) };
+                Window { x0: g.x0 as usize, y0: g.y0 as usize, x1: g.x1 as usize, y1: g.y1 as usize }
             })
             .collect()
     }

@@ -129,7 +129,7 @@ struct Step {
 
 impl Track {
     fn position(&self) -> Point3<f64> {
-        Point3::new(self.axes[0].x[0], self.axes[1].x[0], self.axes[2].x[0])
+        position_of(&self.axes)
     }
 }
 
@@ -168,17 +168,7 @@ impl Tracker {
         for (id, history) in histories {
             for (step, (axes, yaw_rate)) in history.iter().zip(smooth(history)) {
                 if step.measured {
-                    let track = Track {
-                        id,
-                        axes,
-                        yaw_rate,
-                        tilt: step.tilt,
-                        hits: 0,
-                        last_seen_ns: step.time_ns,
-                        time_ns: step.time_ns,
-                        history: Vec::new(),
-                    };
-                    out.insert((id, step.time_ns), state_of(&track));
+                    out.insert((id, step.time_ns), state_from(id, &axes, yaw_rate.0, step.tilt));
                 }
             }
         }
@@ -404,16 +394,21 @@ fn smooth(history: &[Step]) -> Vec<([Axis; 3], (f64, f64))> {
 }
 
 fn state_of(t: &Track) -> TrackState {
+    state_from(t.id, &t.axes, t.yaw_rate.0, t.tilt)
+}
+
+fn position_of(axes: &[Axis; 3]) -> Point3<f64> {
+    Point3::new(axes[0].x[0], axes[1].x[0], axes[2].x[0])
+}
+
+/// The reported state of track `id` from its per-axis filters, yaw rate and tilt rates.
+fn state_from(id: u32, axes: &[Axis; 3], yaw_rate: f64, tilt: Vector3<f64>) -> TrackState {
     TrackState {
-        id: t.id,
-        position_m: t.position(),
-        velocity_m_s: Vector3::new(t.axes[0].x[1], t.axes[1].x[1], t.axes[2].x[1]),
-        angular_velocity_rad_s: t.tilt + Vector3::new(0.0, 0.0, t.yaw_rate.0),
-        position_sigma_m: Vector3::new(
-            t.axes[0].p[(0, 0)].sqrt(),
-            t.axes[1].p[(0, 0)].sqrt(),
-            t.axes[2].p[(0, 0)].sqrt(),
-        ),
+        id,
+        position_m: position_of(axes),
+        velocity_m_s: Vector3::new(axes[0].x[1], axes[1].x[1], axes[2].x[1]),
+        angular_velocity_rad_s: tilt + Vector3::new(0.0, 0.0, yaw_rate),
+        position_sigma_m: Vector3::new(axes[0].p[(0, 0)].sqrt(), axes[1].p[(0, 0)].sqrt(), axes[2].p[(0, 0)].sqrt()),
     }
 }
 
