@@ -688,9 +688,10 @@ impl LocatedFrame {
         TrajectoryFrameJson { timestamp_ns: self.timestamp_ns, robots: self.robots.iter().map(RobotJson::of).collect() }
     }
 
-    /// PNGs for a person to look at: `<dir>/<camera>/<timestamp>_{regions,contours,depth}.png`
-    /// (final regions in colour; region borders in white over the silhouette in grey; final
-    /// depth, near bright).
+    /// PNGs for a person to look at:
+    /// `<dir>/<camera>/<timestamp>_{regions,contours,depth,silhouette}.png` (final regions in
+    /// colour; region borders in white over the silhouette in grey; final depth, near bright;
+    /// what the curves were given from the background model, see [`silhouette_picture`]).
     pub fn write_debug(
         &self,
         dir: &std::path::Path,
@@ -726,9 +727,27 @@ impl LocatedFrame {
             encode_image(&folder.join(format!("{ts}_regions.png")), &labels_picture(&state.labels), FrameFormat::Png)?;
             encode_image(&folder.join(format!("{ts}_contours.png")), &contours, FrameFormat::Png)?;
             encode_image(&folder.join(format!("{ts}_depth.png")), &depth_picture(&state.depth), FrameFormat::Png)?;
+            encode_image(&folder.join(format!("{ts}_silhouette.png")), &silhouette_picture(state), FrameFormat::Png)?;
         }
         Ok(())
     }
+}
+
+/// The background model's verdicts as the curves saw them: silhouette 255, shadow 96 (a
+/// shadow in either frame of the pair, whose change the background region explains at no
+/// cost), both 176 (a silhouette pixel of frame t that is a shadow in frame t+1), else 0.
+fn silhouette_picture(state: &CameraState) -> image::GrayImage {
+    let mut picture = state.silhouette.clone();
+    for v in picture.iter_mut() {
+        *v = if *v != 0 { 255 } else { 0 };
+    }
+    let raw: &mut [u8] = picture.as_mut();
+    for &i in &state.shadows {
+        if let Some(v) = raw.get_mut(i as usize) {
+            *v = if *v == 255 { 176 } else { 96 };
+        }
+    }
+    picture
 }
 
 /// The outcome of [`run_locate`].

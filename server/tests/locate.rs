@@ -178,13 +178,21 @@ fn the_locate_command_writes_the_trajectory_and_prints_the_errors() {
     assert_eq!(robot["id"], 1);
     assert_eq!(robot["position"].as_array().unwrap().len(), 3);
     assert_eq!(robot["angular_velocity"].as_array().unwrap().len(), 3);
-    assert!(
-        std::fs::read_dir(debug.join("cam0")).unwrap().any(|e| e
-            .unwrap()
-            .file_name()
-            .to_string_lossy()
-            .ends_with("_contours.png"))
-    );
+    let written: Vec<String> = std::fs::read_dir(debug.join("cam0"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    for kind in ["regions", "contours", "depth", "silhouette"] {
+        assert!(written.iter().any(|f| f.ends_with(&format!("_{kind}.png"))), "no {kind} picture in {written:?}");
+    }
+    // A frame-set with the robot in view: its silhouette picture shows the robot (255) and,
+    // under the fixture's point light, some of its cast shadow (96 or 176).
+    let timestamp = frames[15]["timestamp_ns"].as_u64().unwrap();
+    let silhouette = image::open(debug.join("cam0").join(format!("{timestamp}_silhouette.png"))).unwrap().to_luma8();
+    let count = |v: u8| silhouette.pixels().filter(|p| p.0[0] == v).count();
+    assert!(count(255) > 500, "robot silhouette of {} px", count(255));
+    assert!(count(96) + count(176) > 20, "shadow of {} px", count(96) + count(176));
+    assert!(silhouette.pixels().all(|p| [0, 96, 176, 255].contains(&p.0[0])));
 }
 
 /// Mean signed offset (px, image x and y) of the final regions' centroids from the true
