@@ -419,10 +419,19 @@ impl HullRun {
 }
 
 /// Runs the hull stage over a whole sequence. `progress` is called after every frame-set.
+/// Like [`crate::locate::run_locate`], as one task on rayon's pool.
 pub fn run_hull(
     sequence: &Sequence,
     debug_dir: Option<&std::path::Path>,
-    progress: &dyn Fn(usize),
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<HullRun, HullError> {
+    rayon::scope(|_| hull_sequence(sequence, debug_dir, progress))
+}
+
+fn hull_sequence(
+    sequence: &Sequence,
+    debug_dir: Option<&std::path::Path>,
+    progress: &(dyn Fn(usize) + Sync),
 ) -> Result<HullRun, HullError> {
     let setup_started = Instant::now();
     let mut stage = HullStage::train(sequence, &BackgroundParams::default(), HullParams::default())?;

@@ -105,7 +105,9 @@ impl LiveTracker {
     }
 
     fn locate(&mut self, set: Arc<FrameSet>) -> Option<LiveResult> {
-        let frame = self.locator.as_mut()?.push(&set);
+        // On rayon's pool, as `run_locate` does (see there why).
+        let locator = self.locator.as_mut()?;
+        let frame = rayon::scope(|_| locator.push(&set));
         let images = self.pending.replace(set);
         Some(LiveResult { frame: frame?, images: images? })
     }

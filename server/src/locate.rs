@@ -774,11 +774,26 @@ pub struct LocateRun {
 }
 
 /// Runs the whole pipeline over a sequence. `progress` is called after every frame-set.
+///
+/// The run itself is one task on rayon's pool ([`rayon::scope`]), so that every parallel
+/// stage inside it starts from a worker thread. Started from another thread, each of the
+/// dozen parallel stages of a frame-set would hand its work to the pool and put the caller
+/// to sleep until it is done: a third thread on two cores, woken a thousand times a run
+/// (5 % of the wall time on `single`).
 pub fn run_locate(
     sequence: &Sequence,
     params: LocateParams,
     debug_dir: Option<&std::path::Path>,
-    progress: &dyn Fn(usize),
+    progress: &(dyn Fn(usize) + Sync),
+) -> Result<LocateRun, HullError> {
+    rayon::scope(|_| locate_sequence(sequence, params, debug_dir, progress))
+}
+
+fn locate_sequence(
+    sequence: &Sequence,
+    params: LocateParams,
+    debug_dir: Option<&std::path::Path>,
+    progress: &(dyn Fn(usize) + Sync),
 ) -> Result<LocateRun, HullError> {
     let setup_started = Instant::now();
     let smooth = params.smooth;
