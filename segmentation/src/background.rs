@@ -547,8 +547,13 @@ impl BackgroundModel {
                 *m += v / n;
             }
         }
-        let centred: Vec<Vec<f32>> =
-            training.iter().map(|f| f.iter().zip(&mean).map(|(v, m)| v - m).collect()).collect();
+        // Centred in place: the training frames are this function's own copies.
+        let mut centred = training;
+        for f in &mut centred {
+            for (v, m) in f.iter_mut().zip(&mean) {
+                *v -= m;
+            }
+        }
         let basis = (params.method == BackgroundMethod::Gpca && centred.len() > 1).then(|| {
             // The subspaces come from at most GLRAM_FRAMES of them, spread evenly (the fit's
             // cost grows with the frames; the illumination modes it learns need far fewer
