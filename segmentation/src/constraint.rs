@@ -19,8 +19,9 @@
 //! [`CameraGeometry`] holds, per camera and pyramid level, the ray `p` and `J(p)` of every
 //! pixel: the cameras are fixed, so these are computed once per camera array.
 
-use nalgebra::{Matrix2x3, Matrix3, Point2, Point3, Rotation3, Vector3};
+use nalgebra::{Matrix2x3, Matrix3, Point3, Rotation3, Vector3};
 use rayon::prelude::*;
+use visualhull::hull::pixel_rays;
 use visualhull::{Camera, Intrinsics, Resolution};
 
 /// Which motions a region may have.
@@ -173,28 +174,31 @@ pub fn camera_at_level(camera: &Camera, level: usize) -> Option<Camera> {
 impl CameraGeometry {
     /// Precomputes `levels` levels (parallel over pixels).
     pub fn new(camera: &Camera, levels: usize) -> Self {
+        Self::with_level_zero_rays(camera, levels, pixel_rays(camera))
+    }
+
+    /// [`Self::new`] from the camera's level-0 rays as [`pixel_rays`] gives them (the hull
+    /// stage's tables hold them already: the undistortion of every pixel is the dearest part
+    /// of building these tables). Rays of another length are recomputed.
+    pub fn with_level_zero_rays(camera: &Camera, levels: usize, level_zero: Vec<[f32; 2]>) -> Self {
         let pose = camera.camera_from_world();
+        let mut level_zero = Some(level_zero).filter(|r| r.len() == camera.resolution().pixel_count());
         let levels = (0..levels.max(1))
             .filter_map(|l| camera_at_level(camera, l))
             .map(|camera| {
-                let r = camera.resolution();
-                let width = r.width as usize;
-                let (rays, jacobians): (Vec<[f32; 2]>, Vec<[f32; 6]>) = (0..r.pixel_count())
-                    .into_par_iter()
-                    .map(|i| {
-                        let pixel = Point2::new((i % width) as f64, (i / width) as f64);
-                        let ray = camera.unproject(&pixel).map(|d| nalgebra::Vector2::new(d.x / d.z, d.y / d.z));
-                        let jac =
-                            ray.and_then(|n| camera.project_from_camera_with_jacobian(&Point3::new(n.x, n.y, 1.0)));
-                        match (ray, jac) {
-                            (Some(n), Some((_, j))) => (
-                                [n.x as f32, n.y as f32],
-                                [j[(0, 0)], j[(0, 1)], j[(0, 2)], j[(1, 0)], j[(1, 1)], j[(1, 2)]].map(|v| v as f32),
-                            ),
-                            _ => ([f32::NAN; 2], [f32::NAN; 6]),
-                        }
+                let rays = level_zero.take().unwrap_or_else(|| pixel_rays(&camera));
+                let jacobians = rays
+                    .par_iter()
+                    .map(|ray| {
+                        let n = ray.map(f64::from);
+                        let jac = (n[0].is_finite() && n[1].is_finite())
+                            .then(|| camera.project_from_camera_with_jacobian(&Point3::new(n[0], n[1], 1.0)))
+                            .flatten();
+                        jac.map_or([f32::NAN; 6], |(_, j)| {
+                            [j[(0, 0)], j[(0, 1)], j[(0, 2)], j[(1, 0)], j[(1, 1)], j[(1, 2)]].map(|v| v as f32)
+                        })
                     })
-                    .unzip();
+                    .collect();
                 LevelRays { camera, rays, jacobians }
             })
             .collect();
@@ -286,13 +290,38 @@ mod tests {
     }
 
     #[test]
+    fn shared_level_zero_rays_give_the_same_geometry() {
+        let cam = camera(Distortion { k1: -0.2, k2: 0.03, p1: 1e-3, p2: -5e-4, k3: 0.0 });
+        let own = CameraGeometry::new(&cam, 3);
+        let shared = CameraGeometry::with_level_zero_rays(&cam, 3, pixel_rays(&cam));
+        // The wrong length (another camera's rays) is not taken: the rays are recomputed.
+        let wrong = CameraGeometry::with_level_zero_rays(&cam, 3, vec![[0.0; 2]; 7]);
+        for geometry in [&shared, &wrong] {
+            assert_eq!(geometry.levels.len(), own.levels.len());
+            for (a, b) in geometry.levels.iter().zip(&own.levels) {
+                assert_eq!(a.rays.len(), b.rays.len());
+                let same = |x: f32, y: f32| (x.is_nan() && y.is_nan()) || x == y;
+                assert!(a.rays.iter().flatten().zip(b.rays.iter().flatten()).all(|(x, y)| same(*x, *y)));
+                assert!(a.jacobians.iter().flatten().zip(b.jacobians.iter().flatten()).all(|(x, y)| same(*x, *y)));
+            }
+        }
+        // And the rays are the camera's: through the pixel and back.
+        let (w, level) = (cam.resolution().width as usize, &own.levels[0]);
+        for i in (0..level.rays.len()).step_by(997) {
+            let [x, y] = level.rays[i].map(f64::from);
+            let back = cam.project_from_camera(&Point3::new(x, y, 1.0)).unwrap();
+            assert!((back.x - (i % w) as f64).abs() < 1e-4 && (back.y - (i / w) as f64).abs() < 1e-4, "pixel {i}");
+        }
+    }
+
+    #[test]
     fn level_rays_match_the_level_zero_rays_at_the_same_point() {
         let cam = camera(Distortion { k1: -0.2, k2: 0.03, p1: 0.0, p2: 0.0, k3: 0.0 });
         let geometry = CameraGeometry::new(&cam, 3);
         // Level-2 pixel (40, 30) is centred at level-0 (161.5, 121.5): compare with the
         // level-0 camera's unprojection there.
         let ray2 = geometry.levels[2].rays[30 * 160 + 40];
-        let d = cam.unproject(&Point2::new(161.5, 121.5)).unwrap();
+        let d = cam.unproject(&nalgebra::Point2::new(161.5, 121.5)).unwrap();
         let n = nalgebra::Vector2::new(d.x / d.z, d.y / d.z);
         assert!((f64::from(ray2[0]) - n.x).abs() < 1e-6 && (f64::from(ray2[1]) - n.y).abs() < 1e-6);
     }

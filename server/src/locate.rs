@@ -195,7 +195,14 @@ impl Locator {
     pub fn new(stage: HullStage, rate_hz: f64, params: LocateParams) -> Self {
         let cameras = stage.tables().cameras();
         let levels = if params.pyramid { pyramid_levels(cameras, params.max_speed_m_s, rate_hz) } else { 1 };
-        let geometry = cameras.cameras().par_iter().map(|c| CameraGeometry::new(c, levels)).collect();
+        // Level 0's rays are the hull tables' own: each pixel is undistorted once.
+        let tables = stage.tables();
+        let geometry = cameras
+            .cameras()
+            .par_iter()
+            .enumerate()
+            .map(|(i, c)| CameraGeometry::with_level_zero_rays(c, levels, tables.pixel_rays(i).to_vec()))
+            .collect();
         let spare = vec![None; cameras.len()];
         let last_boxes = vec![None; cameras.len()];
         Self {

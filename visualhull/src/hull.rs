@@ -184,8 +184,10 @@ pub struct VoxelTables {
     /// Per camera, the union of the rectangles of every super-block (`SUPER`^3 blocks): one
     /// test clears a whole stretch of empty floor.
     super_rects: Vec<Vec<BlockRect>>,
-    /// Per camera, the world direction of every pixel's ray (NaN where there is none).
-    rays: Vec<Vec<[f32; 3]>>,
+    /// Per camera, the normalised ray `(x/z, y/z)` of every pixel in the camera frame (NaN
+    /// where there is none): what the depth initialisation casts, and the first pyramid
+    /// level of the brightness constraint's geometry (see [`Self::pixel_rays`]).
+    rays: Vec<Vec<[f32; 2]>>,
 }
 
 impl VoxelTables {
@@ -252,21 +254,16 @@ impl VoxelTables {
         // at 2 cm) was a third of the set-up.
         let pixels = rects.iter().map(|r| (0..r.len()).map(|_| OnceLock::new()).collect()).collect();
         let super_rects = rects.iter().map(|r| super_block_rects(&spec, r)).collect();
-        let rays = cameras
-            .cameras()
-            .iter()
-            .map(|camera| {
-                let r = camera.resolution();
-                (0..r.pixel_count())
-                    .into_par_iter()
-                    .map(|i| {
-                        let pixel = Point2::new((i % r.width as usize) as f64, (i / r.width as usize) as f64);
-                        camera.ray_in_world(&pixel).map_or([f32::NAN; 3], |(_, d)| [d.x as f32, d.y as f32, d.z as f32])
-                    })
-                    .collect()
-            })
-            .collect();
+        let rays = cameras.cameras().iter().map(pixel_rays).collect();
         Self { spec, params, cameras: cameras.clone(), pixels, rects, super_rects, rays }
+    }
+
+    /// The normalised ray `(x/z, y/z)` of every pixel of camera `camera` (row-major, NaN where
+    /// the lens model has none), as [`pixel_rays`] computes them: one undistortion per pixel
+    /// and camera array, shared with the brightness constraint's tables. Empty for a camera
+    /// index out of range.
+    pub fn pixel_rays(&self, camera: usize) -> &[[f32; 2]] {
+        self.rays.get(camera).map_or(&[], Vec::as_slice)
     }
 
     /// The grid.
@@ -305,7 +302,7 @@ impl VoxelTables {
     pub fn memory_bytes(&self) -> usize {
         self.pixels.iter().flatten().filter_map(OnceLock::get).map(|p| p.len() * 4).sum::<usize>()
             + self.rects.iter().chain(&self.super_rects).map(|r| r.len() * 8).sum::<usize>()
-            + self.rays.iter().map(|r| r.len() * 12).sum::<usize>()
+            + self.rays.iter().map(|r| r.len() * 8).sum::<usize>()
     }
 
     /// Carves the occupancy grid from one frame-set's silhouettes (`None`: camera absent or
@@ -404,6 +401,19 @@ fn super_dims(blocks: [usize; 3]) -> [usize; 3] {
 
 /// Per super-block, the union of its blocks' rectangles in one camera: unseen when no block
 /// is seen, whole only when every block is.
+/// The normalised ray `(x/z, y/z)` of every pixel of `camera`, row-major (NaN where
+/// [`Camera::unproject`] has none); parallel over pixels.
+pub fn pixel_rays(camera: &Camera) -> Vec<[f32; 2]> {
+    let width = camera.resolution().width as usize;
+    (0..camera.resolution().pixel_count())
+        .into_par_iter()
+        .map(|i| {
+            let pixel = Point2::new((i % width) as f64, (i / width) as f64);
+            camera.unproject(&pixel).map_or([f32::NAN; 2], |d| [(d.x / d.z) as f32, (d.y / d.z) as f32])
+        })
+        .collect()
+}
+
 fn super_block_rects(spec: &GridSpec, rects: &[BlockRect]) -> Vec<BlockRect> {
     let [bx, by, bz] = spec.blocks;
     let supers = super_dims(spec.blocks);
@@ -862,6 +872,7 @@ impl VoxelTables {
         let spec = &self.spec;
         let volume = &volume.labels;
         let origin = cam.centre_in_world();
+        let world_from_camera = cam.world_from_camera().rotation;
         let rays = &self.rays[camera];
         for (k, c) in candidates.iter().enumerate().take(254) {
             // Pixels whose rays can meet the candidate: the image rectangle of its box.
@@ -893,7 +904,8 @@ impl VoxelTables {
                     if silhouette.as_raw()[i] == 0 || !rays[i][0].is_finite() {
                         continue;
                     }
-                    let d = Vector3::new(f64::from(rays[i][0]), f64::from(rays[i][1]), f64::from(rays[i][2]));
+                    let d =
+                        world_from_camera * Vector3::new(f64::from(rays[i][0]), f64::from(rays[i][1]), 1.0).normalize();
                     let Some((t0, t1)) = slab(&origin, &d, &c.bbox_min_m, &c.bbox_max_m) else { continue };
                     if let Some(id) = first_voxel(spec, volume, label, &origin, &d, t0, t1) {
                         // The z-buffer value is the hit voxel's centre depth, as the seed's
@@ -1108,7 +1120,7 @@ mod tests {
         let tables = VoxelTables::new(&cameras, spec.clone(), params);
         assert_eq!(
             tables.memory_bytes(),
-            tables.rays.iter().map(|r| r.len() * 12).sum::<usize>()
+            tables.rays.iter().map(|r| r.len() * 8).sum::<usize>()
                 + tables.rects.iter().chain(&tables.super_rects).map(|r| r.len() * 8).sum::<usize>(),
             "nothing projected yet"
         );
