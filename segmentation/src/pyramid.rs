@@ -222,7 +222,11 @@ impl Pyramid {
             let level = &mut rest[0];
             let (w2, h2) = ((previous.width / 2).max(1), (previous.height / 2).max(1));
             set_size(level, w2, h2);
-            halved.resize(w2 * h2, 0.0); // every value read is written by the halving
+            // Every value read is written by the halving (the buffer only grows, as in smooth).
+            if halved.len() < w2 * h2 {
+                halved.resize(w2 * h2, 0.0);
+            }
+            let halved = &mut halved[..w2 * h2];
             let parents = computed.halved(previous.width, previous.height);
             halve(previous, halved, parents);
             smooth(halved, w2, h2, scratch, &mut level.image, parents);
@@ -254,7 +258,11 @@ fn set_size(level: &mut PyramidLevel, w: usize, h: usize) {
 /// Separable `[1 4 6 4 1] / 16` with mirrored borders.
 fn smooth(src: &[f32], w: usize, h: usize, tmp: &mut Vec<f32>, dst: &mut [f32], window: Window) {
     const K: [f32; 5] = [1.0 / 16.0, 4.0 / 16.0, 6.0 / 16.0, 4.0 / 16.0, 1.0 / 16.0];
-    tmp.resize(w * h, 0.0); // every value read is written by the horizontal pass
+    // Every value read is written by the horizontal pass; the buffer only grows, so that the
+    // coarser levels' smaller sizes do not make the next frame's level 0 zero it again.
+    if tmp.len() < w * h {
+        tmp.resize(w * h, 0.0);
+    }
     if window.is_empty() {
         return;
     }
