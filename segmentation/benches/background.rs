@@ -1,6 +1,7 @@
 //! Background-model kernels on one rendered 640x480 camera of the `single` preset, one core:
-//! silhouette extraction per frame (the per-frame cost), and the training steps of the
-//! set-up (GLRAM fit, chromaticity medians).
+//! silhouette extraction per frame (the per-frame cost), the training steps of the set-up
+//! (GLRAM fit, chromaticity medians), and the square dilation of a robust training's moving
+//! pixels (radius 6) against imageproc's distance-transform one.
 //!
 //! `cargo bench -p segmentation --bench background`.
 
@@ -56,6 +57,18 @@ fn background(c: &mut Criterion) {
             k = if k + 1 >= frames.luma.len() { TRAINING_FRAMES } else { k + 1 };
             model.segment_colour(black_box(&frames.luma[k]), Some(&frames.chroma[k]), &mut scratch).expect("segments")
         })
+    });
+    let silhouette = model.segment_colour(
+        &frames.luma[TRAINING_FRAMES + 1],
+        Some(&frames.chroma[TRAINING_FRAMES + 1]),
+        &mut scratch,
+    );
+    let mask = silhouette.expect("segments").mask;
+    group.bench_function("dilate_square_r6", |b| {
+        b.iter(|| segmentation::morphology::dilate_square(black_box(&mask), 6))
+    });
+    group.bench_function("imageproc_dilate_r6", |b| {
+        b.iter(|| imageproc::morphology::dilate(black_box(&mask), imageproc::distance_transform::Norm::LInf, 6))
     });
     group.finish();
 }

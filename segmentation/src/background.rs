@@ -27,7 +27,6 @@
 use crate::LumaImage;
 use crate::glram::{self, Glram};
 use image::{GrayImage, Luma};
-use imageproc::distance_transform::Norm;
 use imageproc::region_labelling::{Connectivity, connected_components};
 use thiserror::Error;
 
@@ -530,7 +529,7 @@ impl BackgroundModel {
                         let i = y as usize * w + x as usize;
                         Luma([if (f[i] - temporal_median[i]).abs() > weak_level { 255 } else { 0 }])
                     });
-                    let moving = imageproc::morphology::dilate(&moving, Norm::LInf, radius);
+                    let moving = crate::morphology::dilate_square(&moving, usize::from(radius));
                     f.iter()
                         .zip(&temporal_median)
                         .zip(moving.as_raw())
@@ -912,7 +911,7 @@ impl BackgroundModel {
                 (gy1 - gy0 + 1) as u32,
             )
             .to_image();
-            (gx0, gy0, imageproc::morphology::dilate(&crop, Norm::LInf, radius as u8))
+            (gx0, gy0, crate::morphology::dilate_square(&crop, radius))
         });
         let rate = (self.params.update_rate * stride as f32).min(1.0);
         let g = silhouette.gain;
@@ -1082,7 +1081,7 @@ fn clean_up(mask: &[u8], w: usize, h: usize, min_component_fraction: f32, scratc
     let survivors = GrayImage::from_fn(cw as u32, ch as u32, |x, y| {
         Luma([if eroded[(cy0 + y as usize) * w + cx0 + x as usize] { 255 } else { 0 }])
     });
-    let opened = imageproc::morphology::dilate(&survivors, Norm::LInf, r as u8);
+    let opened = crate::morphology::dilate_square(&survivors, r);
     let min_area = (min_component_fraction * (w * h) as f32).ceil() as usize;
     let cleaned = close_fill_and_filter(opened, r as u8, min_area);
     let mut out = GrayImage::new(w as u32, h as u32);
@@ -1093,12 +1092,12 @@ fn clean_up(mask: &[u8], w: usize, h: usize, min_component_fraction: f32, scratc
 /// The clean-up on a whole image: the obvious version, kept as the reference of the fast one.
 #[cfg(test)]
 fn clean_up_region(mask: GrayImage, r: u8, min_area: usize) -> GrayImage {
-    close_fill_and_filter(imageproc::morphology::open(&mask, Norm::LInf, r), r, min_area)
+    close_fill_and_filter(crate::morphology::open_square(&mask, usize::from(r)), r, min_area)
 }
 
 /// Closing (gaps), hole filling and removal of small components of an opened mask.
 fn close_fill_and_filter(opened: GrayImage, r: u8, min_area: usize) -> GrayImage {
-    let closed = imageproc::morphology::close(&opened, Norm::LInf, r.saturating_mul(2));
+    let closed = crate::morphology::close_square(&opened, 2 * usize::from(r));
     let (w, h) = closed.dimensions();
     // Holes: background regions not connected to the border.
     let inverted = GrayImage::from_fn(w, h, |x, y| Luma([255 - closed.get_pixel(x, y).0[0]]));

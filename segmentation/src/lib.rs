@@ -7,6 +7,7 @@
 //! - [`background`]: [`BackgroundModel`] (GPCA with gain compensation, and the mean-image and
 //!   per-pixel Gaussian baselines), its training from empty or busy frames, and
 //!   [`Silhouette`] extraction with shadow suppression and morphological clean-up.
+//! - [`morphology`]: square dilation, erosion, opening and closing of binary masks.
 //! - [`pyramid`]: smoothed pyramids and their derivatives.
 //! - [`constraint`]: the multi-camera 3D brightness constraint (equation (1)), rigid motions,
 //!   and per-camera ray and Jacobian tables.
@@ -22,6 +23,7 @@ pub mod depth;
 pub mod glram;
 pub mod greedy;
 pub mod levelset;
+pub mod morphology;
 pub mod motion;
 pub mod pyramid;
 
