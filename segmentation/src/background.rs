@@ -445,12 +445,13 @@ const SCAN_BLOCK: usize = 32;
 const MEDIAN_LANES: usize = 64;
 
 /// Per pixel, the median chromaticity over `frames` (the upper median for an even count):
-/// each block of [`MEDIAN_LANES`] pixels is sorted across the frames by odd-even
-/// transposition, whose compare-exchanges are a `min` and a `max` on whole lanes, so the
-/// sort runs on vectors (a per-pixel sort of 12 bytes cost 90-120 ms per 640x480 camera).
+/// each block of [`MEDIAN_LANES`] pixels is sorted across the frames by a sorting network,
+/// whose compare-exchanges are a `min` and a `max` on whole lanes, so the sort runs on
+/// vectors (a per-pixel sort of 12 bytes cost 90-120 ms per 640x480 camera).
 fn chroma_medians(frames: &[&&ChromaImage], pixels: usize) -> Vec<[u8; 2]> {
     let n = frames.len();
     let half = n / 2;
+    let network = sorting_network(n);
     // Per frame one block: red chromaticities in the first half, green in the second.
     let mut lanes = vec![[0u8; 2 * MEDIAN_LANES]; n];
     let mut median = Vec::with_capacity(pixels);
@@ -460,16 +461,78 @@ fn chroma_medians(frames: &[&&ChromaImage], pixels: usize) -> Vec<[u8; 2]> {
             let (red, green) = block.split_at_mut(MEDIAN_LANES);
             frame.rg_into(start, &mut red[..count], &mut green[..count]);
         }
-        for pass in 0..n {
-            for i in (pass % 2..n.saturating_sub(1)).step_by(2) {
-                let (low, high) = lanes.split_at_mut(i + 1);
-                compare_exchange(&mut low[i], &mut high[0]);
-            }
+        for &(i, j) in &network {
+            let (low, high) = lanes.split_at_mut(j);
+            compare_exchange(&mut low[i], &mut high[0]);
         }
         let (red, green) = lanes[half].split_at(MEDIAN_LANES);
         median.extend(red.iter().zip(green).take(count).map(|(&r, &g)| [r, g]));
     }
     median
+}
+
+/// Pixels whose temporal medians are sorted side by side: eight 4-lane `f32` vectors, enough
+/// independent `min`/`max` to keep the units busy (16 lanes measured 53 ms per camera, 32
+/// lanes 32 ms, 64 no faster).
+const VALUE_LANES: usize = 32;
+
+/// Per pixel, the median of its values over `frames` (the upper median for an even count, as
+/// [`median`]): blocks of [`VALUE_LANES`] pixels sorted across the frames by a sorting
+/// network on whole lanes (a compare-exchange is a vector `min` and `max`). A per-pixel
+/// selection over the 60 frames of a robust training cost 100 ms per 640x480 camera, this
+/// 32 ms.
+fn temporal_medians(frames: &[Vec<f32>], pixels: usize) -> Vec<f32> {
+    let n = frames.len();
+    if n == 0 {
+        return vec![0.0; pixels];
+    }
+    let network = sorting_network(n);
+    let mut lanes = vec![[0.0f32; VALUE_LANES]; n];
+    let mut medians = Vec::with_capacity(pixels);
+    for start in (0..pixels).step_by(VALUE_LANES) {
+        let count = VALUE_LANES.min(pixels - start);
+        for (frame, lane) in frames.iter().zip(lanes.iter_mut()) {
+            lane[..count].copy_from_slice(&frame[start..start + count]);
+        }
+        for &(i, j) in &network {
+            let (low, high) = lanes.split_at_mut(j);
+            let (low, high) = (&mut low[i], &mut high[0]);
+            for k in 0..VALUE_LANES {
+                // Comparisons, not f32::min/max: those also order NaNs, which costs a blend
+                // per lane; a frame's values are finite.
+                let (a, b) = (low[k], high[k]);
+                low[k] = if a < b { a } else { b };
+                high[k] = if a > b { a } else { b };
+            }
+        }
+        medians.extend_from_slice(&lanes[n / 2][..count]);
+    }
+    medians
+}
+
+/// Batcher's odd-even merge sort of `n` elements as its compare-exchanges `(i, j)`, `i < j`,
+/// in order (any `n`): about `n log²n / 4` of them, 500 for 60 frames where odd-even
+/// transposition needs 1800.
+fn sorting_network(n: usize) -> Vec<(usize, usize)> {
+    let mut network = Vec::new();
+    let mut p = 1;
+    while p < n {
+        let mut k = p;
+        while k >= 1 {
+            let mut j = k % p;
+            while j + k < n {
+                for i in 0..k.min(n - j - k) {
+                    if (i + j) / (2 * p) == (i + j + k) / (2 * p) {
+                        network.push((i + j, i + j + k));
+                    }
+                }
+                j += 2 * k;
+            }
+            k /= 2;
+        }
+        p *= 2;
+    }
+    network
 }
 
 /// Lane-wise `(min, max)` of two blocks: indexed loops over fixed-size arrays, which the
@@ -508,15 +571,7 @@ impl BackgroundModel {
         let (training, mode): (Vec<Vec<f32>>, TrainingMode) = if static_prefix >= params.min_empty_frames {
             (normalised.into_iter().take(static_prefix).collect(), TrainingMode::EmptyFrames(static_prefix))
         } else {
-            let mut column = vec![0.0f32; normalised.len()];
-            let temporal_median: Vec<f32> = (0..pixels)
-                .map(|p| {
-                    for (c, f) in column.iter_mut().zip(&normalised) {
-                        *c = f[p];
-                    }
-                    median(&mut column).unwrap_or(0.0)
-                })
-                .collect();
+            let temporal_median = temporal_medians(&normalised, pixels);
             // Moving pixels, generously: the weak threshold, dilated, so that no robot edge
             // survives into the training frames (GLRAM would learn it as a "variation" and
             // paint ghost robots into every reconstruction).
@@ -1392,6 +1447,19 @@ mod tests {
         // The empty room is background everywhere: the moving square was not learnt.
         let s = model.segment(&noisy(&base, 77, 0.01)).unwrap();
         assert!(s.foreground_fraction < 0.002, "{}", s.foreground_fraction);
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn temporal_medians_are_the_per_pixel_medians(
+            values in proptest::collection::vec(proptest::collection::vec(0.0f32..1.0, 37), 1..70)
+        ) {
+            let medians = temporal_medians(&values, 37);
+            for (p, &m) in medians.iter().enumerate() {
+                let mut column: Vec<f32> = values.iter().map(|f| f[p]).collect();
+                proptest::prop_assert_eq!(m, median(&mut column).unwrap());
+            }
+        }
     }
 
     proptest::proptest! {
