@@ -365,10 +365,11 @@ impl Locator {
         } else {
             initial
         };
+        // Per camera in parallel: each state copies and scans whole images.
         let mut states: Vec<Option<CameraState>> = projections
-            .into_iter()
-            .zip(frame.silhouettes.iter().zip(&current.frame.silhouettes))
-            .zip(current.pyramids.iter().zip(&current.frame.status))
+            .into_par_iter()
+            .zip(frame.silhouettes.par_iter().zip(current.frame.silhouettes.par_iter()))
+            .zip(current.pyramids.par_iter().zip(current.frame.status.par_iter()))
             .map(|((projection, (silhouette, next_silhouette)), (next, next_status))| {
                 let usable = next.is_some() && *next_status != CameraStatus::Missing;
                 match (projection, silhouette, usable) {
@@ -625,7 +626,7 @@ fn refined_voxels(
     let params = tables.params();
     candidate
         .voxels
-        .iter()
+        .par_iter()
         .copied()
         .filter(|&id| {
             let (mut seen, mut inside) = (0usize, 0usize);
