@@ -182,11 +182,13 @@ impl CameraGeometry {
     /// of building these tables). Rays of another length are recomputed.
     pub fn with_level_zero_rays(camera: &Camera, levels: usize, level_zero: Vec<[f32; 2]>) -> Self {
         let pose = camera.camera_from_world();
-        let mut level_zero = Some(level_zero).filter(|r| r.len() == camera.resolution().pixel_count());
+        let mut level_zero = Some(level_zero);
         let levels = (0..levels.max(1))
             .filter_map(|l| camera_at_level(camera, l))
             .map(|camera| {
-                let rays = level_zero.take().unwrap_or_else(|| pixel_rays(&camera));
+                // Taken by the first level only, and only if it has that level's size.
+                let given = level_zero.take().filter(|r| r.len() == camera.resolution().pixel_count());
+                let rays = given.unwrap_or_else(|| pixel_rays(&camera));
                 let jacobians = rays
                     .par_iter()
                     .map(|ray| {

@@ -699,7 +699,8 @@ impl LocatedFrame {
     /// PNGs for a person to look at:
     /// `<dir>/<camera>/<timestamp>_{regions,contours,depth,silhouette}.png` (final regions in
     /// colour; region borders in white over the silhouette in grey; final depth, near bright;
-    /// what the curves were given from the background model, see [`silhouette_picture`]).
+    /// what the curves were given from the background model: its silhouette 255, the pixels
+    /// it explains as shadows in either frame of the pair 96, both 176).
     pub fn write_debug(
         &self,
         dir: &std::path::Path,

@@ -399,8 +399,6 @@ fn super_dims(blocks: [usize; 3]) -> [usize; 3] {
     blocks.map(|n| n.div_ceil(SUPER))
 }
 
-/// Per super-block, the union of its blocks' rectangles in one camera: unseen when no block
-/// is seen, whole only when every block is.
 /// The normalised ray `(x/z, y/z)` of every pixel of `camera`, row-major (NaN where
 /// [`Camera::unproject`] has none); parallel over pixels.
 pub fn pixel_rays(camera: &Camera) -> Vec<[f32; 2]> {
@@ -414,6 +412,8 @@ pub fn pixel_rays(camera: &Camera) -> Vec<[f32; 2]> {
         .collect()
 }
 
+/// Per super-block, the union of its blocks' rectangles in one camera: unseen when no block
+/// is seen, whole only when every block is.
 fn super_block_rects(spec: &GridSpec, rects: &[BlockRect]) -> Vec<BlockRect> {
     let [bx, by, bz] = spec.blocks;
     let supers = super_dims(spec.blocks);
