@@ -271,7 +271,7 @@ fn camera_steps(
     // Where both frames' pyramids hold exact values (all of the image unless they were
     // built around the robots only): the steps read level 0 directly.
     let known = match (frames.first.level(0), frames.second.level(0)) {
-        (Some(a), Some(b)) => exact_box(a).intersection(&exact_box(b)),
+        (Some(a), Some(b)) => a.exact.intersection(&b.exact),
         _ => PixelBox::default(),
     };
     // Step 2: depth per region.
@@ -477,13 +477,6 @@ fn evolve_group(
         state.depth.as_mut()[gi] = depth as f32;
     }
     (changed, total)
-}
-
-/// A level's exact window as a level-0 pixel box (level 0's own).
-fn exact_box(level: &crate::pyramid::PyramidLevel) -> PixelBox {
-    let e = level.exact;
-    let clamp = |v: usize| u32::try_from(v).unwrap_or(u32::MAX);
-    PixelBox { x0: clamp(e.x0), y0: clamp(e.y0), x1: clamp(e.x1), y1: clamp(e.y1) }
 }
 
 /// `gain I_{t+1}(pi(M P)) - I_t(x)` for the level-0 pixel `gi` at depth `z`.

@@ -15,79 +15,13 @@
 //! ill-conditioned normal matrix) is refused with a typed error, not guessed.
 
 use crate::constraint::{CameraGeometry, MotionModel, RigidMotion, constraint_row, gradient_to_s};
+pub use crate::pyramid::PixelBox;
 use crate::pyramid::Pyramid;
 use image::GrayImage;
 use nalgebra::{DMatrix, DVector, Matrix6, Point3, SymmetricEigen, Vector3, Vector6};
 use rayon::prelude::*;
 use thiserror::Error;
 use visualhull::hull::DepthMap;
-
-/// A rectangle of pixels `[x0, x1) x [y0, y1)` (level 0).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct PixelBox {
-    /// Left column.
-    pub x0: u32,
-    /// Top row.
-    pub y0: u32,
-    /// One past the right column.
-    pub x1: u32,
-    /// One past the bottom row.
-    pub y1: u32,
-}
-
-impl PixelBox {
-    /// Whether the box holds no pixel.
-    pub fn is_empty(&self) -> bool {
-        self.x1 <= self.x0 || self.y1 <= self.y0
-    }
-
-    /// The smallest box holding both.
-    pub fn union(&self, other: &Self) -> Self {
-        if self.is_empty() {
-            return *other;
-        }
-        if other.is_empty() {
-            return *self;
-        }
-        Self {
-            x0: self.x0.min(other.x0),
-            y0: self.y0.min(other.y0),
-            x1: self.x1.max(other.x1),
-            y1: self.y1.max(other.y1),
-        }
-    }
-
-    /// The pixels both hold (empty when they do not meet).
-    pub fn intersection(&self, other: &Self) -> Self {
-        let b = Self {
-            x0: self.x0.max(other.x0),
-            y0: self.y0.max(other.y0),
-            x1: self.x1.min(other.x1),
-            y1: self.y1.min(other.y1),
-        };
-        if b.is_empty() { Self::default() } else { b }
-    }
-
-    /// Whether the two boxes share a pixel.
-    pub fn intersects(&self, other: &Self) -> bool {
-        !self.is_empty()
-            && !other.is_empty()
-            && self.x0 < other.x1
-            && other.x0 < self.x1
-            && self.y0 < other.y1
-            && other.y0 < self.y1
-    }
-
-    /// Grown by `margin` pixels on every side, clipped to `width x height`.
-    pub fn grown(&self, margin: u32, width: u32, height: u32) -> Self {
-        Self {
-            x0: self.x0.saturating_sub(margin),
-            y0: self.y0.saturating_sub(margin),
-            x1: (self.x1 + margin).min(width),
-            y1: (self.y1 + margin).min(height),
-        }
-    }
-}
 
 /// One camera's pair of frames and what it knows of them.
 #[derive(Debug, Clone, Copy)]
@@ -320,7 +254,7 @@ fn collect_samples(
                         continue;
                     }
                     // Only where the template's pyramid is exact.
-                    if !image.exact.contains(lx as usize, ly as usize) {
+                    if !image.exact.contains(lx, ly) {
                         continue;
                     }
                     let z = f64::from(depth[cy as usize * w0 as usize + cx as usize]);

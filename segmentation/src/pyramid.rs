@@ -26,41 +26,92 @@ pub struct PyramidLevel {
     pub image: Vec<f32>,
     /// Where the intensities and their derivatives are exact: the whole level, or the part a
     /// window given to [`Pyramid::rebuild_within`] covers.
-    pub exact: Window,
+    pub exact: PixelBox,
 }
 
-/// A rectangle of pixels `[x0, x1) x [y0, y1)` of one level.
+/// A rectangle of pixels `[x0, x1) x [y0, y1)`: of level 0 where a region's pixels are
+/// meant, of its own level for a pyramid level's [`PyramidLevel::exact`] part.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct Window {
+pub struct PixelBox {
     /// Left column.
-    pub x0: usize,
+    pub x0: u32,
     /// Top row.
-    pub y0: usize,
+    pub y0: u32,
     /// One past the right column.
-    pub x1: usize,
+    pub x1: u32,
     /// One past the bottom row.
-    pub y1: usize,
+    pub y1: u32,
 }
 
-impl Window {
+impl PixelBox {
+    /// Whether the box holds no pixel.
+    pub fn is_empty(&self) -> bool {
+        self.x1 <= self.x0 || self.y1 <= self.y0
+    }
+
+    /// The smallest box holding both.
+    pub fn union(&self, other: &Self) -> Self {
+        if self.is_empty() {
+            return *other;
+        }
+        if other.is_empty() {
+            return *self;
+        }
+        Self {
+            x0: self.x0.min(other.x0),
+            y0: self.y0.min(other.y0),
+            x1: self.x1.max(other.x1),
+            y1: self.y1.max(other.y1),
+        }
+    }
+
+    /// The pixels both hold (empty when they do not meet).
+    pub fn intersection(&self, other: &Self) -> Self {
+        let b = Self {
+            x0: self.x0.max(other.x0),
+            y0: self.y0.max(other.y0),
+            x1: self.x1.min(other.x1),
+            y1: self.y1.min(other.y1),
+        };
+        if b.is_empty() { Self::default() } else { b }
+    }
+
+    /// Whether the two boxes share a pixel.
+    pub fn intersects(&self, other: &Self) -> bool {
+        !self.is_empty()
+            && !other.is_empty()
+            && self.x0 < other.x1
+            && other.x0 < self.x1
+            && self.y0 < other.y1
+            && other.y0 < self.y1
+    }
+
+    /// Grown by `margin` pixels on every side, clipped to `width x height`.
+    pub fn grown(&self, margin: u32, width: u32, height: u32) -> Self {
+        Self {
+            x0: self.x0.saturating_sub(margin),
+            y0: self.y0.saturating_sub(margin),
+            x1: (self.x1 + margin).min(width),
+            y1: (self.y1 + margin).min(height),
+        }
+    }
+}
+
+impl PixelBox {
     /// The whole of a `width x height` image.
-    pub fn whole(width: usize, height: usize) -> Self {
+    pub fn whole(width: u32, height: u32) -> Self {
         Self { x0: 0, y0: 0, x1: width, y1: height }
     }
 
     /// Whether pixel `(x, y)` lies inside.
     #[inline]
-    pub fn contains(&self, x: usize, y: usize) -> bool {
+    pub fn contains(&self, x: u32, y: u32) -> bool {
         x >= self.x0 && x < self.x1 && y >= self.y0 && y < self.y1
-    }
-
-    fn is_empty(&self) -> bool {
-        self.x1 <= self.x0 || self.y1 <= self.y0
     }
 
     /// Shrunk by `by` on every side that is not the border of a `width x height` image (at the
     /// border the mirrored or one-sided operators stay inside).
-    fn shrunk(&self, by: usize, width: usize, height: usize) -> Self {
+    fn shrunk(&self, by: u32, width: u32, height: u32) -> Self {
         Self {
             x0: if self.x0 == 0 { 0 } else { self.x0 + by },
             y0: if self.y0 == 0 { 0 } else { self.y0 + by },
@@ -70,7 +121,7 @@ impl Window {
     }
 
     /// The pixels of the next level down (half size) whose 2x2 parents all lie inside.
-    fn halved(&self, width: usize, height: usize) -> Self {
+    fn halved(&self, width: u32, height: u32) -> Self {
         let (w2, h2) = ((width / 2).max(1), (height / 2).max(1));
         Self {
             x0: self.x0.div_ceil(2),
@@ -147,7 +198,7 @@ impl PyramidLevel {
         }
         let (x0, y0) = (x as usize, y as usize);
         let e = &self.exact;
-        if x0 < e.x0 || y0 < e.y0 || x0 + 1 >= e.x1 || y0 + 1 >= e.y1 {
+        if x0 < e.x0 as usize || y0 < e.y0 as usize || x0 + 1 >= e.x1 as usize || y0 + 1 >= e.y1 as usize {
             return None;
         }
         Some((y0 * self.width + x0, x - x0 as f32, y - y0 as f32))
@@ -194,7 +245,7 @@ impl Pyramid {
 
     /// Rebuilds in place from a new frame, reusing the buffers.
     pub fn rebuild(&mut self, frame: &LumaImage, levels: usize) {
-        let whole = Window::whole(frame.width() as usize, frame.height() as usize);
+        let whole = PixelBox::whole(frame.width(), frame.height());
         self.rebuild_within(frame, levels, whole);
     }
 
@@ -204,18 +255,19 @@ impl Pyramid {
     /// window's edges at each level, none at the image's border). Samples elsewhere are
     /// refused. The robots fill a small part of a frame, and only their neighbourhood is
     /// ever read.
-    pub fn rebuild_within(&mut self, frame: &LumaImage, levels: usize, window: Window) {
+    pub fn rebuild_within(&mut self, frame: &LumaImage, levels: usize, window: PixelBox) {
         let levels = levels.max(1);
         self.levels.resize_with(levels, PyramidLevel::default);
-        let (w, h) = (frame.width() as usize, frame.height() as usize);
-        let window = Window { x0: window.x0.min(w), y0: window.y0.min(h), x1: window.x1.min(w), y1: window.y1.min(h) };
+        let (fw, fh) = frame.dimensions();
+        let (w, h) = (fw as usize, fh as usize);
+        let window = window.intersection(&PixelBox::whole(fw, fh));
         let Self { levels: all, scratch, halved } = self;
         let first = &mut all[0];
         set_size(first, w, h);
         // The frame is whole, so the smoothed values are exact over the whole window.
         smooth(frame.as_raw(), w, h, scratch, &mut first.image, window);
         let mut computed = window;
-        first.exact = window.shrunk(1, w, h);
+        first.exact = window.shrunk(1, fw, fh);
         for l in 1..levels {
             let (done, rest) = all.split_at_mut(l);
             let previous = &done[l - 1];
@@ -227,12 +279,13 @@ impl Pyramid {
                 halved.resize(w2 * h2, 0.0);
             }
             let halved = &mut halved[..w2 * h2];
-            let parents = computed.halved(previous.width, previous.height);
+            let (pw, ph, w2u, h2u) = (previous.width as u32, previous.height as u32, w2 as u32, h2 as u32);
+            let parents = computed.halved(pw, ph);
             halve(previous, halved, parents);
             smooth(halved, w2, h2, scratch, &mut level.image, parents);
             // The 5-tap passes read two pixels past the halved window.
-            computed = parents.shrunk(2, w2, h2);
-            level.exact = computed.shrunk(1, w2, h2);
+            computed = parents.shrunk(2, w2u, h2u);
+            level.exact = computed.shrunk(1, w2u, h2u);
         }
     }
 
@@ -256,7 +309,7 @@ fn set_size(level: &mut PyramidLevel, w: usize, h: usize) {
 }
 
 /// Separable `[1 4 6 4 1] / 16` with mirrored borders.
-fn smooth(src: &[f32], w: usize, h: usize, tmp: &mut Vec<f32>, dst: &mut [f32], window: Window) {
+fn smooth(src: &[f32], w: usize, h: usize, tmp: &mut Vec<f32>, dst: &mut [f32], window: PixelBox) {
     const K: [f32; 5] = [1.0 / 16.0, 4.0 / 16.0, 6.0 / 16.0, 4.0 / 16.0, 1.0 / 16.0];
     // Every value read is written by the horizontal pass; the buffer only grows, so that the
     // coarser levels' smaller sizes do not make the next frame's level 0 zero it again.
@@ -277,9 +330,9 @@ fn smooth(src: &[f32], w: usize, h: usize, tmp: &mut Vec<f32>, dst: &mut [f32], 
         }
         i.clamp(0, n - 1) as usize
     };
-    let (x0, x1) = (window.x0, window.x1);
+    let (x0, x1, y0, y1) = (window.x0 as usize, window.x1 as usize, window.y0 as usize, window.y1 as usize);
     // The vertical pass reads two rows either side of the window.
-    for y in window.y0.saturating_sub(2)..(window.y1 + 2).min(h) {
+    for y in y0.saturating_sub(2)..(y1 + 2).min(h) {
         let row = &src[y * w..(y + 1) * w];
         let out = &mut tmp[y * w..(y + 1) * w];
         if w >= 5 {
@@ -292,7 +345,7 @@ fn smooth(src: &[f32], w: usize, h: usize, tmp: &mut Vec<f32>, dst: &mut [f32], 
             out[x] = (0..5).map(|k| K[k] * row[mirror(xi + k as isize - 2, w)]).sum();
         }
     }
-    for y in window.y0..window.y1 {
+    for y in y0..y1 {
         let yi = y as isize;
         let rows = [-2isize, -1, 0, 1, 2].map(|d| mirror(yi + d, h) * w);
         let out = &mut dst[y * w..(y + 1) * w];
@@ -305,12 +358,12 @@ fn smooth(src: &[f32], w: usize, h: usize, tmp: &mut Vec<f32>, dst: &mut [f32], 
 }
 
 /// 2x2 average of the previous level's smoothed image.
-fn halve(previous: &PyramidLevel, dst: &mut [f32], window: Window) {
+fn halve(previous: &PyramidLevel, dst: &mut [f32], window: PixelBox) {
     let (pw, w2) = (previous.width, (previous.width / 2).max(1));
     // The smoothing reads two pixels past the window (stale there: outside `exact`).
     let h2 = (previous.height / 2).max(1);
-    let (xs, ys) =
-        (window.x0.saturating_sub(2)..(window.x1 + 2).min(w2), window.y0.saturating_sub(2)..(window.y1 + 2).min(h2));
+    let (x0, x1, y0, y1) = (window.x0 as usize, window.x1 as usize, window.y0 as usize, window.y1 as usize);
+    let (xs, ys) = (x0.saturating_sub(2)..(x1 + 2).min(w2), y0.saturating_sub(2)..(y1 + 2).min(h2));
     for y in ys {
         let (r0, r1) = ((2 * y).min(previous.height - 1) * pw, (2 * y + 1).min(previous.height - 1) * pw);
         for x in xs.clone() {
@@ -359,10 +412,10 @@ mod tests {
         let whole = Pyramid::new(&frame, 4);
         let stale = Pyramid::new(&LumaImage::from_fn(203, 151, |_, _| image::Luma([9.0])), 4);
         let windows = [
-            Window { x0: 60, y0: 40, x1: 150, y1: 110 },
-            Window { x0: 0, y0: 0, x1: 90, y1: 70 },
-            Window { x0: 120, y0: 80, x1: 203, y1: 151 },
-            Window::default(),
+            PixelBox { x0: 60, y0: 40, x1: 150, y1: 110 },
+            PixelBox { x0: 0, y0: 0, x1: 90, y1: 70 },
+            PixelBox { x0: 120, y0: 80, x1: 203, y1: 151 },
+            PixelBox::default(),
         ];
         for window in windows {
             let mut part = stale.clone();
@@ -373,7 +426,7 @@ mod tests {
                 let mut checked = 0;
                 for y in e.y0..e.y1 {
                     for x in e.x0..e.x1 {
-                        let i = y * a.width + x;
+                        let i = y as usize * a.width + x as usize;
                         assert_eq!(a.image[i].to_bits(), b.image[i].to_bits(), "level {l} at ({x}, {y})");
                         assert_eq!(a.gradient(i), b.gradient(i), "level {l} at ({x}, {y})");
                         checked += 1;

@@ -34,7 +34,7 @@ use segmentation::BackgroundParams;
 use segmentation::constraint::{CameraGeometry, RigidMotion};
 use segmentation::greedy::{CameraState, GreedyOutcome, GreedyParams, RegionInit, minimise};
 use segmentation::motion::{CameraFrames, PixelBox, labelled_box};
-use segmentation::pyramid::{Pyramid, Window, levels_for};
+use segmentation::pyramid::{Pyramid, levels_for};
 use std::time::{Duration, Instant};
 use visualhull::hull::{CandidateProjection, CandidateVolume, HullParams, RobotCandidate, VoxelTables};
 
@@ -301,7 +301,7 @@ impl Locator {
     /// robots moved to (as the second); the curves reach a crop margin beyond a region, and
     /// each coarser level loses about four of its pixels at the window's edges (smoothing,
     /// halving, derivatives), which the margin covers. Empty without robots in either.
-    fn pyramid_windows(&mut self, frame: &HullFrame) -> Vec<Window> {
+    fn pyramid_windows(&mut self, frame: &HullFrame) -> Vec<PixelBox> {
         let rim: usize = (1..self.levels).map(|l| 4usize << l).sum::<usize>() + 1;
         let margin = u32::try_from(rim).unwrap_or(u32::MAX) + 2 * self.params.greedy.crop_margin_px + 8;
         self.last_boxes.resize(frame.projections.len(), None);
@@ -326,8 +326,7 @@ impl Locator {
                     let r = l.camera.resolution();
                     (r.width, r.height)
                 });
-                let g = if robots.is_empty() { robots } else { robots.grown(margin, w, h) };
-                Window { x0: g.x0 as usize, y0: g.y0 as usize, x1: g.x1 as usize, y1: g.y1 as usize }
+                if robots.is_empty() { robots } else { robots.grown(margin, w, h) }
             })
             .collect()
     }
