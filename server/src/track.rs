@@ -109,7 +109,14 @@ struct Track {
     time_ns: u64,
     /// Offline only: the filter's steps, oldest first.
     history: Vec<Step>,
+    /// Offline only, within one update: the interval (s) and the prediction this update
+    /// advanced the track by, before any measurement.
+    predicted: Option<(f64, FilterState)>,
 }
+
+/// A track's filter state as the smoother needs it: per axis, and the yaw rate (value,
+/// variance).
+type FilterState = ([Axis; 3], (f64, f64));
 
 /// One filter step of one track, as the smoother needs it.
 #[derive(Debug, Clone)]
@@ -119,9 +126,9 @@ struct Step {
     dt_s: f64,
     /// Per axis and the yaw rate, the prediction into this step (the estimate itself for the
     /// first step).
-    predicted: ([Axis; 3], (f64, f64)),
+    predicted: FilterState,
     /// The same after this step's measurement (the prediction when there was none).
-    estimated: ([Axis; 3], (f64, f64)),
+    estimated: FilterState,
     /// Whether a measurement was applied (only those steps are reported).
     measured: bool,
     tilt: Vector3<f64>,
@@ -230,13 +237,12 @@ impl Tracker {
         if self.keep_history {
             self.finished.extend(dropped.into_iter().map(|t| (t.id, t.history)));
         }
-        // Offline, per track the time of its last step and its prediction into this one.
-        let mut predictions = Vec::new();
         for t in &mut tracks {
             let previous_ns = t.time_ns;
             self.advance(t, timestamp_ns);
             if self.keep_history {
-                predictions.push((previous_ns, (t.axes.clone(), t.yaw_rate)));
+                let dt_s = timestamp_ns.saturating_sub(previous_ns) as f64 * 1e-9;
+                t.predicted = Some((dt_s, (t.axes.clone(), t.yaw_rate)));
             }
         }
         // Gated nearest-neighbour association, closest pairs first.
@@ -296,20 +302,16 @@ impl Tracker {
             }
         }
         if self.keep_history {
-            for (index, track) in tracks.iter_mut().enumerate() {
-                let measured = track.last_seen_ns == timestamp_ns;
-                let estimated = (track.axes.clone(), track.yaw_rate);
-                // Tracks started now come after those predicted, and have no entry.
-                let (dt_s, predicted) = match predictions.get(index) {
-                    Some((previous_ns, predicted)) if track.history.last().is_some() => {
-                        (timestamp_ns.saturating_sub(*previous_ns) as f64 * 1e-9, predicted.clone())
-                    }
-                    // A new track: its first estimate is its own prediction.
-                    _ => (0.0, estimated.clone()),
-                };
+            for track in &mut tracks {
+                let prediction = track.predicted.take();
                 if track.history.last().is_some_and(|last| last.time_ns == timestamp_ns) {
                     continue;
                 }
+                let measured = track.last_seen_ns == timestamp_ns;
+                let estimated = (track.axes.clone(), track.yaw_rate);
+                // A track started now: its first estimate is its own prediction.
+                let (dt_s, predicted) =
+                    prediction.filter(|_| !track.history.is_empty()).unwrap_or((0.0, estimated.clone()));
                 track.history.push(Step {
                     time_ns: timestamp_ns,
                     dt_s,
@@ -347,6 +349,7 @@ fn start(id: u32, timestamp_ns: u64, m: &Measurement) -> Track {
         last_seen_ns: timestamp_ns,
         time_ns: timestamp_ns,
         history: Vec::new(),
+        predicted: None,
     }
 }
 
@@ -370,8 +373,8 @@ fn apply(track: &mut Track, m: &Measurement) {
 /// Rauch-Tung-Striebel over one track's steps: per axis `C = P_k F^T P_{k+1|k}^-1`,
 /// `x_k|N = x_k + C (x_{k+1|N} - x_{k+1|k})` with the constant-velocity `F`, the yaw rate
 /// as a random walk. The predictions are the filter's own (its coordinated turn included).
-fn smooth(history: &[Step]) -> Vec<([Axis; 3], (f64, f64))> {
-    let mut out: Vec<([Axis; 3], (f64, f64))> = history.iter().map(|s| s.estimated.clone()).collect();
+fn smooth(history: &[Step]) -> Vec<FilterState> {
+    let mut out: Vec<FilterState> = history.iter().map(|s| s.estimated.clone()).collect();
     for k in (0..history.len().saturating_sub(1)).rev() {
         let next = &history[k + 1];
         let f = Matrix2::new(1.0, next.dt_s, 0.0, 1.0);
