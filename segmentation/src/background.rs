@@ -461,10 +461,7 @@ fn chroma_medians(frames: &[&&ChromaImage], pixels: usize) -> Vec<[u8; 2]> {
             let (red, green) = block.split_at_mut(MEDIAN_LANES);
             frame.rg_into(start, &mut red[..count], &mut green[..count]);
         }
-        for &(i, j) in &network {
-            let (low, high) = lanes.split_at_mut(j);
-            compare_exchange(&mut low[i], &mut high[0]);
-        }
+        sort_lanes(&mut lanes, &network);
         let (red, green) = lanes[half].split_at(MEDIAN_LANES);
         median.extend(red.iter().zip(green).take(count).map(|(&r, &g)| [r, g]));
     }
@@ -494,17 +491,7 @@ fn temporal_medians(frames: &[Vec<f32>], pixels: usize) -> Vec<f32> {
         for (frame, lane) in frames.iter().zip(lanes.iter_mut()) {
             lane[..count].copy_from_slice(&frame[start..start + count]);
         }
-        for &(i, j) in &network {
-            let (low, high) = lanes.split_at_mut(j);
-            let (low, high) = (&mut low[i], &mut high[0]);
-            for k in 0..VALUE_LANES {
-                // Comparisons, not f32::min/max: those also order NaNs, which costs a blend
-                // per lane; a frame's values are finite.
-                let (a, b) = (low[k], high[k]);
-                low[k] = if a < b { a } else { b };
-                high[k] = if a > b { a } else { b };
-            }
-        }
+        sort_lanes(&mut lanes, &network);
         medians.extend_from_slice(&lanes[n / 2][..count]);
     }
     medians
@@ -535,15 +522,25 @@ fn sorting_network(n: usize) -> Vec<(usize, usize)> {
     network
 }
 
+/// Sorts every lane across the blocks by the compare-exchanges of `network`
+/// ([`sorting_network`]).
+fn sort_lanes<T: PartialOrd + Copy, const N: usize>(lanes: &mut [[T; N]], network: &[(usize, usize)]) {
+    for &(i, j) in network {
+        let (low, high) = lanes.split_at_mut(j);
+        compare_exchange(&mut low[i], &mut high[0]);
+    }
+}
+
 /// Lane-wise `(min, max)` of two blocks: indexed loops over fixed-size arrays, which the
 /// compiler turns into a few vector `min`/`max` instructions (iterator adaptors such as
-/// `flatten` keep it from doing so).
+/// `flatten` keep it from doing so). Comparisons rather than `f32::min`/`max`, which also
+/// order NaNs at the cost of a blend per lane; the values sorted here are finite.
 #[inline]
-fn compare_exchange(low: &mut [u8; 2 * MEDIAN_LANES], high: &mut [u8; 2 * MEDIAN_LANES]) {
-    for k in 0..2 * MEDIAN_LANES {
+fn compare_exchange<T: PartialOrd + Copy, const N: usize>(low: &mut [T; N], high: &mut [T; N]) {
+    for k in 0..N {
         let (a, b) = (low[k], high[k]);
-        low[k] = a.min(b);
-        high[k] = a.max(b);
+        low[k] = if a < b { a } else { b };
+        high[k] = if a > b { a } else { b };
     }
 }
 
