@@ -193,10 +193,10 @@ impl Locator {
 
     /// From a trained stage, for frames at `rate_hz`.
     pub fn new(stage: HullStage, rate_hz: f64, params: LocateParams) -> Self {
-        let cameras = stage.tables().cameras();
+        let tables = stage.tables();
+        let cameras = tables.cameras();
         let levels = if params.pyramid { pyramid_levels(cameras, params.max_speed_m_s, rate_hz) } else { 1 };
         // Level 0's rays are the hull tables' own: each pixel is undistorted once.
-        let tables = stage.tables();
         let geometry = cameras
             .cameras()
             .par_iter()
