@@ -643,24 +643,20 @@ async fn guard(State(state): State<Arc<AppState>>, request: Request, next: Next)
             .and_then(|v| v.to_str().ok())
             .and_then(|v| v.strip_prefix("Bearer "));
         if given != Some(token.as_str()) {
-            // Read the body out (discarding it, up to the upload cap), so that a client still
-            // sending sees the answer rather than a broken pipe.
-            let mut stream = request.into_body().into_data_stream();
-            let mut drained = 0u64;
-            while let Some(Ok(chunk)) = stream.next().await {
-                drained += chunk.len() as u64;
-                if drained > state.config.sequence_limit_bytes {
-                    break;
-                }
-            }
-            let mut response =
-                Problem::new(StatusCode::UNAUTHORIZED, "this request needs the server's bearer token").into_response();
-            response.headers_mut().insert(header::CONNECTION, HeaderValue::from_static("close"));
-            return response;
+            discard_rest(&mut request.into_body().into_data_stream()).await;
+            return closing(Problem::new(StatusCode::UNAUTHORIZED, "this request needs the server's bearer token"));
         }
     }
     let path = request.uri().path().to_owned();
-    let long = path.ends_with("/events") || (path.ends_with("/sequences") && request.method() == Method::POST);
+    let upload = path.ends_with("/sequences") && request.method() == Method::POST;
+    // A declared length over the ordinary cap is refused here, where the body can still be
+    // read out, rather than by the extractor, which leaves the client a broken pipe.
+    let limit = state.config.body_limit_bytes as u64;
+    if !upload && content_length(request.headers()).is_some_and(|length| length > limit) {
+        discard_rest(&mut request.into_body().into_data_stream()).await;
+        return closing(too_large(limit));
+    }
+    let long = path.ends_with("/events") || upload;
     if long {
         return next.run(request).await;
     }
@@ -973,37 +969,64 @@ fn new_job_id() -> String {
     format!("{:x}-{:x}-{n}", now_ns(), std::process::id())
 }
 
+/// How much of a refused request's body the server still reads, and for how long.
+const LINGER_BYTES: u64 = 256 << 20;
+const LINGER_TIME: Duration = Duration::from_secs(20);
+
+/// Reads and discards the rest of a refused request's body (up to [`LINGER_BYTES`] or
+/// [`LINGER_TIME`]). A client such as ureq sends its whole body before it reads the answer;
+/// closing on it mid-upload gives it a broken pipe instead of the 413 or 401 (the "lingering
+/// close" of nginx).
+async fn discard_rest(stream: &mut axum::body::BodyDataStream) {
+    let drain = async {
+        let mut drained = 0u64;
+        while let Some(Ok(chunk)) = stream.next().await {
+            drained += chunk.len() as u64;
+            if drained > LINGER_BYTES {
+                break;
+            }
+        }
+    };
+    let _ = tokio::time::timeout(LINGER_TIME, drain).await;
+}
+
+/// A problem answered with `Connection: close`, after a body that was not read.
+fn closing(problem: Problem) -> Response {
+    let mut response = problem.into_response();
+    response.headers_mut().insert(header::CONNECTION, HeaderValue::from_static("close"));
+    response
+}
+
+fn content_length(headers: &HeaderMap) -> Option<u64> {
+    headers.get(header::CONTENT_LENGTH)?.to_str().ok()?.parse().ok()
+}
+
+fn too_large(limit: u64) -> Problem {
+    Problem::new(StatusCode::PAYLOAD_TOO_LARGE, format!("the body is larger than {limit} bytes"))
+}
+
 async fn post_sequence(
     State(state): State<Arc<AppState>>,
     headers: HeaderMap,
     body: Body,
 ) -> Result<Response, Problem> {
     let limit = state.config.sequence_limit_bytes;
-    if let Some(length) =
-        headers.get(header::CONTENT_LENGTH).and_then(|v| v.to_str().ok()).and_then(|v| v.parse::<u64>().ok())
-        && length > limit
-    {
-        let mut response =
-            Problem::new(StatusCode::PAYLOAD_TOO_LARGE, format!("the body is larger than {limit} bytes"))
-                .into_response();
-        response.headers_mut().insert(header::CONNECTION, HeaderValue::from_static("close"));
-        return Ok(response);
+    if content_length(&headers).is_some_and(|length| length > limit) {
+        discard_rest(&mut body.into_data_stream()).await;
+        return Ok(closing(too_large(limit)));
     }
     let id = new_job_id();
     let upload = state.config.data_dir.join("uploads").join(format!("{id}.tar"));
     // Stream the body to disk, counting.
+    let mut stream = body.into_data_stream();
     let written = async {
         let mut file = tokio::fs::File::create(&upload).await.map_err(Problem::internal)?;
-        let mut stream = body.into_data_stream();
         let mut total = 0u64;
         while let Some(chunk) = stream.next().await {
             let chunk = chunk.map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("reading the body: {e}")))?;
             total += chunk.len() as u64;
             if total > limit {
-                return Err(Problem::new(
-                    StatusCode::PAYLOAD_TOO_LARGE,
-                    format!("the body is larger than {limit} bytes"),
-                ));
+                return Err(too_large(limit));
             }
             file.write_all(&chunk).await.map_err(Problem::internal)?;
         }
@@ -1013,6 +1036,10 @@ async fn post_sequence(
     .await;
     if let Err(problem) = written {
         let _ = tokio::fs::remove_file(&upload).await;
+        if problem.status == StatusCode::PAYLOAD_TOO_LARGE {
+            discard_rest(&mut stream).await;
+            return Ok(closing(problem));
+        }
         return Err(problem);
     }
     let jobs_dir = state.config.data_dir.join("jobs");

@@ -151,9 +151,17 @@ fn bad_requests_get_problems_and_the_server_keeps_serving() {
 #[test]
 fn oversized_bodies_are_refused() {
     let dir = tempfile::tempdir().unwrap();
-    let server = Server::start(&dir.path().join("data"), &["--max-sequence-mib", "1"]);
-    let big = vec![0u8; 3 << 20];
-    assert_eq!(status_of(server.client(None).post_stream("/sequences", "application/x-tar", &mut big.as_slice())), 413);
+    let server = Server::start(&dir.path().join("data"), &["--max-sequence-mib", "1", "--max-body-mib", "1"]);
+    // Far more than the socket buffers hold, so the client is still sending when the server
+    // refuses: it must get the 413, not a broken pipe. Chunked (the limit is found while
+    // streaming) and with a length (refused before reading).
+    let big = vec![0u8; 24 << 20];
+    for _ in 0..3 {
+        let client = server.client(None);
+        assert_eq!(status_of(client.post_stream("/sequences", "application/x-tar", &mut big.as_slice())), 413);
+        assert_eq!(status_of(client.post_bytes("/sequences", "application/x-tar", &big)), 413);
+        assert_eq!(status_of(client.post_bytes("/framesets", "application/json", &big)), 413);
+    }
     assert_eq!(server.client(None).get("/health").unwrap()["status"], "ok");
 }
 
