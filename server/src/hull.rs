@@ -12,6 +12,7 @@ use segmentation::background::{
     ChromaImage, LEADING_TRAINING_FRAMES, frozen_sample, is_frozen, shows_empty_start, training_indices,
 };
 use segmentation::{BackgroundModel, BackgroundParams, SegmentScratch, Silhouette};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 use thiserror::Error;
 use visualhull::CameraArray;
@@ -95,7 +96,8 @@ pub struct HullFrame {
 pub struct HullStage {
     models: Vec<BackgroundModel>,
     scratch: Vec<SegmentScratch>,
-    tables: VoxelTables,
+    /// Shared so that a frame-set's greedy loop can read them while the next one is carved.
+    tables: Arc<VoxelTables>,
     /// The candidates' voxel labels, kept from frame-set to frame-set (a grid-sized buffer).
     volume: CandidateVolume,
     /// Per camera, a pixel sample of its previous frame (frozen-camera test).
@@ -182,7 +184,7 @@ impl HullStage {
         }
         let min_views = hull.min_views;
         let spec = GridSpec::covering(&cameras, &hull).ok_or(HullError::NoCoverage(min_views))?;
-        let tables = VoxelTables::new(&cameras, spec, hull);
+        let tables = Arc::new(VoxelTables::new(&cameras, spec, hull));
         let previous = vec![None; cameras.len()];
         let scratch = vec![SegmentScratch::default(); models.len()];
         Ok(Self { models, scratch, tables, volume: CandidateVolume::default(), previous, warnings })
@@ -196,6 +198,11 @@ impl HullStage {
     /// The voxel tables.
     pub fn tables(&self) -> &VoxelTables {
         &self.tables
+    }
+
+    /// The voxel tables, shared.
+    pub fn shared_tables(&self) -> Arc<VoxelTables> {
+        Arc::clone(&self.tables)
     }
 
     /// Processes one frame-set: silhouettes, carving, candidates, initial masks and depth.

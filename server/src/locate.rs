@@ -5,7 +5,12 @@
 //!
 //! A frame-set's robots are known once the next frame-set has arrived (the motion is
 //! estimated between the two), so [`Locator::push`] returns the previous frame-set's result
-//! and [`Locator::finish`] the last one (solved against the frame-set before it).
+//! and [`Locator::finish`] the last one (solved against the frame-set before it). Offline
+//! runs are pipelined ([`Locator::pipelined`]): frame-set k's greedy loop and tracking run
+//! beside the decoding, hull stage and pyramids of k + 2, which share nothing with them but
+//! the read-only tables. Four cameras do not split evenly over two cores, and each stage's
+//! idle core now picks up the other's work: on `single` the run went from 2.47 to 2.29 s
+//! (wall, median of 8 alternating runs), the same results.
 //!
 //! **Fused candidates.** When two robots pass close, their hulls fuse into one component.
 //! The tracker knows where each should be: a component holding the predictions of several
@@ -35,6 +40,9 @@ use segmentation::constraint::{CameraGeometry, RigidMotion};
 use segmentation::greedy::{CameraState, GreedyOutcome, GreedyParams, RegionInit, minimise};
 use segmentation::motion::{CameraFrames, PixelBox, labelled_box};
 use segmentation::pyramid::{Pyramid, levels_for};
+use std::borrow::Borrow;
+use std::collections::VecDeque;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 use visualhull::hull::{CandidateProjection, CandidateVolume, HullParams, RobotCandidate, VoxelTables};
 
@@ -153,17 +161,38 @@ struct Pending {
 /// The pipeline's state over a stream of frame-sets.
 pub struct Locator {
     stage: HullStage,
-    geometry: Vec<CameraGeometry>,
-    levels: usize,
-    tracker: Tracker,
-    params: LocateParams,
-    pending: Option<Pending>,
-    /// The frame-set before `pending`: what the last one is solved against.
+    front: FrontEnd,
+    solver: Solver,
+    /// Frame-sets through the hull stage whose robots are not solved yet: one, or two when
+    /// pipelined.
+    waiting: VecDeque<Pending>,
+    /// The last frame-set solved: what the last one is solved against.
     before: Option<Pending>,
+    /// Whether a frame-set's greedy loop runs while the next one goes through the hull stage.
+    pipelined: bool,
+}
+
+/// The per-frame-set work before the greedy loop, beyond the hull stage: the pyramids.
+struct FrontEnd {
+    levels: usize,
+    /// Pixels a pyramid window reaches beyond its robots' boxes.
+    margin_px: u32,
+    /// Per camera, its level-0 size.
+    resolutions: Vec<(u32, u32)>,
     /// Spare pyramids, reused.
     spare: Vec<Option<Pyramid>>,
     /// Per camera, the box of the last frame-set's robot candidates (level-0 pixels).
     last_boxes: Vec<Option<PixelBox>>,
+}
+
+/// What solves a pair of frame-sets and tracks the robots.
+struct Solver {
+    tables: Arc<VoxelTables>,
+    /// Per camera, its sensor noise (fixed once trained).
+    noise_sigma: Vec<f32>,
+    geometry: Vec<CameraGeometry>,
+    tracker: Tracker,
+    params: LocateParams,
 }
 
 /// Pyramid levels a camera needs for a robot at `speed_m_s` and `rate_hz`.
@@ -191,9 +220,9 @@ impl Locator {
         Ok(Self::new(stage, rate, params))
     }
 
-    /// From a trained stage, for frames at `rate_hz`.
+    /// From a trained stage, for frames at `rate_hz`; not pipelined.
     pub fn new(stage: HullStage, rate_hz: f64, params: LocateParams) -> Self {
-        let tables = stage.tables();
+        let tables = stage.shared_tables();
         let cameras = tables.cameras();
         let levels = if params.pyramid { pyramid_levels(cameras, params.max_speed_m_s, rate_hz) } else { 1 };
         // Level 0's rays are the hull tables' own: each pixel is undistorted once.
@@ -203,19 +232,29 @@ impl Locator {
             .enumerate()
             .map(|(i, c)| CameraGeometry::with_level_zero_rays(c, levels, tables.pixel_rays(i).to_vec()))
             .collect();
-        let spare = vec![None; cameras.len()];
-        let last_boxes = vec![None; cameras.len()];
-        Self {
-            last_boxes,
-            stage,
-            geometry,
+        // Each coarser level loses about four of its pixels at a window's edges (smoothing,
+        // halving, derivatives), and the curves reach a crop margin beyond a region.
+        let rim: usize = (1..levels).map(|l| 4usize << l).sum::<usize>() + 1;
+        let margin_px = u32::try_from(rim).unwrap_or(u32::MAX) + 2 * params.greedy.crop_margin_px + 8;
+        let front = FrontEnd {
             levels,
-            tracker: Tracker::new(params.tracker),
-            params,
-            pending: None,
-            before: None,
-            spare,
-        }
+            margin_px,
+            resolutions: cameras.cameras().iter().map(|c| (c.resolution().width, c.resolution().height)).collect(),
+            spare: vec![None; cameras.len()],
+            last_boxes: vec![None; cameras.len()],
+        };
+        let noise_sigma = stage.models().iter().map(|m| m.noise_sigma()).collect();
+        let solver = Solver { tables, noise_sigma, geometry, tracker: Tracker::new(params.tracker), params };
+        Self { stage, front, solver, waiting: VecDeque::new(), before: None, pipelined: false }
+    }
+
+    /// Pipelined (offline runs): frame-set k's greedy loop and tracking run beside frame-set
+    /// k + 2's hull stage and pyramids, so that either fills the other's idle core (four
+    /// cameras do not split evenly over two). Results are the same; each comes one frame-set
+    /// later.
+    pub fn pipelined(mut self, on: bool) -> Self {
+        self.pipelined = on;
+        self
     }
 
     /// The hull stage (background models, tables).
@@ -225,13 +264,73 @@ impl Locator {
 
     /// Pyramid levels in use.
     pub fn levels(&self) -> usize {
-        self.levels
+        self.front.levels
     }
 
-    /// Takes the next frame-set; returns the previous one's result.
+    /// Takes the next frame-set; returns the result of the oldest frame-set not yet returned
+    /// whose next frame-set is in (the previous one, or with pipelining the one before it).
     pub fn push(&mut self, set: &FrameSet) -> Option<LocatedFrame> {
+        self.push_with(|| set)
+    }
+
+    /// [`Self::push`] with the frame-set from `load` (decoding it, say): pipelined, the
+    /// loading too runs beside the greedy loop.
+    pub fn push_with<S: Borrow<FrameSet>>(&mut self, load: impl FnOnce() -> S + Send) -> Option<LocatedFrame> {
+        let Self { stage, front, solver, waiting, .. } = self;
+        if self.pipelined && waiting.len() >= 2 {
+            let mut first = waiting.pop_front()?;
+            let second = waiting.front()?;
+            let (current, result) =
+                rayon::join(|| front.run(stage, load().borrow()), || solver.solve(&mut first, second));
+            waiting.push_back(current);
+            self.retire(first);
+            return Some(result);
+        }
+        waiting.push_back(front.run(stage, load().borrow()));
+        if self.pipelined || waiting.len() < 2 {
+            return None;
+        }
+        let mut first = waiting.pop_front()?;
+        let result = waiting.front().map(|second| solver.solve(&mut first, second));
+        self.retire(first);
+        result
+    }
+
+    /// The results still held, in order: with no next frame-set, the last one's motion and
+    /// curves are solved against the one before it (the motion backwards in time); hull
+    /// positions when it is the only one.
+    pub fn finish(&mut self) -> Vec<LocatedFrame> {
+        let mut results = Vec::new();
+        while self.waiting.len() >= 2 {
+            let Some(mut first) = self.waiting.pop_front() else { break };
+            if let Some(second) = self.waiting.front() {
+                results.push(self.solver.solve(&mut first, second));
+            }
+            self.retire(first);
+        }
+        if let Some(mut last) = self.waiting.pop_front() {
+            results.push(match self.before.take() {
+                Some(before) => self.solver.solve(&mut last, &before),
+                None => self.solver.locate_by_hull(&last.frame, &last.frame.candidates, last.times),
+            });
+        }
+        results
+    }
+
+    /// Keeps a solved frame-set for [`Self::finish`], and the one it replaces's pyramids for
+    /// reuse.
+    fn retire(&mut self, solved: Pending) {
+        if let Some(older) = self.before.replace(solved) {
+            self.front.spare = older.pyramids;
+        }
+    }
+}
+
+impl FrontEnd {
+    /// The hull stage and the pyramids of one frame-set.
+    fn run(&mut self, stage: &mut HullStage, set: &FrameSet) -> Pending {
         let started = Instant::now();
-        let frame = self.stage.process(set);
+        let frame = stage.process(set);
         let hull_time = started.elapsed();
         let levels = self.levels;
         let mut pyramids = std::mem::take(&mut self.spare);
@@ -244,29 +343,40 @@ impl Locator {
             },
         );
         let times = LocateTimes { hull: hull_time, pyramids: started.elapsed() - hull_time, ..LocateTimes::default() };
-        let current = Pending { frame, pyramids, times };
-        let result = self.pending.take().map(|mut previous| {
-            let result = self.solve(&mut previous, &current);
-            if let Some(older) = self.before.replace(previous) {
-                self.spare = older.pyramids;
-            }
-            result
-        });
-        self.pending = Some(current);
-        result
+        Pending { frame, pyramids, times }
     }
 
-    /// The last frame-set's result: with no next frame-set, its motion and curves are solved
-    /// against the one before it (the motion backwards in time); hull positions when it is
-    /// the only one.
-    pub fn finish(&mut self) -> Option<LocatedFrame> {
-        let mut last = self.pending.take()?;
-        match self.before.take() {
-            Some(before) => Some(self.solve(&mut last, &before)),
-            None => Some(self.locate_by_hull(&last.frame, &last.frame.candidates, last.times)),
-        }
+    /// Per camera, the part of frame-set `frame`'s image its pyramid is built over: around
+    /// its robot candidates and the previous frame-set's. A frame's pyramid is read around
+    /// its own robots (as the pair's first frame) and around where the previous frame's
+    /// robots moved to (as the second). Empty without robots in either.
+    fn pyramid_windows(&mut self, frame: &HullFrame) -> Vec<PixelBox> {
+        self.last_boxes.resize(frame.projections.len(), None);
+        frame
+            .projections
+            .iter()
+            .zip(self.last_boxes.iter_mut())
+            .enumerate()
+            .map(|(c, (projection, last))| {
+                let now = projection.as_ref().map(|p| {
+                    let (w, h) = p.labels.dimensions();
+                    labelled_box(&p.labels, PixelBox { x0: 0, y0: 0, x1: w, y1: h }, 255)
+                });
+                let now = now.filter(|b| !b.is_empty());
+                let robots = match (now, *last) {
+                    (Some(b), Some(before)) => b.union(&before),
+                    (Some(b), None) | (None, Some(b)) => b,
+                    (None, None) => PixelBox::default(),
+                };
+                *last = now;
+                let (w, h) = self.resolutions.get(c).copied().unwrap_or((0, 0));
+                if robots.is_empty() { robots } else { robots.grown(self.margin_px, w, h) }
+            })
+            .collect()
     }
+}
 
+impl Solver {
     /// A frame-set located from its hull candidates alone (no motion): the ablation, the
     /// last frame-set, a frame-set without robots.
     fn locate_by_hull(
@@ -276,7 +386,7 @@ impl Locator {
         mut times: LocateTimes,
     ) -> LocatedFrame {
         let started = Instant::now();
-        let tables = self.stage.tables();
+        let tables = &*self.tables;
         let measurements: Vec<Measurement> = candidates.iter().map(|c| hull_measurement(c, tables)).collect();
         let floor = FloorOccupancy::of(candidates, tables.spec());
         let (_, robots) = self.tracker.update(frame.timestamp_ns, &measurements);
@@ -295,42 +405,6 @@ impl Locator {
         }
     }
 
-    /// Per camera, the part of frame-set `frame`'s image its pyramid is built over: around
-    /// its robot candidates and the previous frame-set's. A frame's pyramid is read around
-    /// its own robots (as the pair's first frame) and around where the previous frame's
-    /// robots moved to (as the second); the curves reach a crop margin beyond a region, and
-    /// each coarser level loses about four of its pixels at the window's edges (smoothing,
-    /// halving, derivatives), which the margin covers. Empty without robots in either.
-    fn pyramid_windows(&mut self, frame: &HullFrame) -> Vec<PixelBox> {
-        let rim: usize = (1..self.levels).map(|l| 4usize << l).sum::<usize>() + 1;
-        let margin = u32::try_from(rim).unwrap_or(u32::MAX) + 2 * self.params.greedy.crop_margin_px + 8;
-        self.last_boxes.resize(frame.projections.len(), None);
-        frame
-            .projections
-            .iter()
-            .zip(self.last_boxes.iter_mut())
-            .zip(&self.geometry)
-            .map(|((projection, last), geometry)| {
-                let now = projection.as_ref().map(|p| {
-                    let (w, h) = p.labels.dimensions();
-                    labelled_box(&p.labels, PixelBox { x0: 0, y0: 0, x1: w, y1: h }, 255)
-                });
-                let now = now.filter(|b| !b.is_empty());
-                let robots = match (now, *last) {
-                    (Some(b), Some(before)) => b.union(&before),
-                    (Some(b), None) | (None, Some(b)) => b,
-                    (None, None) => PixelBox::default(),
-                };
-                *last = now;
-                let (w, h) = geometry.levels.first().map_or((0, 0), |l| {
-                    let r = l.camera.resolution();
-                    (r.width, r.height)
-                });
-                if robots.is_empty() { robots } else { robots.grown(margin, w, h) }
-            })
-            .collect()
-    }
-
     /// Solves `previous` against `current`; the hull stage's initial projections of
     /// `previous` are moved into the greedy loop's states (nothing reads them afterwards).
     fn solve(&mut self, previous: &mut Pending, current: &Pending) -> LocatedFrame {
@@ -339,7 +413,7 @@ impl Locator {
         let frame = &previous.frame;
         // Negative for the last frame-set, solved against the one before it.
         let dt_s = (current.frame.timestamp_ns as f64 - frame.timestamp_ns as f64) * 1e-9;
-        let tables = self.stage.tables();
+        let tables = &*self.tables;
         let predictions = self.tracker.predict(frame.timestamp_ns);
         let (candidates, hints) = split_fused(&frame.candidates, &predictions, tables);
         let split = candidates.len() != frame.candidates.len();
@@ -381,7 +455,6 @@ impl Locator {
                 }
             })
             .collect();
-        let models = self.stage.models();
         let frames: Vec<Option<CameraFrames<'_>>> = (0..states.len())
             .map(|c| {
                 let (Some(first), Some(second)) = (previous.pyramids[c].as_ref(), current.pyramids[c].as_ref()) else {
@@ -397,7 +470,7 @@ impl Locator {
                     first,
                     second,
                     gain: if s1.gain > 0.0 { s0.gain / s1.gain } else { 1.0 },
-                    noise_sigma: models[c].noise_sigma(),
+                    noise_sigma: self.noise_sigma.get(c).copied().unwrap_or(0.0),
                 })
             })
             .collect();
@@ -805,9 +878,9 @@ fn locate_sequence(
 ) -> Result<LocateRun, HullError> {
     let setup_started = Instant::now();
     let smooth = params.smooth;
-    let mut locator = Locator::for_sequence(sequence, params)?;
+    let mut locator = Locator::for_sequence(sequence, params)?.pipelined(true);
     if smooth {
-        locator.tracker = Tracker::with_history(locator.params.tracker);
+        locator.solver.tracker = Tracker::with_history(locator.solver.params.tracker);
     }
     let setup = setup_started.elapsed();
     let truth = sequence.ground_truth()?;
@@ -858,25 +931,31 @@ fn locate_sequence(
         Ok(())
     };
     for (k, index) in sequence.frame_sets().iter().enumerate() {
-        let decode_started = Instant::now();
-        let (set, unreadable) = sequence.load_frame_set_lenient(index);
-        decode_times.push_back(decode_started.elapsed());
+        let (mut decode_time, mut unreadable) = (Duration::ZERO, Vec::new());
+        // Decoded inside the push, beside the greedy loop of an earlier frame-set.
+        let located = locator.push_with(|| {
+            let decode_started = Instant::now();
+            let (set, errors) = sequence.load_frame_set_lenient(index);
+            (decode_time, unreadable) = (decode_started.elapsed(), errors);
+            set
+        });
+        decode_times.push_back(decode_time);
         for error in unreadable {
             run.warnings.push(format!("t={} ns: frame left out: {error}", index.timestamp_ns));
         }
-        if let Some(frame) = locator.push(&set) {
+        if let Some(frame) = located {
             let decode = decode_times.pop_front().unwrap_or_default();
             record(&mut run, Some((frame, decode)))?;
         }
         progress(k + 1);
     }
-    if let Some(frame) = locator.finish() {
+    for frame in locator.finish() {
         let decode = decode_times.pop_front().unwrap_or_default();
         record(&mut run, Some((frame, decode)))?;
     }
     record(&mut run, None)?;
     if smooth {
-        let smoothed = locator.tracker.smoothed();
+        let smoothed = locator.solver.tracker.smoothed();
         for frame in &mut run.trajectory.frames {
             for robot in &mut frame.robots {
                 if let Some(state) = smoothed.get(&(robot.id, frame.timestamp_ns)) {

@@ -248,3 +248,44 @@ fn the_curves_leave_the_robots_cast_shadow_to_the_background() {
     assert!(n >= 40, "{n} views");
     assert!(dx.hypot(dy) <= 0.25, "regions off the true masks by ({dx:.3}, {dy:.3}) px");
 }
+
+/// Pipelined, a frame-set's greedy loop runs beside the next one's hull stage: the results
+/// must be the sequential ones, each one push later, and none lost at the end.
+#[test]
+fn the_pipelined_locator_gives_the_sequential_results() {
+    use ispace::locate::{LocatedFrame, Locator};
+    let (_dir, path) = fixture(Preset::TwoRobots, 24);
+    let sequence = Sequence::open(&path).unwrap();
+    let run = |pipelined: bool| -> (Vec<LocatedFrame>, Vec<usize>) {
+        let mut locator = Locator::for_sequence(&sequence, LocateParams::default()).unwrap().pipelined(pipelined);
+        let (mut results, mut returned_at) = (Vec::new(), Vec::new());
+        for (k, index) in sequence.frame_sets().iter().enumerate() {
+            let located = locator.push_with(|| sequence.load_frame_set(index).unwrap());
+            if let Some(frame) = located {
+                results.push(frame);
+                returned_at.push(k);
+            }
+        }
+        results.extend(locator.finish());
+        (results, returned_at)
+    };
+    let (sequential, sequential_at) = rayon::scope(|_| run(false));
+    let (pipelined, pipelined_at) = rayon::scope(|_| run(true));
+    assert_eq!(sequential.len(), 24);
+    assert_eq!(pipelined.len(), 24);
+    assert_eq!(sequential_at.first(), Some(&1));
+    assert_eq!(pipelined_at.first(), Some(&2));
+    let robots = sequential.iter().map(|f| f.robots.len()).sum::<usize>();
+    assert!(robots >= 20, "{robots} robot positions");
+    for (s, p) in sequential.iter().zip(&pipelined) {
+        assert_eq!(s.timestamp_ns, p.timestamp_ns);
+        assert_eq!(s.region_ids, p.region_ids);
+        assert_eq!(s.robots.len(), p.robots.len(), "at {}", s.timestamp_ns);
+        // The same up to the order of rayon's sums, which follows the work stealing.
+        for (a, b) in s.robots.iter().zip(&p.robots) {
+            assert_eq!(a.id, b.id);
+            assert!((a.position_m - b.position_m).norm() < 1e-9, "at {}: {a:?} {b:?}", s.timestamp_ns);
+            assert!((a.velocity_m_s - b.velocity_m_s).norm() < 1e-9, "at {}: {a:?} {b:?}", s.timestamp_ns);
+        }
+    }
+}
