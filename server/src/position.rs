@@ -14,8 +14,13 @@
 //! A region cut by the image border or touching another robot's region (one of them occludes
 //! the other) has a centroid off its body's; those cameras are left out, and with fewer than
 //! two left the caller keeps the hull's position. From the fixtures' true masks the rays give
-//! 3.1 mm XY on `single` where the hull of the same masks gives 5.1 mm; from the refined
-//! regions 4.8 against 5.2 ([`crate::locate`]).
+//! 2.3 mm XY on `single` where the hull of the same masks gives 5.1 mm; from the refined
+//! regions, tracked, 3.9 mm against 5.3 for the hull-only tracker ([`crate::locate`]).
+//!
+//! The perspective term is taken out by measuring each centroid under the para-perspective
+//! projection about the current estimate, whose image of a centrally symmetric body is
+//! symmetric about the centre's image; the region's area is mapped there exactly, pixel
+//! square by pixel square ([`RegionPixels::centroid`]).
 
 use nalgebra::{Matrix3, Point3, Vector3};
 use rayon::prelude::*;
@@ -97,6 +102,8 @@ impl BodyFootprint {
 /// region is whole.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RegionPixels {
+    /// The region's label.
+    pub label: u8,
     /// Row-major indices of the region's pixels whose rays meet the body.
     pub kept: Vec<u32>,
     /// Pixels in the region.
@@ -136,7 +143,7 @@ impl RegionPixels {
         let (rays, camera_centre) = (&level.rays, level.camera.centre_in_world());
         let crop = state.crop;
         let mut region =
-            Self { kept: Vec::new(), pixels: 0, floor_pixels: 0, touches_border: false, touches_other: false };
+            Self { label, kept: Vec::new(), pixels: 0, floor_pixels: 0, touches_border: false, touches_other: false };
         for y in crop.y0..crop.y1.min(h) {
             for x in crop.x0..crop.x1.min(w) {
                 let i = (y * w + x) as usize;
@@ -176,10 +183,23 @@ impl RegionPixels {
             && !self.touches_other
     }
 
-    /// The mean normalised ray of the kept pixels; under the para-perspective projection
-    /// about `centre` when given, each pixel's point at its depth moved along the centre's
-    /// ray onto the centre's depth plane and weighted by its patch's area there, `(z/z_c)^2`
-    /// (pixels without a depth are taken at the centre's). `None` without kept pixels.
+    /// The region's centroid as a normalised ray.
+    ///
+    /// Without `centre`, the mean ray of the kept pixels. With it, the centroid under the
+    /// para-perspective projection about `centre`: each point of the region, at its depth
+    /// `z`, moved along the centre's ray onto the centre's depth plane, `p' = s p + (1 - s) c`
+    /// with `s = z / z_c`, and the centroid taken of the area the region covers there.
+    /// Pixels without a depth are taken at the centre's.
+    ///
+    /// That area is the union of the kept pixels' squares with their corners mapped, each
+    /// corner with the mean ray and depth of the pixels around it (only the outline's corners
+    /// are needed). The map's Jacobian is
+    /// `s I + (p - c) grad(s)^T`, whose determinant `s^2 (1 + (p - c) . grad(z) / z)` varies
+    /// across a face seen obliquely (the robot's top); a weight of `s^2` per pixel leaves that
+    /// term out. On the true masks of `single` it left the centroids 0.1-0.3 px off the centre's
+    /// image, and the triangulated centre 2.8 mm XY RMS and up to 2.9 mm in height off; the
+    /// mapped squares give 2.3 mm and 0.9 mm. What remains comes from the faces seen edge-on,
+    /// visible to the camera but not along the centre's ray. `None` without kept pixels.
     pub fn centroid(
         &self,
         state: &CameraState,
@@ -187,28 +207,87 @@ impl RegionPixels {
         centre: Option<ParaPerspective>,
     ) -> Option<[f64; 2]> {
         let rays = &geometry.levels.first()?.rays;
+        let Some(c) = centre else {
+            let (mut sx, mut sy) = (0.0f64, 0.0f64);
+            for &i in &self.kept {
+                let ray = rays.get(i as usize)?;
+                sx += f64::from(ray[0]);
+                sy += f64::from(ray[1]);
+            }
+            let n = self.kept.len() as f64;
+            return (n > 0.0).then(|| [sx / n, sy / n]);
+        };
+        let (w, h) = state.labels.dimensions();
+        let (w, h) = (i64::from(w), i64::from(h));
+        let labels = state.labels.as_raw();
         let depth = state.depth.as_raw();
-        let (mut sx, mut sy, mut sw) = (0.0f64, 0.0f64, 0.0f64);
-        for &i in &self.kept {
-            let i = i as usize;
-            let (rx, ry) = (f64::from(rays[i][0]), f64::from(rays[i][1]));
-            match centre {
-                Some(c) => {
-                    let z = f64::from(depth.get(i).copied().unwrap_or(0.0));
-                    let z = if z > 0.0 { z } else { c.depth_m };
-                    let (weight, scale) = (z * z, z / c.depth_m);
-                    sx += weight * (scale * rx + (1.0 - scale) * c.ray[0]);
-                    sy += weight * (scale * ry + (1.0 - scale) * c.ray[1]);
-                    sw += weight;
+        if rays.len() != labels.len() || depth.len() != labels.len() {
+            return None;
+        }
+        // The corner between pixel (x, y) and pixel (x + dx, y + dy), mapped.
+        let corner = |x: i64, y: i64, dx: i64, dy: i64| -> Option<[f64; 2]> {
+            let (mut rx, mut ry, mut rays_in, mut z, mut depths_in) = (0.0, 0.0, 0.0, 0.0, 0.0);
+            for (px, py) in [(x, y), (x + dx, y), (x, y + dy), (x + dx, y + dy)] {
+                if px < 0 || py < 0 || px >= w || py >= h {
+                    continue;
                 }
-                None => {
-                    sx += rx;
-                    sy += ry;
-                    sw += 1.0;
+                let i = (py * w + px) as usize;
+                let ray = rays[i];
+                if ray[0].is_finite() && ray[1].is_finite() {
+                    rx += f64::from(ray[0]);
+                    ry += f64::from(ray[1]);
+                    rays_in += 1.0;
+                }
+                if labels[i] == self.label && depth[i] > 0.0 {
+                    z += f64::from(depth[i]);
+                    depths_in += 1.0;
                 }
             }
+            if rays_in == 0.0 {
+                return None;
+            }
+            let s = if depths_in > 0.0 { z / depths_in / c.depth_m } else { 1.0 };
+            Some([s * rx / rays_in + (1.0 - s) * c.ray[0], s * ry / rays_in + (1.0 - s) * c.ray[1]])
+        };
+        // Area and first moments of the union of the mapped squares (the shoelace formula).
+        // Each square's edges run round it the same way, so an edge between two kept pixels
+        // is walked both ways and cancels: only the outline's edges are summed.
+        let crop = state.crop;
+        let (x0, y0) = (i64::from(crop.x0), i64::from(crop.y0));
+        let box_w = i64::from(crop.x1.saturating_sub(crop.x0));
+        let box_h = i64::from(crop.y1.saturating_sub(crop.y0));
+        let mut kept = vec![false; usize::try_from(box_w * box_h).ok()?];
+        for &i in &self.kept {
+            let (x, y) = (i64::from(i) % w - x0, i64::from(i) / w - y0);
+            if x < 0 || y < 0 || x >= box_w || y >= box_h {
+                return None;
+            }
+            kept[(y * box_w + x) as usize] = true;
         }
-        (sw > 0.0).then(|| [sx / sw, sy / sw])
+        let is_kept = |x: i64, y: i64| {
+            let (bx, by) = (x - x0, y - y0);
+            bx >= 0 && by >= 0 && bx < box_w && by < box_h && kept[(by * box_w + bx) as usize]
+        };
+        let (mut area, mut mx, mut my) = (0.0f64, 0.0f64, 0.0f64);
+        for &i in &self.kept {
+            let (x, y) = (i64::from(i) % w, i64::from(i) / w);
+            // The square's corners in turn, and the pixel across the edge that leaves each.
+            let corners = [(-1, -1), (1, -1), (1, 1), (-1, 1)];
+            let across = [(x, y - 1), (x + 1, y), (x, y + 1), (x - 1, y)];
+            for k in 0..4 {
+                if is_kept(across[k].0, across[k].1) {
+                    continue;
+                }
+                let (a, b) = (corners[k], corners[(k + 1) % 4]);
+                let (p, q) = (corner(x, y, a.0, a.1)?, corner(x, y, b.0, b.1)?);
+                let cross = p[0] * q[1] - q[0] * p[1];
+                area += cross;
+                mx += (p[0] + q[0]) * cross;
+                my += (p[1] + q[1]) * cross;
+            }
+        }
+        let centroid = [mx / (3.0 * area), my / (3.0 * area)];
+        (area.abs() > 0.0 && centroid.iter().all(|v| v.is_finite())).then_some(centroid)
     }
 }
 
@@ -296,6 +375,56 @@ mod tests {
     use image::GrayImage;
     use visualhull::hull::DepthMap;
 
+    /// A square lying flat (a robot's top), seen obliquely: its para-perspective image about
+    /// its centre is a parallelogram centred on the centre's image, so the centroid of the
+    /// mapped region must land there. Weighting each pixel by `s^2` instead of mapping its
+    /// square misses the Jacobian's depth-gradient term, a visible offset here.
+    #[test]
+    fn the_mapped_centroid_of_an_oblique_square_is_its_centres_image() {
+        use visualhull::{Camera, Distortion, Intrinsics, Resolution, look_at};
+        let pose = look_at(&Point3::new(0.4, -2.8, 2.4), &Point3::new(0.0, 0.0, 0.3), &Vector3::z()).unwrap();
+        let intrinsics = Intrinsics { fu: 520.0, fv: 520.0, cu: 320.0, cv: 240.0 };
+        let camera = Camera::new(intrinsics, Distortion::none(), Resolution { width: 640, height: 480 }, pose).unwrap();
+        let geometry = CameraGeometry::new(&camera, 1);
+        let (centre, half_m) = (Point3::new(0.05, 0.1, 0.3), 0.2);
+        let origin = camera.centre_in_world();
+        let (mut labels, mut depth) = (GrayImage::new(640, 480), DepthMap::new(640, 480));
+        for (i, ray) in geometry.levels[0].rays.iter().enumerate() {
+            // The camera-frame depth of a point at parameter t along (x_n, y_n, 1) is t.
+            let direction = geometry.rotation.tr_mul(&Vector3::new(f64::from(ray[0]), f64::from(ray[1]), 1.0));
+            let t = (centre.z - origin.z) / direction.z;
+            let hit = origin + direction * t;
+            if t > 0.0 && (hit.x - centre.x).abs() <= half_m && (hit.y - centre.y).abs() <= half_m {
+                let (x, y) = ((i % 640) as u32, (i / 640) as u32);
+                labels.put_pixel(x, y, image::Luma([1]));
+                depth.put_pixel(x, y, image::Luma([t as f32]));
+            }
+        }
+        let state = state_of(&labels, &depth);
+        let region = RegionPixels::gather(&state, &geometry, 1, None).unwrap();
+        assert!(region.whole() && region.kept.len() > 1500, "{} pixels", region.kept.len());
+        let pc = geometry.to_camera(&centre);
+        let para = ParaPerspective { ray: [pc.x / pc.z, pc.y / pc.z], depth_m: pc.z };
+        let offset_px = |m: [f64; 2]| ((m[0] - para.ray[0]) * 520.0, (m[1] - para.ray[1]) * 520.0);
+        let mapped = offset_px(region.centroid(&state, &geometry, Some(para)).unwrap());
+        // The per-pixel weight s^2, for comparison.
+        let (mut sx, mut sy, mut sw) = (0.0, 0.0, 0.0);
+        for &i in &region.kept {
+            let (ray, z) = (geometry.levels[0].rays[i as usize], f64::from(depth.as_raw()[i as usize]));
+            let s = z / para.depth_m;
+            sx += s * s * (s * f64::from(ray[0]) + (1.0 - s) * para.ray[0]);
+            sy += s * s * (s * f64::from(ray[1]) + (1.0 - s) * para.ray[1]);
+            sw += s * s;
+        }
+        let weighted = offset_px([sx / sw, sy / sw]);
+        let plain = offset_px(region.centroid(&state, &geometry, None).unwrap());
+        println!("offsets (px): mapped {mapped:?}, s^2-weighted {weighted:?}, plain {plain:?}");
+        // Measured: mapped (-0.05, 0.04), s^2-weighted (-0.04, 0.27), plain (-0.03, 1.02);
+        // the few hundredths are the outline's pixel steps.
+        assert!(mapped.0.hypot(mapped.1) < 0.1, "{mapped:?}");
+        assert!(weighted.1 > 0.2, "{weighted:?}");
+    }
+
     fn state_of(mask: &GrayImage, depth: &DepthMap) -> CameraState {
         CameraState::new(mask.clone(), depth.clone(), mask.clone())
     }
@@ -332,11 +461,12 @@ mod tests {
             worst_xy * 1e3,
             worst_z * 1e3
         );
-        // Measured: XY RMS 2.9 mm, worst 5.1 mm, Z worst 2.9 mm (the plain centroids, without
-        // the para-perspective pass: Z worst 7.2 mm).
+        // Measured: XY RMS 2.3 mm, worst 4.1 mm, Z worst 0.9 mm (each pixel weighted by s^2
+        // instead of its mapped square: 2.8, 5.1 and 2.9 mm; the plain centroids, without the
+        // para-perspective pass: Z worst 7.2 mm).
         assert!(frames >= 9);
-        assert!(rms_xy < 0.0035, "XY RMS {rms_xy}");
-        assert!(worst_xy < 0.006, "XY {worst_xy}");
-        assert!(worst_z < 0.004, "Z {worst_z}");
+        assert!(rms_xy < 0.0027, "XY RMS {rms_xy}");
+        assert!(worst_xy < 0.005, "XY {worst_xy}");
+        assert!(worst_z < 0.0015, "Z {worst_z}");
     }
 }
