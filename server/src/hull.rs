@@ -6,7 +6,7 @@
 //! gain: covered, blinded, lights off) or whose frame is frozen is left out of the carving
 //! for that frame-set, so one bad camera cannot empty the grid.
 
-use crate::sequence::{FrameSet, LumaImage, Sequence, SequenceError};
+use crate::sequence::{DecodedFrames, FrameSet, LumaImage, Sequence, SequenceError};
 use rayon::prelude::*;
 use segmentation::background::{
     ChromaImage, LEADING_TRAINING_FRAMES, frozen_sample, is_frozen, shows_empty_start, training_indices,
@@ -110,22 +110,30 @@ impl HullStage {
     /// Trains the background models of every camera on its first frames (see
     /// [`training_indices`]) and precomputes the voxel tables over the covered floor.
     pub fn train(sequence: &Sequence, background: &BackgroundParams, hull: HullParams) -> Result<Self, HullError> {
+        Self::train_keeping_frames(sequence, background, hull).map(|(stage, _)| stage)
+    }
+
+    /// [`Self::train`], returning also the leading frames it decoded (at most
+    /// [`LEADING_TRAINING_FRAMES`] per camera), which the run then need not decode again.
+    pub fn train_keeping_frames(
+        sequence: &Sequence,
+        background: &BackgroundParams,
+        hull: HullParams,
+    ) -> Result<(Self, DecodedFrames), HullError> {
+        type Trained = (BackgroundModel, Vec<String>, Vec<(usize, LumaImage, Option<ChromaImage>)>);
         let trained = sequence
             .streams()
             .par_iter()
             .enumerate()
-            .map(|(c, stream)| {
+            .map(|(c, stream)| -> Result<Trained, HullError> {
                 // Unreadable training frames are skipped (and reported), not fatal.
                 let (mut frames, mut colour, mut skipped) = (Vec::new(), Vec::new(), Vec::new());
-                let decode = |indices: &[usize],
-                              frames: &mut Vec<LumaImage>,
-                              colour: &mut Vec<ChromaImage>,
-                              skipped: &mut Vec<String>| {
+                let mut decode = |indices: &[usize], frames: &mut Vec<(usize, LumaImage)>| {
                     for &i in indices {
                         match sequence.load_colour(c, &stream.frames[i]) {
                             Ok((frame, chroma)) => {
-                                frames.push(frame);
-                                colour.extend(chroma);
+                                frames.push((i, frame));
+                                colour.push(chroma);
                             }
                             Err(e) => skipped.push(format!("training frame left out: {e}")),
                         }
@@ -136,27 +144,42 @@ impl HullStage {
                 // training (four in five of them) are never decoded.
                 let indices = training_indices(stream.frames.len());
                 let (leading, spread) = indices.split_at(LEADING_TRAINING_FRAMES.min(indices.len()));
-                decode(leading, &mut frames, &mut colour, &mut skipped);
-                if !shows_empty_start(&frames.iter().collect::<Vec<_>>(), background) {
-                    decode(spread, &mut frames, &mut colour, &mut skipped);
+                decode(leading, &mut frames);
+                if !shows_empty_start(&frames.iter().map(|(_, f)| f).collect::<Vec<_>>(), background) {
+                    decode(spread, &mut frames);
                 }
                 if frames.is_empty() {
                     return Err(HullError::NoTrainingFrames(stream.id.clone()));
                 }
-                let refs: Vec<&LumaImage> = frames.iter().collect();
+                let refs: Vec<&LumaImage> = frames.iter().map(|(_, f)| f).collect();
                 let mut model = BackgroundModel::train(&refs, background.clone())
                     .map_err(|source| HullError::Background { camera: stream.id.clone(), source })?;
                 // Colour frames: the shadow test may also use the background's colour.
-                if colour.len() == frames.len() {
-                    model.learn_chroma(&colour.iter().collect::<Vec<_>>());
+                let chroma: Vec<&ChromaImage> = colour.iter().flatten().collect();
+                if chroma.len() == frames.len() {
+                    model.learn_chroma(&chroma);
                 }
-                Ok((model, skipped))
+                let kept = frames
+                    .into_iter()
+                    .zip(colour)
+                    .filter(|((i, _), _)| leading.contains(i))
+                    .map(|((i, frame), chroma)| (i, frame, chroma))
+                    .collect();
+                Ok((model, skipped, kept))
             })
             .collect::<Result<Vec<_>, _>>()?;
-        let (models, skipped): (Vec<_>, Vec<_>) = trained.into_iter().unzip();
+        let mut models = Vec::with_capacity(trained.len());
+        let (mut decoded, mut warnings) = (DecodedFrames::default(), Vec::new());
+        for (c, (model, skipped, kept)) in trained.into_iter().enumerate() {
+            models.push(model);
+            warnings.extend(skipped);
+            for (i, frame, chroma) in kept {
+                decoded.insert(c, i, frame, chroma);
+            }
+        }
         let mut stage = Self::with_models(sequence.cameras().clone(), models, hull)?;
-        stage.warnings.extend(skipped.into_iter().flatten());
-        Ok(stage)
+        stage.warnings.extend(warnings);
+        Ok((stage, decoded))
     }
 
     /// Problems met while training (frames left out).
@@ -441,7 +464,8 @@ fn hull_sequence(
     progress: &(dyn Fn(usize) + Sync),
 ) -> Result<HullRun, HullError> {
     let setup_started = Instant::now();
-    let mut stage = HullStage::train(sequence, &BackgroundParams::default(), HullParams::default())?;
+    let (mut stage, mut decoded) =
+        HullStage::train_keeping_frames(sequence, &BackgroundParams::default(), HullParams::default())?;
     let setup = setup_started.elapsed();
     let spec = stage.tables().spec();
     let dims = spec.dims();
@@ -469,7 +493,7 @@ fn hull_sequence(
     let mut last_status = vec![CameraStatus::Used; cameras.len()];
     for (k, index) in sequence.frame_sets().iter().enumerate() {
         let decode_started = Instant::now();
-        let (set, unreadable) = sequence.load_frame_set_lenient(index);
+        let (set, unreadable) = sequence.load_frame_set_reusing(index, &mut decoded);
         let decode = decode_started.elapsed();
         for error in unreadable {
             warnings.push(format!("t={} ns: frame left out: {error}", index.timestamp_ns));

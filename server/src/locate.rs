@@ -31,7 +31,7 @@
 
 use crate::hull::{CameraStatus, HullError, HullFrame, HullStage};
 use crate::position::{BodyFootprint, centroid_position};
-use crate::sequence::{FrameSet, Sequence};
+use crate::sequence::{DecodedFrames, FrameSet, Sequence};
 use crate::track::{Measurement, TrackState, Tracker, TrackerParams};
 use nalgebra::{Point3, Rotation3, Vector3};
 use rayon::prelude::*;
@@ -215,9 +215,17 @@ pub fn pyramid_levels(cameras: &visualhull::CameraArray, speed_m_s: f64, rate_hz
 impl Locator {
     /// Trains the stage on a sequence and precomputes the cameras' tables.
     pub fn for_sequence(sequence: &Sequence, params: LocateParams) -> Result<Self, HullError> {
-        let stage = HullStage::train(sequence, &params.background, params.hull.clone())?;
+        Self::for_sequence_keeping_frames(sequence, params).map(|(locator, _)| locator)
+    }
+
+    /// [`Self::for_sequence`], returning also the frames the training decoded, for the run.
+    pub fn for_sequence_keeping_frames(
+        sequence: &Sequence,
+        params: LocateParams,
+    ) -> Result<(Self, DecodedFrames), HullError> {
+        let (stage, decoded) = HullStage::train_keeping_frames(sequence, &params.background, params.hull.clone())?;
         let rate = sequence.frame_period_ns().map_or(15.0, |p| 1e9 / p as f64);
-        Ok(Self::new(stage, rate, params))
+        Ok((Self::new(stage, rate, params), decoded))
     }
 
     /// From a trained stage, for frames at `rate_hz`; not pipelined.
@@ -878,7 +886,9 @@ fn locate_sequence(
 ) -> Result<LocateRun, HullError> {
     let setup_started = Instant::now();
     let smooth = params.smooth;
-    let mut locator = Locator::for_sequence(sequence, params)?.pipelined(true);
+    // The training's decoded leading frames are the run's first frame-sets.
+    let (locator, mut decoded) = Locator::for_sequence_keeping_frames(sequence, params)?;
+    let mut locator = locator.pipelined(true);
     if smooth {
         locator.solver.tracker = Tracker::with_history(locator.solver.params.tracker);
     }
@@ -935,7 +945,7 @@ fn locate_sequence(
         // Decoded inside the push, beside the greedy loop of an earlier frame-set.
         let located = locator.push_with(|| {
             let decode_started = Instant::now();
-            let (set, errors) = sequence.load_frame_set_lenient(index);
+            let (set, errors) = sequence.load_frame_set_reusing(index, &mut decoded);
             (decode_time, unreadable) = (decode_started.elapsed(), errors);
             set
         });

@@ -141,3 +141,28 @@ fn hull_command_writes_the_candidates_json() {
     assert!(!missing.status.success());
     assert!(String::from_utf8_lossy(&missing.stderr).contains("/nonexistent/seq"));
 }
+
+/// The training's leading frames are handed to the run instead of being decoded twice: the
+/// same images as a fresh decode, each handed over once, a corrupt one left out of both.
+#[test]
+fn the_trainings_decoded_frames_are_handed_to_the_run_once() {
+    use ispace::hull::HullStage;
+    use segmentation::BackgroundParams;
+    use visualhull::hull::HullParams;
+    let (_dir, path) = fixture(Preset::Single, 16, FrameFormat::Png);
+    std::fs::write(&frame_files(&path, "cam1")[3], b"not a png").unwrap();
+    let sequence = Sequence::open(&path).unwrap();
+    let (stage, mut decoded) =
+        HullStage::train_keeping_frames(&sequence, &BackgroundParams::default(), HullParams::default()).unwrap();
+    let leading = segmentation::background::LEADING_TRAINING_FRAMES;
+    assert_eq!(decoded.len(), 4 * leading - 1);
+    assert!(stage.training_warnings().iter().any(|w| w.contains("training frame left out")));
+    for index in sequence.frame_sets() {
+        let (reused, reused_errors) = sequence.load_frame_set_reusing(&index, &mut decoded);
+        let (fresh, fresh_errors) = sequence.load_frame_set_lenient(&index);
+        assert_eq!(reused_errors.len(), fresh_errors.len());
+        assert_eq!(reused.images, fresh.images);
+        assert_eq!(reused.chroma, fresh.chroma);
+    }
+    assert!(decoded.is_empty());
+}

@@ -77,6 +77,35 @@ pub struct FrameSet {
     pub chroma: Vec<Option<ChromaImage>>,
 }
 
+/// Frames already decoded (the background training's), by camera and frame index, handed
+/// over once to the frame-set that holds them instead of being decoded again.
+#[derive(Debug, Default)]
+pub struct DecodedFrames {
+    frames: std::collections::HashMap<(usize, usize), (LumaImage, Option<ChromaImage>)>,
+}
+
+impl DecodedFrames {
+    /// Keeps camera `camera`'s frame `index`.
+    pub fn insert(&mut self, camera: usize, index: usize, luma: LumaImage, chroma: Option<ChromaImage>) {
+        self.frames.insert((camera, index), (luma, chroma));
+    }
+
+    /// Takes camera `camera`'s frame `index` out, if kept.
+    pub fn take(&mut self, camera: usize, index: usize) -> Option<(LumaImage, Option<ChromaImage>)> {
+        self.frames.remove(&(camera, index))
+    }
+
+    /// Frames kept.
+    pub fn len(&self) -> usize {
+        self.frames.len()
+    }
+
+    /// Whether none is kept.
+    pub fn is_empty(&self) -> bool {
+        self.frames.is_empty()
+    }
+}
+
 /// An opened sequence.
 #[derive(Debug, Clone)]
 pub struct Sequence {
@@ -331,17 +360,31 @@ impl Sequence {
     /// the error of) any frame that cannot be read, so one corrupt file costs one camera's
     /// view of one instant rather than the whole run.
     pub fn load_frame_set_lenient(&self, set: &FrameSetIndex) -> (FrameSet, Vec<SequenceError>) {
+        self.load_frame_set_reusing(set, &mut DecodedFrames::default())
+    }
+
+    /// [`Self::load_frame_set_lenient`], taking the frames `decoded` holds out of it instead
+    /// of decoding them again.
+    pub fn load_frame_set_reusing(
+        &self,
+        set: &FrameSetIndex,
+        decoded: &mut DecodedFrames,
+    ) -> (FrameSet, Vec<SequenceError>) {
         type Decoded = Option<(LumaImage, Option<ChromaImage>)>;
+        let kept: Vec<Decoded> =
+            set.frames.iter().enumerate().map(|(camera, index)| index.and_then(|i| decoded.take(camera, i))).collect();
         let results: Vec<Result<Decoded, SequenceError>> = set
             .frames
             .par_iter()
+            .zip(kept.into_par_iter())
             .enumerate()
-            .map(|(camera, index)| match index {
-                Some(i) => match self.streams.get(camera).and_then(|s| s.frames.get(*i)) {
+            .map(|(camera, (index, kept))| match (index, kept) {
+                (_, Some(frame)) => Ok(Some(frame)),
+                (Some(i), None) => match self.streams.get(camera).and_then(|s| s.frames.get(*i)) {
                     Some(frame) => self.load_colour(camera, frame).map(Some),
                     None => Err(SequenceError::NoSuchCamera { index: camera, count: self.streams.len() }),
                 },
-                None => Ok(None),
+                (None, None) => Ok(None),
             })
             .collect();
         let mut errors = Vec::new();
