@@ -28,6 +28,7 @@ use crate::LumaImage;
 use crate::glram::{self, Glram};
 use image::{GrayImage, Luma};
 use imageproc::region_labelling::{Connectivity, connected_components};
+use nalgebra::DMatrix;
 use thiserror::Error;
 
 /// Why a background model cannot be trained or used.
@@ -167,7 +168,6 @@ pub struct Silhouette {
 /// allocating (and page-faulting in) several megabytes per frame.
 #[derive(Debug, Default, Clone)]
 pub struct SegmentScratch {
-    centred: Vec<f32>,
     expected: Vec<f32>,
     candidate: Vec<u8>,
     /// The pixels over the weak level's bound, row-major.
@@ -191,6 +191,9 @@ pub struct BackgroundModel {
     height: u32,
     mean: Vec<f32>,
     basis: Option<Glram>,
+    /// The basis's coefficients of `mean`, kept in step with it: a frame's centring folds
+    /// into its coefficients instead of a pass over the image.
+    mean_coefficients: Option<DMatrix<f32>>,
     /// 1 / (per-pixel residual sigma): the threshold test multiplies instead of dividing.
     inv_sigma: Vec<f32>,
     noise_sigma: f32,
@@ -638,12 +641,14 @@ impl BackgroundModel {
             }
         };
         let inv_sigma = sigma.iter().map(|s| 1.0 / s).collect();
+        let mean_coefficients = basis.as_ref().map(|b| b.coefficients(&mean, h, w));
         Ok(Self {
             params,
             width,
             height,
             mean,
             basis,
+            mean_coefficients,
             inv_sigma,
             noise_sigma,
             training: mode,
@@ -686,14 +691,16 @@ impl BackgroundModel {
         scratch.expected.resize(a.len(), 0.0);
         match (&self.basis, self.params.method) {
             (Some(basis), BackgroundMethod::Gpca) => {
+                // g (M + L Lᵀ (A / g - M) R Rᵀ), the centred frame's coefficients as A's over
+                // g less the mean's: no centred copy of the frame, and the reconstruction
+                // added onto the mean inside the product.
                 let g = gain(a, &self.mean);
-                let inv_g = 1.0 / g;
-                scratch.centred.clear();
-                scratch.centred.extend(a.iter().zip(&self.mean).map(|(v, m)| v * inv_g - m));
-                basis.project(&scratch.centred, h, w, &mut scratch.expected);
-                for (e, m) in scratch.expected.iter_mut().zip(&self.mean) {
-                    *e = g * (m + *e);
+                let mut q = basis.coefficients(a, h, w) / g;
+                if let Some(mean_q) = &self.mean_coefficients {
+                    q -= mean_q;
                 }
+                scratch.expected.copy_from_slice(&self.mean);
+                basis.reconstruct_into(&q, h, w, g, g, &mut scratch.expected);
                 g
             }
             (None, BackgroundMethod::Gpca) => {
@@ -940,6 +947,14 @@ impl BackgroundModel {
             return;
         }
         self.pending_updates = 0;
+        self.learn_mean(frame, silhouette, stride);
+        let (w, h) = (self.width as usize, self.height as usize);
+        self.mean_coefficients = self.basis.as_ref().map(|b| b.coefficients(&self.mean, h, w));
+    }
+
+    /// The slow update's step, standing for `stride` frames: the mean moves towards the frame
+    /// where it shows background.
+    fn learn_mean(&mut self, frame: &LumaImage, silhouette: &Silhouette, stride: usize) {
         let (w, h) = (self.width as usize, self.height as usize);
         let radius = morphology_radius(w.min(h)) * 2;
         // Guard band around the robots: the silhouette dilated by `radius`, computed on the
@@ -1405,6 +1420,40 @@ mod tests {
             .filter(|(x, y, v)| v.0[0] != 0 && !((29..61).contains(x) && (9..51).contains(y)))
             .count();
         assert!(outside == 0, "{outside} floor pixels taken");
+    }
+
+    /// The expected background from the folded coefficients equals the direct formula
+    /// `g (M + P(A / g - M))`, before and after slow updates move the mean.
+    #[test]
+    fn the_expected_background_folds_the_centring_into_the_coefficients() {
+        let base = image(96, 72, texture);
+        // Frames under a moving light: the basis has something to hold.
+        let lit = |k: u32| {
+            let frame = noisy(&base, k, 0.005);
+            let s = 0.8 + 0.05 * k as f32;
+            image(96, 72, |x, y| frame.get_pixel(x, y).0[0] * (s + 0.002 * k as f32 * x as f32 / 96.0))
+        };
+        let frames: Vec<LumaImage> = (0..8).map(lit).collect();
+        let mut model =
+            BackgroundModel::train(&frames.iter().collect::<Vec<_>>(), BackgroundParams::default()).unwrap();
+        let mut scratch = SegmentScratch::default();
+        for k in 0..12 {
+            let frame = lit(50 + k);
+            let g = model.expected_into(&frame, &mut scratch);
+            let basis = model.basis.as_ref().unwrap();
+            let centred: Vec<f32> = frame.as_raw().iter().zip(&model.mean).map(|(v, m)| v / g - m).collect();
+            let mut projected = vec![0.0; centred.len()];
+            basis.project(&centred, 72, 96, &mut projected);
+            let worst = scratch
+                .expected
+                .iter()
+                .zip(model.mean.iter().zip(&projected))
+                .map(|(e, (m, p))| (e - g * (m + p)).abs())
+                .fold(0.0f32, f32::max);
+            assert!(worst < 2e-6, "frame {k}: {worst}");
+            let s = model.segment(&frame).unwrap();
+            model.update(&frame, &s);
+        }
     }
 
     #[test]

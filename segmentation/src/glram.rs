@@ -84,12 +84,31 @@ pub fn fit(frames: &[&[f32]], rows: usize, cols: usize, row_rank: usize, col_ran
 impl Glram {
     /// Projects a row-major frame onto the model: writes `L Lᵀ D R Rᵀ` (row-major) to `out`.
     pub fn project(&self, frame: &[f32], rows: usize, cols: usize, out: &mut [f32]) {
-        let dt = transposed_view(frame, rows, cols);
-        let q = self.right.transpose() * dt * &self.left; // (Lᵀ D R)ᵀ, l2 x l1
-        let w = &self.right * q; // c x l1
+        let q = self.coefficients(frame, rows, cols);
+        self.reconstruct_into(&q, rows, cols, 1.0, 0.0, out);
+    }
+
+    /// The model's coefficients of a row-major frame, `(Lᵀ D R)ᵀ` (l2 x l1). Linear in the
+    /// frame, so those of `s A - B` are `s` times those of `A` minus those of `B`.
+    pub fn coefficients(&self, frame: &[f32], rows: usize, cols: usize) -> DMatrix<f32> {
+        self.right.transpose() * transposed_view(frame, rows, cols) * &self.left
+    }
+
+    /// `out := beta out + alpha L Qᵀ Rᵀ` (row-major r x c) for coefficients `Q` of
+    /// [`Self::coefficients`]; with `beta = 0` `out` is only written.
+    pub fn reconstruct_into(
+        &self,
+        coefficients: &DMatrix<f32>,
+        rows: usize,
+        cols: usize,
+        alpha: f32,
+        beta: f32,
+        out: &mut [f32],
+    ) {
+        let w = &self.right * coefficients; // c x l1
         // Written straight into `out`: c x r column-major is r x c row-major.
         let mut reconstruction_t = DMatrixViewMut::from_slice(out, cols, rows);
-        reconstruction_t.gemm(1.0, &w, &self.left.transpose(), 0.0);
+        reconstruction_t.gemm(alpha, &w, &self.left.transpose(), beta);
     }
 }
 
