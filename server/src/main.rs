@@ -707,7 +707,7 @@ fn locate(args: LocateArgs) -> Result<()> {
     };
     let decode = run.times.iter().map(|(d, _)| d.as_secs_f64()).sum::<f64>() / run.times.len().max(1) as f64 * 1e3;
     println!(
-        "time per frame-set (ms): decode {decode:.1}, hull stage {:.1}, pyramids {:.1}, greedy {:.1}, tracking {:.1}; setup {:.2} s",
+        "time per frame-set (ms, each stage's wall time; a frame-set's greedy loop and tracking run beside a later one's decoding, hull stage and pyramids, so they add up to more than the run): decode {decode:.1}, hull stage {:.1}, pyramids {:.1}, greedy {:.1}, tracking {:.1}; setup {:.2} s",
         mean(&|t| t.hull),
         mean(&|t| t.pyramids),
         mean(&|t| t.greedy),
