@@ -75,7 +75,7 @@ impl RigidMotion {
 
     /// The rotation as an axis-angle vector (rad).
     pub fn rotation_vector(&self) -> Vector3<f64> {
-        self.rotation.scaled_axis()
+        visualhull::rotation::log(&self.rotation)
     }
 
     /// The constant twist that produces this motion over one interval (SE(3) logarithm about
@@ -84,7 +84,7 @@ impl RigidMotion {
     /// robot turning by `theta` per frame it points `theta / 2` off the start velocity, which
     /// at 0.1 rad per frame is a 5 % error in velocity.
     pub fn twist(&self) -> (Vector3<f64>, Vector3<f64>) {
-        let w = self.rotation.scaled_axis();
+        let w = visualhull::rotation::log(&self.rotation);
         let theta = w.norm();
         if theta < 1e-9 {
             return (self.translation, w);

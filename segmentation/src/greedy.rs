@@ -236,7 +236,7 @@ pub fn minimise(
 /// How far a point one robot radius from the centre ends up between two motions (m).
 fn displacement(a: &RigidMotion, b: &RigidMotion) -> f64 {
     let b = b.about(a.centre);
-    (a.translation - b.translation).norm() + (a.rotation.inverse() * b.rotation).angle() * 0.2
+    (a.translation - b.translation).norm() + visualhull::rotation::angle(&(a.rotation.inverse() * b.rotation)) * 0.2
 }
 
 fn region_views<'a>(

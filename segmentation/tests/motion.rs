@@ -63,7 +63,7 @@ fn motion_error_from(preset: Preset, frame: usize, step: usize, pyramid: bool, r
     };
     let estimate = estimate_motion(&views, 1, start, &params).unwrap();
     let dt = (estimate.motion.translation - truth.translation).norm();
-    let dr = (estimate.motion.rotation.inverse() * truth.rotation).angle();
+    let dr = visualhull::rotation::angle(&(estimate.motion.rotation.inverse() * truth.rotation));
     (dt, dr)
 }
 

@@ -17,7 +17,9 @@
 //! - [`calibration`]: a camera's pose from landmarks in one frame (seed 000: the Ito-Ishii
 //!   linear solution, projected onto SO(3), refined by Levenberg-Marquardt with a covariance);
 //! - [`lm`]: the small dense Levenberg-Marquardt solver it uses, with the shared
-//!   central-difference Jacobian check.
+//!   central-difference Jacobian check;
+//! - [`rotation`]: the SO(3) logarithm and angle, finite and accurate down to identical
+//!   rotations (nalgebra's are NaN there).
 //!
 //! Conventions (see `shared/design/README.md`): SI units, world Z up with the floor at z = 0,
 //! camera axes x right, y down, z forward; a pixel coordinate is measured from the centre of
@@ -45,6 +47,7 @@ pub mod calibration;
 mod camera;
 pub mod hull;
 pub mod lm;
+pub mod rotation;
 pub mod sensor_yaml;
 
 pub use array::{ArrayError, CameraArray};
