@@ -216,7 +216,9 @@ mod tests {
             // landmarks, far worse with distorted odometry (the paper: metres at first,
             // about 100 mm after 35 moves), because Φ and Q carry no process noise.
             match which {
-                Experiment::Accurate => assert!(mean_p <= 0.005 && mean_r <= 0.005, "{mean_p} m {mean_r} rad"),
+                // The paper's exp1 figures, 2 mm and 0.002 rad, on its setting (exact odometry).
+                // Over seeds 1-10 the mean is 1.0-4.3 mm (0.5-2.1 mrad): the method's spread.
+                Experiment::Accurate => assert!(mean_p <= 0.002 && mean_r <= 0.002, "{mean_p} m {mean_r} rad"),
                 Experiment::DistortedOdometry => assert!(mean_p > 0.05, "distorted odometry should hurt: {mean_p} m"),
                 Experiment::Sparse => assert!(mean_p.is_finite() && mean_r.is_finite()),
             }

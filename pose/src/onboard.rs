@@ -12,8 +12,9 @@
 //! seen (an iterated EKF): `(P⁻¹ + HᵀH/σ²) Δ = Hᵀr/σ² − P⁻¹ δ`, with
 //! `∂p_c/∂φ = [p_c]×`, `∂p_c/∂c = −Rᵀ`. Any number of landmarks works, none included.
 //!
-//! **Initialisation**: the first step must show at least 6 landmarks; its pose is the
-//! one-frame solution of `visualhull::calibration` with its covariance.
+//! **Initialisation**: the first step must show at least 6 landmarks; the one-frame solution
+//! of `visualhull::calibration` is the linearisation point, and the first step's landmarks
+//! enter by the same update as every later step's, from a vague prior.
 //!
 //! **Smoothing** ([`track_ekf_smoothed`]): for a recorded sequence a Rauch-Tung-Striebel
 //! backward pass on the same error parameterisation carries later steps' information back.
@@ -23,6 +24,7 @@ use nalgebra::{
 };
 use thiserror::Error;
 use visualhull::calibration::{CalibrationError, Landmark, PoseEstimate, estimate_pose};
+use visualhull::rotation::log as rotation_log;
 use visualhull::{Camera, Distortion, Intrinsics, Resolution};
 
 /// Pinhole intrinsics of the onboard camera (px); its images are taken as undistorted.
@@ -83,6 +85,11 @@ impl Default for EkfParams {
 
 /// Noise of a step without odometry: practically unknown motion.
 const NO_ODOMETRY_SIGMA: (f64, f64) = (1.0, 1.0);
+
+/// Prior (m, rad) around the first frame's one-frame solution before its landmarks are taken
+/// in: wide against any one-frame error, narrow enough to keep the information matrix well
+/// conditioned.
+const VAGUE_PRIOR_SIGMA: (f64, f64) = (10.0, 1.0);
 
 /// Landmarks seen at the first step needed to start.
 pub const MIN_INITIAL_LANDMARKS: usize = 6;
@@ -152,7 +159,7 @@ fn update(
     let mut used = 0;
     for _ in 0..params.iterations.max(1) {
         // The current error relative to the prior, in the prior's parameterisation.
-        let phi = (prior_rotation.inverse() * *rotation).scaled_axis();
+        let phi = rotation_log(&(prior_rotation.inverse() * *rotation));
         let delta = Vector6::new(
             phi.x,
             phi.y,
@@ -239,7 +246,7 @@ pub fn odometry_noise_from_data(camera: &OnboardCamera, steps: &[Step]) -> Optio
         let measured = a.world_from_camera.inverse() * b.world_from_camera;
         let difference = odometry.inverse() * measured;
         dt.extend(difference.translation.vector.iter().map(|v| v.abs()));
-        dr.extend(difference.rotation.scaled_axis().iter().map(|v| v.abs()));
+        dr.extend(rotation_log(&difference.rotation).iter().map(|v| v.abs()));
         for e in [a, b] {
             pnp_t.push((e.covariance[(3, 3)] + e.covariance[(4, 4)] + e.covariance[(5, 5)]) / 3.0);
             pnp_r.push((e.covariance[(0, 0)] + e.covariance[(1, 1)] + e.covariance[(2, 2)]) / 3.0);
@@ -290,7 +297,7 @@ pub fn track_ekf_smoothed(
         let gain = filtered[k].covariance * prediction.transition.transpose() * predicted_information;
         // The smoothed pose of k+1 relative to what the filter predicted for it.
         let next = &smoothed[k + 1].world_from_camera;
-        let phi = (prediction.rotation.inverse() * next.rotation).scaled_axis();
+        let phi = rotation_log(&(prediction.rotation.inverse() * next.rotation));
         let dc = next.translation.vector - prediction.centre.coords;
         let correction = gain * Vector6::new(phi.x, phi.y, phi.z, dc.x, dc.y, dc.z);
         let pose = &filtered[k].world_from_camera;
@@ -338,9 +345,21 @@ fn forward(
     }
     let mut rotation = initial.world_from_camera.rotation;
     let mut centre = Point3::from(initial.world_from_camera.translation.vector);
-    // The one-frame covariance is over a left perturbation of camera_from_world; in the
-    // filter's camera-frame rotation error the two coincide up to sign, so take its size.
-    let mut covariance = initial.covariance;
+    // The one-frame solution is only the linearisation point: its covariance is over another
+    // perturbation (left, on camera_from_world, which flips the sign of the rotation-centre
+    // correlation) and scaled by its own residuals, not by the pixel noise the filter
+    // assumes. The first frame's landmarks enter through the filter's own update instead,
+    // from a prior too wide to matter, so its information has the filter's parameterisation
+    // and weights, as every later step's does.
+    let mut covariance = Matrix6::from_diagonal(&Vector6::new(
+        VAGUE_PRIOR_SIGMA.1.powi(2),
+        VAGUE_PRIOR_SIGMA.1.powi(2),
+        VAGUE_PRIOR_SIGMA.1.powi(2),
+        VAGUE_PRIOR_SIGMA.0.powi(2),
+        VAGUE_PRIOR_SIGMA.0.powi(2),
+        VAGUE_PRIOR_SIGMA.0.powi(2),
+    ));
+    update(camera, &params, &mut rotation, &mut centre, &mut covariance, &first.observations);
     let mut out = Vec::with_capacity(steps.len());
     let mut predictions = Vec::with_capacity(steps.len());
     out.push(PoseOutput {
@@ -421,7 +440,7 @@ pub fn batch_optimum(
                     };
                     let reported = step.odometry.unwrap_or_else(IsometryMatrix3::identity);
                     let error = reported.inverse() * (poses[k - 1].inverse() * pose);
-                    r.extend(error.rotation.scaled_axis().iter().map(|v| v / sigma_r));
+                    r.extend(rotation_log(&error.rotation).iter().map(|v| v / sigma_r));
                     r.extend(error.translation.vector.iter().map(|v| v / sigma_t));
                 }
             }
@@ -516,16 +535,22 @@ mod tests {
         poses
     }
 
-    /// Against the offline optimum over the same data: the smoothed EKF within 1.5x on every
-    /// experiment. The causal filter alone is within 1.5x on exp1 and exp3; on exp2 (7
-    /// landmarks, accurate odometry) it cannot use later steps to correct earlier poses and
-    /// stays at about 2.2x, held to 2.5x here to catch regressions.
+    /// Against the offline optimum over the same data. The smoothed EKF is a Gauss-Newton
+    /// smoother of the same linearised problem, so it must land on the optimum itself (within
+    /// 2 %; it was 1.55x off while the first frame entered through the one-frame covariance).
+    /// The causal filter cannot use later steps to correct earlier poses: within 1.5x where
+    /// odometry is noisy (exp1 with a real robot's noise, exp3), within 2x with the paper's
+    /// exact odometry, and at about 2.2x on exp2 (7 landmarks), held to 2.5x there.
     #[test]
     fn the_ekf_is_close_to_the_batch_optimum() {
-        for (which, bound) in
-            [(Experiment::Accurate, 1.5), (Experiment::Sparse, 2.5), (Experiment::DistortedOdometry, 1.5)]
-        {
-            let s = experiment(which, 1);
+        let exp1 = experiment(Experiment::Accurate, 1);
+        let exp1_noisy = fixtures::onboard::with_odometry_noise(&exp1, 1, 5e-4, 5e-4);
+        for (name, s, bound) in [
+            ("exp1", exp1, 2.0),
+            ("exp1 with odometry noise", exp1_noisy, 1.5),
+            ("exp2", experiment(Experiment::Sparse, 1), 2.5),
+            ("exp3", experiment(Experiment::DistortedOdometry, 1), 1.5),
+        ] {
             let (k, steps) = steps_of(&s);
             let poses = track_ekf(&k, &steps, &EkfParams::default()).unwrap();
             let start: Vec<_> = poses.iter().map(|p| p.world_from_camera).collect();
@@ -536,7 +561,7 @@ mod tests {
             let ((batch_p, batch_r), _) = errors(&s, &as_outputs);
             let ((smooth_p, smooth_r), _) = errors(&s, &track_ekf_smoothed(&k, &steps, &EkfParams::default()).unwrap());
             println!(
-                "{which:?}: ekf {:.2} mm {:.2} mrad, smoothed {:.2} mm {:.2} mrad, batch {:.2} mm {:.2} mrad",
+                "{name}: ekf {:.2} mm {:.2} mrad, smoothed {:.2} mm {:.2} mrad, batch {:.2} mm {:.2} mrad",
                 ekf_p * 1e3,
                 ekf_r * 1e3,
                 smooth_p * 1e3,
@@ -544,8 +569,8 @@ mod tests {
                 batch_p * 1e3,
                 batch_r * 1e3
             );
-            assert!(ekf_p <= bound * batch_p && ekf_r <= bound * batch_r, "{which:?}");
-            assert!(smooth_p <= 1.5 * batch_p && smooth_r <= 1.5 * batch_r, "{which:?}: smoothed");
+            assert!(ekf_p <= bound * batch_p && ekf_r <= bound * batch_r, "{name}");
+            assert!(smooth_p <= 1.02 * batch_p && smooth_r <= 1.02 * batch_r, "{name}: smoothed");
         }
     }
 
@@ -569,7 +594,7 @@ mod tests {
                     let error = |pose: &IsometryMatrix3<f64>| {
                         (
                             (pose.translation.vector - t.translation.vector).norm(),
-                            pose.rotation.rotation_to(&t.rotation).angle(),
+                            visualhull::rotation::angle(&pose.rotation.rotation_to(&t.rotation)),
                         )
                     };
                     let (a, b) = (error(&e.world_from_camera), error(&p.world_from_camera));
@@ -635,9 +660,14 @@ mod tests {
 
     #[test]
     fn odometry_noise_is_read_from_the_data() {
-        let (k, steps) = steps_of(&experiment(Experiment::Accurate, 1));
+        let exact = experiment(Experiment::Accurate, 1);
+        let (k, steps) = steps_of(&exact);
         let (t, r) = odometry_noise_from_data(&k, &steps).unwrap();
-        // The fixture's odometry noise is 0.5 mm and 0.5 mrad per axis.
+        // Exact odometry: the estimate is the one-frame solutions' own noise, or the floor.
+        assert!(t < 0.002 && r < 0.002, "exact: {t} m, {r} rad");
+        // 0.5 mm and 0.5 mrad per axis.
+        let (k, steps) = steps_of(&fixtures::onboard::with_odometry_noise(&exact, 1, 5e-4, 5e-4));
+        let (t, r) = odometry_noise_from_data(&k, &steps).unwrap();
         assert!(t < 0.002 && r < 0.002, "accurate: {t} m, {r} rad");
         let (k, steps) = steps_of(&experiment(Experiment::DistortedOdometry, 1));
         let (t, r) = odometry_noise_from_data(&k, &steps).unwrap();

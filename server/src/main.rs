@@ -372,15 +372,18 @@ fn onboard(args: OnboardArgs) -> Result<()> {
 }
 
 fn onboard_bench(args: OnboardBenchArgs) -> Result<()> {
-    use fixtures::onboard::{Experiment, experiment};
+    use fixtures::onboard::{Experiment, experiment, with_odometry_noise};
     use pose::onboard::{EkfParams, batch_optimum, one_frame_poses, track_ekf, track_ekf_smoothed};
     println!("experiment       method          steps  mean mm  mean mrad  final mm  final mrad");
-    for (name, which) in [
-        ("exp1 accurate", Experiment::Accurate),
-        ("exp2 sparse", Experiment::Sparse),
-        ("exp3 distorted", Experiment::DistortedOdometry),
+    let exp1 = experiment(Experiment::Accurate, args.seed);
+    // Beside the paper's exact odometry, a real robot's: 0.5 mm and 0.5 mrad per axis and move.
+    let exp1_noisy = with_odometry_noise(&exp1, args.seed, 5e-4, 5e-4);
+    for (name, s) in [
+        ("exp1 accurate", exp1),
+        ("exp1 +odo noise", exp1_noisy),
+        ("exp2 sparse", experiment(Experiment::Sparse, args.seed)),
+        ("exp3 distorted", experiment(Experiment::DistortedOdometry, args.seed)),
     ] {
-        let s = experiment(which, args.seed);
         let (camera, steps) = ispace::onboard::scenario_steps(&s);
         let params = EkfParams::default();
         let smoothed: Vec<_> =
@@ -403,7 +406,10 @@ fn onboard_bench(args: OnboardBenchArgs) -> Result<()> {
             // Position (m) and rotation (rad) error of a pose, where there is one.
             let error = |p: &Option<nalgebra::IsometryMatrix3<f64>>, t: &nalgebra::IsometryMatrix3<f64>| {
                 p.as_ref().map(|p| {
-                    ((p.translation.vector - t.translation.vector).norm(), p.rotation.rotation_to(&t.rotation).angle())
+                    (
+                        (p.translation.vector - t.translation.vector).norm(),
+                        visualhull::rotation::angle(&p.rotation.rotation_to(&t.rotation)),
+                    )
                 })
             };
             let errors: Vec<(f64, f64)> = poses.iter().zip(&s.truth).filter_map(|(p, t)| error(p, t)).collect();
