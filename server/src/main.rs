@@ -367,7 +367,8 @@ fn onboard(args: OnboardArgs) -> Result<()> {
     };
     write_atomically(&args.out, &serde_json::to_vec_pretty(&ispace::onboard::poses_json(&poses))?)?;
     let without = poses.iter().filter(|p| p.landmarks_used == 0).count();
-    println!("{} poses ({without} steps without landmarks) -> {}", poses.len(), args.out.display());
+    let plural = if without == 1 { "" } else { "s" };
+    println!("{} poses ({without} step{plural} without landmarks) -> {}", poses.len(), args.out.display());
     Ok(())
 }
 
