@@ -53,9 +53,13 @@ pub enum DemoError {
     Json(#[from] serde_json::Error),
 }
 
+/// The time between two laps of the demo (ns): its robots restart, with new ids.
+pub const LAP_GAP_NS: u64 = 2_000_000_000;
+
 /// Configures the cameras and posts the scene's frames at their real rate, rendering the
 /// first loop as it goes (rendering keeps up with 15 Hz on two cores) and replaying it
-/// afterwards, until `stop` or `loops` loops. Timestamps keep increasing across loops.
+/// afterwards, until `stop` or `loops` loops. Timestamps keep increasing across loops, with
+/// a gap of [`LAP_GAP_NS`] between them.
 /// Returns the frame-sets sent.
 pub fn run_feed(client: &Client, scene: &Scene, loops: Option<usize>, stop: &AtomicBool) -> Result<usize, DemoError> {
     client.put_json("/cameras", &cameras_json(scene))?;
@@ -85,7 +89,10 @@ pub fn run_feed(client: &Client, scene: &Scene, loops: Option<usize>, stop: &Ato
                 std::thread::sleep(wait);
             }
             let parts: Vec<(&str, &[u8])> = frames[k].iter().map(|(id, data)| (id.as_str(), data.as_slice())).collect();
-            let timestamp_ns = 1_000_000_000 + sent as u64 * period_ns;
+            // Each lap starts LAP_GAP_NS after the last one ended, longer than the tracker
+            // keeps an unseen track: the robots jump back to their starts, and a continuous
+            // clock would let a track carry its id over to whichever robot restarts nearby.
+            let timestamp_ns = 1_000_000_000 + sent as u64 * period_ns + lap as u64 * LAP_GAP_NS;
             client.post_frameset(timestamp_ns, &parts)?;
             if sent.is_multiple_of(2)
                 && let Some(markers) =

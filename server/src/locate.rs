@@ -193,7 +193,15 @@ struct Solver {
     geometry: Vec<CameraGeometry>,
     tracker: Tracker,
     params: LocateParams,
+    /// The frame period the pyramid was sized for (s).
+    period_s: f64,
 }
+
+/// Consecutive frame-sets further apart than this many frame periods are not linearised
+/// against each other: the pyramid is sized for one period's image motion at the highest
+/// speed, and holds one dropped frame-set (twice that), not a pause of the feed or a scene
+/// that restarts elsewhere. Such a frame-set is located by its hull alone.
+const MAX_LINEARISED_GAP_PERIODS: f64 = 2.5;
 
 /// Pyramid levels a camera needs for a robot at `speed_m_s` and `rate_hz`.
 pub fn pyramid_levels(cameras: &visualhull::CameraArray, speed_m_s: f64, rate_hz: f64) -> usize {
@@ -252,7 +260,8 @@ impl Locator {
             last_boxes: vec![None; cameras.len()],
         };
         let noise_sigma = stage.models().iter().map(|m| m.noise_sigma()).collect();
-        let solver = Solver { tables, noise_sigma, geometry, tracker: Tracker::new(params.tracker), params };
+        let period_s = 1.0 / rate_hz.max(1e-3);
+        let solver = Solver { tables, noise_sigma, geometry, tracker: Tracker::new(params.tracker), params, period_s };
         Self { stage, front, solver, waiting: VecDeque::new(), before: None, pipelined: false }
     }
 
@@ -426,7 +435,8 @@ impl Solver {
         let (candidates, hints) = split_fused(&frame.candidates, &predictions, tables);
         let split = candidates.len() != frame.candidates.len();
 
-        if self.params.hull_only || candidates.is_empty() || dt_s.abs() < 1e-6 {
+        let linearisable = dt_s.abs() >= 1e-6 && dt_s.abs() <= MAX_LINEARISED_GAP_PERIODS * self.period_s;
+        if self.params.hull_only || candidates.is_empty() || !linearisable {
             return self.locate_by_hull(frame, &candidates, previous.times);
         }
         // Initial curves and depths: the hull stage's, or the split candidates' projections.

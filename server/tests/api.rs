@@ -440,6 +440,45 @@ fn the_demo_feed_shows_robots_on_the_live_path() {
     assert!(script.contains("EventSource"));
 }
 
+/// The demo loops its scene, the robots jumping back to their starts: every lap's robots get
+/// new ids, and none carries an id over from the lap before.
+#[test]
+fn every_lap_of_the_demo_gets_new_ids() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(&dir.path().join("data"), &[]);
+    let config =
+        SceneConfig { frames: 45, resolution: Resolution { width: 320, height: 240 }, ..SceneConfig::default() };
+    let scene = Scene::preset(Preset::TwoRobots, &config).unwrap();
+    let lap_ns = (45.0 * 1e9 / scene.rate_hz) as u64;
+    let feed = {
+        let client = server.client(None);
+        std::thread::spawn(move || {
+            let stop = std::sync::atomic::AtomicBool::new(false);
+            ispace::demo::run_feed(&client, &scene, Some(2), &stop).unwrap()
+        })
+    };
+    let client = server.client(None);
+    let mut ids_by_lap: [std::collections::BTreeSet<u64>; 2] = Default::default();
+    let started = Instant::now();
+    while !feed.is_finished() || started.elapsed() < Duration::from_secs(2) {
+        for robot in client.get("/robots").unwrap().as_array().unwrap() {
+            if robot["kind"] != "mobile" {
+                continue;
+            }
+            let t = robot["timestamp_ns"].as_u64().unwrap();
+            let lap = usize::from(t >= 1_000_000_000 + lap_ns + ispace::demo::LAP_GAP_NS / 2);
+            ids_by_lap[lap].insert(robot["id"].as_u64().unwrap());
+        }
+        assert!(started.elapsed() < Duration::from_secs(60));
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert_eq!(feed.join().unwrap(), 90);
+    let [first, second] = ids_by_lap;
+    assert_eq!(first.len(), 2, "first lap: {first:?}");
+    assert_eq!(second.len(), 2, "second lap: {second:?}");
+    assert!(first.is_disjoint(&second), "ids carried over: {first:?} then {second:?}");
+}
+
 #[test]
 fn the_post_command_uploads_follows_the_job_and_prints_the_errors() {
     let dir = tempfile::tempdir().unwrap();

@@ -289,3 +289,33 @@ fn the_pipelined_locator_gives_the_sequential_results() {
         }
     }
 }
+
+/// A pause in the feed (here 1 s between two frame-sets of a 15 Hz sequence) is not
+/// linearised across: the frame-set before it is located by its hull, the others by the
+/// greedy loop, and the robots keep being found on both sides.
+#[test]
+fn frame_sets_too_far_apart_in_time_are_located_by_their_hulls() {
+    use ispace::locate::Locator;
+    let (_dir, path) = fixture(Preset::Single, 24);
+    let sequence = Sequence::open(&path).unwrap();
+    let mut locator = Locator::for_sequence(&sequence, LocateParams::default()).unwrap();
+    let pause_after = 16;
+    let mut results = Vec::new();
+    for (k, index) in sequence.frame_sets().iter().enumerate() {
+        let mut set = sequence.load_frame_set(index).unwrap();
+        if k > pause_after {
+            set.timestamp_ns += 1_000_000_000;
+        }
+        results.extend(locator.push(&set));
+    }
+    results.extend(locator.finish());
+    assert_eq!(results.len(), 24);
+    let with_robots: Vec<usize> = (0..24).filter(|&k| !results[k].robots.is_empty()).collect();
+    assert!(with_robots.contains(&pause_after) && with_robots.contains(&(pause_after + 2)), "{with_robots:?}");
+    for (k, frame) in results.iter().enumerate() {
+        if frame.robots.is_empty() || k == 23 {
+            continue;
+        }
+        assert_eq!(frame.greedy.is_none(), k == pause_after, "frame-set {k}");
+    }
+}
