@@ -351,14 +351,9 @@ fn forward(
     // assumes. The first frame's landmarks enter through the filter's own update instead,
     // from a prior too wide to matter, so its information has the filter's parameterisation
     // and weights, as every later step's does.
-    let mut covariance = Matrix6::from_diagonal(&Vector6::new(
-        VAGUE_PRIOR_SIGMA.1.powi(2),
-        VAGUE_PRIOR_SIGMA.1.powi(2),
-        VAGUE_PRIOR_SIGMA.1.powi(2),
-        VAGUE_PRIOR_SIGMA.0.powi(2),
-        VAGUE_PRIOR_SIGMA.0.powi(2),
-        VAGUE_PRIOR_SIGMA.0.powi(2),
-    ));
+    let (vague_m, vague_rad) = (VAGUE_PRIOR_SIGMA.0.powi(2), VAGUE_PRIOR_SIGMA.1.powi(2));
+    let mut covariance =
+        Matrix6::from_diagonal(&Vector6::new(vague_rad, vague_rad, vague_rad, vague_m, vague_m, vague_m));
     update(camera, &params, &mut rotation, &mut centre, &mut covariance, &first.observations);
     let mut out = Vec::with_capacity(steps.len());
     let mut predictions = Vec::with_capacity(steps.len());

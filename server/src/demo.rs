@@ -53,6 +53,9 @@ pub enum DemoError {
     Json(#[from] serde_json::Error),
 }
 
+/// The demo feed's first timestamp (ns).
+pub const FIRST_TIMESTAMP_NS: u64 = 1_000_000_000;
+
 /// The time between two laps of the demo (ns): its robots restart, with new ids.
 pub const LAP_GAP_NS: u64 = 2_000_000_000;
 
@@ -92,7 +95,7 @@ pub fn run_feed(client: &Client, scene: &Scene, loops: Option<usize>, stop: &Ato
             // Each lap starts LAP_GAP_NS after the last one ended, longer than the tracker
             // keeps an unseen track: the robots jump back to their starts, and a continuous
             // clock would let a track carry its id over to whichever robot restarts nearby.
-            let timestamp_ns = 1_000_000_000 + sent as u64 * period_ns + lap as u64 * LAP_GAP_NS;
+            let timestamp_ns = FIRST_TIMESTAMP_NS + sent as u64 * period_ns + lap as u64 * LAP_GAP_NS;
             client.post_frameset(timestamp_ns, &parts)?;
             if sent.is_multiple_of(2)
                 && let Some(markers) =

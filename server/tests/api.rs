@@ -466,7 +466,7 @@ fn every_lap_of_the_demo_gets_new_ids() {
                 continue;
             }
             let t = robot["timestamp_ns"].as_u64().unwrap();
-            let lap = usize::from(t >= 1_000_000_000 + lap_ns + ispace::demo::LAP_GAP_NS / 2);
+            let lap = usize::from(t >= ispace::demo::FIRST_TIMESTAMP_NS + lap_ns + ispace::demo::LAP_GAP_NS / 2);
             ids_by_lap[lap].insert(robot["id"].as_u64().unwrap());
         }
         assert!(started.elapsed() < Duration::from_secs(60));
