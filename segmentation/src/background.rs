@@ -558,6 +558,17 @@ impl BackgroundModel {
     /// Trains a model on the first frames of one camera, deciding by itself whether they
     /// show the empty space (see the module documentation).
     pub fn train(frames: &[&LumaImage], params: BackgroundParams) -> Result<Self, BackgroundError> {
+        Self::train_as(frames, params, false)
+    }
+
+    /// Trains a model on frames the user says show the empty space (a clip of the empty room,
+    /// or a recording's frames up to a time): no detection, no robust training; the model is
+    /// the paper's GPCA of exactly these frames.
+    pub fn train_on_empty(frames: &[&LumaImage], params: BackgroundParams) -> Result<Self, BackgroundError> {
+        Self::train_as(frames, params, true)
+    }
+
+    fn train_as(frames: &[&LumaImage], params: BackgroundParams, known_empty: bool) -> Result<Self, BackgroundError> {
         let first = frames.first().ok_or(BackgroundError::NoFrames)?;
         let (width, height) = first.dimensions();
         for (index, f) in frames.iter().enumerate() {
@@ -567,8 +578,10 @@ impl BackgroundModel {
         }
         let (w, h) = (width as usize, height as usize);
         let pixels = w * h;
-        let (normalised, noise_sigma, static_prefix) = leading_static_frames(frames, &params);
-        let (training, mode): (Vec<Vec<f32>>, TrainingMode) = if static_prefix >= params.min_empty_frames {
+        let (normalised, noise_sigma, detected_prefix) = leading_static_frames(frames, &params);
+        let static_prefix = if known_empty { normalised.len() } else { detected_prefix };
+        let (training, mode): (Vec<Vec<f32>>, TrainingMode) = if known_empty || static_prefix >= params.min_empty_frames
+        {
             (normalised.into_iter().take(static_prefix).collect(), TrainingMode::EmptyFrames(static_prefix))
         } else {
             let temporal_median = temporal_medians(&normalised, pixels);
@@ -608,14 +621,16 @@ impl BackgroundModel {
                 *v -= m;
             }
         }
-        let basis = (params.method == BackgroundMethod::Gpca && centred.len() > 1).then(|| {
+        let basis = if params.method == BackgroundMethod::Gpca && centred.len() > 1 {
             // The subspaces come from at most GLRAM_FRAMES of them, spread evenly (the fit's
             // cost grows with the frames; the illumination modes it learns need far fewer
             // than the robust training's 60); the residual levels below use all of them.
             let step = centred.len().div_ceil(GLRAM_FRAMES).max(1);
             let refs: Vec<&[f32]> = centred.iter().step_by(step).map(Vec::as_slice).collect();
             glram::fit(&refs, h, w, params.row_rank, params.col_rank, params.rounds)
-        });
+        } else {
+            None
+        };
         // Residual level per pixel from the training frames.
         let mut sum_sq = vec![0.0f32; pixels];
         let mut projected = vec![0.0f32; pixels];
@@ -1493,6 +1508,37 @@ mod tests {
         // The empty room is background everywhere: the moving square was not learnt.
         let s = model.segment(&noisy(&base, 77, 0.01)).unwrap();
         assert!(s.foreground_fraction < 0.002, "{}", s.foreground_fraction);
+    }
+
+    proptest::proptest! {
+        /// Constant frames (a covered lens, lights off, a blank mask stream, a saturated
+        /// sensor) train a model and segment without a panic, whatever the value, size, method
+        /// or frame count, with a finite gain and a foreground fraction in [0, 1].
+        #[test]
+        fn constant_frames_never_panic(
+            values in proptest::collection::vec(0.0f32..=1.0, 1..14),
+            probe in 0.0f32..=1.0,
+            width in 1u32..40,
+            height in 1u32..30,
+            method in 0usize..3,
+        ) {
+            let method = BackgroundMethod::ALL[method];
+            let frames: Vec<LumaImage> = values.iter().map(|&v| image(width, height, |_, _| v)).collect();
+            let refs: Vec<&LumaImage> = frames.iter().collect();
+            let model = BackgroundModel::train(&refs, BackgroundParams::default().with_method(method)).unwrap();
+            let silhouette = model.segment(&image(width, height, |_, _| probe)).unwrap();
+            proptest::prop_assert!(silhouette.gain.is_finite());
+            proptest::prop_assert!((0.0..=1.0).contains(&silhouette.foreground_fraction));
+            let chroma = ChromaImage::from_rgb8(width, height, vec![(probe * 255.0) as u8; (width * height * 3) as usize]);
+            let mut model = model;
+            if let Some(chroma) = &chroma {
+                model.learn_chroma(&[chroma]);
+            }
+            let mut scratch = SegmentScratch::default();
+            let frame = image(width, height, |_, _| probe);
+            let silhouette = model.segment_colour(&frame, chroma.as_ref(), &mut scratch).unwrap();
+            model.update(&frame, &silhouette);
+        }
     }
 
     proptest::proptest! {

@@ -28,6 +28,10 @@ fn transposed_view(frame: &[f32], rows: usize, cols: usize) -> DMatrixView<'_, f
 
 /// Top-`k` left singular vectors of `b` (m x p) through the eigen-decomposition of `bᵀ b`.
 fn top_left_singular_vectors(b: &DMatrix<f64>, k: usize) -> DMatrix<f64> {
+    if b.ncols() == 0 || b.nrows() == 0 {
+        // nalgebra's eigen-decomposition panics on an empty matrix.
+        return DMatrix::zeros(b.nrows(), 0);
+    }
     let gram = b.transpose() * b;
     let eig = gram.symmetric_eigen();
     let mut order: Vec<usize> = (0..eig.eigenvalues.len()).collect();
@@ -57,8 +61,19 @@ pub fn objective(frames: &[&[f32]], rows: usize, cols: usize, model: &Glram) -> 
 }
 
 /// Fits `L` and `R` to centred row-major frames by `rounds` alternations, starting from
-/// `R = [I; 0]` as Ye et al. do. Ranks are capped by what the data can support.
-pub fn fit(frames: &[&[f32]], rows: usize, cols: usize, row_rank: usize, col_rank: usize, rounds: usize) -> Glram {
+/// `R = [I; 0]` as Ye et al. do. Ranks are capped by what the data can support; `None` when
+/// the frames do not vary at all (constant, black or identical frames: nothing to learn).
+pub fn fit(
+    frames: &[&[f32]],
+    rows: usize,
+    cols: usize,
+    row_rank: usize,
+    col_rank: usize,
+    rounds: usize,
+) -> Option<Glram> {
+    if rows == 0 || cols == 0 || frames.is_empty() {
+        return None;
+    }
     let col_rank = col_rank.min(cols).max(1);
     let mut right = DMatrix::<f32>::identity(cols, col_rank);
     let mut left = DMatrix::<f32>::zeros(rows, 0);
@@ -70,6 +85,9 @@ pub fn fit(frames: &[&[f32]], rows: usize, cols: usize, row_rank: usize, col_ran
             b.columns_mut(i * right.ncols(), right.ncols()).copy_from(&block.cast::<f64>());
         }
         left = top_left_singular_vectors(&b, row_rank).cast::<f32>();
+        if left.ncols() == 0 {
+            return None;
+        }
         // C = [D_1ᵀ L, ..., D_nᵀ L]  (c x n·l1)
         let mut c = DMatrix::<f64>::zeros(cols, frames.len() * left.ncols());
         for (i, f) in frames.iter().enumerate() {
@@ -77,8 +95,11 @@ pub fn fit(frames: &[&[f32]], rows: usize, cols: usize, row_rank: usize, col_ran
             c.columns_mut(i * left.ncols(), left.ncols()).copy_from(&block.cast::<f64>());
         }
         right = top_left_singular_vectors(&c, col_rank).cast::<f32>();
+        if right.ncols() == 0 {
+            return None;
+        }
     }
-    Glram { left, right }
+    Some(Glram { left, right })
 }
 
 impl Glram {
@@ -132,7 +153,7 @@ mod tests {
         for seed in 1..6 {
             let frames = random_frames(4, 3, 2, seed);
             let refs: Vec<&[f32]> = frames.iter().map(Vec::as_slice).collect();
-            let model = fit(&refs, 3, 2, 1, 1, 20);
+            let model = fit(&refs, 3, 2, 1, 1, 20).unwrap();
             let fitted = objective(&refs, 3, 2, &model);
             let mut best: f64 = 0.0;
             let steps = 400;
@@ -161,7 +182,7 @@ mod tests {
     fn bases_are_orthonormal_and_projection_is_idempotent() {
         let frames = random_frames(6, 12, 9, 7);
         let refs: Vec<&[f32]> = frames.iter().map(Vec::as_slice).collect();
-        let model = fit(&refs, 12, 9, 4, 3, 5);
+        let model = fit(&refs, 12, 9, 4, 3, 5).unwrap();
         let ltl = model.left.transpose() * &model.left;
         let rtr = model.right.transpose() * &model.right;
         assert!((ltl - DMatrix::identity(4, 4)).abs().max() < 1e-5);
@@ -188,10 +209,20 @@ mod tests {
             })
             .collect();
         let refs: Vec<&[f32]> = frames.iter().map(Vec::as_slice).collect();
-        let model = fit(&refs, rows, cols, 2, 2, 4);
+        let model = fit(&refs, rows, cols, 2, 2, 4).unwrap();
         let mut out = vec![0.0; rows * cols];
         model.project(&frames[3], rows, cols, &mut out);
         let err = out.iter().zip(&frames[3]).map(|(a, b)| (a - b).abs()).fold(0.0, f32::max);
         assert!(err < 1e-4, "reconstruction error {err}");
+    }
+
+    #[test]
+    fn frames_without_variation_have_no_basis() {
+        // Centred constant frames are all zero: no direction to learn (nalgebra's
+        // eigen-decomposition would panic on the empty Gram matrix of the second step).
+        let zero = vec![0.0f32; 30];
+        assert!(fit(&[&zero, &zero, &zero], 5, 6, 3, 3, 3).is_none());
+        assert!(fit(&[], 5, 6, 3, 3, 3).is_none());
+        assert!(fit(&[&zero[..0]], 0, 6, 3, 3, 3).is_none());
     }
 }

@@ -812,14 +812,21 @@ fn run_live(state: &AppState, messages: &std::sync::mpsc::Receiver<LiveMessage>)
             LiveMessage::Cameras(cameras) => tracker = Some(LiveTracker::new(cameras, LocateParams::default())),
             LiveMessage::FrameSet(set) => {
                 let Some(live) = tracker.as_mut() else { continue };
-                match live.push(set) {
-                    Ok(results) => {
+                let pushed = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| live.push(set)));
+                match pushed {
+                    Err(panic) => {
+                        // A frame-set that crashes the pipeline costs the tracks, not the
+                        // server: start over with the same cameras.
+                        eprintln!("error: live tracking crashed, starting over: {}", panic_message(&*panic));
+                        tracker = Some(LiveTracker::new(live.cameras().clone(), LocateParams::default()));
+                    }
+                    Ok(Ok(results)) => {
                         for result in results {
                             state.publish_robots("live", &result.frame.to_json());
                             state.publish_views(&result);
                         }
                     }
-                    Err(e) => {
+                    Ok(Err(e)) => {
                         // Training failed (for instance a camera never sent a frame): start over.
                         eprintln!("warning: live tracking: {e}");
                         tracker = Some(LiveTracker::new(live.cameras().clone(), LocateParams::default()));
@@ -1080,38 +1087,10 @@ fn extract_upload(upload: &Path, jobs_dir: &Path, id: &str) -> Result<(), Proble
 /// Runs one job on the worker thread.
 fn run_job(state: &AppState, id: &str) {
     let dir = state.config.data_dir.join("jobs").join(id);
-    let outcome = (|| -> Result<(TrajectoryJson, serde_json::Value), String> {
-        let sequence = Sequence::open(&crate::archive::sequence_root(&dir)).map_err(|e| e.to_string())?;
-        let total = sequence.frame_sets().len() as u64;
-        state.store.lock().map_err(|_| "database lock poisoned")?.set_running(id, total).map_err(|e| e.to_string())?;
-        state.publish_job(id);
-        // A recording's robots are not in the space now: they are served by the job's
-        // trajectory, not under /robots (whose ids are the live tracker's).
-        let run = run_locate(&sequence, LocateParams::default(), None, &|done| {
-            if let Ok(store) = state.store.lock() {
-                let _ = store.set_progress(id, done as u64);
-            }
-            state.publish_job(id);
-        })
-        .map_err(|e| e.to_string())?;
-        let mut summary = serde_json::json!({
-            "frame_sets": run.trajectory.frames.len(),
-            "mean_greedy_iterations": run.iterations.iter().sum::<usize>() as f64 / run.iterations.len().max(1) as f64,
-            "warnings": run.warnings,
-        });
-        if let Some(scores) = &run.scores {
-            summary["ground_truth"] = serde_json::json!({
-                "position_rmse_xy_m": scores.rmse_xy_m(),
-                "position_rmse_3d_m": scores.rmse_xyz_m(),
-                "velocity_rmse_m_per_frame": scores.rmse_velocity_m_per_frame(),
-                "yaw_rate_rmse_rad_s": scores.rmse_yaw_rate_rad_s(),
-                "id_switches": scores.id_switches,
-                "missed": scores.missed,
-                "false_robots": scores.false_positives,
-            });
-        }
-        Ok((run.trajectory, summary))
-    })();
+    // A panic in the pipeline fails this job with its message; the worker goes on with the
+    // next one (nothing it shares with later jobs is left half-changed: the store is written
+    // only below, and the progress callback's lock guards are released before it returns).
+    let outcome = guarded(|| locate_job(state, id, &dir));
     if let Ok(mut store) = state.store.lock() {
         let stored = match &outcome {
             Ok((trajectory, summary)) => serde_json::to_string(trajectory)
@@ -1124,6 +1103,55 @@ fn run_job(state: &AppState, id: &str) {
         }
     }
     state.publish_job(id);
+}
+
+/// `work`'s result, or its panic as an error naming the panic's message.
+fn guarded<T>(work: impl FnOnce() -> Result<T, String>) -> Result<T, String> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(work))
+        .unwrap_or_else(|panic| Err(format!("internal error: {}", panic_message(&*panic))))
+}
+
+/// The text of a caught panic's payload.
+fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    payload
+        .downcast_ref::<&str>()
+        .map(|s| (*s).to_owned())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "a panic without a message".to_owned())
+}
+
+/// A job's pipeline run: the trajectory and its summary.
+fn locate_job(state: &AppState, id: &str, dir: &Path) -> Result<(TrajectoryJson, serde_json::Value), String> {
+    let sequence = Sequence::open(&crate::archive::sequence_root(dir)).map_err(|e| e.to_string())?;
+    let total = sequence.frame_sets().len() as u64;
+    state.store.lock().map_err(|_| "database lock poisoned")?.set_running(id, total).map_err(|e| e.to_string())?;
+    state.publish_job(id);
+    // A recording's robots are not in the space now: they are served by the job's
+    // trajectory, not under /robots (whose ids are the live tracker's).
+    let run = run_locate(&sequence, LocateParams::default(), None, &|done| {
+        if let Ok(store) = state.store.lock() {
+            let _ = store.set_progress(id, done as u64);
+        }
+        state.publish_job(id);
+    })
+    .map_err(|e| e.to_string())?;
+    let mut summary = serde_json::json!({
+        "frame_sets": run.trajectory.frames.len(),
+        "mean_greedy_iterations": run.iterations.iter().sum::<usize>() as f64 / run.iterations.len().max(1) as f64,
+        "warnings": run.warnings,
+    });
+    if let Some(scores) = &run.scores {
+        summary["ground_truth"] = serde_json::json!({
+            "position_rmse_xy_m": scores.rmse_xy_m(),
+            "position_rmse_3d_m": scores.rmse_xyz_m(),
+            "velocity_rmse_m_per_frame": scores.rmse_velocity_m_per_frame(),
+            "yaw_rate_rmse_rad_s": scores.rmse_yaw_rate_rad_s(),
+            "id_switches": scores.id_switches,
+            "missed": scores.missed,
+            "false_robots": scores.false_positives,
+        });
+    }
+    Ok((run.trajectory, summary))
 }
 
 async fn get_occupancy(State(state): State<Arc<AppState>>) -> Result<Json<serde_json::Value>, Problem> {
@@ -1229,4 +1257,18 @@ pub async fn serve_on(listener: tokio::net::TcpListener, config: ServerConfig) -
         })
         .await
         .map_err(|source| ServeError::Io { path: PathBuf::from(local.to_string()), source })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_panicking_job_becomes_its_error() {
+        let caught: Result<(), String> = guarded(|| panic!("empty matrix"));
+        assert_eq!(caught, Err("internal error: empty matrix".to_owned()));
+        let formatted: Result<(), String> = guarded(|| panic!("frame {} of {}", 3, 4));
+        assert_eq!(formatted, Err("internal error: frame 3 of 4".to_owned()));
+        assert_eq!(guarded(|| Ok::<_, String>(7)), Ok(7));
+    }
 }

@@ -41,6 +41,22 @@ pub enum HullError {
         /// What went wrong.
         source: segmentation::background::BackgroundError,
     },
+    /// The empty-room clip cannot serve this sequence.
+    #[error("background clip {path}: {reason}")]
+    BackgroundClip {
+        /// The clip's folder.
+        path: std::path::PathBuf,
+        /// Why.
+        reason: String,
+    },
+    /// `--empty-until` is before a camera's first frame.
+    #[error("camera {camera} has no frame at or before the empty-room time {until_ns} ns")]
+    NoEmptyFrames {
+        /// The camera id.
+        camera: String,
+        /// The time given.
+        until_ns: u64,
+    },
     /// No floor area is seen by enough cameras to carve.
     #[error("no floor area is seen by {0} or more cameras: nothing to carve")]
     NoCoverage(usize),
@@ -104,68 +120,156 @@ pub struct HullStage {
     previous: Vec<Option<Vec<f32>>>,
     /// Problems met while training.
     warnings: Vec<String>,
+    /// The frames are silhouettes: no models (see [`TrainingParams::masks`]).
+    masks: bool,
+}
+
+/// Where the silhouettes come from and what the background models learn from.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TrainingParams {
+    /// The frames are silhouettes already (binary masks from another segmenter, foreground
+    /// brighter than half scale): no background model; the pipeline runs on the hull alone.
+    pub masks: bool,
+    /// The recording's frames up to this time (ns, inclusive) show the empty room: the models
+    /// learn from them, whatever the detection would say.
+    pub empty_until_ns: Option<u64>,
+    /// A separate recording of the empty room (an ASL folder holding every camera of the
+    /// sequence, same ids and sizes): the models learn from it.
+    pub background_clip: Option<std::path::PathBuf>,
+}
+
+/// One camera's training frames: `(frame index, luma, colour)`.
+type TrainingFrames = Vec<(usize, LumaImage, Option<ChromaImage>)>;
+
+/// Decodes the frames `indices` of camera `c` of `sequence`; unreadable ones are left out
+/// with a warning, not fatal.
+fn decode_training_frames(
+    sequence: &Sequence,
+    c: usize,
+    indices: &[usize],
+    frames: &mut TrainingFrames,
+    warnings: &mut Vec<String>,
+) {
+    let Some(stream) = sequence.streams().get(c) else { return };
+    for &i in indices {
+        let Some(frame) = stream.frames.get(i) else { continue };
+        match sequence.load_colour(c, frame) {
+            Ok((luma, chroma)) => frames.push((i, luma, chroma)),
+            Err(e) => warnings.push(format!("training frame left out: {e}")),
+        }
+    }
+}
+
+/// At most [`segmentation::background::MAX_TRAINING_FRAMES`] of `0..count`, spread evenly.
+fn spread_indices(count: usize) -> Vec<usize> {
+    let n = count.min(segmentation::background::MAX_TRAINING_FRAMES);
+    (0..n).map(|k| k * count / n.max(1)).collect()
 }
 
 impl HullStage {
     /// Trains the background models of every camera on its first frames (see
     /// [`training_indices`]) and precomputes the voxel tables over the covered floor.
     pub fn train(sequence: &Sequence, background: &BackgroundParams, hull: HullParams) -> Result<Self, HullError> {
-        Self::train_keeping_frames(sequence, background, hull).map(|(stage, _)| stage)
+        Self::train_keeping_frames(sequence, &TrainingParams::default(), background, hull).map(|(stage, _)| stage)
     }
 
-    /// [`Self::train`], returning also the leading frames it decoded (at most
-    /// [`LEADING_TRAINING_FRAMES`] per camera), which the run then need not decode again.
+    /// Trains as `training` says ([`Self::train`] by default), returning also the leading
+    /// frames it decoded (at most [`LEADING_TRAINING_FRAMES`] per camera), which the run then
+    /// need not decode again.
     pub fn train_keeping_frames(
         sequence: &Sequence,
+        training: &TrainingParams,
         background: &BackgroundParams,
         hull: HullParams,
     ) -> Result<(Self, DecodedFrames), HullError> {
-        type Trained = (BackgroundModel, Vec<String>, Vec<(usize, LumaImage, Option<ChromaImage>)>);
+        if training.masks {
+            return Ok((Self::for_masks(sequence.cameras().clone(), hull)?, DecodedFrames::default()));
+        }
+        let clip = training
+            .background_clip
+            .as_deref()
+            .map(|path| -> Result<Sequence, HullError> {
+                let clip = Sequence::open(path)?;
+                let clip = clip
+                    .with_cameras(sequence.cameras().ids())
+                    .map_err(|e| HullError::BackgroundClip { path: path.to_owned(), reason: e.to_string() })?;
+                for (id, (ours, theirs)) in sequence
+                    .cameras()
+                    .ids()
+                    .iter()
+                    .zip(sequence.cameras().cameras().iter().zip(clip.cameras().cameras()))
+                {
+                    if ours.resolution() != theirs.resolution() {
+                        return Err(HullError::BackgroundClip {
+                            path: path.to_owned(),
+                            reason: format!(
+                                "camera {id} is {}x{} there, {}x{} in the sequence",
+                                theirs.resolution().width,
+                                theirs.resolution().height,
+                                ours.resolution().width,
+                                ours.resolution().height
+                            ),
+                        });
+                    }
+                }
+                Ok(clip)
+            })
+            .transpose()?;
+        type Trained = (BackgroundModel, Vec<String>, TrainingFrames);
         let trained = sequence
             .streams()
             .par_iter()
             .enumerate()
             .map(|(c, stream)| -> Result<Trained, HullError> {
-                // Unreadable training frames are skipped (and reported), not fatal.
-                let (mut frames, mut colour, mut skipped) = (Vec::new(), Vec::new(), Vec::new());
-                let mut decode = |indices: &[usize], frames: &mut Vec<(usize, LumaImage)>| {
-                    for &i in indices {
-                        match sequence.load_colour(c, &stream.frames[i]) {
-                            Ok((frame, chroma)) => {
-                                frames.push((i, frame));
-                                colour.push(chroma);
-                            }
-                            Err(e) => skipped.push(format!("training frame left out: {e}")),
-                        }
+                let (mut frames, mut warnings) = (Vec::new(), Vec::new());
+                let known_empty = if let Some(clip) = &clip {
+                    let count = clip.streams().get(c).map_or(0, |s| s.frames.len());
+                    decode_training_frames(clip, c, &spread_indices(count), &mut frames, &mut warnings);
+                    true
+                } else if let Some(until) = training.empty_until_ns {
+                    let count = stream.frames.iter().take_while(|f| f.timestamp_ns <= until).count();
+                    decode_training_frames(sequence, c, &spread_indices(count), &mut frames, &mut warnings);
+                    if frames.is_empty() {
+                        return Err(HullError::NoEmptyFrames { camera: stream.id.clone(), until_ns: until });
                     }
+                    true
+                } else {
+                    // The leading frames first: when they show the empty space they are all the
+                    // training takes, and the frames spread over the sequence for a robust
+                    // training (four in five of them) are never decoded.
+                    let indices = training_indices(stream.frames.len());
+                    let (leading, spread) = indices.split_at(LEADING_TRAINING_FRAMES.min(indices.len()));
+                    decode_training_frames(sequence, c, leading, &mut frames, &mut warnings);
+                    let lumas: Vec<&LumaImage> = frames.iter().map(|(_, f, _)| f).collect();
+                    if !shows_empty_start(&lumas, background) {
+                        decode_training_frames(sequence, c, spread, &mut frames, &mut warnings);
+                    }
+                    false
                 };
-                // The leading frames first: when they show the empty space they are all the
-                // training takes, and the frames spread over the sequence for a robust
-                // training (four in five of them) are never decoded.
-                let indices = training_indices(stream.frames.len());
-                let (leading, spread) = indices.split_at(LEADING_TRAINING_FRAMES.min(indices.len()));
-                decode(leading, &mut frames);
-                if !shows_empty_start(&frames.iter().map(|(_, f)| f).collect::<Vec<_>>(), background) {
-                    decode(spread, &mut frames);
-                }
                 if frames.is_empty() {
                     return Err(HullError::NoTrainingFrames(stream.id.clone()));
                 }
-                let refs: Vec<&LumaImage> = frames.iter().map(|(_, f)| f).collect();
-                let mut model = BackgroundModel::train(&refs, background.clone())
-                    .map_err(|source| HullError::Background { camera: stream.id.clone(), source })?;
+                let lumas: Vec<&LumaImage> = frames.iter().map(|(_, f, _)| f).collect();
+                let trained = if known_empty {
+                    BackgroundModel::train_on_empty(&lumas, background.clone())
+                } else {
+                    BackgroundModel::train(&lumas, background.clone())
+                };
+                let mut model =
+                    trained.map_err(|source| HullError::Background { camera: stream.id.clone(), source })?;
                 // Colour frames: the shadow test may also use the background's colour.
-                let chroma: Vec<&ChromaImage> = colour.iter().flatten().collect();
+                let chroma: Vec<&ChromaImage> = frames.iter().filter_map(|(_, _, c)| c.as_ref()).collect();
                 if chroma.len() == frames.len() {
                     model.learn_chroma(&chroma);
                 }
-                let kept = frames
-                    .into_iter()
-                    .zip(colour)
-                    .filter(|((i, _), _)| leading.contains(i))
-                    .map(|((i, frame), chroma)| (i, frame, chroma))
-                    .collect();
-                Ok((model, skipped, kept))
+                // A clip's frames are not the sequence's; of the sequence's, the leading ones
+                // are handed to the run.
+                let kept = if clip.is_some() {
+                    Vec::new()
+                } else {
+                    frames.into_iter().filter(|(i, _, _)| *i < LEADING_TRAINING_FRAMES).collect()
+                };
+                Ok((model, warnings, kept))
             })
             .collect::<Result<Vec<_>, _>>()?;
         let mut models = Vec::with_capacity(trained.len());
@@ -180,6 +284,18 @@ impl HullStage {
         let mut stage = Self::with_models(sequence.cameras().clone(), models, hull)?;
         stage.warnings.extend(warnings);
         Ok((stage, decoded))
+    }
+
+    /// A stage whose frames are silhouettes already (see [`TrainingParams::masks`]).
+    pub fn for_masks(cameras: CameraArray, hull: HullParams) -> Result<Self, HullError> {
+        let mut stage = Self::with_models(cameras, Vec::new(), hull)?;
+        stage.masks = true;
+        Ok(stage)
+    }
+
+    /// Whether the frames are taken as silhouettes (no background model).
+    pub fn takes_masks(&self) -> bool {
+        self.masks
     }
 
     /// Problems met while training (frames left out).
@@ -209,8 +325,8 @@ impl HullStage {
         let spec = GridSpec::covering(&cameras, &hull).ok_or(HullError::NoCoverage(min_views))?;
         let tables = Arc::new(VoxelTables::new(&cameras, spec, hull));
         let previous = vec![None; cameras.len()];
-        let scratch = vec![SegmentScratch::default(); models.len()];
-        Ok(Self { models, scratch, tables, volume: CandidateVolume::default(), previous, warnings })
+        let scratch = vec![SegmentScratch::default(); cameras.len()];
+        Ok(Self { models, scratch, tables, volume: CandidateVolume::default(), previous, warnings, masks: false })
     }
 
     /// The background models, per camera.
@@ -231,15 +347,25 @@ impl HullStage {
     /// Processes one frame-set: silhouettes, carving, candidates, initial masks and depth.
     pub fn process(&mut self, set: &FrameSet) -> HullFrame {
         let started = Instant::now();
+        let (models, tables, masks) = (&self.models, &self.tables, self.masks);
         let results: Vec<(Option<Silhouette>, CameraStatus)> = set
             .images
             .par_iter()
             .enumerate()
-            .zip(self.models.par_iter())
             .zip(self.previous.par_iter())
             .zip(self.scratch.par_iter_mut())
-            .map(|((((c, image), model), previous), scratch)| {
+            .map(|(((c, image), previous), scratch)| {
                 let Some(image) = image else { return (None, CameraStatus::Missing) };
+                if masks {
+                    let size = tables.cameras().cameras().get(c).map(|camera| camera.resolution());
+                    if size.is_none_or(|r| image.dimensions() != (r.width, r.height)) {
+                        return (None, CameraStatus::Missing);
+                    }
+                    // Another segmenter's verdict is taken as it is: a mask of an empty room is
+                    // constant, which is not a frozen camera, and a large object is no fault.
+                    return (Some(mask_silhouette(image)), CameraStatus::Used);
+                }
+                let Some(model) = models.get(c) else { return (None, CameraStatus::Missing) };
                 let chroma = set.chroma.get(c).and_then(Option::as_ref);
                 let Ok(silhouette) = model.segment_colour(image, chroma, scratch) else {
                     return (None, CameraStatus::Missing);
@@ -281,7 +407,8 @@ impl HullStage {
         let depth_done = Instant::now();
 
         // Slow background update on the cameras that were used, and the frames remembered
-        // for the frozen-camera test: part of the background model's cost.
+        // for the frozen-camera test: part of the background model's cost (none for masks:
+        // no models, so the zip below is empty).
         self.models
             .par_iter_mut()
             .zip(self.previous.par_iter_mut())
@@ -308,6 +435,22 @@ impl HullStage {
                 depth: depth_done - hull_done,
             },
         }
+    }
+}
+
+/// A silhouette from a mask frame: foreground where brighter than half scale.
+fn mask_silhouette(image: &LumaImage) -> Silhouette {
+    let mask = image::GrayImage::from_fn(image.width(), image.height(), |x, y| {
+        image::Luma([if image.get_pixel(x, y).0[0] > 0.5 { 255 } else { 0 }])
+    });
+    let foreground = mask.as_raw().iter().filter(|v| **v != 0).count();
+    Silhouette {
+        foreground_fraction: foreground as f32 / mask.as_raw().len().max(1) as f32,
+        mask,
+        gain: 1.0,
+        shadow_pixels: 0,
+        shadows: Vec::new(),
+        unexplained: Vec::new(),
     }
 }
 
@@ -452,20 +595,22 @@ impl HullRun {
 /// Like [`crate::locate::run_locate`], as one task on rayon's pool.
 pub fn run_hull(
     sequence: &Sequence,
+    training: &TrainingParams,
     debug_dir: Option<&std::path::Path>,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Result<HullRun, HullError> {
-    rayon::scope(|_| hull_sequence(sequence, debug_dir, progress))
+    rayon::scope(|_| hull_sequence(sequence, training, debug_dir, progress))
 }
 
 fn hull_sequence(
     sequence: &Sequence,
+    training: &TrainingParams,
     debug_dir: Option<&std::path::Path>,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Result<HullRun, HullError> {
     let setup_started = Instant::now();
     let (mut stage, mut decoded) =
-        HullStage::train_keeping_frames(sequence, &BackgroundParams::default(), HullParams::default())?;
+        HullStage::train_keeping_frames(sequence, training, &BackgroundParams::default(), HullParams::default())?;
     let setup = setup_started.elapsed();
     let spec = stage.tables().spec();
     let dims = spec.dims();

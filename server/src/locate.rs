@@ -64,6 +64,8 @@ pub struct LocateParams {
     pub pyramid: bool,
     /// Ablation: hull centroids only, velocities by finite differences in the tracker.
     pub hull_only: bool,
+    /// What the silhouettes come from and what the background learns from.
+    pub training: crate::hull::TrainingParams,
     /// Offline runs ([`run_locate`]): revise every track by the fixed-interval smoother once
     /// the sequence is in (off: the causal filter's estimates, as a live run reports them).
     pub smooth: bool,
@@ -79,6 +81,7 @@ impl Default for LocateParams {
             max_speed_m_s: 2.0,
             pyramid: true,
             hull_only: false,
+            training: crate::hull::TrainingParams::default(),
             smooth: true,
         }
     }
@@ -231,13 +234,16 @@ impl Locator {
         sequence: &Sequence,
         params: LocateParams,
     ) -> Result<(Self, DecodedFrames), HullError> {
-        let (stage, decoded) = HullStage::train_keeping_frames(sequence, &params.background, params.hull.clone())?;
+        let (stage, decoded) =
+            HullStage::train_keeping_frames(sequence, &params.training, &params.background, params.hull.clone())?;
         let rate = sequence.frame_period_ns().map_or(15.0, |p| 1e9 / p as f64);
         Ok((Self::new(stage, rate, params), decoded))
     }
 
     /// From a trained stage, for frames at `rate_hz`; not pipelined.
-    pub fn new(stage: HullStage, rate_hz: f64, params: LocateParams) -> Self {
+    pub fn new(stage: HullStage, rate_hz: f64, mut params: LocateParams) -> Self {
+        // Masks carry no brightness for the constraint: positions from the hull alone.
+        params.hull_only |= stage.takes_masks();
         let tables = stage.shared_tables();
         let cameras = tables.cameras();
         let levels = if params.pyramid { pyramid_levels(cameras, params.max_speed_m_s, rate_hz) } else { 1 };

@@ -156,6 +156,8 @@ struct CalibrateArgs {
 struct HullArgs {
     /// The ASL sequence folder.
     sequence: PathBuf,
+    #[command(flatten)]
+    training: TrainingArgs,
     /// Where to write the candidates (JSON).
     #[arg(long, default_value = "hull.json")]
     out: PathBuf,
@@ -242,6 +244,8 @@ struct PostArgs {
 struct LocateArgs {
     /// The ASL sequence folder.
     sequence: PathBuf,
+    #[command(flatten)]
+    training: TrainingArgs,
     /// Where to write the trajectory (JSON).
     #[arg(long, default_value = "trajectory.json")]
     out: PathBuf,
@@ -268,6 +272,43 @@ struct LocateArgs {
 struct BenchArgs {
     /// The ASL sequence folder.
     sequence: PathBuf,
+    #[command(flatten)]
+    training: TrainingArgs,
+}
+
+/// What the frames are and what the background model learns from (`hull`, `locate`, `bench`).
+#[derive(clap::Args)]
+struct TrainingArgs {
+    /// What the frames are: camera images, or binary masks from another segmenter
+    /// (foreground bright), which skip the background model.
+    #[arg(long, value_enum, default_value = "frames")]
+    input: InputArg,
+    /// The frames up to this timestamp (ns) show the empty room: learn the background from
+    /// them instead of detecting an empty start.
+    #[arg(long, value_name = "TIMESTAMP_NS", conflicts_with = "background")]
+    empty_until: Option<u64>,
+    /// A recording of the empty room (an ASL folder with the same cameras) to learn the
+    /// background from.
+    #[arg(long, value_name = "DIR")]
+    background: Option<PathBuf>,
+}
+
+impl TrainingArgs {
+    fn params(&self) -> ispace::hull::TrainingParams {
+        ispace::hull::TrainingParams {
+            masks: matches!(self.input, InputArg::Masks),
+            empty_until_ns: self.empty_until,
+            background_clip: self.background.clone(),
+        }
+    }
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum InputArg {
+    /// Camera images.
+    Frames,
+    /// Binary silhouettes.
+    Masks,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -482,11 +523,11 @@ fn fixture(args: FixtureArgs) -> Result<()> {
 }
 
 /// Runs the hull stage with a progress bar.
-fn hull_run(sequence_dir: &Path, debug_dir: Option<&Path>) -> Result<(Sequence, HullRun)> {
+fn hull_run(sequence_dir: &Path, training: &TrainingArgs, debug_dir: Option<&Path>) -> Result<(Sequence, HullRun)> {
     let sequence = Sequence::open(sequence_dir)?;
     let total = sequence.frame_sets().len();
     let bar = progress_bar(total as u64, "hull");
-    let run = run_hull(&sequence, debug_dir, &|done| bar.set_position(done as u64))?;
+    let run = run_hull(&sequence, &training.params(), debug_dir, &|done| bar.set_position(done as u64))?;
     bar.finish_and_clear();
     for warning in &run.warnings {
         eprintln!("warning: {warning}");
@@ -502,9 +543,12 @@ fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
 }
 
 fn print_training(sequence: &Sequence, run: &HullRun) {
+    if run.training.is_empty() {
+        println!("  silhouettes: the mask frames themselves (no background model)");
+    }
     for (id, mode) in sequence.cameras().ids().iter().zip(&run.training) {
         let how = match mode {
-            segmentation::TrainingMode::EmptyFrames(n) => format!("{n} leading frames of the empty space"),
+            segmentation::TrainingMode::EmptyFrames(n) => format!("{n} frames of the empty space"),
             segmentation::TrainingMode::Robust(n) => format!("{n} frames, robust (robots present from the start)"),
         };
         println!("  {id}: background trained on {how}");
@@ -675,6 +719,7 @@ fn locate(args: LocateArgs) -> Result<()> {
         hull_only: args.hull_only,
         pyramid: !args.no_pyramid,
         smooth: !args.causal,
+        training: args.training.params(),
         ..LocateParams::default()
     };
     let total = sequence.frame_sets().len();
@@ -739,7 +784,7 @@ fn locate(args: LocateArgs) -> Result<()> {
 }
 
 fn hull(args: HullArgs) -> Result<()> {
-    let (sequence, run) = hull_run(&args.sequence, args.debug_dir.as_deref())?;
+    let (sequence, run) = hull_run(&args.sequence, &args.training, args.debug_dir.as_deref())?;
     let json = serde_json::to_vec_pretty(&HullJson { frames: run.frames.clone() })?;
     write_atomically(&args.out, &json)?;
     let found: usize = run.frames.iter().map(|f| f.candidates.len()).sum();
@@ -750,7 +795,7 @@ fn hull(args: HullArgs) -> Result<()> {
 }
 
 fn bench(args: BenchArgs) -> Result<()> {
-    let (sequence, run) = hull_run(&args.sequence, None)?;
+    let (sequence, run) = hull_run(&args.sequence, &args.training, None)?;
     // Pipeline work only: set-up, decoding and processing, not the scoring against truth.
     let wall = run.setup + run.processing;
     let n = run.times.len().max(1) as f64;

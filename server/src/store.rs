@@ -19,6 +19,17 @@ pub enum StoreError {
     /// No job with that id.
     #[error("no sequence job {0:?}")]
     NoSuchJob(String),
+    /// The data folder was written by a newer ispace.
+    #[error(
+        "the database has schema version {found}, this ispace reads up to {supported}: \
+         it was written by a newer release; run that release or a newer one"
+    )]
+    NewerSchema {
+        /// The database's version.
+        found: i64,
+        /// The newest this binary knows.
+        supported: i64,
+    },
 }
 
 /// A job's life cycle.
@@ -103,14 +114,39 @@ CREATE TABLE IF NOT EXISTS manipulators (
 );
 ";
 
+/// Forward migrations, in order: entry `k` takes a database at schema version `k` to `k + 1`
+/// (`PRAGMA user_version`). Version 0 is the unversioned schema above as first released.
+const MIGRATIONS: &[&str] = &[
+    // 1: how often a job was started, so that one that kills the process is not re-run forever.
+    "ALTER TABLE jobs ADD COLUMN attempts INTEGER NOT NULL DEFAULT 0;",
+];
+
+/// The schema version this binary writes.
+pub const SCHEMA_VERSION: i64 = MIGRATIONS.len() as i64;
+
+/// Starts a job gets before a restart no longer re-runs it: one interruption (a reboot, a
+/// `kill -9`) is forgiven, a second one in the same job is taken as the job's own doing.
+pub const MAX_JOB_ATTEMPTS: i64 = 2;
+
 impl Store {
-    /// Opens (creating when needed) the database at `path`.
+    /// Opens (creating when needed) the database at `path`, migrating an older schema forward.
+    /// A database written by a newer binary is refused.
     pub fn open(path: &Path) -> Result<Self, StoreError> {
-        let conn = Connection::open(path)?;
+        let mut conn = Connection::open(path)?;
         conn.pragma_update(None, "journal_mode", "WAL")?;
         conn.pragma_update(None, "synchronous", "FULL")?;
         conn.pragma_update(None, "foreign_keys", "ON")?;
-        conn.execute_batch(SCHEMA)?;
+        let version: i64 = conn.pragma_query_value(None, "user_version", |r| r.get(0))?;
+        if version > SCHEMA_VERSION {
+            return Err(StoreError::NewerSchema { found: version, supported: SCHEMA_VERSION });
+        }
+        let tx = conn.transaction()?;
+        tx.execute_batch(SCHEMA)?;
+        for migration in &MIGRATIONS[version.max(0) as usize..] {
+            tx.execute_batch(migration)?;
+        }
+        tx.pragma_update(None, "user_version", SCHEMA_VERSION)?;
+        tx.commit()?;
         Ok(Self { conn })
     }
 
@@ -127,7 +163,8 @@ impl Store {
     pub fn set_running(&self, id: &str, frames_total: u64) -> Result<(), StoreError> {
         self.update(
             id,
-            "UPDATE jobs SET state = ?2, frames_done = 0, frames_total = ?3, error = NULL WHERE id = ?1",
+            "UPDATE jobs SET state = ?2, frames_done = 0, frames_total = ?3, error = NULL, attempts = attempts + 1 \
+             WHERE id = ?1",
             params![id, JobState::Running.as_str(), frames_total as i64],
         )
     }
@@ -199,9 +236,22 @@ impl Store {
             .optional()?)
     }
 
-    /// After a restart: jobs left running go back to the queue. Returns every queued job,
-    /// oldest first.
+    /// After a restart: jobs left running go back to the queue, unless they were already
+    /// started [`MAX_JOB_ATTEMPTS`] times (such a job takes the process down with it: it
+    /// fails with that reason instead). Returns every queued job, oldest first.
     pub fn requeue_interrupted(&self) -> Result<Vec<String>, StoreError> {
+        self.conn.execute(
+            "UPDATE jobs SET state = ?1, error = ?2 WHERE state = ?3 AND attempts >= ?4",
+            params![
+                JobState::Failed.as_str(),
+                format!(
+                    "the server stopped {MAX_JOB_ATTEMPTS} times while processing this sequence; \
+                     it is not run again (post it anew to retry)"
+                ),
+                JobState::Running.as_str(),
+                MAX_JOB_ATTEMPTS
+            ],
+        )?;
         self.conn.execute(
             "UPDATE jobs SET state = ?1, frames_done = 0 WHERE state = ?2",
             params![JobState::Queued.as_str(), JobState::Running.as_str()],
@@ -280,5 +330,63 @@ mod tests {
         assert!(store.delete_job("a").unwrap());
         assert!(store.trajectory("a").unwrap().is_none());
         assert!(!store.delete_job("a").unwrap());
+    }
+
+    #[test]
+    fn a_job_that_keeps_stopping_the_server_is_not_rerun() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("ispace.db");
+        {
+            let store = Store::open(&path).unwrap();
+            store.insert_job("crash", 1).unwrap();
+            store.set_running("crash", 10).unwrap();
+        }
+        // First restart: forgiven, queued again.
+        {
+            let store = Store::open(&path).unwrap();
+            assert_eq!(store.requeue_interrupted().unwrap(), vec!["crash".to_owned()]);
+            store.set_running("crash", 10).unwrap();
+        }
+        // Second restart with the same job running: failed, with the reason.
+        let store = Store::open(&path).unwrap();
+        assert!(store.requeue_interrupted().unwrap().is_empty());
+        let job = store.job("crash").unwrap().unwrap();
+        assert_eq!(job.state, JobState::Failed);
+        assert!(job.error.unwrap().contains("not run again"));
+    }
+
+    /// The schema as the first release wrote it (no version, no attempts column).
+    const VERSION_0: &str = "
+        CREATE TABLE jobs (id TEXT PRIMARY KEY, state TEXT NOT NULL,
+            frames_done INTEGER NOT NULL DEFAULT 0, frames_total INTEGER NOT NULL DEFAULT 0,
+            error TEXT, created_ns INTEGER NOT NULL, summary TEXT);
+        CREATE TABLE trajectories (job_id TEXT PRIMARY KEY REFERENCES jobs(id) ON DELETE CASCADE,
+            json TEXT NOT NULL);
+        CREATE TABLE cameras (singleton INTEGER PRIMARY KEY CHECK (singleton = 1), json TEXT NOT NULL);
+        CREATE TABLE manipulators (id TEXT PRIMARY KEY, json TEXT NOT NULL);
+        INSERT INTO jobs (id, state, frames_done, frames_total, created_ns, summary)
+            VALUES ('old', 'done', 5, 5, 7, '{\"frame_sets\": 5}');
+        INSERT INTO trajectories VALUES ('old', '{\"frames\": []}');
+        INSERT INTO jobs (id, state, created_ns) VALUES ('waiting', 'running', 8);
+    ";
+
+    #[test]
+    fn an_older_database_is_migrated_and_a_newer_one_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("ispace.db");
+        Connection::open(&path).unwrap().execute_batch(VERSION_0).unwrap();
+        let store = Store::open(&path).unwrap();
+        assert_eq!(store.job("old").unwrap().unwrap().state, JobState::Done);
+        assert_eq!(store.trajectory("old").unwrap().unwrap(), "{\"frames\": []}");
+        // The interrupted job of the old release is re-run once (its attempts start at 0).
+        assert_eq!(store.requeue_interrupted().unwrap(), vec!["waiting".to_owned()]);
+        drop(store);
+        let version: i64 =
+            Connection::open(&path).unwrap().pragma_query_value(None, "user_version", |r| r.get(0)).unwrap();
+        assert_eq!(version, SCHEMA_VERSION);
+        Connection::open(&path).unwrap().pragma_update(None, "user_version", SCHEMA_VERSION + 1).unwrap();
+        let error = Store::open(&path).err().unwrap();
+        assert!(matches!(error, StoreError::NewerSchema { .. }), "{error}");
+        assert!(error.to_string().contains("newer release"));
     }
 }

@@ -5,7 +5,7 @@
 
 use fixtures::{EMPTY_FRAMES, Preset, Scene, SceneConfig};
 use ispace::fixture::write_fixture;
-use ispace::hull::{HullJson, run_hull};
+use ispace::hull::{HullJson, TrainingParams, run_hull};
 use ispace::sequence::{FrameFormat, Sequence};
 use std::path::{Path, PathBuf};
 use visualhull::Resolution;
@@ -35,7 +35,7 @@ fn frame_files(path: &Path, camera: &str) -> Vec<PathBuf> {
 fn single_robot_found_where_it_is_and_nothing_in_the_empty_room() {
     let (_dir, path) = fixture(Preset::Single, 30, FrameFormat::Png);
     let sequence = Sequence::open(&path).unwrap();
-    let run = run_hull(&sequence, None, &|_| {}).unwrap();
+    let run = run_hull(&sequence, &TrainingParams::default(), None, &|_| {}).unwrap();
     assert!(matches!(run.training[0], segmentation::TrainingMode::EmptyFrames(n) if n >= 5));
     for frame in &run.frames[..EMPTY_FRAMES] {
         assert!(frame.candidates.is_empty(), "candidates in the empty room at {}", frame.timestamp_ns);
@@ -59,7 +59,7 @@ fn robots_present_from_the_start_on_jpeg_frames() {
     // The robust training needs a recording long enough for the robot to leave every pixel
     // for more than half of it: the default 70 frames.
     let (_dir, path) = fixture(Preset::NoEmptyStart, 70, FrameFormat::Jpeg);
-    let run = run_hull(&Sequence::open(&path).unwrap(), None, &|_| {}).unwrap();
+    let run = run_hull(&Sequence::open(&path).unwrap(), &TrainingParams::default(), None, &|_| {}).unwrap();
     assert!(matches!(run.training[0], segmentation::TrainingMode::Robust(_)));
     let scores = run.scores.unwrap();
     assert!(scores.all_found_fraction() >= 0.9, "{}", scores.summary());
@@ -89,7 +89,7 @@ fn a_blinded_and_a_frozen_camera_a_corrupt_and_a_dropped_frame() {
     std::fs::write(&csv, text.lines().filter(|l| !l.ends_with(&name)).map(|l| format!("{l}\n")).collect::<String>())
         .unwrap();
 
-    let run = run_hull(&Sequence::open(&path).unwrap(), None, &|_| {}).unwrap();
+    let run = run_hull(&Sequence::open(&path).unwrap(), &TrainingParams::default(), None, &|_| {}).unwrap();
     assert_eq!(run.frames.len(), 30, "the frame-set without cam3 is still there");
     assert!(run.warnings.iter().any(|w| w.contains("cam1") && w.contains("foreground")), "{:?}", run.warnings);
     assert!(run.warnings.iter().any(|w| w.contains("cam2") && w.contains("frozen")), "{:?}", run.warnings);
@@ -152,8 +152,13 @@ fn the_trainings_decoded_frames_are_handed_to_the_run_once() {
     let (_dir, path) = fixture(Preset::Single, 16, FrameFormat::Png);
     std::fs::write(&frame_files(&path, "cam1")[3], b"not a png").unwrap();
     let sequence = Sequence::open(&path).unwrap();
-    let (stage, mut decoded) =
-        HullStage::train_keeping_frames(&sequence, &BackgroundParams::default(), HullParams::default()).unwrap();
+    let (stage, mut decoded) = HullStage::train_keeping_frames(
+        &sequence,
+        &TrainingParams::default(),
+        &BackgroundParams::default(),
+        HullParams::default(),
+    )
+    .unwrap();
     let leading = segmentation::background::LEADING_TRAINING_FRAMES;
     assert_eq!(decoded.len(), 4 * leading - 1);
     assert!(stage.training_warnings().iter().any(|w| w.contains("training frame left out")));
@@ -165,4 +170,119 @@ fn the_trainings_decoded_frames_are_handed_to_the_run_once() {
         assert_eq!(reused.chroma, fresh.chroma);
     }
     assert!(decoded.is_empty());
+}
+
+/// The fixture's true masks written as a sequence of binary silhouettes (what another
+/// segmenter would give), with the fixture's cameras and ground truth.
+fn masks_sequence(fixture: &Path, out: &Path) -> PathBuf {
+    use ispace::fixture::{read_truth_mask, truth_mask_path};
+    use ispace::sequence::SequenceWriter;
+    let sequence = Sequence::open(fixture).unwrap();
+    let sensors: Vec<_> = sequence.streams().iter().map(|s| (s.id.clone(), s.sensor.clone())).collect();
+    let writer = SequenceWriter::create(out, &sensors, FrameFormat::Png).unwrap();
+    for (c, stream) in sequence.streams().iter().enumerate() {
+        for frame in &stream.frames {
+            let ids = read_truth_mask(&truth_mask_path(fixture, &stream.id, frame.timestamp_ns)).unwrap();
+            let mask = image::GrayImage::from_fn(ids.width(), ids.height(), |x, y| {
+                image::Luma([if ids.get_pixel(x, y).0[0] != 0 { 255 } else { 0 }])
+            });
+            writer.write_frame(c, frame.timestamp_ns, &mask).unwrap();
+        }
+    }
+    writer.add_ground_truth(&sequence.ground_truth().unwrap().unwrap());
+    writer.finish().unwrap()
+}
+
+/// Silhouettes from another segmenter: black while the room is empty (constant frames the
+/// background model used to crash on), then the robot's mask. As masks they skip the
+/// background model; taken for camera images they are a handled case, not a panic.
+#[test]
+fn mask_frames_are_silhouettes_and_constant_frames_do_not_crash_the_model() {
+    let (dir, path) = fixture(Preset::Single, 24, FrameFormat::Png);
+    let masks = masks_sequence(&path, &dir.path().join("masks"));
+    let sequence = Sequence::open(&masks).unwrap();
+    let training = TrainingParams { masks: true, ..TrainingParams::default() };
+    let run = run_hull(&sequence, &training, None, &|_| {}).unwrap();
+    assert!(run.training.is_empty(), "no background model is trained on masks");
+    for frame in &run.frames[..EMPTY_FRAMES] {
+        assert!(frame.candidates.is_empty(), "candidates in the empty room at {}", frame.timestamp_ns);
+        assert!(frame.excluded_cameras.is_empty(), "a constant mask is no frozen camera");
+    }
+    let scores = run.scores.as_ref().unwrap();
+    assert_eq!(scores.frames_all_found, scores.frames_with_robots, "{}", scores.summary());
+    assert_eq!(scores.false_positives, 0, "{}", scores.summary());
+    // The true silhouettes: the hull's own error only.
+    assert!(scores.median_xy_m().unwrap() <= MAX_MEDIAN_XY_M, "{}", scores.summary());
+    // Through the whole pipeline: the hull and the tracker.
+    let params = ispace::locate::LocateParams { training, ..Default::default() };
+    let located = ispace::locate::run_locate(&sequence, params, None, &|_| {}).unwrap();
+    let scores = located.scores.unwrap();
+    assert_eq!((scores.id_switches, scores.missed, scores.false_positives), (0, 0, 0), "{scores:?}");
+    assert!(scores.rmse_xy_m().unwrap() < 0.02, "{scores:?}");
+    // The same frames taken as camera images: trained, run, no panic.
+    let as_images = run_hull(&sequence, &TrainingParams::default(), None, &|_| {});
+    assert!(as_images.is_ok(), "{:?}", as_images.err());
+}
+
+/// `--empty-until` trains on the frames the user names as the empty room; `--background`
+/// on a separate clip of it; both say what is wrong with a bad one.
+#[test]
+fn the_empty_room_can_be_named_by_time_or_by_a_clip() {
+    let (dir, path) = fixture(Preset::Single, 24, FrameFormat::Png);
+    let sequence = Sequence::open(&path).unwrap();
+    let last_empty = sequence.streams()[0].frames[EMPTY_FRAMES - 1].timestamp_ns;
+    let training = TrainingParams { empty_until_ns: Some(last_empty), ..TrainingParams::default() };
+    let run = run_hull(&sequence, &training, None, &|_| {}).unwrap();
+    assert!(
+        run.training.iter().all(|m| *m == segmentation::TrainingMode::EmptyFrames(EMPTY_FRAMES)),
+        "{:?}",
+        run.training
+    );
+    let scores = run.scores.as_ref().unwrap();
+    assert_eq!(scores.frames_all_found, scores.frames_with_robots, "{}", scores.summary());
+    assert!(scores.median_xy_m().unwrap() <= MAX_MEDIAN_XY_M, "{}", scores.summary());
+
+    let first = sequence.streams()[0].frames[0].timestamp_ns;
+    let early = TrainingParams { empty_until_ns: Some(first - 1), ..TrainingParams::default() };
+    let error = run_hull(&sequence, &early, None, &|_| {}).err().unwrap().to_string();
+    assert!(error.contains("no frame at or before"), "{error}");
+
+    // A clip of the empty room: the scene's first frames rendered on their own.
+    let config = SceneConfig {
+        frames: EMPTY_FRAMES,
+        resolution: Resolution { width: 320, height: 240 },
+        ..SceneConfig::default()
+    };
+    let scene = Scene::preset(Preset::Single, &config).unwrap();
+    let clip = write_fixture(&scene, &dir.path().join("clip"), FrameFormat::Png, &|_| {}).unwrap();
+    let training = TrainingParams { background_clip: Some(clip.clone()), ..TrainingParams::default() };
+    let run = run_hull(&sequence, &training, None, &|_| {}).unwrap();
+    assert!(run.training.iter().all(|m| *m == segmentation::TrainingMode::EmptyFrames(EMPTY_FRAMES)));
+    let scores = run.scores.as_ref().unwrap();
+    assert_eq!(scores.frames_all_found, scores.frames_with_robots, "{}", scores.summary());
+    assert_eq!(scores.false_positives, 0, "{}", scores.summary());
+
+    // A clip of other cameras, or of another size, is refused by name.
+    let small = SceneConfig { resolution: Resolution { width: 160, height: 120 }, ..config.clone() };
+    let other = write_fixture(
+        &Scene::preset(Preset::Single, &small).unwrap(),
+        &dir.path().join("small"),
+        FrameFormat::Png,
+        &|_| {},
+    )
+    .unwrap();
+    let training = TrainingParams { background_clip: Some(other), ..TrainingParams::default() };
+    let error = run_hull(&sequence, &training, None, &|_| {}).err().unwrap().to_string();
+    assert!(error.contains("160x120 there, 320x240 in the sequence"), "{error}");
+    let three = SceneConfig { cameras: 3, ..config };
+    let fewer = write_fixture(
+        &Scene::preset(Preset::Single, &three).unwrap(),
+        &dir.path().join("three"),
+        FrameFormat::Png,
+        &|_| {},
+    )
+    .unwrap();
+    let training = TrainingParams { background_clip: Some(fewer), ..TrainingParams::default() };
+    let error = run_hull(&sequence, &training, None, &|_| {}).err().unwrap().to_string();
+    assert!(error.contains("cam3"), "{error}");
 }
