@@ -94,7 +94,8 @@ pub struct BackgroundParams {
     pub weak_threshold_sigmas: f32,
     /// Leading static frames needed to train on the empty space.
     pub min_empty_frames: usize,
-    /// Fraction of pixels allowed to change in a frame that still counts as static.
+    /// Fraction of the image that a coherent change (the changed pixels that survive a 3x3
+    /// erosion) may cover in a frame that still counts as static.
     pub static_fraction: f32,
     /// Shadow band: a shadowed pixel keeps between these fractions of the background.
     pub shadow_ratio: (f32, f32),
@@ -341,12 +342,68 @@ pub fn gain(frame: &[f32], reference: &[f32]) -> f32 {
     median(&mut ratios).filter(|g| g.is_finite() && *g > 0.0).unwrap_or(1.0)
 }
 
-/// Sensor noise standard deviation from two frames of the same static scene: 1.4826 MAD of
-/// their difference over sqrt(2). Robust to the few pixels where something moved.
+/// Sensor noise standard deviation from two frames of the same static scene, robust to the
+/// few pixels where something moved: the mean of the smallest nine tenths of their absolute
+/// differences over 0.657 (its value for a half-normal), over sqrt(2). The median absolute
+/// deviation, the usual robust choice, fails on compressed frames: the codec quantises the
+/// differences to a few grey levels, so their median is 0 or 1 level whatever the spread of
+/// the rest (on JPEG renders it gave 0.6 of the spread, and every leading frame then looked
+/// changed).
 pub fn noise_from_pair(a: &[f32], b: &[f32]) -> f32 {
     let mut d: Vec<f32> = a.iter().zip(b).step_by(2).map(|(x, y)| (x - y).abs()).collect();
-    let mad = median(&mut d).unwrap_or(0.0);
-    (1.4826 * mad / std::f32::consts::SQRT_2).max(MIN_NOISE)
+    if d.is_empty() {
+        return MIN_NOISE;
+    }
+    let kept = (d.len() * 9 / 10).max(1);
+    // The `kept` smallest differences: those before the (kept - 1)-th and itself.
+    let (smaller, largest_kept, _) = d.select_nth_unstable_by(kept - 1, f32::total_cmp);
+    let mean = (smaller.iter().sum::<f32>() + *largest_kept) / kept as f32;
+    (mean / TRIMMED_HALF_NORMAL_MEAN / std::f32::consts::SQRT_2).max(MIN_NOISE)
+}
+
+/// The mean of the smallest 90 % of |z| for a standard normal z.
+const TRIMMED_HALF_NORMAL_MEAN: f32 = 0.657;
+
+/// How `frame` differs from `reference` (both gain-normalised), in pixels changed by more
+/// than `level`: all of them, and those that survive a 3x3 erosion (coherent change).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct FrameChange {
+    changed: usize,
+    coherent: usize,
+}
+
+fn frame_change(frame: &[f32], reference: &[f32], width: usize, level: f32) -> FrameChange {
+    if width == 0 || frame.len() != reference.len() {
+        return FrameChange { changed: frame.len(), coherent: frame.len() };
+    }
+    let changed: Vec<bool> = frame.iter().zip(reference).map(|(a, b)| (a - b).abs() > level).collect();
+    // 3x3 erosion, separable: a pixel survives when its row triple and the triples above
+    // and below are all changed. Border pixels never survive.
+    let row_triples: Vec<bool> = (0..frame.len())
+        .map(|i| {
+            let x = i % width;
+            x > 0 && x + 1 < width && changed[i - 1] && changed[i] && changed[i + 1]
+        })
+        .collect();
+    let coherent = (width..frame.len().saturating_sub(width))
+        .filter(|&i| row_triples[i - width] && row_triples[i] && row_triples[i + width])
+        .count();
+    FrameChange { changed: changed.iter().filter(|c| **c).count(), coherent }
+}
+
+/// Whether a frame whose difference to the first frame is `change` shows the first frame's
+/// scene, given the first pair's `first` change: the frames agree with a noise model measured
+/// from the data. Noise, a codec's artefacts included, changes pixels here and there and the
+/// same number of them whatever the time between the frames; a robot that moves changes a
+/// connected patch, and ever more pixels as it goes. So the frame is static when the coherent
+/// change (what survives the erosion) covers less than `static_fraction` of the image and the
+/// changed pixels are no more than the first pair's, within four standard deviations of a
+/// count and `static_fraction` of the image (a slow robot's outline moves by less than the
+/// erosion's width per frame, but its changed pixels grow from frame to frame).
+fn is_static(change: FrameChange, first: FrameChange, pixels: usize, params: &BackgroundParams) -> bool {
+    let coherent_ok = (change.coherent as f32) < params.static_fraction * pixels as f32;
+    let allowed = first.changed as f32 + 4.0 * (first.changed as f32).sqrt() + params.static_fraction * pixels as f32;
+    coherent_ok && (change.changed as f32) <= allowed
 }
 
 /// Stride of the pixel sample that [`is_frozen`] compares: a live sensor's noise shows in
@@ -399,15 +456,16 @@ fn leading_static_frames(frames: &[&LumaImage], params: &BackgroundParams) -> (V
         })
         .collect();
     let noise_sigma = if normalised.len() > 1 { noise_from_pair(&normalised[0], &normalised[1]) } else { MIN_NOISE };
-    let change_level = params.threshold_sigmas * std::f32::consts::SQRT_2 * noise_sigma;
-    let pixels = reference.len().max(1) as f32;
-    let changed_fraction =
-        |a: &[f32], b: &[f32]| a.iter().zip(b).filter(|(x, y)| (*x - *y).abs() > change_level).count() as f32 / pixels;
+    let width = first.width() as usize;
+    let level = params.threshold_sigmas * std::f32::consts::SQRT_2 * noise_sigma;
+    let pixels = reference.len();
     let mut static_prefix = 1;
-    while static_prefix < normalised.len()
-        && normalised[static_prefix].len() == normalised[0].len()
-        && changed_fraction(&normalised[static_prefix], &normalised[0]) < params.static_fraction
-    {
+    let mut first_change = None;
+    while let Some(frame) = normalised.get(static_prefix) {
+        let change = frame_change(frame, &normalised[0], width, level);
+        if !is_static(change, *first_change.get_or_insert(change), pixels, params) {
+            break;
+        }
         static_prefix += 1;
     }
     (normalised, noise_sigma, static_prefix)
@@ -1293,6 +1351,63 @@ mod tests {
         let unexplained: std::collections::HashSet<u32> = silhouette.unexplained.iter().copied().collect();
         let missed = over.iter().filter(|i| !unexplained.contains(i)).count();
         assert_eq!(missed, 0, "{missed} of {} pixels over the weak level skipped", over.len());
+    }
+
+    #[test]
+    fn noise_is_measured_through_a_codecs_quantisation() {
+        // Gaussian noise on a frame, both frames rounded to whole grey levels as a codec
+        // leaves them, a fiftieth of the pixels changed by a robot: the estimate follows
+        // sigma down to a grey level, where the median absolute deviation is 0 or 1 level.
+        for sigma_levels in [0.8f32, 1.5, 2.5, 4.0] {
+            let frame = |k: u64| -> Vec<f32> {
+                (0..20_000u64)
+                    .map(|p| {
+                        let (z, _) = fixtures::noise::gaussian_pair(3, 9, p, k, 0);
+                        let robot = k == 1 && p % 50 == 0;
+                        let level = if robot { 200.0 } else { 100.0 + (p % 7) as f32 + sigma_levels * z };
+                        level.round() / 255.0
+                    })
+                    .collect()
+            };
+            let estimate = noise_from_pair(&frame(0), &frame(1)) * 255.0;
+            // Rounding itself adds a twelfth of a level squared.
+            let quantised = (sigma_levels * sigma_levels + 1.0 / 12.0).sqrt();
+            assert!((estimate / quantised - 1.0).abs() < 0.15, "sigma {sigma_levels}: estimated {estimate}");
+        }
+    }
+
+    #[test]
+    fn scattered_changes_are_static_and_a_patch_or_a_growing_change_is_not() {
+        let (w, h) = (80usize, 60usize);
+        let params = BackgroundParams::default();
+        let reference = vec![0.5f32; w * h];
+        let change = |frame: &[f32]| frame_change(frame, &reference, w, 0.02);
+        // Artefacts: every 7th pixel far off, never three in a row.
+        let speckled: Vec<f32> = (0..w * h).map(|i| if i % 7 == 0 { 0.9 } else { 0.5 }).collect();
+        let speckles = change(&speckled);
+        assert_eq!(speckles.coherent, 0);
+        assert!(is_static(speckles, speckles, w * h, &params));
+        // A 6x6 patch: its inner 4x4 survives the erosion, 16 pixels of 4800, over 0.1 %.
+        let mut patch = reference.clone();
+        for y in 20..26 {
+            for x in 30..36 {
+                patch[y * w + x] = 0.7;
+            }
+        }
+        assert_eq!(change(&patch).coherent, 16);
+        assert!(!is_static(change(&patch), speckles, w * h, &params));
+        // Thin changes that grow (a slow robot's outline): each survives the erosion nowhere,
+        // but there are ever more of them than in the first pair.
+        let outline = |width: usize| -> Vec<f32> {
+            (0..w * h).map(|i| if i % w >= 10 && i % w < 10 + width && (i / w) % 2 == 0 { 0.8 } else { 0.5 }).collect()
+        };
+        let first = change(&outline(1));
+        assert!(is_static(first, first, w * h, &params));
+        assert_eq!(change(&outline(3)).coherent, 0);
+        assert!(!is_static(change(&outline(3)), first, w * h, &params));
+        // Below the noise level nothing counts.
+        let faint: Vec<f32> = reference.iter().map(|v| v + 0.01).collect();
+        assert_eq!(change(&faint), FrameChange { changed: 0, coherent: 0 });
     }
 
     #[test]

@@ -66,6 +66,27 @@ fn robots_present_from_the_start_on_jpeg_frames() {
     assert!(scores.median_xy_m().unwrap() <= MAX_MEDIAN_XY_M, "{}", scores.summary());
 }
 
+/// Compressed frames of the empty room differ by the codec's artefacts here and there, not by
+/// a patch: the empty start is found (it used to take the robust training on every JPEG
+/// recording), and the room before the robot enters holds no candidate.
+#[test]
+fn an_empty_start_is_found_on_jpeg_frames() {
+    let (_dir, path) = fixture(Preset::Single, 20, FrameFormat::Jpeg);
+    let run = run_hull(&Sequence::open(&path).unwrap(), &TrainingParams::default(), None, &|_| {}).unwrap();
+    assert!(
+        run.training.iter().all(|m| *m == segmentation::TrainingMode::EmptyFrames(EMPTY_FRAMES)),
+        "{:?}",
+        run.training
+    );
+    for frame in &run.frames[..EMPTY_FRAMES] {
+        assert!(frame.candidates.is_empty(), "candidates in the empty room at {}", frame.timestamp_ns);
+    }
+    let scores = run.scores.unwrap();
+    assert_eq!(scores.frames_all_found, scores.frames_with_robots, "{}", scores.summary());
+    assert_eq!(scores.false_positives, 0, "{}", scores.summary());
+    assert!(scores.median_xy_m().unwrap() <= MAX_MEDIAN_XY_M, "{}", scores.summary());
+}
+
 #[test]
 fn a_blinded_and_a_frozen_camera_a_corrupt_and_a_dropped_frame() {
     let (_dir, path) = fixture(Preset::Single, 30, FrameFormat::Png);
