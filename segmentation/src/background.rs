@@ -1236,12 +1236,22 @@ fn clean_up_region(mask: GrayImage, r: u8, min_area: usize) -> GrayImage {
 }
 
 /// Closing (gaps), hole filling and removal of small components of an opened mask.
+/// imageproc's connected components (background 0), but for a single-pixel image, on whose
+/// foreground imageproc 0.27 indexes its union-find out of range (found by
+/// `constant_frames_never_panic`).
+fn components(mask: &GrayImage, connectivity: Connectivity) -> image::ImageBuffer<Luma<u32>, Vec<u32>> {
+    if mask.width() * mask.height() == 1 {
+        return image::ImageBuffer::from_fn(1, 1, |x, y| Luma([u32::from(mask.get_pixel(x, y).0[0] != 0)]));
+    }
+    connected_components(mask, connectivity, Luma([0u8]))
+}
+
 fn close_fill_and_filter(opened: GrayImage, r: u8, min_area: usize) -> GrayImage {
     let closed = crate::morphology::close_square(&opened, 2 * usize::from(r));
     let (w, h) = closed.dimensions();
     // Holes: background regions not connected to the border.
     let inverted = GrayImage::from_fn(w, h, |x, y| Luma([255 - closed.get_pixel(x, y).0[0]]));
-    let labels = connected_components(&inverted, Connectivity::Four, Luma([0u8]));
+    let labels = components(&inverted, Connectivity::Four);
     let mut touches_border = vec![false; 1];
     let mut mark = |label: u32| {
         let l = label as usize;
@@ -1264,7 +1274,7 @@ fn close_fill_and_filter(opened: GrayImage, r: u8, min_area: usize) -> GrayImage
         if hole || closed.get_pixel(x, y).0[0] != 0 { Luma([255]) } else { Luma([0]) }
     });
     // Small components.
-    let labels = connected_components(&filled, Connectivity::Eight, Luma([0u8]));
+    let labels = components(&filled, Connectivity::Eight);
     let mut areas: Vec<usize> = Vec::new();
     for l in labels.as_raw() {
         let l = *l as usize;
@@ -1623,6 +1633,14 @@ mod tests {
         // The empty room is background everywhere: the moving square was not learnt.
         let s = model.segment(&noisy(&base, 77, 0.01)).unwrap();
         assert!(s.foreground_fraction < 0.002, "{}", s.foreground_fraction);
+    }
+
+    #[test]
+    fn a_single_pixel_frame_is_segmented() {
+        // The case the property test below found: imageproc's labelling of a 1x1 foreground.
+        let model = BackgroundModel::train(&[&image(1, 1, |_, _| 0.0)], BackgroundParams::default()).unwrap();
+        let silhouette = model.segment(&image(1, 1, |_, _| 0.21)).unwrap();
+        assert!(silhouette.foreground_fraction <= 1.0);
     }
 
     proptest::proptest! {

@@ -225,6 +225,54 @@ fn a_job_killed_mid_way_finishes_after_a_restart_and_earlier_results_stay() {
     );
 }
 
+/// Binary silhouettes posted as a recording (black while the room is empty: constant frames,
+/// which used to panic the job worker and leave every later upload refused), then a good
+/// recording: each job ends, the worker goes on.
+#[test]
+fn a_sequence_of_constant_frames_does_not_stop_the_worker() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = fixture(&dir.path().join("a"), 16);
+    let masks = common::masks_sequence(&good, &dir.path().join("masks"));
+    let server = Server::start(&dir.path().join("data"), &[]);
+    let client = server.client(None);
+    let first = client.post_sequence(&masks, &|_| {}).unwrap()["id"].as_str().unwrap().to_owned();
+    let job = wait_for(&client, &first, &|j| j["state"] == "done" || j["state"] == "failed");
+    assert!(job["state"] == "done" || job["error"].as_str().is_some_and(|e| !e.is_empty()), "{job}");
+    let second = client.post_sequence(&good, &|_| {}).unwrap()["id"].as_str().unwrap().to_owned();
+    let job = wait_for(&client, &second, &|j| j["state"] == "done" || j["state"] == "failed");
+    assert_eq!(job["state"], "done", "{job}");
+    assert_eq!(job["summary"]["ground_truth"]["false_robots"], 0, "{job}");
+}
+
+/// A job that the server keeps dying in (killed twice while running it) is failed with that
+/// reason at the next start instead of being run again at every start.
+#[test]
+fn a_job_that_keeps_killing_the_server_is_not_run_forever() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let long = fixture(&dir.path().join("b"), 40);
+    let id;
+    {
+        let mut server = Server::start(&data, &[]);
+        let client = server.client(None);
+        id = client.post_sequence(&long, &|_| {}).unwrap()["id"].as_str().unwrap().to_owned();
+        wait_for(&client, &id, &|j| j["state"] == "running" && j["frames_done"].as_u64().unwrap() >= 2);
+        server.kill();
+    }
+    {
+        // Forgiven once: it runs again.
+        let mut server = Server::start(&data, &[]);
+        let client = server.client(None);
+        wait_for(&client, &id, &|j| j["state"] == "running" && j["frames_done"].as_u64().unwrap() >= 2);
+        server.kill();
+    }
+    let server = Server::start(&data, &[]);
+    let client = server.client(None);
+    let job = client.get(&format!("/sequences/{id}")).unwrap();
+    assert_eq!(job["state"], "failed", "{job}");
+    assert!(job["error"].as_str().unwrap().contains("not run again"), "{job}");
+}
+
 #[test]
 fn live_frame_sets_are_tracked_and_bad_ones_refused() {
     let dir = tempfile::tempdir().unwrap();

@@ -10,6 +10,8 @@ use ispace::sequence::{FrameFormat, Sequence};
 use std::path::{Path, PathBuf};
 use visualhull::Resolution;
 
+mod common;
+
 /// At 320x240 a pixel is about 1.6 cm on the floor, twice as coarse as at 640x480; with the
 /// colour shadow test the median is about 10 mm there (22 mm without it, on the same frames).
 const MAX_MEDIAN_XY_M: f64 = 0.015;
@@ -193,34 +195,13 @@ fn the_trainings_decoded_frames_are_handed_to_the_run_once() {
     assert!(decoded.is_empty());
 }
 
-/// The fixture's true masks written as a sequence of binary silhouettes (what another
-/// segmenter would give), with the fixture's cameras and ground truth.
-fn masks_sequence(fixture: &Path, out: &Path) -> PathBuf {
-    use ispace::fixture::{read_truth_mask, truth_mask_path};
-    use ispace::sequence::SequenceWriter;
-    let sequence = Sequence::open(fixture).unwrap();
-    let sensors: Vec<_> = sequence.streams().iter().map(|s| (s.id.clone(), s.sensor.clone())).collect();
-    let writer = SequenceWriter::create(out, &sensors, FrameFormat::Png).unwrap();
-    for (c, stream) in sequence.streams().iter().enumerate() {
-        for frame in &stream.frames {
-            let ids = read_truth_mask(&truth_mask_path(fixture, &stream.id, frame.timestamp_ns)).unwrap();
-            let mask = image::GrayImage::from_fn(ids.width(), ids.height(), |x, y| {
-                image::Luma([if ids.get_pixel(x, y).0[0] != 0 { 255 } else { 0 }])
-            });
-            writer.write_frame(c, frame.timestamp_ns, &mask).unwrap();
-        }
-    }
-    writer.add_ground_truth(&sequence.ground_truth().unwrap().unwrap());
-    writer.finish().unwrap()
-}
-
 /// Silhouettes from another segmenter: black while the room is empty (constant frames the
 /// background model used to crash on), then the robot's mask. As masks they skip the
 /// background model; taken for camera images they are a handled case, not a panic.
 #[test]
 fn mask_frames_are_silhouettes_and_constant_frames_do_not_crash_the_model() {
     let (dir, path) = fixture(Preset::Single, 24, FrameFormat::Png);
-    let masks = masks_sequence(&path, &dir.path().join("masks"));
+    let masks = common::masks_sequence(&path, &dir.path().join("masks"));
     let sequence = Sequence::open(&masks).unwrap();
     let training = TrainingParams { masks: true, ..TrainingParams::default() };
     let run = run_hull(&sequence, &training, None, &|_| {}).unwrap();
@@ -282,6 +263,21 @@ fn the_empty_room_can_be_named_by_time_or_by_a_clip() {
     let scores = run.scores.as_ref().unwrap();
     assert_eq!(scores.frames_all_found, scores.frames_with_robots, "{}", scores.summary());
     assert_eq!(scores.false_positives, 0, "{}", scores.summary());
+
+    // The clip recorded under another exposure (12 % darker, as auto exposure gives between
+    // an empty-room recording and the run): the model's gain takes it up.
+    let mut darker = scene.clone();
+    darker.gain = fixtures::LightGain::Pulse { from_s: -1.0, to_s: 1e6, gain: 0.88, ramp_s: 0.01 };
+    let clip = write_fixture(&darker, &dir.path().join("darker"), FrameFormat::Png, &|_| {}).unwrap();
+    let training = TrainingParams { background_clip: Some(clip), ..TrainingParams::default() };
+    let run = run_hull(&sequence, &training, None, &|_| {}).unwrap();
+    for frame in &run.frames[..EMPTY_FRAMES] {
+        assert!(frame.candidates.is_empty(), "candidates in the empty room at {}", frame.timestamp_ns);
+    }
+    let scores = run.scores.as_ref().unwrap();
+    assert_eq!(scores.frames_all_found, scores.frames_with_robots, "{}", scores.summary());
+    assert_eq!(scores.false_positives, 0, "{}", scores.summary());
+    assert!(scores.median_xy_m().unwrap() <= MAX_MEDIAN_XY_M, "{}", scores.summary());
 
     // A clip of other cameras, or of another size, is refused by name.
     let small = SceneConfig { resolution: Resolution { width: 160, height: 120 }, ..config.clone() };

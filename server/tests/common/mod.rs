@@ -1,11 +1,11 @@
-//! Shared by the test binaries that talk to a real server: one `ispace serve` process on an
-//! ephemeral loopback port, killed when dropped.
+//! Shared by the test binaries: one `ispace serve` process on an ephemeral loopback port,
+//! killed when dropped, and inputs made from fixtures.
 
 #![allow(dead_code, clippy::unwrap_used, clippy::expect_used)] // not every binary uses all; tests fail loudly
 
 use ispace::client::Client;
 use std::io::{BufRead, BufReader};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 
 /// A running `ispace serve`.
@@ -49,4 +49,25 @@ impl Drop for Server {
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
+}
+
+/// The fixture's true masks written as a sequence of binary silhouettes (what another
+/// segmenter would give), with the fixture's cameras and ground truth.
+pub fn masks_sequence(fixture: &Path, out: &Path) -> PathBuf {
+    use ispace::fixture::{read_truth_mask, truth_mask_path};
+    use ispace::sequence::{FrameFormat, Sequence, SequenceWriter};
+    let sequence = Sequence::open(fixture).unwrap();
+    let sensors: Vec<_> = sequence.streams().iter().map(|s| (s.id.clone(), s.sensor.clone())).collect();
+    let writer = SequenceWriter::create(out, &sensors, FrameFormat::Png).unwrap();
+    for (c, stream) in sequence.streams().iter().enumerate() {
+        for frame in &stream.frames {
+            let ids = read_truth_mask(&truth_mask_path(fixture, &stream.id, frame.timestamp_ns)).unwrap();
+            let mask = image::GrayImage::from_fn(ids.width(), ids.height(), |x, y| {
+                image::Luma([if ids.get_pixel(x, y).0[0] != 0 { 255 } else { 0 }])
+            });
+            writer.write_frame(c, frame.timestamp_ns, &mask).unwrap();
+        }
+    }
+    writer.add_ground_truth(&sequence.ground_truth().unwrap().unwrap());
+    writer.finish().unwrap()
 }
