@@ -111,6 +111,7 @@ function armPlot(arm, count) {
 
 function upsertRobot(r) {
   if (r.kind === "manipulator") { upsertArm(r.id, r.variables, r); return; }
+  if (r.kind === "other") return; // drawn from the occupancy, which carries them too
   let robot = state.robots.get(r.id);
   if (!robot) { robot = { trail: [] }; state.robots.set(r.id, robot); }
   Object.assign(robot, r);
@@ -247,6 +248,18 @@ function drawMap() {
       ctx.fillRect(px(o.origin_m[0] + ix * o.cell_m), py(o.origin_m[1] + (iy + 1) * o.cell_m), side, side);
     }
   }
+  // Objects that are no robots (people, furniture): their hull's footprint, in grey.
+  if (state.occupancy && state.occupancy.others) {
+    ctx.strokeStyle = "rgba(230,237,243,0.8)"; ctx.fillStyle = "rgba(230,237,243,0.15)";
+    for (const o of state.occupancy.others) {
+      const [ax, ay] = o.bbox_min, [bx, by] = o.bbox_max;
+      ctx.fillRect(px(ax), py(by), (bx - ax) * scale, (by - ay) * scale);
+      ctx.strokeRect(px(ax), py(by), (bx - ax) * scale, (by - ay) * scale);
+      ctx.fillStyle = "#e6edf3"; ctx.font = "12px system-ui";
+      ctx.fillText("other", px(bx) + 4, py(by) + 12);
+      ctx.fillStyle = "rgba(230,237,243,0.15)";
+    }
+  }
   // Cameras and their fields of view (projected on the floor plane).
   for (const c of state.cameras) {
     const heading = Math.atan2(c.dy, c.dx), reach = 2.5;
@@ -288,7 +301,7 @@ async function loadSnapshot() {
   try {
     const robots = await getJson("/robots");
     // A track that ended is no longer listed: drop it here too.
-    const listed = new Set(robots.filter((r) => r.kind !== "manipulator").map((r) => r.id));
+    const listed = new Set(robots.filter((r) => r.kind === "mobile").map((r) => r.id));
     for (const id of [...state.robots.keys()]) if (!listed.has(id)) state.robots.delete(id);
     for (const r of robots) upsertRobot(r);
   } catch (e) { /* shown by the connection state */ }

@@ -108,6 +108,9 @@ pub struct CameraState {
     /// Pixels (row-major indices) the background model explains as a shadow in either frame
     /// of the pair: their change between the frames is the shadow's, not a motion's.
     pub shadows: Vec<u32>,
+    /// Pixels (row-major, ascending) of objects that are no robots (people): left out of the
+    /// silhouette, but a region beside them may be cut by them.
+    pub occluders: Vec<u32>,
     /// Every labelled pixel lies in this box.
     pub crop: PixelBox,
 }
@@ -118,12 +121,18 @@ impl CameraState {
         let (w, h) = labels.dimensions();
         let everything = PixelBox { x0: 0, y0: 0, x1: w, y1: h };
         let crop = labelled_box(&labels, everything, 255);
-        Self { hull_depth: depth.clone(), labels, depth, silhouette, shadows: Vec::new(), crop }
+        Self { hull_depth: depth.clone(), labels, depth, silhouette, shadows: Vec::new(), occluders: Vec::new(), crop }
     }
 
     /// With the pixels the background model explains as shadows in the pair's two frames.
     pub fn with_shadows(mut self, shadows: Vec<u32>) -> Self {
         self.shadows = shadows;
+        self
+    }
+
+    /// With the pixels of other objects (ascending row-major indices).
+    pub fn with_occluders(mut self, occluders: Vec<u32>) -> Self {
+        self.occluders = occluders;
         self
     }
 }

@@ -1163,8 +1163,10 @@ async fn get_occupancy(State(state): State<Arc<AppState>>) -> Result<Json<serde_
     Ok(Json(value))
 }
 
-/// Mobile robots (kind `mobile`, [`RobotStatus`]) then manipulators (kind `manipulator`: the
-/// latest joints of `POST /manipulators/{id}/observations`, with their `variables`).
+/// Mobile robots (kind `mobile`, [`RobotStatus`]), the other objects of the latest live
+/// frame-set (kind `other`: people, furniture; no id), then manipulators (kind
+/// `manipulator`: the latest joints of `POST /manipulators/{id}/observations`, with their
+/// `variables`).
 async fn list_robots(State(state): State<Arc<AppState>>) -> Result<Json<Vec<serde_json::Value>>, Problem> {
     let mut out = Vec::new();
     {
@@ -1175,6 +1177,16 @@ async fn list_robots(State(state): State<Arc<AppState>>) -> Result<Json<Vec<serd
             |source: &str| latest.iter().filter(|r| r.source == source).map(|r| r.timestamp_ns).max().unwrap_or(0);
         for r in latest.iter().filter(|r| r.timestamp_ns + STALE_AFTER_NS >= newest(&r.source)) {
             out.push(serde_json::to_value(r).map_err(Problem::internal)?);
+        }
+    }
+    // Other objects (people, furniture) of the latest live frame-set: no ids, not tracked.
+    if let Some((timestamp_ns, floor)) =
+        state.occupancy.read().map_err(|_| Problem::internal("occupancy poisoned"))?.as_ref()
+    {
+        for other in &floor.others {
+            let mut value = serde_json::to_value(other).map_err(Problem::internal)?;
+            value["timestamp_ns"] = serde_json::json!(timestamp_ns);
+            out.push(value);
         }
     }
     out.extend(manipulators::robot_entries(&state));

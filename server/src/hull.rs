@@ -98,6 +98,11 @@ pub struct HullFrame {
     pub timestamp_ns: u64,
     /// Robot candidates, largest first.
     pub candidates: Vec<RobotCandidate>,
+    /// Objects too tall to be robots (people, furniture), largest first; their pixels are out
+    /// of `silhouettes` and `projections`.
+    pub others: Vec<RobotCandidate>,
+    /// Per camera, those pixels (row-major, ascending).
+    pub other_pixels: Vec<Vec<u32>>,
     /// Per camera, its contribution.
     pub status: Vec<CameraStatus>,
     /// Per camera, its silhouette (when it had a frame).
@@ -393,17 +398,42 @@ impl HullStage {
             .map(|(s, st)| s.as_ref().filter(|_| *st == CameraStatus::Used).map(|s| &s.mask))
             .collect();
         let grid = self.tables.carve(&used);
-        let candidates = grid.components(self.tables.params().min_volume_m3);
+        // Robots first, then what is too tall to be one (people, furniture), each group
+        // largest first: the labels of the projections below follow this order.
+        let params = self.tables.params();
+        let mut candidates = grid.components(params.min_volume_m3);
+        let other = classify_others(&candidates, params.max_robot_height_m);
+        let mut order: Vec<usize> = (0..candidates.len()).collect();
+        order.sort_by_key(|&k| other[k]);
+        let robots = other.iter().filter(|o| !**o).count();
+        let mut slots: Vec<Option<RobotCandidate>> = candidates.drain(..).map(Some).collect();
+        candidates = order.iter().filter_map(|&k| slots[k].take()).collect();
         let hull_done = Instant::now();
 
         let tables = &self.tables;
         self.volume.relabel(tables.spec(), &candidates);
         let volume = &self.volume;
-        let projections: Vec<Option<CandidateProjection>> = used
+        let mut projections: Vec<Option<CandidateProjection>> = used
             .par_iter()
             .enumerate()
             .map(|(c, mask)| mask.map(|m| tables.project_labelled(c, &candidates, volume, m)))
             .collect();
+        let others = candidates.split_off(robots);
+        // Another object's pixels are nobody's to refine: out of the robots' labels and out
+        // of the silhouettes the greedy loop gets (a robot beside a person keeps its own).
+        let mut other_pixels: Vec<Vec<u32>> = vec![Vec::new(); projections.len()];
+        if !others.is_empty() {
+            let first_other = u8::try_from(robots + 1).unwrap_or(u8::MAX);
+            projections.par_iter_mut().zip(other_pixels.par_iter_mut()).for_each(|(projection, pixels)| {
+                let Some(p) = projection else { return };
+                for (i, (label, depth)) in p.labels.iter_mut().zip(p.depth.iter_mut()).enumerate() {
+                    if *label >= first_other {
+                        (*label, *depth) = (0, 0.0);
+                        pixels.push(i as u32);
+                    }
+                }
+            });
+        }
         let depth_done = Instant::now();
 
         // Slow background update on the cameras that were used, and the frames remembered
@@ -422,10 +452,24 @@ impl HullStage {
                     *previous = Some(frozen_sample(image.as_raw()));
                 }
             });
+        // Taken out of the silhouettes only now: the slow update above must not learn them.
+        let mut silhouettes = silhouettes;
+        for (silhouette, pixels) in silhouettes.iter_mut().zip(&other_pixels) {
+            if let (Some(s), false) = (silhouette, pixels.is_empty()) {
+                let mask = &mut *s.mask;
+                for &i in pixels {
+                    if let Some(v) = mask.get_mut(i as usize) {
+                        *v = 0;
+                    }
+                }
+            }
+        }
         let update_time = depth_done.elapsed();
         HullFrame {
             timestamp_ns: set.timestamp_ns,
             candidates,
+            others,
+            other_pixels,
             status,
             silhouettes,
             projections,
@@ -436,6 +480,36 @@ impl HullStage {
             },
         }
     }
+}
+
+/// Horizontal gap (m) within which a small component beside another object is taken for a
+/// piece of it (a person's hand, a foot whose leg the hull lost).
+const FRAGMENT_GAP_M: f64 = 0.2;
+
+/// A component beside another object is a piece of it when its volume is below this share of
+/// the object's: a robot beside a person keeps its whole hull (occlusion by foreground does
+/// not carve), so it stays far above.
+const FRAGMENT_SHARE: f64 = 0.25;
+
+/// Which candidates are no robots: those whose top is above `max_robot_height_m`, and the
+/// small pieces beside them.
+fn classify_others(candidates: &[RobotCandidate], max_robot_height_m: f64) -> Vec<bool> {
+    let tall: Vec<bool> = candidates.iter().map(|c| c.bbox_max_m.z > max_robot_height_m).collect();
+    let gap = |a: &RobotCandidate, b: &RobotCandidate| {
+        let dx = (a.bbox_min_m.x - b.bbox_max_m.x).max(b.bbox_min_m.x - a.bbox_max_m.x).max(0.0);
+        let dy = (a.bbox_min_m.y - b.bbox_max_m.y).max(b.bbox_min_m.y - a.bbox_max_m.y).max(0.0);
+        dx.hypot(dy)
+    };
+    candidates
+        .iter()
+        .zip(&tall)
+        .map(|(c, &is_tall)| {
+            is_tall
+                || candidates.iter().zip(&tall).any(|(o, &o_tall)| {
+                    o_tall && gap(c, o) <= FRAGMENT_GAP_M && c.volume_m3 < FRAGMENT_SHARE * o.volume_m3
+                })
+        })
+        .collect()
 }
 
 /// A silhouette from a mask frame: foreground where brighter than half scale.
@@ -467,6 +541,18 @@ pub struct CandidateJson {
     pub volume_m3: f64,
 }
 
+impl CandidateJson {
+    /// The JSON form of a candidate.
+    pub fn of(c: &RobotCandidate) -> Self {
+        Self {
+            centroid: c.centroid_m.coords.into(),
+            bbox_min: c.bbox_min_m.coords.into(),
+            bbox_max: c.bbox_max_m.coords.into(),
+            volume_m3: c.volume_m3,
+        }
+    }
+}
+
 /// One frame-set in `hull.json`.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct HullFrameJson {
@@ -477,6 +563,9 @@ pub struct HullFrameJson {
     /// Cameras left out of the carving (degenerate or frozen), by id.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub excluded_cameras: Vec<String>,
+    /// Objects too tall to be robots (`kind: other`: people, furniture).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub others: Vec<CandidateJson>,
 }
 
 /// The whole of `hull.json`.
@@ -491,16 +580,8 @@ impl HullFrame {
     pub fn to_json(&self, cameras: &CameraArray) -> HullFrameJson {
         HullFrameJson {
             timestamp_ns: self.timestamp_ns,
-            candidates: self
-                .candidates
-                .iter()
-                .map(|c| CandidateJson {
-                    centroid: c.centroid_m.coords.into(),
-                    bbox_min: c.bbox_min_m.coords.into(),
-                    bbox_max: c.bbox_max_m.coords.into(),
-                    volume_m3: c.volume_m3,
-                })
-                .collect(),
+            candidates: self.candidates.iter().map(CandidateJson::of).collect(),
+            others: self.others.iter().map(CandidateJson::of).collect(),
             excluded_cameras: self
                 .status
                 .iter()

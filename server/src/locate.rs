@@ -99,13 +99,42 @@ pub struct FloorOccupancy {
     pub size: [usize; 2],
     /// Occupied cells as `[ix, iy]`.
     pub cells: Vec<[usize; 2]>,
+    /// Objects too tall to be robots, seen in the same frame-set.
+    pub others: Vec<OtherJson>,
+}
+
+/// An object that is no robot (`kind: "other"`: a person, furniture): taller than
+/// [`visualhull::hull::HullParams::max_robot_height_m`]. Not tracked; reported per frame-set.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct OtherJson {
+    /// Always `"other"`.
+    pub kind: String,
+    /// Centroid of its hull (m).
+    pub position: [f64; 3],
+    /// Minimum corner of its hull's bounding box (m).
+    pub bbox_min: [f64; 3],
+    /// Maximum corner (m).
+    pub bbox_max: [f64; 3],
+}
+
+impl OtherJson {
+    /// The JSON form of an object's hull.
+    pub fn of(candidate: &RobotCandidate) -> Self {
+        Self {
+            kind: "other".to_owned(),
+            position: candidate.centroid_m.coords.into(),
+            bbox_min: candidate.bbox_min_m.coords.into(),
+            bbox_max: candidate.bbox_max_m.coords.into(),
+        }
+    }
 }
 
 impl FloorOccupancy {
-    /// The floor cells of the candidates' voxels.
-    pub fn of(candidates: &[RobotCandidate], spec: &visualhull::hull::GridSpec) -> Self {
+    /// The floor cells of the robot candidates' and the other objects' voxels.
+    pub fn of(candidates: &[RobotCandidate], others: &[RobotCandidate], spec: &visualhull::hull::GridSpec) -> Self {
         let mut cells: Vec<[usize; 2]> = candidates
             .iter()
+            .chain(others)
             .flat_map(|c| c.voxels.iter())
             .map(|&id| {
                 let c = spec.coords(id);
@@ -115,7 +144,13 @@ impl FloorOccupancy {
         cells.sort_unstable();
         cells.dedup();
         let dims = spec.dims();
-        Self { origin_m: [spec.origin_m.x, spec.origin_m.y], cell_m: spec.cell_m, size: [dims[0], dims[1]], cells }
+        Self {
+            origin_m: [spec.origin_m.x, spec.origin_m.y],
+            cell_m: spec.cell_m,
+            size: [dims[0], dims[1]],
+            cells,
+            others: others.iter().map(OtherJson::of).collect(),
+        }
     }
 }
 
@@ -411,7 +446,7 @@ impl Solver {
         let started = Instant::now();
         let tables = &*self.tables;
         let measurements: Vec<Measurement> = candidates.iter().map(|c| hull_measurement(c, tables)).collect();
-        let floor = FloorOccupancy::of(candidates, tables.spec());
+        let floor = FloorOccupancy::of(candidates, &frame.others, tables.spec());
         let (_, robots) = self.tracker.update(frame.timestamp_ns, &measurements);
         let tentative = self.tracker.tentative(frame.timestamp_ns);
         times.tracking = started.elapsed();
@@ -465,15 +500,21 @@ impl Solver {
         // Per camera in parallel: each state copies and scans whole images.
         let mut states: Vec<Option<CameraState>> = projections
             .into_par_iter()
+            .enumerate()
             .zip(frame.silhouettes.par_iter().zip(current.frame.silhouettes.par_iter()))
             .zip(current.pyramids.par_iter().zip(current.frame.status.par_iter()))
-            .map(|((projection, (silhouette, next_silhouette)), (next, next_status))| {
+            .map(|(((c, projection), (silhouette, next_silhouette)), (next, next_status))| {
                 let usable = next.is_some() && *next_status != CameraStatus::Missing;
                 match (projection, silhouette, usable) {
                     (Some(p), Some(s), true) => {
                         let next_shadows = next_silhouette.as_ref().map_or(&[][..], |n| &n.shadows[..]);
                         let shadows = [&s.shadows[..], next_shadows].concat();
-                        Some(CameraState::new(p.labels, p.depth, s.mask.clone()).with_shadows(shadows))
+                        let occluders = frame.other_pixels.get(c).cloned().unwrap_or_default();
+                        Some(
+                            CameraState::new(p.labels, p.depth, s.mask.clone())
+                                .with_shadows(shadows)
+                                .with_occluders(occluders),
+                        )
                     }
                     _ => None,
                 }
@@ -580,7 +621,7 @@ impl Solver {
             segmentation: states,
             status: frame.status.clone(),
             region_ids: ids,
-            floor: FloorOccupancy::of(&candidates, tables.spec()),
+            floor: FloorOccupancy::of(&candidates, &frame.others, tables.spec()),
             times,
         }
     }
@@ -777,6 +818,9 @@ pub struct TrajectoryFrameJson {
     pub timestamp_ns: u64,
     /// Robots seen.
     pub robots: Vec<RobotJson>,
+    /// Other objects seen (people, furniture: `kind: other`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub others: Vec<OtherJson>,
 }
 
 /// The trajectory JSON written by `ispace locate` and served by the API.
@@ -789,7 +833,11 @@ pub struct TrajectoryJson {
 impl LocatedFrame {
     /// This frame-set in the trajectory JSON.
     pub fn to_json(&self) -> TrajectoryFrameJson {
-        TrajectoryFrameJson { timestamp_ns: self.timestamp_ns, robots: self.robots.iter().map(RobotJson::of).collect() }
+        TrajectoryFrameJson {
+            timestamp_ns: self.timestamp_ns,
+            robots: self.robots.iter().map(RobotJson::of).collect(),
+            others: self.floor.others.clone(),
+        }
     }
 
     /// PNGs for a person to look at:

@@ -321,7 +321,8 @@ enum FormatArg {
 struct FixtureArgs {
     /// Folder to create (must not exist, or be empty).
     out_dir: PathBuf,
-    /// Scene preset: single, two-robots, lighting, no-empty-start, fast, distorted; or
+    /// Scene preset: single, two-robots, lighting, no-empty-start, fast, distorted,
+    /// real-camera, robot-stops; or
     /// onboard-exp1, onboard-exp2, onboard-exp3 (seed 000's experiments as input.json and
     /// truth.json); or manipulator-ex1, manipulator-ex2 (marker pixels, --cameras 1 or 2),
     /// manipulator-ex1-images, manipulator-ex2-images (at most --frames rendered images),
@@ -346,6 +347,13 @@ struct FixtureArgs {
     /// Frame image format.
     #[arg(long, value_enum, default_value = "png")]
     format: FormatArg,
+    /// JPEG quality (1-100) with `--format jpg`; 50-70 shows a cheap camera's artefacts.
+    #[arg(long, default_value_t = 90, value_parser = clap::value_parser!(u8).range(1..=100))]
+    jpeg_quality: u8,
+    /// Also write a clip of the empty room (the scene without robots, 10 % darker, as auto
+    /// exposure leaves a recording made before the run) here, for `--background`.
+    #[arg(long, value_name = "DIR")]
+    background_clip: Option<PathBuf>,
 }
 
 fn parse_size(text: &str) -> Result<Resolution, String> {
@@ -500,8 +508,17 @@ fn fixture(args: FixtureArgs) -> Result<()> {
     let scene = Scene::preset(preset, &config)?;
     let format = match args.format {
         FormatArg::Png => FrameFormat::Png,
-        FormatArg::Jpg => FrameFormat::Jpeg,
+        FormatArg::Jpg => FrameFormat::Jpeg { quality: args.jpeg_quality },
     };
+    if let Some(clip_dir) = &args.background_clip {
+        let mut empty = scene.clone();
+        empty.robots.clear();
+        empty.frames = fixtures::EMPTY_FRAMES.max(15).min(scene.frames.max(2));
+        empty.gain = fixtures::LightGain::Pulse { from_s: -1.0, to_s: 1e9, gain: 0.9, ramp_s: 0.01 };
+        write_fixture(&empty, clip_dir, format, &|_| {})
+            .with_context(|| format!("writing the empty-room clip to {}", clip_dir.display()))?;
+        println!("wrote {} (the empty room, {} frames, 10 % darker)", clip_dir.display(), empty.frames);
+    }
     // An existing, non-empty folder is refused by the sequence writer, before any rendering.
     let started = Instant::now();
     let views = (scene.frames * scene.cameras.len()) as u64;

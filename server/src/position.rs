@@ -112,7 +112,7 @@ pub struct RegionPixels {
     pub floor_pixels: usize,
     /// The region reaches the image border.
     pub touches_border: bool,
-    /// The region borders another robot's region.
+    /// The region borders another robot's region or another object (a person).
     pub touches_other: bool,
 }
 
@@ -156,7 +156,9 @@ impl RegionPixels {
                 }
                 region.pixels += 1;
                 region.touches_border |= x == 0 || y == 0 || x + 1 == w || y + 1 == h;
-                let neighbour = |j: usize| raw[j] != 0 && raw[j] != label;
+                // Another robot's region, or another object's pixel (a person in front).
+                let neighbour =
+                    |j: usize| (raw[j] != 0 && raw[j] != label) || state.occluders.binary_search(&(j as u32)).is_ok();
                 region.touches_other |= (x > 0 && neighbour(i - 1))
                     || (x + 1 < w && neighbour(i + 1))
                     || (y > 0 && neighbour(i - w as usize))

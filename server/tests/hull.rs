@@ -60,7 +60,7 @@ fn single_robot_found_where_it_is_and_nothing_in_the_empty_room() {
 fn robots_present_from_the_start_on_jpeg_frames() {
     // The robust training needs a recording long enough for the robot to leave every pixel
     // for more than half of it: the default 70 frames.
-    let (_dir, path) = fixture(Preset::NoEmptyStart, 70, FrameFormat::Jpeg);
+    let (_dir, path) = fixture(Preset::NoEmptyStart, 70, FrameFormat::JPEG);
     let run = run_hull(&Sequence::open(&path).unwrap(), &TrainingParams::default(), None, &|_| {}).unwrap();
     assert!(matches!(run.training[0], segmentation::TrainingMode::Robust(_)));
     let scores = run.scores.unwrap();
@@ -73,7 +73,7 @@ fn robots_present_from_the_start_on_jpeg_frames() {
 /// recording), and the room before the robot enters holds no candidate.
 #[test]
 fn an_empty_start_is_found_on_jpeg_frames() {
-    let (_dir, path) = fixture(Preset::Single, 20, FrameFormat::Jpeg);
+    let (_dir, path) = fixture(Preset::Single, 20, FrameFormat::JPEG);
     let run = run_hull(&Sequence::open(&path).unwrap(), &TrainingParams::default(), None, &|_| {}).unwrap();
     assert!(
         run.training.iter().all(|m| *m == segmentation::TrainingMode::EmptyFrames(EMPTY_FRAMES)),

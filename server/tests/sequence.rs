@@ -99,7 +99,7 @@ mod round_trip {
 
     #[test]
     fn jpeg_and_grey_frames_decode() {
-        let (_dir, path, _) = written(FrameFormat::Jpeg);
+        let (_dir, path, _) = written(FrameFormat::JPEG);
         let sequence = Sequence::open(&path).unwrap();
         assert!(sequence.streams()[0].frames[0].file.extension().is_some_and(|e| e == "jpg"));
         let set = sequence.load_frame_set(&sequence.frame_sets()[5]).unwrap();

@@ -45,11 +45,25 @@ pub struct HullParams {
     pub miss_band_px: u8,
     /// Smallest component kept as a robot candidate (m³).
     pub min_volume_m3: f64,
+    /// A component whose top is higher than this (m) is no robot (a person, furniture): it
+    /// is reported as another object. The hull's phantom roof rises about half a robot's
+    /// height above it (0.40-0.46 m for the fixtures' 0.30 m robots), so the default keeps
+    /// robots up to about 0.45 m (a Pioneer, a TurtleBot); a person's hull reaches higher even
+    /// where cameras framed for robots see only their legs.
+    pub max_robot_height_m: f64,
 }
 
 impl Default for HullParams {
     fn default() -> Self {
-        Self { cell_m: 0.02, height_m: 1.0, min_views: 3, tolerate_miss_from: 4, miss_band_px: 1, min_volume_m3: 0.004 }
+        Self {
+            cell_m: 0.02,
+            height_m: 1.0,
+            min_views: 3,
+            tolerate_miss_from: 4,
+            miss_band_px: 1,
+            min_volume_m3: 0.004,
+            max_robot_height_m: 0.7,
+        }
     }
 }
 

@@ -15,18 +15,23 @@ use std::sync::Mutex;
 use visualhull::CameraArray;
 use visualhull::sensor_yaml::{self, SensorConfig};
 
-/// JPEG quality of written frames: high enough to keep texture, low enough to show the
-/// block artefacts real recordings have.
-const JPEG_QUALITY: u8 = 90;
-
 /// How frames are encoded.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum FrameFormat {
     /// Lossless PNG (fast compression).
     #[default]
     Png,
-    /// JPEG at quality 90.
-    Jpeg,
+    /// JPEG at this quality (1-100).
+    Jpeg {
+        /// The encoder's quality.
+        quality: u8,
+    },
+}
+
+impl FrameFormat {
+    /// JPEG at quality 90: high enough to keep texture, low enough to show the block
+    /// artefacts real recordings have.
+    pub const JPEG: FrameFormat = FrameFormat::Jpeg { quality: 90 };
 }
 
 impl FrameFormat {
@@ -34,7 +39,7 @@ impl FrameFormat {
     pub fn extension(self) -> &'static str {
         match self {
             FrameFormat::Png => "png",
-            FrameFormat::Jpeg => "jpg",
+            FrameFormat::Jpeg { .. } => "jpg",
         }
     }
 }
@@ -68,7 +73,9 @@ where
             CompressionType::Fast,
             FilterType::Adaptive,
         )),
-        FrameFormat::Jpeg => image.write_with_encoder(JpegEncoder::new_with_quality(&mut out, JPEG_QUALITY)),
+        FrameFormat::Jpeg { quality } => {
+            image.write_with_encoder(JpegEncoder::new_with_quality(&mut out, quality.clamp(1, 100)))
+        }
     };
     encoded.map_err(|e| SequenceError::Encode { path: path.to_owned(), message: e.to_string() })?;
     out.flush().map_err(SequenceError::io(path))
