@@ -193,6 +193,8 @@ enum LiveMessage {
     Cameras(CameraArray),
     /// A frame-set in the array's camera order.
     FrameSet(FrameSet),
+    /// The room is empty now: learn the background from this many frame-sets, then track.
+    Background(usize),
 }
 
 /// A robot not updated for this long while its source went on is no longer listed (the
@@ -421,6 +423,7 @@ fn router(state: Arc<AppState>) -> Router {
         .route("/robots/{id}", get(get_robot))
         .route("/robots/{id}/trajectory", get(get_robot_trajectory))
         .route("/framesets", axum::routing::post(post_frameset))
+        .route("/background", axum::routing::post(post_background))
         .route("/manipulators", get(manipulators::list_manipulators))
         .route("/manipulators/{id}", get(manipulators::get_manipulator).put(manipulators::put_manipulator))
         .route("/manipulators/{id}/observations", axum::routing::post(manipulators::post_observation))
@@ -517,6 +520,14 @@ pub const ENDPOINTS: &[Endpoint] = &[
         summary: "A live frame-set: multipart, one image part per camera id and a timestamp_ns field",
         body: Some("multipart/form-data"),
         responses: &[202, 400, 401, 409, 422],
+    },
+    Endpoint {
+        method: "post",
+        path: "/background",
+        summary: "The room is empty now: relearn the live background from the next frame-sets \
+                  (optional JSON {\"frame_sets\": N}, default 15), then track anew",
+        body: Some("application/json"),
+        responses: &[202, 400, 401, 409],
     },
     Endpoint {
         method: "get",
@@ -810,6 +821,15 @@ fn run_live(state: &AppState, messages: &std::sync::mpsc::Receiver<LiveMessage>)
         }
         match message {
             LiveMessage::Cameras(cameras) => tracker = Some(LiveTracker::new(cameras, LocateParams::default())),
+            LiveMessage::Background(frame_sets) => {
+                if let Some(live) = &tracker {
+                    tracker = Some(LiveTracker::learning_empty_room(
+                        live.cameras().clone(),
+                        LocateParams::default(),
+                        frame_sets,
+                    ));
+                }
+            }
             LiveMessage::FrameSet(set) => {
                 let Some(live) = tracker.as_mut() else { continue };
                 let pushed = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| live.push(set)));
@@ -838,6 +858,45 @@ fn run_live(state: &AppState, messages: &std::sync::mpsc::Receiver<LiveMessage>)
             *s = tracker.as_ref().map(LiveTracker::state);
         }
     }
+}
+
+/// `POST /background`'s optional body.
+#[derive(Debug, Default, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct BackgroundRequest {
+    /// Frame-sets of the empty room to learn from.
+    frame_sets: Option<usize>,
+}
+
+/// Most frame-sets `POST /background` may ask for (a minute at 15 Hz): the training keeps
+/// them all in memory.
+const MAX_BACKGROUND_FRAME_SETS: usize = 900;
+
+async fn post_background(State(state): State<Arc<AppState>>, body: axum::body::Bytes) -> Result<Response, Problem> {
+    let request: BackgroundRequest = if body.iter().all(u8::is_ascii_whitespace) {
+        BackgroundRequest::default()
+    } else {
+        serde_json::from_slice(&body).map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("body: {e}")))?
+    };
+    let frame_sets = request.frame_sets.unwrap_or(crate::live::LIVE_TRAINING_FRAME_SETS);
+    if !(2..=MAX_BACKGROUND_FRAME_SETS).contains(&frame_sets) {
+        return Err(Problem::new(
+            StatusCode::BAD_REQUEST,
+            format!("frame_sets {frame_sets}: between 2 and {MAX_BACKGROUND_FRAME_SETS}"),
+        ));
+    }
+    if state.cameras.read().map_err(|_| Problem::internal("camera table poisoned"))?.is_none() {
+        return Err(Problem::new(StatusCode::CONFLICT, "no camera array configured: PUT /api/v1/cameras first"));
+    }
+    state
+        .live
+        .send(LiveMessage::Background(frame_sets))
+        .map_err(|_| Problem::internal("the live worker has stopped"))?;
+    Ok((
+        StatusCode::ACCEPTED,
+        Json(serde_json::json!({"state": "training", "frame_sets": frame_sets, "empty_room": true})),
+    )
+        .into_response())
 }
 
 async fn get_live(State(state): State<Arc<AppState>>) -> Result<Json<serde_json::Value>, Problem> {

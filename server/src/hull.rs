@@ -127,6 +127,9 @@ pub struct HullStage {
     warnings: Vec<String>,
     /// The frames are silhouettes: no models (see [`TrainingParams::masks`]).
     masks: bool,
+    /// Where robots were last tracked (m): a small component there is the robot, not a piece
+    /// of a person beside it.
+    tracked_m: Vec<nalgebra::Point3<f64>>,
 }
 
 /// Where the silhouettes come from and what the background models learn from.
@@ -303,6 +306,11 @@ impl HullStage {
         self.masks
     }
 
+    /// Where the tracker last saw its robots (m), for the next frame-sets.
+    pub fn set_tracked(&mut self, positions_m: Vec<nalgebra::Point3<f64>>) {
+        self.tracked_m = positions_m;
+    }
+
     /// Problems met while training (frames left out).
     pub fn training_warnings(&self) -> &[String] {
         &self.warnings
@@ -331,7 +339,16 @@ impl HullStage {
         let tables = Arc::new(VoxelTables::new(&cameras, spec, hull));
         let previous = vec![None; cameras.len()];
         let scratch = vec![SegmentScratch::default(); cameras.len()];
-        Ok(Self { models, scratch, tables, volume: CandidateVolume::default(), previous, warnings, masks: false })
+        Ok(Self {
+            models,
+            scratch,
+            tables,
+            volume: CandidateVolume::default(),
+            previous,
+            warnings,
+            masks: false,
+            tracked_m: Vec::new(),
+        })
     }
 
     /// The background models, per camera.
@@ -402,7 +419,7 @@ impl HullStage {
         // largest first: the labels of the projections below follow this order.
         let params = self.tables.params();
         let mut candidates = grid.components(params.min_volume_m3);
-        let other = classify_others(&candidates, params.max_robot_height_m);
+        let other = classify_others(&candidates, params.max_robot_height_m, &self.tracked_m);
         let mut order: Vec<usize> = (0..candidates.len()).collect();
         order.sort_by_key(|&k| other[k]);
         let robots = other.iter().filter(|o| !**o).count();
@@ -491,9 +508,17 @@ const FRAGMENT_GAP_M: f64 = 0.2;
 /// not carve), so it stays far above.
 const FRAGMENT_SHARE: f64 = 0.25;
 
+/// A component this close (m, horizontally) to a tracked robot is that robot, beside a
+/// person or not.
+const TRACKED_GATE_M: f64 = 0.3;
+
 /// Which candidates are no robots: those whose top is above `max_robot_height_m`, and the
-/// small pieces beside them.
-fn classify_others(candidates: &[RobotCandidate], max_robot_height_m: f64) -> Vec<bool> {
+/// small pieces beside them that are not where a robot is tracked (`tracked_m`).
+fn classify_others(
+    candidates: &[RobotCandidate],
+    max_robot_height_m: f64,
+    tracked_m: &[nalgebra::Point3<f64>],
+) -> Vec<bool> {
     let tall: Vec<bool> = candidates.iter().map(|c| c.bbox_max_m.z > max_robot_height_m).collect();
     let gap = |a: &RobotCandidate, b: &RobotCandidate| {
         let dx = (a.bbox_min_m.x - b.bbox_max_m.x).max(b.bbox_min_m.x - a.bbox_max_m.x).max(0.0);
@@ -504,10 +529,13 @@ fn classify_others(candidates: &[RobotCandidate], max_robot_height_m: f64) -> Ve
         .iter()
         .zip(&tall)
         .map(|(c, &is_tall)| {
+            let tracked =
+                tracked_m.iter().any(|p| (p.x - c.centroid_m.x).hypot(p.y - c.centroid_m.y) <= TRACKED_GATE_M);
             is_tall
-                || candidates.iter().zip(&tall).any(|(o, &o_tall)| {
-                    o_tall && gap(c, o) <= FRAGMENT_GAP_M && c.volume_m3 < FRAGMENT_SHARE * o.volume_m3
-                })
+                || !tracked
+                    && candidates.iter().zip(&tall).any(|(o, &o_tall)| {
+                        o_tall && gap(c, o) <= FRAGMENT_GAP_M && c.volume_m3 < FRAGMENT_SHARE * o.volume_m3
+                    })
         })
         .collect()
 }

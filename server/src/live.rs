@@ -31,6 +31,11 @@ pub enum LiveState {
 pub struct LiveTracker {
     cameras: CameraArray,
     params: LocateParams,
+    /// Frame-sets to collect before tracking starts.
+    need: usize,
+    /// The user said the room is empty while they arrive (`POST /background`): trained on
+    /// as the empty room, no detection.
+    empty_room: bool,
     training: Vec<Arc<FrameSet>>,
     locator: Option<Locator>,
     /// The frame-set the locator holds until the next one arrives.
@@ -48,7 +53,21 @@ pub struct LiveResult {
 impl LiveTracker {
     /// A tracker for `cameras` that has seen nothing yet.
     pub fn new(cameras: CameraArray, params: LocateParams) -> Self {
-        Self { cameras, params, training: Vec::new(), locator: None, pending: None }
+        Self {
+            cameras,
+            params,
+            need: LIVE_TRAINING_FRAME_SETS,
+            empty_room: false,
+            training: Vec::new(),
+            locator: None,
+            pending: None,
+        }
+    }
+
+    /// A tracker that learns the background from the next `frame_sets` frame-sets as the
+    /// empty room (the user says the room is empty now), then tracks.
+    pub fn learning_empty_room(cameras: CameraArray, params: LocateParams, frame_sets: usize) -> Self {
+        Self { need: frame_sets.max(2), empty_room: true, ..Self::new(cameras, params) }
     }
 
     /// The cameras.
@@ -61,7 +80,7 @@ impl LiveTracker {
         if self.locator.is_some() {
             LiveState::Tracking
         } else {
-            LiveState::Training { have: self.training.len(), need: LIVE_TRAINING_FRAME_SETS }
+            LiveState::Training { have: self.training.len(), need: self.need }
         }
     }
 
@@ -73,7 +92,7 @@ impl LiveTracker {
             return Ok(self.locate(set).into_iter().collect());
         }
         self.training.push(set);
-        if self.training.len() < LIVE_TRAINING_FRAME_SETS {
+        if self.training.len() < self.need {
             return Ok(Vec::new());
         }
         let mut models = Vec::with_capacity(self.cameras.len());
@@ -82,8 +101,12 @@ impl LiveTracker {
             if frames.is_empty() {
                 return Err(HullError::NoTrainingFrames(id.clone()));
             }
-            let mut model = BackgroundModel::train(&frames, self.params.background.clone())
-                .map_err(|source| HullError::Background { camera: id.clone(), source })?;
+            let trained = if self.empty_room {
+                BackgroundModel::train_on_empty(&frames, self.params.background.clone())
+            } else {
+                BackgroundModel::train(&frames, self.params.background.clone())
+            };
+            let mut model = trained.map_err(|source| HullError::Background { camera: id.clone(), source })?;
             let colour: Vec<&crate::sequence::ChromaImage> =
                 self.training.iter().filter_map(|s| s.chroma.get(c)?.as_ref()).collect();
             if colour.len() == frames.len() {

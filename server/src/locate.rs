@@ -335,6 +335,8 @@ impl Locator {
     /// loading too runs beside the greedy loop.
     pub fn push_with<S: Borrow<FrameSet>>(&mut self, load: impl FnOnce() -> S + Send) -> Option<LocatedFrame> {
         let Self { stage, front, solver, waiting, .. } = self;
+        // The tracks as last updated (pipelined, a frame-set or two old: well inside the gate).
+        stage.set_tracked(solver.tracker.predict(0).iter().map(|t| t.position_m).collect());
         if self.pipelined && waiting.len() >= 2 {
             let mut first = waiting.pop_front()?;
             let second = waiting.front()?;

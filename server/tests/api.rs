@@ -5,7 +5,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly by design
 
-use fixtures::{Preset, Scene, SceneConfig};
+use fixtures::{EMPTY_FRAMES, Preset, Scene, SceneConfig};
 use ispace::client::{Client, ClientError};
 use ispace::fixture::write_fixture;
 use ispace::sequence::FrameFormat;
@@ -283,12 +283,25 @@ fn live_frame_sets_are_tracked_and_bad_ones_refused() {
     let one_frame = std::fs::read(&sequence.streams()[0].frames[0].file).unwrap();
     // No camera array yet.
     assert_eq!(status_of(client.post_frameset(1, &[("cam0", &one_frame)])), 409);
+    assert_eq!(status_of(client.post_bytes("/background", "application/json", b"")), 409);
     let cameras: Vec<serde_json::Value> = sequence
         .streams()
         .iter()
         .map(|s| serde_json::to_value(ispace::api::CameraJson::from_sensor(&s.id, &s.sensor)).unwrap())
         .collect();
     client.put_json("/cameras", &serde_json::json!({ "cameras": cameras })).unwrap();
+    // The user says the room is empty now: the first ten frame-sets (the fixture's empty
+    // room) are the background, trained on as such. Bad requests first.
+    for bad in [&b"{\"frame_sets\": 1}"[..], b"{\"frame_sets\": 100000}", b"{\"frames\": 10}", b"[1"] {
+        assert_eq!(status_of(client.post_bytes("/background", "application/json", bad)), 400);
+    }
+    let answer = client.post_json("/background", &serde_json::json!({"frame_sets": EMPTY_FRAMES})).unwrap();
+    assert_eq!(answer["frame_sets"], EMPTY_FRAMES);
+    let started = Instant::now();
+    while client.get("/live").unwrap()["need"] != EMPTY_FRAMES {
+        assert!(started.elapsed() < Duration::from_secs(10), "{}", client.get("/live").unwrap());
+        std::thread::sleep(Duration::from_millis(20));
+    }
     // Wrong camera name, wrong size, not an image, no timestamp.
     assert_eq!(status_of(client.post_frameset(1, &[("cam9", &one_frame)])), 422);
     let small = {
