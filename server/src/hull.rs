@@ -419,6 +419,7 @@ impl HullStage {
         // largest first: the labels of the projections below follow this order.
         let params = self.tables.params();
         let mut candidates = grid.components(params.min_volume_m3);
+        split_tracked_robots(&mut candidates, &self.tracked_m, self.tables.spec(), params);
         let other = classify_others(&candidates, params.max_robot_height_m, &self.tracked_m);
         let mut order: Vec<usize> = (0..candidates.len()).collect();
         order.sort_by_key(|&k| other[k]);
@@ -499,6 +500,29 @@ impl HullStage {
     }
 }
 
+/// A candidate of the given voxels: centroid, bounding box and volume.
+pub(crate) fn candidate_of(voxels: Vec<u32>, spec: &visualhull::hull::GridSpec) -> RobotCandidate {
+    let half = nalgebra::Vector3::repeat(0.5 * spec.cell_m);
+    let (mut lo, mut hi, mut sum) = (
+        nalgebra::Point3::from(nalgebra::Vector3::repeat(f64::INFINITY)),
+        nalgebra::Point3::from(nalgebra::Vector3::repeat(f64::NEG_INFINITY)),
+        nalgebra::Vector3::zeros(),
+    );
+    for &id in &voxels {
+        let c = spec.centre(id);
+        lo = lo.inf(&(c - half));
+        hi = hi.sup(&(c + half));
+        sum += c.coords;
+    }
+    RobotCandidate {
+        centroid_m: nalgebra::Point3::from(sum / voxels.len().max(1) as f64),
+        bbox_min_m: lo,
+        bbox_max_m: hi,
+        volume_m3: voxels.len() as f64 * spec.cell_m.powi(3),
+        voxels,
+    }
+}
+
 /// Horizontal gap (m) within which a small component beside another object is taken for a
 /// piece of it (a person's hand, a foot whose leg the hull lost).
 const FRAGMENT_GAP_M: f64 = 0.2;
@@ -511,6 +535,50 @@ const FRAGMENT_SHARE: f64 = 0.25;
 /// A component this close (m, horizontally) to a tracked robot is that robot, beside a
 /// person or not.
 const TRACKED_GATE_M: f64 = 0.3;
+
+/// Horizontal reach (m) of a robot around its tracked centre when it is cut out of a taller
+/// component: a Pioneer's half diagonal (0.29 m) and a margin.
+const ROBOT_SPLIT_RADIUS_M: f64 = 0.35;
+
+/// A tracked robot whose hull has merged with a person's (standing beside it in some
+/// cameras' view) is cut back out: the tall component's voxels within
+/// [`ROBOT_SPLIT_RADIUS_M`] of the track and below the robot height become the robot's
+/// candidate, the rest stays the person's.
+fn split_tracked_robots(
+    candidates: &mut Vec<RobotCandidate>,
+    tracked_m: &[nalgebra::Point3<f64>],
+    spec: &visualhull::hull::GridSpec,
+    params: &HullParams,
+) {
+    let min_voxels = (params.min_volume_m3 / spec.cell_m.powi(3)).ceil() as usize;
+    let mut extra = Vec::new();
+    for candidate in candidates.iter_mut() {
+        if candidate.bbox_max_m.z <= params.max_robot_height_m {
+            continue;
+        }
+        for p in tracked_m {
+            let inside = p.x >= candidate.bbox_min_m.x
+                && p.x <= candidate.bbox_max_m.x
+                && p.y >= candidate.bbox_min_m.y
+                && p.y <= candidate.bbox_max_m.y;
+            if !inside {
+                continue;
+            }
+            // A voxel's top, not its centre, must stay under the robot height.
+            let top = params.max_robot_height_m - 0.5 * spec.cell_m;
+            let (robot, rest): (Vec<u32>, Vec<u32>) = candidate.voxels.iter().partition(|&&id| {
+                let c = spec.centre(id);
+                c.z <= top && (c.x - p.x).hypot(c.y - p.y) <= ROBOT_SPLIT_RADIUS_M
+            });
+            if robot.len() < min_voxels || rest.len() < min_voxels {
+                continue;
+            }
+            extra.push(candidate_of(robot, spec));
+            *candidate = candidate_of(rest, spec);
+        }
+    }
+    candidates.extend(extra);
+}
 
 /// Which candidates are no robots: those whose top is above `max_robot_height_m`, and the
 /// small pieces beside them that are not where a robot is tracked (`tracked_m`).

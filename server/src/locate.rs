@@ -722,33 +722,11 @@ fn split_fused(
             continue;
         }
         for (part, prediction) in parts.into_iter().zip(inside) {
-            out.push(candidate_of(part, spec));
+            out.push(crate::hull::candidate_of(part, spec));
             hints.push(Some(*prediction));
         }
     }
     (out, hints)
-}
-
-fn candidate_of(voxels: Vec<u32>, spec: &visualhull::hull::GridSpec) -> RobotCandidate {
-    let half = Vector3::repeat(0.5 * spec.cell_m);
-    let (mut lo, mut hi, mut sum) = (
-        Point3::from(Vector3::repeat(f64::INFINITY)),
-        Point3::from(Vector3::repeat(f64::NEG_INFINITY)),
-        Vector3::zeros(),
-    );
-    for &id in &voxels {
-        let c = spec.centre(id);
-        lo = lo.inf(&(c - half));
-        hi = hi.sup(&(c + half));
-        sum += c.coords;
-    }
-    RobotCandidate {
-        centroid_m: Point3::from(sum / voxels.len().max(1) as f64),
-        bbox_min_m: lo,
-        bbox_max_m: hi,
-        volume_m3: voxels.len() as f64 * spec.cell_m.powi(3),
-        voxels,
-    }
 }
 
 /// The candidate's voxels that survive carving by the refined regions: each must project

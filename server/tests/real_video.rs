@@ -118,3 +118,25 @@ fn people_are_other_objects_and_the_robot_among_them_is_kept() {
         }
     }
 }
+
+/// The empty room recorded before the run under another exposure that varies across the
+/// image (10 % darker at the centre, a third at the corners: auto exposure and vignetting as
+/// a wide lens shows them), as a lab records its background. GPCA's global gain with the
+/// per-pixel residual levels copes (5.5 mm XY; a smooth per-cell gain field on top was tried
+/// and measured worse, 7.3 mm).
+#[test]
+fn an_empty_room_clip_under_an_uneven_exposure_change() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = Scene::preset(Preset::Single, &config(30)).unwrap();
+    let path = write(&scene, dir.path(), "seq", FrameFormat::Png);
+    let mut empty = scene.clone();
+    empty.robots.clear();
+    empty.frames = 15;
+    empty.gain = LightGain::Pulse { from_s: -1.0, to_s: 1e6, gain: 0.9, ramp_s: 0.01 };
+    empty.effects.vignetting = 0.25;
+    let clip = write(&empty, dir.path(), "empty", FrameFormat::Png);
+    let training = TrainingParams { background_clip: Some(clip), ..TrainingParams::default() };
+    let (_, scores) = locate(&path, training);
+    assert_every_robot_and_nothing_else(&scores);
+    assert!(scores.rmse_xy_m().unwrap() <= MAX_RMSE_XY_M, "{scores:?}");
+}
