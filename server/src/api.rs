@@ -489,7 +489,8 @@ pub const ENDPOINTS: &[Endpoint] = &[
     Endpoint {
         method: "post",
         path: "/sequences",
-        summary: "Post an ASL sequence as a tar (optionally gzip), streamed; 202 with the job id",
+        summary: "Post an ASL sequence as a tar (optionally gzip), streamed; 202 with the job id; \
+                  ?input=masks when the frames are binary silhouettes from another segmenter",
         body: Some("application/x-tar"),
         responses: &[202, 400, 401, 413, 422],
     },
@@ -1071,11 +1072,28 @@ fn too_large(limit: u64) -> Problem {
     Problem::new(StatusCode::PAYLOAD_TOO_LARGE, format!("the body is larger than {limit} bytes"))
 }
 
+/// `POST /sequences`'s query.
+#[derive(Debug, Default, serde::Deserialize)]
+struct SequenceQuery {
+    /// What the frames are: `frames` (camera images, the default) or `masks` (binary
+    /// silhouettes from another segmenter).
+    input: Option<String>,
+}
+
 async fn post_sequence(
     State(state): State<Arc<AppState>>,
+    Query(query): Query<SequenceQuery>,
     headers: HeaderMap,
     body: Body,
 ) -> Result<Response, Problem> {
+    let input = query.input.unwrap_or_else(|| "frames".to_owned());
+    if input != "frames" && input != "masks" {
+        discard_rest(&mut body.into_data_stream()).await;
+        return Ok(closing(Problem::new(
+            StatusCode::BAD_REQUEST,
+            format!("input {input:?}: frames (camera images) or masks (binary silhouettes)"),
+        )));
+    }
     let limit = state.config.sequence_limit_bytes;
     if content_length(&headers).is_some_and(|length| length > limit) {
         discard_rest(&mut body.into_data_stream()).await;
@@ -1114,7 +1132,7 @@ async fn post_sequence(
         .await
         .map_err(Problem::internal)?;
     extracted?;
-    state.lock_store()?.insert_job(&id, now_ns())?;
+    state.lock_store()?.insert_job_of(&id, now_ns(), &input)?;
     state.publish_job(&id);
     state.queue.send(id.clone()).map_err(|_| Problem::internal("the worker has stopped"))?;
     let location = format!("/api/v1/sequences/{id}");
@@ -1183,11 +1201,19 @@ fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
 fn locate_job(state: &AppState, id: &str, dir: &Path) -> Result<(TrajectoryJson, serde_json::Value), String> {
     let sequence = Sequence::open(&crate::archive::sequence_root(dir)).map_err(|e| e.to_string())?;
     let total = sequence.frame_sets().len() as u64;
-    state.store.lock().map_err(|_| "database lock poisoned")?.set_running(id, total).map_err(|e| e.to_string())?;
+    let input = {
+        let store = state.store.lock().map_err(|_| "database lock poisoned")?;
+        store.set_running(id, total).map_err(|e| e.to_string())?;
+        store.job_input(id).map_err(|e| e.to_string())?
+    };
     state.publish_job(id);
+    let params = LocateParams {
+        training: crate::hull::TrainingParams { masks: input == "masks", ..Default::default() },
+        ..LocateParams::default()
+    };
     // A recording's robots are not in the space now: they are served by the job's
     // trajectory, not under /robots (whose ids are the live tracker's).
-    let run = run_locate(&sequence, LocateParams::default(), None, &|done| {
+    let run = run_locate(&sequence, params, None, &|done| {
         if let Ok(store) = state.store.lock() {
             let _ = store.set_progress(id, done as u64);
         }

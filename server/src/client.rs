@@ -155,8 +155,19 @@ impl Client {
         folder: &std::path::Path,
         sent: &dyn Fn(u64),
     ) -> Result<serde_json::Value, ClientError> {
+        self.post_sequence_to("/sequences", folder, sent)
+    }
+
+    /// [`Self::post_sequence`] to `path` (`/sequences` with a query, such as
+    /// `/sequences?input=masks`).
+    pub fn post_sequence_to(
+        &self,
+        path: &str,
+        folder: &std::path::Path,
+        sent: &dyn Fn(u64),
+    ) -> Result<serde_json::Value, ClientError> {
         let (reader, writer) =
-            std::io::pipe().map_err(|e| ClientError::Body { url: self.url("/sequences"), detail: e.to_string() })?;
+            std::io::pipe().map_err(|e| ClientError::Body { url: self.url(path), detail: e.to_string() })?;
         let root = folder.to_owned();
         let builder = std::thread::spawn(move || -> std::io::Result<()> {
             let mut tar = tar::Builder::new(writer);
@@ -165,18 +176,16 @@ impl Client {
             tar.into_inner().map(drop)
         });
         let mut counting = Counting { inner: reader, count: 0, sent };
-        let result = self.post_stream("/sequences", "application/x-tar", &mut counting);
+        let result = self.post_stream(path, "application/x-tar", &mut counting);
         drop(counting);
         let built = builder.join();
         match (result, built) {
             (Ok(v), Ok(Ok(()))) => Ok(v),
             (Err(e), _) => Err(e),
             (_, Ok(Err(e))) => {
-                Err(ClientError::Body { url: self.url("/sequences"), detail: format!("packing the sequence: {e}") })
+                Err(ClientError::Body { url: self.url(path), detail: format!("packing the sequence: {e}") })
             }
-            (_, Err(_)) => {
-                Err(ClientError::Body { url: self.url("/sequences"), detail: "packing the sequence failed".into() })
-            }
+            (_, Err(_)) => Err(ClientError::Body { url: self.url(path), detail: "packing the sequence failed".into() }),
         }
     }
 }

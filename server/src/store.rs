@@ -119,6 +119,8 @@ CREATE TABLE IF NOT EXISTS manipulators (
 const MIGRATIONS: &[&str] = &[
     // 1: how often a job was started, so that one that kills the process is not re-run forever.
     "ALTER TABLE jobs ADD COLUMN attempts INTEGER NOT NULL DEFAULT 0;",
+    // 2: what the posted frames are (`frames`, or `masks` from another segmenter).
+    "ALTER TABLE jobs ADD COLUMN input TEXT NOT NULL DEFAULT 'frames';",
 ];
 
 /// The schema version this binary writes.
@@ -150,13 +152,26 @@ impl Store {
         Ok(Self { conn })
     }
 
-    /// Records a new queued job.
+    /// Records a new queued job of camera frames.
     pub fn insert_job(&self, id: &str, created_ns: u64) -> Result<(), StoreError> {
+        self.insert_job_of(id, created_ns, "frames")
+    }
+
+    /// Records a new queued job whose frames are `input` (`frames` or `masks`).
+    pub fn insert_job_of(&self, id: &str, created_ns: u64, input: &str) -> Result<(), StoreError> {
         self.conn.execute(
-            "INSERT INTO jobs (id, state, created_ns) VALUES (?1, ?2, ?3)",
-            params![id, JobState::Queued.as_str(), created_ns as i64],
+            "INSERT INTO jobs (id, state, created_ns, input) VALUES (?1, ?2, ?3, ?4)",
+            params![id, JobState::Queued.as_str(), created_ns as i64, input],
         )?;
         Ok(())
+    }
+
+    /// What a job's frames are (`frames` or `masks`).
+    pub fn job_input(&self, id: &str) -> Result<String, StoreError> {
+        self.conn
+            .query_row("SELECT input FROM jobs WHERE id = ?1", params![id], |r| r.get(0))
+            .optional()?
+            .ok_or_else(|| StoreError::NoSuchJob(id.to_owned()))
     }
 
     /// Marks a job running with its frame count.

@@ -242,6 +242,15 @@ fn a_sequence_of_constant_frames_does_not_stop_the_worker() {
     let job = wait_for(&client, &second, &|j| j["state"] == "done" || j["state"] == "failed");
     assert_eq!(job["state"], "done", "{job}");
     assert_eq!(job["summary"]["ground_truth"]["false_robots"], 0, "{job}");
+    // The same masks, said to be masks: silhouettes as they are, the robot found throughout.
+    let third =
+        client.post_sequence_to("/sequences?input=masks", &masks, &|_| {}).unwrap()["id"].as_str().unwrap().to_owned();
+    let job = wait_for(&client, &third, &|j| j["state"] == "done" || j["state"] == "failed");
+    assert_eq!(job["state"], "done", "{job}");
+    let truth = &job["summary"]["ground_truth"];
+    assert_eq!((truth["missed"].as_u64(), truth["false_robots"].as_u64()), (Some(0), Some(0)), "{job}");
+    let error = client.post_sequence_to("/sequences?input=depth", &masks, &|_| {}).unwrap_err();
+    assert!(matches!(error, ClientError::Status { status: 400, .. }), "{error:?}");
 }
 
 /// A job that the server keeps dying in (killed twice while running it) is failed with that
