@@ -773,21 +773,23 @@ impl HullRun {
 pub fn run_hull(
     sequence: &Sequence,
     training: &TrainingParams,
+    hull: &HullParams,
     debug_dir: Option<&std::path::Path>,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Result<HullRun, HullError> {
-    rayon::scope(|_| hull_sequence(sequence, training, debug_dir, progress))
+    rayon::scope(|_| hull_sequence(sequence, training, hull, debug_dir, progress))
 }
 
 fn hull_sequence(
     sequence: &Sequence,
     training: &TrainingParams,
+    hull: &HullParams,
     debug_dir: Option<&std::path::Path>,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Result<HullRun, HullError> {
     let setup_started = Instant::now();
     let (mut stage, mut decoded) =
-        HullStage::train_keeping_frames(sequence, training, &BackgroundParams::default(), HullParams::default())?;
+        HullStage::train_keeping_frames(sequence, training, &BackgroundParams::default(), hull.clone())?;
     let setup = setup_started.elapsed();
     let spec = stage.tables().spec();
     let dims = spec.dims();

@@ -276,7 +276,8 @@ struct BenchArgs {
     training: TrainingArgs,
 }
 
-/// What the frames are and what the background model learns from (`hull`, `locate`, `bench`).
+/// What the frames are, what the background model learns from and what counts as a robot
+/// (`hull`, `locate`, `bench`).
 #[derive(clap::Args)]
 struct TrainingArgs {
     /// What the frames are: camera images, or binary masks from another segmenter
@@ -291,9 +292,23 @@ struct TrainingArgs {
     /// background from.
     #[arg(long, value_name = "DIR")]
     background: Option<PathBuf>,
+    /// Objects whose hull reaches higher than this (m) are reported as `other`, not robots;
+    /// the hull's phantom roof adds about half a robot's height (raise it for tall robots,
+    /// up to the carved space's 1 m).
+    #[arg(
+        long,
+        value_name = "M",
+        default_value_t = visualhull::hull::HullParams::default().max_robot_height_m,
+        value_parser = parse_height
+    )]
+    max_robot_height: f64,
 }
 
 impl TrainingArgs {
+    fn hull(&self) -> visualhull::hull::HullParams {
+        visualhull::hull::HullParams { max_robot_height_m: self.max_robot_height, ..Default::default() }
+    }
+
     fn params(&self) -> ispace::hull::TrainingParams {
         ispace::hull::TrainingParams {
             masks: matches!(self.input, InputArg::Masks),
@@ -354,6 +369,11 @@ struct FixtureArgs {
     /// exposure leaves a recording made before the run) here, for `--background`.
     #[arg(long, value_name = "DIR")]
     background_clip: Option<PathBuf>,
+}
+
+fn parse_height(text: &str) -> Result<f64, String> {
+    let height: f64 = text.parse().map_err(|e| format!("{text:?}: {e}"))?;
+    if height.is_finite() && height > 0.0 { Ok(height) } else { Err(format!("{text:?}: a height in metres above 0")) }
 }
 
 fn parse_size(text: &str) -> Result<Resolution, String> {
@@ -544,7 +564,8 @@ fn hull_run(sequence_dir: &Path, training: &TrainingArgs, debug_dir: Option<&Pat
     let sequence = Sequence::open(sequence_dir)?;
     let total = sequence.frame_sets().len();
     let bar = progress_bar(total as u64, "hull");
-    let run = run_hull(&sequence, &training.params(), debug_dir, &|done| bar.set_position(done as u64))?;
+    let run =
+        run_hull(&sequence, &training.params(), &training.hull(), debug_dir, &|done| bar.set_position(done as u64))?;
     bar.finish_and_clear();
     for warning in &run.warnings {
         eprintln!("warning: {warning}");
@@ -737,6 +758,7 @@ fn locate(args: LocateArgs) -> Result<()> {
         pyramid: !args.no_pyramid,
         smooth: !args.causal,
         training: args.training.params(),
+        hull: args.training.hull(),
         ..LocateParams::default()
     };
     let total = sequence.frame_sets().len();

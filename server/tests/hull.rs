@@ -9,6 +9,7 @@ use ispace::hull::{HullJson, TrainingParams, run_hull};
 use ispace::sequence::{FrameFormat, Sequence};
 use std::path::{Path, PathBuf};
 use visualhull::Resolution;
+use visualhull::hull::HullParams;
 
 mod common;
 
@@ -37,7 +38,7 @@ fn frame_files(path: &Path, camera: &str) -> Vec<PathBuf> {
 fn single_robot_found_where_it_is_and_nothing_in_the_empty_room() {
     let (_dir, path) = fixture(Preset::Single, 30, FrameFormat::Png);
     let sequence = Sequence::open(&path).unwrap();
-    let run = run_hull(&sequence, &TrainingParams::default(), None, &|_| {}).unwrap();
+    let run = run_hull(&sequence, &TrainingParams::default(), &HullParams::default(), None, &|_| {}).unwrap();
     assert!(matches!(run.training[0], segmentation::TrainingMode::EmptyFrames(n) if n >= 5));
     for frame in &run.frames[..EMPTY_FRAMES] {
         assert!(frame.candidates.is_empty(), "candidates in the empty room at {}", frame.timestamp_ns);
@@ -61,7 +62,9 @@ fn robots_present_from_the_start_on_jpeg_frames() {
     // The robust training needs a recording long enough for the robot to leave every pixel
     // for more than half of it: the default 70 frames.
     let (_dir, path) = fixture(Preset::NoEmptyStart, 70, FrameFormat::JPEG);
-    let run = run_hull(&Sequence::open(&path).unwrap(), &TrainingParams::default(), None, &|_| {}).unwrap();
+    let run =
+        run_hull(&Sequence::open(&path).unwrap(), &TrainingParams::default(), &HullParams::default(), None, &|_| {})
+            .unwrap();
     assert!(matches!(run.training[0], segmentation::TrainingMode::Robust(_)));
     let scores = run.scores.unwrap();
     assert!(scores.all_found_fraction() >= 0.9, "{}", scores.summary());
@@ -74,7 +77,9 @@ fn robots_present_from_the_start_on_jpeg_frames() {
 #[test]
 fn an_empty_start_is_found_on_jpeg_frames() {
     let (_dir, path) = fixture(Preset::Single, 20, FrameFormat::JPEG);
-    let run = run_hull(&Sequence::open(&path).unwrap(), &TrainingParams::default(), None, &|_| {}).unwrap();
+    let run =
+        run_hull(&Sequence::open(&path).unwrap(), &TrainingParams::default(), &HullParams::default(), None, &|_| {})
+            .unwrap();
     assert!(
         run.training.iter().all(|m| *m == segmentation::TrainingMode::EmptyFrames(EMPTY_FRAMES)),
         "{:?}",
@@ -112,7 +117,9 @@ fn a_blinded_and_a_frozen_camera_a_corrupt_and_a_dropped_frame() {
     std::fs::write(&csv, text.lines().filter(|l| !l.ends_with(&name)).map(|l| format!("{l}\n")).collect::<String>())
         .unwrap();
 
-    let run = run_hull(&Sequence::open(&path).unwrap(), &TrainingParams::default(), None, &|_| {}).unwrap();
+    let run =
+        run_hull(&Sequence::open(&path).unwrap(), &TrainingParams::default(), &HullParams::default(), None, &|_| {})
+            .unwrap();
     assert_eq!(run.frames.len(), 30, "the frame-set without cam3 is still there");
     assert!(run.warnings.iter().any(|w| w.contains("cam1") && w.contains("foreground")), "{:?}", run.warnings);
     assert!(run.warnings.iter().any(|w| w.contains("cam2") && w.contains("frozen")), "{:?}", run.warnings);
@@ -171,7 +178,6 @@ fn hull_command_writes_the_candidates_json() {
 fn the_trainings_decoded_frames_are_handed_to_the_run_once() {
     use ispace::hull::HullStage;
     use segmentation::BackgroundParams;
-    use visualhull::hull::HullParams;
     let (_dir, path) = fixture(Preset::Single, 16, FrameFormat::Png);
     std::fs::write(&frame_files(&path, "cam1")[3], b"not a png").unwrap();
     let sequence = Sequence::open(&path).unwrap();
@@ -204,7 +210,7 @@ fn mask_frames_are_silhouettes_and_constant_frames_do_not_crash_the_model() {
     let masks = common::masks_sequence(&path, &dir.path().join("masks"));
     let sequence = Sequence::open(&masks).unwrap();
     let training = TrainingParams { masks: true, ..TrainingParams::default() };
-    let run = run_hull(&sequence, &training, None, &|_| {}).unwrap();
+    let run = run_hull(&sequence, &training, &HullParams::default(), None, &|_| {}).unwrap();
     assert!(run.training.is_empty(), "no background model is trained on masks");
     for frame in &run.frames[..EMPTY_FRAMES] {
         assert!(frame.candidates.is_empty(), "candidates in the empty room at {}", frame.timestamp_ns);
@@ -222,7 +228,7 @@ fn mask_frames_are_silhouettes_and_constant_frames_do_not_crash_the_model() {
     assert_eq!((scores.id_switches, scores.missed, scores.false_positives), (0, 0, 0), "{scores:?}");
     assert!(scores.rmse_xy_m().unwrap() < 0.02, "{scores:?}");
     // The same frames taken as camera images: trained, run, no panic.
-    let as_images = run_hull(&sequence, &TrainingParams::default(), None, &|_| {});
+    let as_images = run_hull(&sequence, &TrainingParams::default(), &HullParams::default(), None, &|_| {});
     assert!(as_images.is_ok(), "{:?}", as_images.err());
 }
 
@@ -234,7 +240,7 @@ fn the_empty_room_can_be_named_by_time_or_by_a_clip() {
     let sequence = Sequence::open(&path).unwrap();
     let last_empty = sequence.streams()[0].frames[EMPTY_FRAMES - 1].timestamp_ns;
     let training = TrainingParams { empty_until_ns: Some(last_empty), ..TrainingParams::default() };
-    let run = run_hull(&sequence, &training, None, &|_| {}).unwrap();
+    let run = run_hull(&sequence, &training, &HullParams::default(), None, &|_| {}).unwrap();
     assert!(
         run.training.iter().all(|m| *m == segmentation::TrainingMode::EmptyFrames(EMPTY_FRAMES)),
         "{:?}",
@@ -246,7 +252,7 @@ fn the_empty_room_can_be_named_by_time_or_by_a_clip() {
 
     let first = sequence.streams()[0].frames[0].timestamp_ns;
     let early = TrainingParams { empty_until_ns: Some(first - 1), ..TrainingParams::default() };
-    let error = run_hull(&sequence, &early, None, &|_| {}).err().unwrap().to_string();
+    let error = run_hull(&sequence, &early, &HullParams::default(), None, &|_| {}).err().unwrap().to_string();
     assert!(error.contains("no frame at or before"), "{error}");
 
     // A clip of the empty room: the scene's first frames rendered on their own.
@@ -258,7 +264,7 @@ fn the_empty_room_can_be_named_by_time_or_by_a_clip() {
     let scene = Scene::preset(Preset::Single, &config).unwrap();
     let clip = write_fixture(&scene, &dir.path().join("clip"), FrameFormat::Png, &|_| {}).unwrap();
     let training = TrainingParams { background_clip: Some(clip.clone()), ..TrainingParams::default() };
-    let run = run_hull(&sequence, &training, None, &|_| {}).unwrap();
+    let run = run_hull(&sequence, &training, &HullParams::default(), None, &|_| {}).unwrap();
     assert!(run.training.iter().all(|m| *m == segmentation::TrainingMode::EmptyFrames(EMPTY_FRAMES)));
     let scores = run.scores.as_ref().unwrap();
     assert_eq!(scores.frames_all_found, scores.frames_with_robots, "{}", scores.summary());
@@ -270,7 +276,7 @@ fn the_empty_room_can_be_named_by_time_or_by_a_clip() {
     darker.gain = fixtures::LightGain::Pulse { from_s: -1.0, to_s: 1e6, gain: 0.88, ramp_s: 0.01 };
     let clip = write_fixture(&darker, &dir.path().join("darker"), FrameFormat::Png, &|_| {}).unwrap();
     let training = TrainingParams { background_clip: Some(clip), ..TrainingParams::default() };
-    let run = run_hull(&sequence, &training, None, &|_| {}).unwrap();
+    let run = run_hull(&sequence, &training, &HullParams::default(), None, &|_| {}).unwrap();
     for frame in &run.frames[..EMPTY_FRAMES] {
         assert!(frame.candidates.is_empty(), "candidates in the empty room at {}", frame.timestamp_ns);
     }
@@ -289,7 +295,7 @@ fn the_empty_room_can_be_named_by_time_or_by_a_clip() {
     )
     .unwrap();
     let training = TrainingParams { background_clip: Some(other), ..TrainingParams::default() };
-    let error = run_hull(&sequence, &training, None, &|_| {}).err().unwrap().to_string();
+    let error = run_hull(&sequence, &training, &HullParams::default(), None, &|_| {}).err().unwrap().to_string();
     assert!(error.contains("160x120 there, 320x240 in the sequence"), "{error}");
     let three = SceneConfig { cameras: 3, ..config };
     let fewer = write_fixture(
@@ -300,6 +306,6 @@ fn the_empty_room_can_be_named_by_time_or_by_a_clip() {
     )
     .unwrap();
     let training = TrainingParams { background_clip: Some(fewer), ..TrainingParams::default() };
-    let error = run_hull(&sequence, &training, None, &|_| {}).err().unwrap().to_string();
+    let error = run_hull(&sequence, &training, &HullParams::default(), None, &|_| {}).err().unwrap().to_string();
     assert!(error.contains("cam3"), "{error}");
 }

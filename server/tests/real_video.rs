@@ -107,6 +107,13 @@ fn people_are_other_objects_and_the_robot_among_them_is_kept() {
     let with_people = &run.trajectory.frames[EMPTY_FRAMES..];
     let seen = with_people.iter().filter(|f| !f.others.is_empty()).count();
     assert!(seen * 10 >= with_people.len() * 9, "others in {seen} of {} frame-sets", with_people.len());
+    // The height rule is what tells them apart: allowed robots as tall as the carved
+    // space, the people become robots.
+    let sequence = Sequence::open(&path).unwrap();
+    let mut tall = LocateParams::default();
+    tall.hull.max_robot_height_m = 1.5;
+    let as_robots = run_locate(&sequence, tall, None, &|_| {}).unwrap().scores.unwrap();
+    assert!(as_robots.false_positives > 0, "{as_robots:?}");
     // No other object where the robot is: they are the people (and pieces of them).
     for (k, frame) in run.trajectory.frames.iter().enumerate() {
         for other in &frame.others {
