@@ -418,14 +418,14 @@ impl HullStage {
         // Robots first, then what is too tall to be one (people, furniture), each group
         // largest first: the labels of the projections below follow this order.
         let params = self.tables.params();
-        let mut candidates = grid.components(params.min_volume_m3);
-        split_tracked_robots(&mut candidates, &self.tracked_m, self.tables.spec(), params);
-        let other = classify_others(&candidates, params.max_robot_height_m, &self.tracked_m);
-        let mut order: Vec<usize> = (0..candidates.len()).collect();
-        order.sort_by_key(|&k| other[k]);
-        let robots = other.iter().filter(|o| !**o).count();
-        let mut slots: Vec<Option<RobotCandidate>> = candidates.drain(..).map(Some).collect();
-        candidates = order.iter().filter_map(|&k| slots[k].take()).collect();
+        let mut components = grid.components(params.min_volume_m3);
+        split_tracked_robots(&mut components, &self.tracked_m, self.tables.spec(), params);
+        // `partition` visits the components in order, so the flags line up with them.
+        let mut other = classify_others(&components, params.max_robot_height_m, &self.tracked_m).into_iter();
+        let (mut candidates, others): (Vec<_>, Vec<_>) =
+            components.into_iter().partition(|_| !other.next().unwrap_or(false));
+        let robots = candidates.len();
+        candidates.extend(others);
         let hull_done = Instant::now();
 
         let tables = &self.tables;
