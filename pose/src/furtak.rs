@@ -15,10 +15,10 @@
 //! change of coordinates only; poses are returned in the input's world frame.
 
 use crate::onboard::{MIN_INITIAL_LANDMARKS, OnboardCamera, OnboardError, PoseOutput, Step};
+use ispace_core::calibration::{Landmark, estimate_pose};
 use nalgebra::{
     DMatrix, DVector, IsometryMatrix3, Matrix3, Matrix6, Point3, Rotation3, SMatrix, SVector, Translation3, Vector3,
 };
-use visualhull::calibration::{Landmark, estimate_pose};
 
 type G = SVector<f64, 11>;
 

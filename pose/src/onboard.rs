@@ -13,19 +13,19 @@
 //! `∂p_c/∂φ = [p_c]×`, `∂p_c/∂c = −Rᵀ`. Any number of landmarks works, none included.
 //!
 //! **Initialisation**: the first step must show at least 6 landmarks; the one-frame solution
-//! of `visualhull::calibration` is the linearisation point, and the first step's landmarks
+//! of `ispace_core::calibration` is the linearisation point, and the first step's landmarks
 //! enter by the same update as every later step's, from a vague prior.
 //!
 //! **Smoothing** ([`track_ekf_smoothed`]): for a recorded sequence a Rauch-Tung-Striebel
 //! backward pass on the same error parameterisation carries later steps' information back.
 
+use ispace_core::calibration::{CalibrationError, Landmark, PoseEstimate, estimate_pose};
+use ispace_core::rotation::log as rotation_log;
+use ispace_core::{Camera, Distortion, Intrinsics, Resolution};
 use nalgebra::{
     IsometryMatrix3, Matrix2x3, Matrix3, Matrix6, Point2, Point3, Rotation3, Translation3, Vector3, Vector6,
 };
 use thiserror::Error;
-use visualhull::calibration::{CalibrationError, Landmark, PoseEstimate, estimate_pose};
-use visualhull::rotation::log as rotation_log;
-use visualhull::{Camera, Distortion, Intrinsics, Resolution};
 
 /// Pinhole intrinsics of the onboard camera (px); its images are taken as undistorted.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -402,8 +402,8 @@ pub fn batch_optimum(
     params: &EkfParams,
     start: &[IsometryMatrix3<f64>],
 ) -> Result<Vec<IsometryMatrix3<f64>>, OnboardError> {
+    use ispace_core::lm::{LeastSquares, LmParams, minimise, numeric_jacobian};
     use nalgebra::{DMatrix, DVector};
-    use visualhull::lm::{LeastSquares, LmParams, minimise, numeric_jacobian};
     if steps.is_empty() || start.len() != steps.len() {
         return Err(OnboardError::NoSteps);
     }
@@ -589,7 +589,7 @@ mod tests {
                     let error = |pose: &IsometryMatrix3<f64>| {
                         (
                             (pose.translation.vector - t.translation.vector).norm(),
-                            visualhull::rotation::angle(&pose.rotation.rotation_to(&t.rotation)),
+                            ispace_core::rotation::angle(&pose.rotation.rotation_to(&t.rotation)),
                         )
                     };
                     let (a, b) = (error(&e.world_from_camera), error(&p.world_from_camera));

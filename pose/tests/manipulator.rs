@@ -20,7 +20,7 @@ fn truth_frames(seq: &fx::ArmSequence) -> Vec<TruthFrame> {
         .collect()
 }
 
-fn report(which: Example, cameras: Vec<visualhull::Camera>, seed: u64) -> SequenceReport {
+fn report(which: Example, cameras: Vec<ispace_core::Camera>, seed: u64) -> SequenceReport {
     let seq = fx::example(which, cameras, 1.0, seed);
     evaluate(&scorbot(), &seq.cameras, &truth_frames(&seq), &SolveParams::default(), 0.02)
 }

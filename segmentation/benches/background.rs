@@ -9,9 +9,10 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use fixtures::{Preset, Renderer, Scene, SceneConfig};
-use segmentation::{BackgroundModel, BackgroundParams, ChromaImage, LumaImage, SegmentScratch};
+use ispace_core::Resolution;
+use ispace_core::{ChromaImage, LumaImage};
+use segmentation::{BackgroundModel, BackgroundParams, SegmentScratch};
 use std::hint::black_box;
-use visualhull::Resolution;
 
 const TRAINING_FRAMES: usize = 12;
 

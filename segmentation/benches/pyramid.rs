@@ -7,10 +7,10 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use fixtures::{Preset, Renderer, Scene, SceneConfig};
-use segmentation::LumaImage;
+use ispace_core::LumaImage;
+use ispace_core::Resolution;
 use segmentation::pyramid::Pyramid;
 use std::hint::black_box;
-use visualhull::Resolution;
 
 fn pyramid(c: &mut Criterion) {
     let config = SceneConfig { resolution: Resolution { width: 640, height: 480 }, ..SceneConfig::default() };

@@ -24,10 +24,10 @@
 //! of components too small to be a robot. Every size is relative to the image size, every
 //! level to the measured noise.
 
-use crate::LumaImage;
 use crate::glram::{self, Glram};
 use image::{GrayImage, Luma};
 use imageproc::region_labelling::{Connectivity, connected_components};
+use ispace_core::{ChromaImage, LumaImage};
 use nalgebra::DMatrix;
 use thiserror::Error;
 
@@ -203,55 +203,6 @@ pub struct BackgroundModel {
     pending_updates: usize,
     /// The background's chromaticity, when colour training frames were given.
     chroma: Option<ChromaModel>,
-}
-
-/// A colour frame's 8-bit RGB, kept for its chromaticity `(r, g) / (r + g + b)` (scaled to
-/// 0..=255): what a shadow keeps (it dims the light, not its colour), unlike a robot of another
-/// colour. The chromaticity is computed where the shadow test asks for it, not for every pixel
-/// of every frame.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ChromaImage {
-    width: u32,
-    height: u32,
-    rgb: Vec<u8>,
-}
-
-impl ChromaImage {
-    /// From interleaved 8-bit RGB (taken over, not copied); `None` when the buffer does not
-    /// hold `width x height` pixels.
-    pub fn from_rgb8(width: u32, height: u32, rgb: Vec<u8>) -> Option<Self> {
-        (rgb.len() == width as usize * height as usize * 3).then_some(Self { width, height, rgb })
-    }
-
-    /// `(width, height)`.
-    pub fn dimensions(&self) -> (u32, u32) {
-        (self.width, self.height)
-    }
-
-    /// The chromaticity of pixel `i` (row-major).
-    #[inline]
-    fn rg(&self, i: usize) -> [u8; 2] {
-        let p = &self.rgb[3 * i..3 * i + 3];
-        chromaticity(p[0], p[1], p[2])
-    }
-
-    /// The chromaticities of the pixels from `start` on, as many as `red` holds (`green` as
-    /// long): one branch-free loop, which vectorises.
-    fn rg_into(&self, start: usize, red: &mut [u8], green: &mut [u8]) {
-        let rgb = &self.rgb[3 * start..3 * (start + red.len())];
-        for ((p, r), g) in rgb.chunks_exact(3).zip(red.iter_mut()).zip(green.iter_mut()) {
-            [*r, *g] = chromaticity(p[0], p[1], p[2]);
-        }
-    }
-}
-
-/// `(r, g) / (r + g + b)` scaled to 0..=255; black (no colour) is grey's (85, 85).
-#[inline]
-fn chromaticity(r: u8, g: u8, b: u8) -> [u8; 2] {
-    let sum = f32::from(r) + f32::from(g) + f32::from(b);
-    let scale = if sum > 0.0 { 255.0 / sum } else { 0.0 };
-    let grey = if sum > 0.0 { 0 } else { 85 };
-    [(f32::from(r) * scale) as u8 + grey, (f32::from(g) * scale) as u8 + grey]
 }
 
 /// The background's chromaticity: per-pixel median over the training frames, and the

@@ -19,10 +19,10 @@
 //! [`CameraGeometry`] holds, per camera and pyramid level, the ray `p` and `J(p)` of every
 //! pixel: the cameras are fixed, so these are computed once per camera array.
 
+use ispace_core::{Camera, Intrinsics, Resolution};
 use nalgebra::{Matrix2x3, Matrix3, Point3, Rotation3, Vector3};
 use rayon::prelude::*;
-use visualhull::hull::pixel_rays;
-use visualhull::{Camera, Intrinsics, Resolution};
+use visualhull::pixel_rays;
 
 /// Which motions a region may have.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
@@ -75,7 +75,7 @@ impl RigidMotion {
 
     /// The rotation as an axis-angle vector (rad).
     pub fn rotation_vector(&self) -> Vector3<f64> {
-        visualhull::rotation::log(&self.rotation)
+        ispace_core::rotation::log(&self.rotation)
     }
 
     /// The constant twist that produces this motion over one interval (SE(3) logarithm about
@@ -84,7 +84,7 @@ impl RigidMotion {
     /// robot turning by `theta` per frame it points `theta / 2` off the start velocity, which
     /// at 0.1 rad per frame is a 5 % error in velocity.
     pub fn twist(&self) -> (Vector3<f64>, Vector3<f64>) {
-        let w = visualhull::rotation::log(&self.rotation);
+        let w = ispace_core::rotation::log(&self.rotation);
         let theta = w.norm();
         if theta < 1e-9 {
             return (self.translation, w);
@@ -238,8 +238,8 @@ pub fn gradient_to_s(jacobian: &[f32; 6], gx: f32, gy: f32) -> Vector3<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use ispace_core::{Distortion, look_at};
     use nalgebra::IsometryMatrix3;
-    use visualhull::{Distortion, look_at};
 
     fn camera(distortion: Distortion) -> Camera {
         let pose: IsometryMatrix3<f64> =

@@ -18,8 +18,8 @@
 
 use crate::constraint::RigidMotion;
 use crate::motion::{CameraFrames, PixelBox};
+use ispace_core::DepthMap;
 use nalgebra::{Point2, Point3, Vector2};
-use visualhull::hull::DepthMap;
 
 /// Settings of the depth step.
 #[derive(Debug, Clone, Copy, PartialEq)]

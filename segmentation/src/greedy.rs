@@ -27,9 +27,9 @@ use crate::motion::{
     labelled_box,
 };
 use image::GrayImage;
+use ispace_core::DepthMap;
 use nalgebra::{Point2, Point3};
 use rayon::prelude::*;
-use visualhull::hull::DepthMap;
 
 /// Settings of the greedy loop.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -245,7 +245,7 @@ pub fn minimise(
 /// How far a point one robot radius from the centre ends up between two motions (m).
 fn displacement(a: &RigidMotion, b: &RigidMotion) -> f64 {
     let b = b.about(a.centre);
-    (a.translation - b.translation).norm() + visualhull::rotation::angle(&(a.rotation.inverse() * b.rotation)) * 0.2
+    (a.translation - b.translation).norm() + ispace_core::rotation::angle(&(a.rotation.inverse() * b.rotation)) * 0.2
 }
 
 fn region_views<'a>(

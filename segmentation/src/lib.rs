@@ -1,7 +1,7 @@
 //! Per-camera image analysis of the intelligent space (seed 001).
 //!
 //! This crate owns the per-camera image analysis and the greedy minimisation of seed 001's
-//! energy. It depends on `visualhull` for the camera geometry and is used by `server`.
+//! energy. It depends on `ispace-core` for the camera geometry and image types and is used by `server`.
 //!
 //! - [`glram`]: generalised PCA of image matrices (the GPCA of the seed).
 //! - [`background`]: [`BackgroundModel`] (GPCA with gain compensation, and the mean-image and
@@ -27,9 +27,4 @@ pub mod morphology;
 pub mod motion;
 pub mod pyramid;
 
-pub use background::{
-    BackgroundMethod, BackgroundModel, BackgroundParams, ChromaImage, SegmentScratch, Silhouette, TrainingMode,
-};
-
-/// A grey image with intensities in [0, 1].
-pub type LumaImage = image::ImageBuffer<image::Luma<f32>, Vec<f32>>;
+pub use background::{BackgroundMethod, BackgroundModel, BackgroundParams, SegmentScratch, Silhouette, TrainingMode};

@@ -18,10 +18,10 @@ use crate::constraint::{CameraGeometry, MotionModel, RigidMotion, constraint_row
 pub use crate::pyramid::PixelBox;
 use crate::pyramid::Pyramid;
 use image::GrayImage;
+use ispace_core::DepthMap;
 use nalgebra::{DMatrix, DVector, Matrix6, Point3, SymmetricEigen, Vector3, Vector6};
 use rayon::prelude::*;
 use thiserror::Error;
-use visualhull::hull::DepthMap;
 
 /// One camera's pair of frames and what it knows of them.
 #[derive(Debug, Clone, Copy)]

@@ -13,7 +13,7 @@
 //! Buffers are reused from frame to frame ([`Pyramid::rebuild`]): no allocation in steady
 //! state. [`Pyramid::rebuild_within`] builds only a window around the robots.
 
-use crate::LumaImage;
+use ispace_core::LumaImage;
 
 /// One level: the smoothed image, row-major, and its derivatives on demand.
 #[derive(Debug, Clone, Default)]

@@ -4,12 +4,12 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly by design
 
 use fixtures::{Preset, Renderer, Scene, SceneConfig};
+use ispace_core::LumaImage;
+use ispace_core::Resolution;
 use nalgebra::{Point3, Rotation3, Vector3};
-use segmentation::LumaImage;
 use segmentation::constraint::{CameraGeometry, RigidMotion};
 use segmentation::motion::{CameraFrames, MotionParams, PixelBox, RegionView, estimate_motion};
 use segmentation::pyramid::{Pyramid, levels_for};
-use visualhull::Resolution;
 
 fn luma(rgb: &image::RgbImage) -> LumaImage {
     LumaImage::from_fn(rgb.width(), rgb.height(), |x, y| {
@@ -63,7 +63,7 @@ fn motion_error_from(preset: Preset, frame: usize, step: usize, pyramid: bool, r
     };
     let estimate = estimate_motion(&views, 1, start, &params).unwrap();
     let dt = (estimate.motion.translation - truth.translation).norm();
-    let dr = visualhull::rotation::angle(&(estimate.motion.rotation.inverse() * truth.rotation));
+    let dr = ispace_core::rotation::angle(&(estimate.motion.rotation.inverse() * truth.rotation));
     (dt, dr)
 }
 

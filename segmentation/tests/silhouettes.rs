@@ -5,9 +5,10 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly by design
 
 use fixtures::{Preset, Renderer, Scene, SceneConfig};
+use ispace_core::LumaImage;
+use ispace_core::Resolution;
 use segmentation::background::training_indices;
-use segmentation::{BackgroundMethod, BackgroundModel, BackgroundParams, LumaImage};
-use visualhull::Resolution;
+use segmentation::{BackgroundMethod, BackgroundModel, BackgroundParams};
 
 /// F-measure floors at 320x240 (the 640x480 targets are 0.95 / 0.90 / 0.90; edge pixels weigh
 /// more at half the resolution).

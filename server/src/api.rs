@@ -8,9 +8,7 @@
 //! jobs. Mutating requests need the bearer token when one is configured, and a non-loopback
 //! bind is refused without one.
 
-use crate::live::{LiveState, LiveTracker};
-use crate::locate::{LocateParams, RobotJson, TrajectoryFrameJson, TrajectoryJson, run_locate};
-use crate::sequence::{FrameSet, LumaImage, Sequence};
+use crate::offline::{Recording, run_locate};
 use crate::store::{JobRecord, JobState, Store, StoreError};
 use axum::body::Body;
 use axum::extract::{DefaultBodyLimit, Path as UrlPath, Query, Request, State};
@@ -20,7 +18,13 @@ use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 use axum::{Json, Router};
+use formats::Sequence;
+use formats::json::{RobotJson, TrajectoryFrameJson, TrajectoryJson};
 use futures_util::StreamExt;
+use ispace_core::CameraArray;
+use ispace_core::{FrameSet, LumaImage};
+use pipeline::live::{LiveState, LiveTracker};
+use pipeline::locate::LocateParams;
 use std::collections::BTreeMap;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -28,7 +32,6 @@ use std::sync::{Arc, Mutex, RwLock};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use tokio::io::AsyncWriteExt;
 use tokio::sync::broadcast;
-use visualhull::CameraArray;
 
 mod manipulators;
 
@@ -173,7 +176,7 @@ pub struct AppState {
     events: broadcast::Sender<ServerEvent>,
     robots: RwLock<BTreeMap<u32, Vec<RobotStatus>>>,
     views: RwLock<Vec<Option<CameraView>>>,
-    occupancy: RwLock<Option<(u64, crate::locate::FloorOccupancy)>>,
+    occupancy: RwLock<Option<(u64, pipeline::locate::FloorOccupancy)>>,
     manipulators: RwLock<manipulators::Manipulators>,
 }
 
@@ -232,7 +235,7 @@ impl AppState {
 }
 
 impl AppState {
-    fn publish_views(&self, result: &crate::live::LiveResult) {
+    fn publish_views(&self, result: &pipeline::live::LiveResult) {
         let frame = &result.frame;
         let Ok(mut views) = self.views.write() else { return };
         views.resize(frame.status.len(), None);
@@ -250,7 +253,7 @@ impl AppState {
                     region_ids: frame.region_ids.clone(),
                 });
             }
-            if frame.status.get(c) == Some(&crate::hull::CameraStatus::Used)
+            if frame.status.get(c) == Some(&pipeline::hull::CameraStatus::Used)
                 && let Some(id) = ids.get(c)
             {
                 used.push(id.clone());
@@ -722,7 +725,7 @@ async fn put_cameras(State(state): State<Arc<AppState>>, body: axum::body::Bytes
 }
 
 /// A camera pose as the `T_BS` key of `sensor.yaml` (4x4 row-major, camera to world).
-fn t_bs_json(camera: &visualhull::Camera) -> serde_json::Value {
+fn t_bs_json(camera: &ispace_core::Camera) -> serde_json::Value {
     let pose = camera.world_from_camera().to_homogeneous();
     let data: Vec<f64> = (0..4).flat_map(|r| (0..4).map(move |c| pose[(r, c)])).collect();
     serde_json::json!({"rows": 4, "cols": 4, "data": data})
@@ -730,7 +733,7 @@ fn t_bs_json(camera: &visualhull::Camera) -> serde_json::Value {
 
 impl CameraJson {
     /// The JSON form of a camera's `sensor.yaml` (the format `PUT /cameras` takes).
-    pub fn from_sensor(id: &str, config: &visualhull::sensor_yaml::SensorConfig) -> Self {
+    pub fn from_sensor(id: &str, config: &formats::sensor_yaml::SensorConfig) -> Self {
         let camera = &config.camera;
         let i = camera.intrinsics();
         let d = camera.distortion();
@@ -800,7 +803,7 @@ fn camera_array(parsed: &CamerasJson) -> Result<CameraArray, String> {
     for camera in &parsed.cameras {
         // JSON is YAML: the sensor.yaml reader validates every key (NaN, focal, T_BS, ...).
         let text = serde_json::Value::Object(camera.sensor.clone()).to_string();
-        let config = visualhull::sensor_yaml::parse(&text, Path::new(&camera.id))
+        let config = formats::sensor_yaml::parse(&text, Path::new(&camera.id))
             .map_err(|e| format!("camera {}: {e}", camera.id))?;
         cameras.push((camera.id.clone(), config.camera));
     }
@@ -843,7 +846,7 @@ fn run_live(state: &AppState, messages: &std::sync::mpsc::Receiver<LiveMessage>)
                     }
                     Ok(Ok(results)) => {
                         for result in results {
-                            state.publish_robots("live", &result.frame.to_json());
+                            state.publish_robots("live", &crate::offline::located_json(&result.frame));
                             state.publish_views(&result);
                         }
                     }
@@ -879,7 +882,7 @@ async fn post_background(State(state): State<Arc<AppState>>, body: axum::body::B
     } else {
         serde_json::from_slice(&body).map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("body: {e}")))?
     };
-    let frame_sets = request.frame_sets.unwrap_or(crate::live::LIVE_TRAINING_FRAME_SETS);
+    let frame_sets = request.frame_sets.unwrap_or(pipeline::live::LIVE_TRAINING_FRAME_SETS);
     if !(2..=MAX_BACKGROUND_FRAME_SETS).contains(&frame_sets) {
         return Err(Problem::new(
             StatusCode::BAD_REQUEST,
@@ -954,13 +957,13 @@ async fn post_frameset(
         return Err(Problem::new(StatusCode::BAD_REQUEST, "the frame-set has no images"));
     }
     let decoding_cameras = cameras.clone();
-    type Decoded = (Vec<Option<LumaImage>>, Vec<Option<crate::sequence::ChromaImage>>);
+    type Decoded = (Vec<Option<LumaImage>>, Vec<Option<ispace_core::ChromaImage>>);
     let (images, chroma) = tokio::task::spawn_blocking(move || -> Result<Decoded, Problem> {
         let mut images: Vec<Option<LumaImage>> = vec![None; decoding_cameras.len()];
         let mut chroma = vec![None; decoding_cameras.len()];
         for (index, data) in parts {
             let id = &decoding_cameras.ids()[index];
-            let (image, colour) = crate::sequence::decode_frame(&data)
+            let (image, colour) = formats::decode_frame(&data)
                 .map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, format!("camera {id}: {e}")))?;
             let r = decoding_cameras.cameras()[index].resolution();
             if image.dimensions() != (r.width, r.height) {
@@ -1200,7 +1203,7 @@ fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
 /// A job's pipeline run: the trajectory and its summary.
 fn locate_job(state: &AppState, id: &str, dir: &Path) -> Result<(TrajectoryJson, serde_json::Value), String> {
     let sequence = Sequence::open(&crate::archive::sequence_root(dir)).map_err(|e| e.to_string())?;
-    let total = sequence.frame_sets().len() as u64;
+    let total = ispace_core::FrameSource::frame_sets(&sequence).len() as u64;
     let input = {
         let store = state.store.lock().map_err(|_| "database lock poisoned")?;
         store.set_running(id, total).map_err(|e| e.to_string())?;
@@ -1208,12 +1211,12 @@ fn locate_job(state: &AppState, id: &str, dir: &Path) -> Result<(TrajectoryJson,
     };
     state.publish_job(id);
     let params = LocateParams {
-        training: crate::hull::TrainingParams { masks: input == "masks", ..Default::default() },
+        training: pipeline::hull::TrainingParams { masks: input == "masks", ..Default::default() },
         ..LocateParams::default()
     };
     // A recording's robots are not in the space now: they are served by the job's
     // trajectory, not under /robots (whose ids are the live tracker's).
-    let run = run_locate(&sequence, params, None, &|done| {
+    let run = run_locate(&Recording::new(sequence), params, None, &|done| {
         if let Ok(store) = state.store.lock() {
             let _ = store.set_progress(id, done as u64);
         }

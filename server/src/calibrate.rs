@@ -1,8 +1,8 @@
 //! Calibrating a fixed camera from landmarks (seed 000): the input format shared by
 //! `ispace calibrate` and `POST /api/v1/cameras/{id}/calibrate`.
 
-use visualhull::Camera;
-use visualhull::calibration::{CalibrationError, Landmark, PoseEstimate, estimate_pose};
+use ispace_core::Camera;
+use ispace_core::calibration::{CalibrationError, Landmark, PoseEstimate, estimate_pose};
 
 /// One landmark: its world position and where the camera sees it.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]

@@ -13,7 +13,7 @@ pub fn cameras_json(scene: &Scene) -> serde_json::Value {
         .cameras
         .iter()
         .map(|(id, camera)| {
-            let config = visualhull::sensor_yaml::SensorConfig {
+            let config = formats::sensor_yaml::SensorConfig {
                 camera: camera.clone(),
                 rate_hz: Some(scene.rate_hz),
                 comment: None,

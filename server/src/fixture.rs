@@ -9,67 +9,13 @@
 //!                                   (5000 per metre, as TUM RGB-D), 0 where there is no ray
 //! ```
 
-use crate::sequence::{FrameFormat, GroundTruthRow, SequenceError, SequenceWriter, encode_image};
-use fixtures::{DepthMap, RenderedView, Renderer, Scene};
-use image::{GrayImage, ImageBuffer, Luma};
+use fixtures::{RenderedView, Renderer, Scene};
+use formats::sensor_yaml::SensorConfig;
+use formats::truth::{encode_depth, truth_file};
+use formats::{FrameFormat, GroundTruthRow, SequenceError, SequenceWriter, encode_image};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
-use visualhull::sensor_yaml::SensorConfig;
-
-/// Depth PNG units per metre (0.2 mm steps, 13.1 m range).
-pub const DEPTH_UNITS_PER_M: f64 = 5000.0;
-
-/// The truth folder inside a fixture sequence.
-pub fn truth_dir(sequence: &Path) -> PathBuf {
-    sequence.join("truth")
-}
-
-/// Path of the true mask of one camera and frame.
-pub fn truth_mask_path(sequence: &Path, camera_id: &str, timestamp_ns: u64) -> PathBuf {
-    truth_file(&truth_dir(sequence), camera_id, "mask", timestamp_ns)
-}
-
-/// Path of the true depth map of one camera and frame.
-pub fn truth_depth_path(sequence: &Path, camera_id: &str, timestamp_ns: u64) -> PathBuf {
-    truth_file(&truth_dir(sequence), camera_id, "depth", timestamp_ns)
-}
-
-fn truth_file(truth: &Path, camera_id: &str, kind: &str, timestamp_ns: u64) -> PathBuf {
-    truth.join(camera_id).join(kind).join(format!("{timestamp_ns}.png"))
-}
-
-/// Quantises a depth map (m) to the 16-bit PNG encoding.
-pub fn encode_depth(depth: &DepthMap) -> ImageBuffer<Luma<u16>, Vec<u16>> {
-    ImageBuffer::from_fn(depth.width(), depth.height(), |x, y| {
-        let metres = f64::from(depth.get_pixel(x, y).0[0]);
-        Luma([(metres * DEPTH_UNITS_PER_M).round().clamp(0.0, f64::from(u16::MAX)) as u16])
-    })
-}
-
-/// Reads a true depth map back to metres.
-pub fn read_truth_depth(path: &Path) -> Result<DepthMap, SequenceError> {
-    let image = image::open(path).map_err(|e| SequenceError::Decode {
-        file: path.to_owned(),
-        csv: PathBuf::from("truth"),
-        row: 0,
-        message: e.to_string(),
-    })?;
-    let depth = image.into_luma16();
-    Ok(ImageBuffer::from_fn(depth.width(), depth.height(), |x, y| {
-        Luma([(f64::from(depth.get_pixel(x, y).0[0]) / DEPTH_UNITS_PER_M) as f32])
-    }))
-}
-
-/// Reads a true robot-id mask.
-pub fn read_truth_mask(path: &Path) -> Result<GrayImage, SequenceError> {
-    image::open(path).map(|i| i.into_luma8()).map_err(|e| SequenceError::Decode {
-        file: path.to_owned(),
-        csv: PathBuf::from("truth"),
-        row: 0,
-        message: e.to_string(),
-    })
-}
 
 #[derive(Serialize)]
 struct SceneDescription<'a> {

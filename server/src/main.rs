@@ -3,13 +3,15 @@
 use anyhow::{Context, Result, bail};
 use clap::{Parser, Subcommand, ValueEnum};
 use fixtures::{Preset, Scene, SceneConfig};
+use formats::json::HullJson;
+use formats::{FrameFormat, Sequence};
 use indicatif::{ProgressBar, ProgressStyle};
 use ispace::fixture::write_fixture;
-use ispace::hull::{HullJson, HullRun, run_hull};
-use ispace::sequence::{FrameFormat, Sequence};
+use ispace::offline::{HullRun, Recording, run_hull};
+use ispace_core::FrameSource;
+use ispace_core::Resolution;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
-use visualhull::Resolution;
 
 #[derive(Parser)]
 #[command(name = "ispace", version, about = "Localise robots in a space watched by fixed calibrated cameras")]
@@ -298,22 +300,21 @@ struct TrainingArgs {
     #[arg(
         long,
         value_name = "M",
-        default_value_t = visualhull::hull::HullParams::default().max_robot_height_m,
+        default_value_t = visualhull::HullParams::default().max_robot_height_m,
         value_parser = parse_height
     )]
     max_robot_height: f64,
 }
 
 impl TrainingArgs {
-    fn hull(&self) -> visualhull::hull::HullParams {
-        visualhull::hull::HullParams { max_robot_height_m: self.max_robot_height, ..Default::default() }
+    fn hull(&self) -> visualhull::HullParams {
+        visualhull::HullParams { max_robot_height_m: self.max_robot_height, ..Default::default() }
     }
 
-    fn params(&self) -> ispace::hull::TrainingParams {
-        ispace::hull::TrainingParams {
+    fn params(&self) -> pipeline::hull::TrainingParams {
+        pipeline::hull::TrainingParams {
             masks: matches!(self.input, InputArg::Masks),
             empty_until_ns: self.empty_until,
-            background_clip: self.background.clone(),
         }
     }
 }
@@ -478,7 +479,7 @@ fn onboard_bench(args: OnboardBenchArgs) -> Result<()> {
                 p.as_ref().map(|p| {
                     (
                         (p.translation.vector - t.translation.vector).norm(),
-                        visualhull::rotation::angle(&p.rotation.rotation_to(&t.rotation)),
+                        ispace_core::rotation::angle(&p.rotation.rotation_to(&t.rotation)),
                     )
                 })
             };
@@ -561,16 +562,16 @@ fn fixture(args: FixtureArgs) -> Result<()> {
 
 /// Runs the hull stage with a progress bar.
 fn hull_run(sequence_dir: &Path, training: &TrainingArgs, debug_dir: Option<&Path>) -> Result<(Sequence, HullRun)> {
-    let sequence = Sequence::open(sequence_dir)?;
-    let total = sequence.frame_sets().len();
+    let recording = Recording::with_clip(Sequence::open(sequence_dir)?, training.background.as_deref())?;
+    let total = recording.sequence.frame_sets().len();
     let bar = progress_bar(total as u64, "hull");
     let run =
-        run_hull(&sequence, &training.params(), &training.hull(), debug_dir, &|done| bar.set_position(done as u64))?;
+        run_hull(&recording, &training.params(), &training.hull(), debug_dir, &|done| bar.set_position(done as u64))?;
     bar.finish_and_clear();
     for warning in &run.warnings {
         eprintln!("warning: {warning}");
     }
-    Ok((sequence, run))
+    Ok((recording.sequence, run))
 }
 
 /// Writes a file through a temporary sibling and a rename: never half a result.
@@ -747,7 +748,8 @@ fn post(args: PostArgs) -> Result<()> {
 }
 
 fn locate(args: LocateArgs) -> Result<()> {
-    use ispace::locate::{LocateParams, run_locate};
+    use ispace::offline::{Recording, run_locate};
+    use pipeline::locate::LocateParams;
     let started = Instant::now();
     let mut sequence = Sequence::open(&args.sequence)?;
     if let Some(ids) = &args.cameras {
@@ -761,9 +763,10 @@ fn locate(args: LocateArgs) -> Result<()> {
         hull: args.training.hull(),
         ..LocateParams::default()
     };
-    let total = sequence.frame_sets().len();
+    let recording = Recording::with_clip(sequence, args.training.background.as_deref())?;
+    let total = recording.sequence.frame_sets().len();
     let bar = progress_bar(total as u64, "locate");
-    let run = run_locate(&sequence, params, args.debug_dir.as_deref(), &|done| bar.set_position(done as u64))?;
+    let run = run_locate(&recording, params, args.debug_dir.as_deref(), &|done| bar.set_position(done as u64))?;
     bar.finish_and_clear();
     for warning in &run.warnings {
         eprintln!("warning: {warning}");
@@ -793,7 +796,7 @@ fn locate(args: LocateArgs) -> Result<()> {
     if run.refused.len() > 5 {
         println!("  ... {} refusals in all", run.refused.len());
     }
-    let mean = |f: &dyn Fn(&ispace::locate::LocateTimes) -> Duration| {
+    let mean = |f: &dyn Fn(&pipeline::locate::LocateTimes) -> Duration| {
         run.times.iter().map(|(_, t)| f(t).as_secs_f64()).sum::<f64>() / run.times.len().max(1) as f64 * 1e3
     };
     let decode = run.times.iter().map(|(d, _)| d.as_secs_f64()).sum::<f64>() / run.times.len().max(1) as f64 * 1e3;
@@ -839,7 +842,7 @@ fn bench(args: BenchArgs) -> Result<()> {
     let wall = run.setup + run.processing;
     let n = run.times.len().max(1) as f64;
     let ms = |d: Duration| d.as_secs_f64() * 1e3;
-    let mean = |f: &dyn Fn(&(Duration, ispace::hull::StageTimes)) -> Duration| {
+    let mean = |f: &dyn Fn(&(Duration, pipeline::hull::StageTimes)) -> Duration| {
         run.times.iter().map(|t| ms(f(t))).sum::<f64>() / n
     };
     let (decode, background, hull, depth) =
@@ -876,11 +879,11 @@ fn calibrate(args: CalibrateArgs) -> Result<()> {
         std::fs::read_to_string(&args.landmarks).with_context(|| format!("reading {}", args.landmarks.display()))?;
     let input: LandmarksJson =
         serde_json::from_str(&text).with_context(|| format!("{}: not a landmarks file", args.landmarks.display()))?;
-    let mut sensor = visualhull::sensor_yaml::read(&args.camera)?;
+    let mut sensor = formats::sensor_yaml::read(&args.camera)?;
     let (camera, estimate) =
         calibrate(&sensor.camera, &input).map_err(|e| anyhow::anyhow!("{}: {e}", args.landmarks.display()))?;
     sensor.camera = camera;
-    visualhull::sensor_yaml::write(&args.out, &sensor)?;
+    formats::sensor_yaml::write(&args.out, &sensor)?;
     let s = summary(&estimate, input.landmarks.len());
     let f = |v: &serde_json::Value, i: usize, scale: f64| v[i].as_f64().unwrap_or(f64::NAN) * scale;
     println!(

@@ -356,7 +356,7 @@ impl std::str::FromStr for ManipulatorScene {
 
 /// A camera as written in the input file: the paper's camera in its simplified form, any
 /// other as a calibrated pinhole.
-fn camera_json(camera: &visualhull::Camera, simplified: bool) -> CameraJson {
+fn camera_json(camera: &ispace_core::Camera, simplified: bool) -> CameraJson {
     let k = camera.intrinsics();
     let r = camera.resolution();
     if simplified {

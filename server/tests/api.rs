@@ -6,13 +6,14 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly by design
 
 use fixtures::{EMPTY_FRAMES, Preset, Scene, SceneConfig};
+use formats::FrameFormat;
 use ispace::client::{Client, ClientError};
 use ispace::fixture::write_fixture;
-use ispace::sequence::FrameFormat;
+use ispace_core::FrameSource;
+use ispace_core::Resolution;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
-use visualhull::Resolution;
 
 mod common;
 use common::Server;
@@ -288,7 +289,7 @@ fn live_frame_sets_are_tracked_and_bad_ones_refused() {
     let seq = fixture(dir.path(), 30);
     let server = Server::start(&dir.path().join("data"), &[]);
     let client = server.client(None);
-    let sequence = ispace::sequence::Sequence::open(&seq).unwrap();
+    let sequence = formats::Sequence::open(&seq).unwrap();
     let one_frame = std::fs::read(&sequence.streams()[0].frames[0].file).unwrap();
     // No camera array yet.
     assert_eq!(status_of(client.post_frameset(1, &[("cam0", &one_frame)])), 409);
@@ -324,7 +325,7 @@ fn live_frame_sets_are_tracked_and_bad_ones_refused() {
     let period = Duration::from_nanos(sequence.frame_period_ns().unwrap());
     for (k, index) in sequence.frame_sets().iter().enumerate() {
         std::thread::sleep(period);
-        if k == ispace::live::LIVE_TRAINING_FRAME_SETS {
+        if k == pipeline::live::LIVE_TRAINING_FRAME_SETS {
             // Let the background training finish, as it would during a live feed's first
             // second, before the rest arrives (a loaded test machine is slower than 15 Hz).
             let started = Instant::now();
@@ -433,7 +434,7 @@ fn a_camera_is_calibrated_from_landmarks_over_http() {
     let seq = fixture(dir.path(), 2);
     let server = Server::start(&dir.path().join("data"), &[]);
     let client = server.client(None);
-    let sequence = ispace::sequence::Sequence::open(&seq).unwrap();
+    let sequence = formats::Sequence::open(&seq).unwrap();
     let truth = sequence.cameras().cameras()[1].clone();
     let mut cameras: Vec<serde_json::Value> = sequence
         .streams()

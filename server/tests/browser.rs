@@ -12,10 +12,10 @@ use common::Server;
 
 use fixtures::{Preset, Scene, SceneConfig};
 use ispace::client::Client;
+use ispace_core::Resolution;
 use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
-use visualhull::Resolution;
 
 struct Process(Child);
 
@@ -163,7 +163,7 @@ async fn the_page_shows_robots_tiles_and_jobs_while_the_demo_feed_runs() {
     let sequence = ispace::fixture::write_fixture(
         &Scene::preset(Preset::Single, &short).unwrap(),
         &seq_dir.path().join("seq"),
-        ispace::sequence::FrameFormat::Png,
+        formats::FrameFormat::Png,
         &|_| {},
     )
     .unwrap();

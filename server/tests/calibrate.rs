@@ -3,10 +3,10 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly by design
 
 use fixtures::{Preset, Scene, SceneConfig};
+use formats::sensor_yaml::{self, SensorConfig};
+use ispace_core::Camera;
 use nalgebra::{IsometryMatrix3, Point3, Translation3};
 use std::process::Command;
-use visualhull::Camera;
-use visualhull::sensor_yaml::{self, SensorConfig};
 
 fn run(args: &[&std::ffi::OsStr]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_ispace")).arg("calibrate").args(args).output().unwrap()

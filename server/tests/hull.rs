@@ -4,12 +4,14 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly by design
 
 use fixtures::{EMPTY_FRAMES, Preset, Scene, SceneConfig};
+use formats::json::HullJson;
+use formats::{FrameFormat, Sequence};
 use ispace::fixture::write_fixture;
-use ispace::hull::{HullJson, TrainingParams, run_hull};
-use ispace::sequence::{FrameFormat, Sequence};
+use ispace::offline::{Recording, run_hull};
+use ispace_core::Resolution;
+use pipeline::hull::TrainingParams;
 use std::path::{Path, PathBuf};
-use visualhull::Resolution;
-use visualhull::hull::HullParams;
+use visualhull::HullParams;
 
 mod common;
 
@@ -38,7 +40,9 @@ fn frame_files(path: &Path, camera: &str) -> Vec<PathBuf> {
 fn single_robot_found_where_it_is_and_nothing_in_the_empty_room() {
     let (_dir, path) = fixture(Preset::Single, 30, FrameFormat::Png);
     let sequence = Sequence::open(&path).unwrap();
-    let run = run_hull(&sequence, &TrainingParams::default(), &HullParams::default(), None, &|_| {}).unwrap();
+    let run =
+        run_hull(&Recording::new(sequence.clone()), &TrainingParams::default(), &HullParams::default(), None, &|_| {})
+            .unwrap();
     assert!(matches!(run.training[0], segmentation::TrainingMode::EmptyFrames(n) if n >= 5));
     for frame in &run.frames[..EMPTY_FRAMES] {
         assert!(frame.candidates.is_empty(), "candidates in the empty room at {}", frame.timestamp_ns);
@@ -62,9 +66,14 @@ fn robots_present_from_the_start_on_jpeg_frames() {
     // The robust training needs a recording long enough for the robot to leave every pixel
     // for more than half of it: the default 70 frames.
     let (_dir, path) = fixture(Preset::NoEmptyStart, 70, FrameFormat::JPEG);
-    let run =
-        run_hull(&Sequence::open(&path).unwrap(), &TrainingParams::default(), &HullParams::default(), None, &|_| {})
-            .unwrap();
+    let run = run_hull(
+        &Recording::new(Sequence::open(&path).unwrap()),
+        &TrainingParams::default(),
+        &HullParams::default(),
+        None,
+        &|_| {},
+    )
+    .unwrap();
     assert!(matches!(run.training[0], segmentation::TrainingMode::Robust(_)));
     let scores = run.scores.unwrap();
     assert!(scores.all_found_fraction() >= 0.9, "{}", scores.summary());
@@ -77,9 +86,14 @@ fn robots_present_from_the_start_on_jpeg_frames() {
 #[test]
 fn an_empty_start_is_found_on_jpeg_frames() {
     let (_dir, path) = fixture(Preset::Single, 20, FrameFormat::JPEG);
-    let run =
-        run_hull(&Sequence::open(&path).unwrap(), &TrainingParams::default(), &HullParams::default(), None, &|_| {})
-            .unwrap();
+    let run = run_hull(
+        &Recording::new(Sequence::open(&path).unwrap()),
+        &TrainingParams::default(),
+        &HullParams::default(),
+        None,
+        &|_| {},
+    )
+    .unwrap();
     assert!(
         run.training.iter().all(|m| *m == segmentation::TrainingMode::EmptyFrames(EMPTY_FRAMES)),
         "{:?}",
@@ -117,9 +131,14 @@ fn a_blinded_and_a_frozen_camera_a_corrupt_and_a_dropped_frame() {
     std::fs::write(&csv, text.lines().filter(|l| !l.ends_with(&name)).map(|l| format!("{l}\n")).collect::<String>())
         .unwrap();
 
-    let run =
-        run_hull(&Sequence::open(&path).unwrap(), &TrainingParams::default(), &HullParams::default(), None, &|_| {})
-            .unwrap();
+    let run = run_hull(
+        &Recording::new(Sequence::open(&path).unwrap()),
+        &TrainingParams::default(),
+        &HullParams::default(),
+        None,
+        &|_| {},
+    )
+    .unwrap();
     assert_eq!(run.frames.len(), 30, "the frame-set without cam3 is still there");
     assert!(run.warnings.iter().any(|w| w.contains("cam1") && w.contains("foreground")), "{:?}", run.warnings);
     assert!(run.warnings.iter().any(|w| w.contains("cam2") && w.contains("frozen")), "{:?}", run.warnings);
@@ -176,13 +195,15 @@ fn hull_command_writes_the_candidates_json() {
 /// same images as a fresh decode, each handed over once, a corrupt one left out of both.
 #[test]
 fn the_trainings_decoded_frames_are_handed_to_the_run_once() {
-    use ispace::hull::HullStage;
+    use ispace_core::{DecodedFrames, FrameSource, decode_frame_set};
+    use pipeline::hull::HullStage;
     use segmentation::BackgroundParams;
     let (_dir, path) = fixture(Preset::Single, 16, FrameFormat::Png);
     std::fs::write(&frame_files(&path, "cam1")[3], b"not a png").unwrap();
     let sequence = Sequence::open(&path).unwrap();
     let (stage, mut decoded) = HullStage::train_keeping_frames(
         &sequence,
+        None,
         &TrainingParams::default(),
         &BackgroundParams::default(),
         HullParams::default(),
@@ -192,8 +213,8 @@ fn the_trainings_decoded_frames_are_handed_to_the_run_once() {
     assert_eq!(decoded.len(), 4 * leading - 1);
     assert!(stage.training_warnings().iter().any(|w| w.contains("training frame left out")));
     for index in sequence.frame_sets() {
-        let (reused, reused_errors) = sequence.load_frame_set_reusing(&index, &mut decoded);
-        let (fresh, fresh_errors) = sequence.load_frame_set_lenient(&index);
+        let (reused, reused_errors) = decode_frame_set(&sequence, &index, &mut decoded);
+        let (fresh, fresh_errors) = decode_frame_set(&sequence, &index, &mut DecodedFrames::default());
         assert_eq!(reused_errors.len(), fresh_errors.len());
         assert_eq!(reused.images, fresh.images);
         assert_eq!(reused.chroma, fresh.chroma);
@@ -210,7 +231,7 @@ fn mask_frames_are_silhouettes_and_constant_frames_do_not_crash_the_model() {
     let masks = common::masks_sequence(&path, &dir.path().join("masks"));
     let sequence = Sequence::open(&masks).unwrap();
     let training = TrainingParams { masks: true, ..TrainingParams::default() };
-    let run = run_hull(&sequence, &training, &HullParams::default(), None, &|_| {}).unwrap();
+    let run = run_hull(&Recording::new(sequence.clone()), &training, &HullParams::default(), None, &|_| {}).unwrap();
     assert!(run.training.is_empty(), "no background model is trained on masks");
     for frame in &run.frames[..EMPTY_FRAMES] {
         assert!(frame.candidates.is_empty(), "candidates in the empty room at {}", frame.timestamp_ns);
@@ -222,13 +243,14 @@ fn mask_frames_are_silhouettes_and_constant_frames_do_not_crash_the_model() {
     // The true silhouettes: the hull's own error only.
     assert!(scores.median_xy_m().unwrap() <= MAX_MEDIAN_XY_M, "{}", scores.summary());
     // Through the whole pipeline: the hull and the tracker.
-    let params = ispace::locate::LocateParams { training, ..Default::default() };
-    let located = ispace::locate::run_locate(&sequence, params, None, &|_| {}).unwrap();
+    let params = pipeline::locate::LocateParams { training, ..Default::default() };
+    let located = ispace::offline::run_locate(&Recording::new(sequence.clone()), params, None, &|_| {}).unwrap();
     let scores = located.scores.unwrap();
     assert_eq!((scores.id_switches, scores.missed, scores.false_positives), (0, 0, 0), "{scores:?}");
     assert!(scores.rmse_xy_m().unwrap() < 0.02, "{scores:?}");
     // The same frames taken as camera images: trained, run, no panic.
-    let as_images = run_hull(&sequence, &TrainingParams::default(), &HullParams::default(), None, &|_| {});
+    let as_images =
+        run_hull(&Recording::new(sequence.clone()), &TrainingParams::default(), &HullParams::default(), None, &|_| {});
     assert!(as_images.is_ok(), "{:?}", as_images.err());
 }
 
@@ -240,7 +262,7 @@ fn the_empty_room_can_be_named_by_time_or_by_a_clip() {
     let sequence = Sequence::open(&path).unwrap();
     let last_empty = sequence.streams()[0].frames[EMPTY_FRAMES - 1].timestamp_ns;
     let training = TrainingParams { empty_until_ns: Some(last_empty), ..TrainingParams::default() };
-    let run = run_hull(&sequence, &training, &HullParams::default(), None, &|_| {}).unwrap();
+    let run = run_hull(&Recording::new(sequence.clone()), &training, &HullParams::default(), None, &|_| {}).unwrap();
     assert!(
         run.training.iter().all(|m| *m == segmentation::TrainingMode::EmptyFrames(EMPTY_FRAMES)),
         "{:?}",
@@ -252,7 +274,10 @@ fn the_empty_room_can_be_named_by_time_or_by_a_clip() {
 
     let first = sequence.streams()[0].frames[0].timestamp_ns;
     let early = TrainingParams { empty_until_ns: Some(first - 1), ..TrainingParams::default() };
-    let error = run_hull(&sequence, &early, &HullParams::default(), None, &|_| {}).err().unwrap().to_string();
+    let error = run_hull(&Recording::new(sequence.clone()), &early, &HullParams::default(), None, &|_| {})
+        .err()
+        .unwrap()
+        .to_string();
     assert!(error.contains("no frame at or before"), "{error}");
 
     // A clip of the empty room: the scene's first frames rendered on their own.
@@ -263,8 +288,10 @@ fn the_empty_room_can_be_named_by_time_or_by_a_clip() {
     };
     let scene = Scene::preset(Preset::Single, &config).unwrap();
     let clip = write_fixture(&scene, &dir.path().join("clip"), FrameFormat::Png, &|_| {}).unwrap();
-    let training = TrainingParams { background_clip: Some(clip.clone()), ..TrainingParams::default() };
-    let run = run_hull(&sequence, &training, &HullParams::default(), None, &|_| {}).unwrap();
+    let with_clip = Recording::with_clip(sequence.clone(), Some(&clip));
+    let run = with_clip
+        .and_then(|r| run_hull(&r, &TrainingParams::default(), &HullParams::default(), None, &|_| {}))
+        .unwrap();
     assert!(run.training.iter().all(|m| *m == segmentation::TrainingMode::EmptyFrames(EMPTY_FRAMES)));
     let scores = run.scores.as_ref().unwrap();
     assert_eq!(scores.frames_all_found, scores.frames_with_robots, "{}", scores.summary());
@@ -275,8 +302,10 @@ fn the_empty_room_can_be_named_by_time_or_by_a_clip() {
     let mut darker = scene.clone();
     darker.gain = fixtures::LightGain::Pulse { from_s: -1.0, to_s: 1e6, gain: 0.88, ramp_s: 0.01 };
     let clip = write_fixture(&darker, &dir.path().join("darker"), FrameFormat::Png, &|_| {}).unwrap();
-    let training = TrainingParams { background_clip: Some(clip), ..TrainingParams::default() };
-    let run = run_hull(&sequence, &training, &HullParams::default(), None, &|_| {}).unwrap();
+    let with_clip = Recording::with_clip(sequence.clone(), Some(&clip));
+    let run = with_clip
+        .and_then(|r| run_hull(&r, &TrainingParams::default(), &HullParams::default(), None, &|_| {}))
+        .unwrap();
     for frame in &run.frames[..EMPTY_FRAMES] {
         assert!(frame.candidates.is_empty(), "candidates in the empty room at {}", frame.timestamp_ns);
     }
@@ -294,8 +323,12 @@ fn the_empty_room_can_be_named_by_time_or_by_a_clip() {
         &|_| {},
     )
     .unwrap();
-    let training = TrainingParams { background_clip: Some(other), ..TrainingParams::default() };
-    let error = run_hull(&sequence, &training, &HullParams::default(), None, &|_| {}).err().unwrap().to_string();
+    let with_clip = Recording::with_clip(sequence.clone(), Some(&other));
+    let error = with_clip
+        .and_then(|r| run_hull(&r, &TrainingParams::default(), &HullParams::default(), None, &|_| {}))
+        .err()
+        .unwrap()
+        .to_string();
     assert!(error.contains("160x120 there, 320x240 in the sequence"), "{error}");
     let three = SceneConfig { cameras: 3, ..config };
     let fewer = write_fixture(
@@ -305,7 +338,11 @@ fn the_empty_room_can_be_named_by_time_or_by_a_clip() {
         &|_| {},
     )
     .unwrap();
-    let training = TrainingParams { background_clip: Some(fewer), ..TrainingParams::default() };
-    let error = run_hull(&sequence, &training, &HullParams::default(), None, &|_| {}).err().unwrap().to_string();
+    let with_clip = Recording::with_clip(sequence.clone(), Some(&fewer));
+    let error = with_clip
+        .and_then(|r| run_hull(&r, &TrainingParams::default(), &HullParams::default(), None, &|_| {}))
+        .err()
+        .unwrap()
+        .to_string();
     assert!(error.contains("cam3"), "{error}");
 }

@@ -4,11 +4,13 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly by design
 
 use fixtures::{EMPTY_FRAMES, Preset, Scene, SceneConfig};
+use formats::{FrameFormat, Sequence};
 use ispace::fixture::write_fixture;
-use ispace::locate::{LocateParams, run_locate};
-use ispace::sequence::{FrameFormat, Sequence};
+use ispace::offline::{Recording, run_locate};
+use ispace_core::FrameSource;
+use ispace_core::Resolution;
+use pipeline::locate::LocateParams;
 use std::path::PathBuf;
-use visualhull::Resolution;
 
 /// At 320x240 a pixel covers twice the floor it does at 640x480; the 640x480 figures of the
 /// issue (4 mm, 1 mm/frame, 0.05 rad/s) are measured by `ispace locate` on full-size
@@ -35,7 +37,7 @@ fn frame_file(path: &std::path::Path, camera: &str, k: usize) -> PathBuf {
 fn a_robot_entering_the_empty_room_is_tracked_with_its_motion() {
     let (_dir, path) = fixture(Preset::Single, 30);
     let sequence = Sequence::open(&path).unwrap();
-    let run = run_locate(&sequence, LocateParams::default(), None, &|_| {}).unwrap();
+    let run = run_locate(&Recording::new(sequence.clone()), LocateParams::default(), None, &|_| {}).unwrap();
     assert_eq!(run.trajectory.frames.len(), 30);
     for frame in &run.trajectory.frames[..EMPTY_FRAMES] {
         assert!(frame.robots.is_empty(), "robots in the empty room at {}", frame.timestamp_ns);
@@ -77,9 +79,9 @@ fn the_full_method_beats_the_hull_tracker_on_velocity_and_yaw_rate() {
     let (_dir, path) = fixture(Preset::Single, 30);
     let sequence = Sequence::open(&path).unwrap();
     let causal = LocateParams { smooth: false, ..LocateParams::default() };
-    let full = run_locate(&sequence, causal.clone(), None, &|_| {}).unwrap().scores.unwrap();
+    let full = run_locate(&Recording::new(sequence.clone()), causal.clone(), None, &|_| {}).unwrap().scores.unwrap();
     let hull_only = LocateParams { hull_only: true, ..causal };
-    let hull = run_locate(&sequence, hull_only, None, &|_| {}).unwrap().scores.unwrap();
+    let hull = run_locate(&Recording::new(sequence.clone()), hull_only, None, &|_| {}).unwrap().scores.unwrap();
     let (fv, hv) = (full.rmse_velocity_m_per_frame().unwrap(), hull.rmse_velocity_m_per_frame().unwrap());
     assert!(fv < hv, "velocity {fv} vs hull tracker {hv}");
     let (fw, hw) = (full.rmse_yaw_rate_rad_s().unwrap(), hull.rmse_yaw_rate_rad_s().unwrap());
@@ -96,9 +98,9 @@ fn the_smoothed_tracks_are_more_accurate_than_the_causal_filter() {
     // sequence above: 7.7 mm smoothed, 7.4 causal): the robot is followed for 2.7 s here.
     let (_dir, path) = fixture(Preset::Single, 50);
     let sequence = Sequence::open(&path).unwrap();
-    let smoothed = run_locate(&sequence, LocateParams::default(), None, &|_| {}).unwrap();
+    let smoothed = run_locate(&Recording::new(sequence.clone()), LocateParams::default(), None, &|_| {}).unwrap();
     let causal_params = LocateParams { smooth: false, ..LocateParams::default() };
-    let causal = run_locate(&sequence, causal_params, None, &|_| {}).unwrap();
+    let causal = run_locate(&Recording::new(sequence.clone()), causal_params, None, &|_| {}).unwrap();
     let (s, c) = (smoothed.scores.as_ref().unwrap(), causal.scores.as_ref().unwrap());
     let (sxy, cxy) = (s.rmse_xy_m().unwrap(), c.rmse_xy_m().unwrap());
     assert!(sxy < cxy, "XY {sxy} m smoothed vs {cxy} m causal");
@@ -126,7 +128,7 @@ fn a_missing_frame_and_a_frozen_camera_do_not_stop_the_tracking() {
     std::fs::write(&csv, text.lines().filter(|l| !l.contains(&name)).map(|l| format!("{l}\n")).collect::<String>())
         .unwrap();
     let sequence = Sequence::open(&path).unwrap();
-    let run = run_locate(&sequence, LocateParams::default(), None, &|_| {}).unwrap();
+    let run = run_locate(&Recording::new(sequence.clone()), LocateParams::default(), None, &|_| {}).unwrap();
     assert_eq!(run.trajectory.frames.len(), 24);
     assert!(run.warnings.iter().any(|w| w.contains("frame left out")), "{:?}", run.warnings);
     let scores = run.scores.unwrap();
@@ -142,7 +144,7 @@ fn two_of_four_cameras_still_track_and_an_unknown_camera_is_refused() {
     let sequence = Sequence::open(&path).unwrap();
     let two = sequence.with_cameras(&["cam0".to_owned(), "cam2".to_owned()]).unwrap();
     assert_eq!(two.cameras().len(), 2);
-    let run = run_locate(&two, LocateParams::default(), None, &|_| {}).unwrap();
+    let run = run_locate(&Recording::new(two.clone()), LocateParams::default(), None, &|_| {}).unwrap();
     let scores = run.scores.unwrap();
     assert_eq!(scores.id_switches, 0);
     // Two opposite cameras carve a larger phantom: coarser, but the robot is followed.
@@ -198,11 +200,11 @@ fn the_locate_command_writes_the_trajectory_and_prints_the_errors() {
 /// Mean signed offset (px, image x and y) of the final regions' centroids from the true
 /// masks' over the frames and cameras where a robot shows whole.
 fn region_offsets(path: &std::path::Path) -> (f64, f64, usize) {
-    use ispace::locate::Locator;
+    use pipeline::locate::Locator;
     let sequence = Sequence::open(path).unwrap();
-    let mut locator = Locator::for_sequence(&sequence, LocateParams::default()).unwrap();
+    let mut locator = Locator::for_source(&sequence, LocateParams::default()).unwrap();
     let (mut sum, mut n) = ((0.0, 0.0), 0usize);
-    let mut measure = |frame: ispace::locate::LocatedFrame| {
+    let mut measure = |frame: pipeline::locate::LocatedFrame| {
         for (c, state) in frame.segmentation.iter().enumerate() {
             let Some(state) = state else { continue };
             let truth =
@@ -253,11 +255,11 @@ fn the_curves_leave_the_robots_cast_shadow_to_the_background() {
 /// must be the sequential ones, each one push later, and none lost at the end.
 #[test]
 fn the_pipelined_locator_gives_the_sequential_results() {
-    use ispace::locate::{LocatedFrame, Locator};
+    use pipeline::locate::{LocatedFrame, Locator};
     let (_dir, path) = fixture(Preset::TwoRobots, 24);
     let sequence = Sequence::open(&path).unwrap();
     let run = |pipelined: bool| -> (Vec<LocatedFrame>, Vec<usize>) {
-        let mut locator = Locator::for_sequence(&sequence, LocateParams::default()).unwrap().pipelined(pipelined);
+        let mut locator = Locator::for_source(&sequence, LocateParams::default()).unwrap().pipelined(pipelined);
         let (mut results, mut returned_at) = (Vec::new(), Vec::new());
         for (k, index) in sequence.frame_sets().iter().enumerate() {
             let located = locator.push_with(|| sequence.load_frame_set(index).unwrap());
@@ -295,10 +297,10 @@ fn the_pipelined_locator_gives_the_sequential_results() {
 /// greedy loop, and the robots keep being found on both sides.
 #[test]
 fn frame_sets_too_far_apart_in_time_are_located_by_their_hulls() {
-    use ispace::locate::Locator;
+    use pipeline::locate::Locator;
     let (_dir, path) = fixture(Preset::Single, 24);
     let sequence = Sequence::open(&path).unwrap();
-    let mut locator = Locator::for_sequence(&sequence, LocateParams::default()).unwrap();
+    let mut locator = Locator::for_source(&sequence, LocateParams::default()).unwrap();
     let pause_after = 16;
     let mut results = Vec::new();
     for (k, index) in sequence.frame_sets().iter().enumerate() {

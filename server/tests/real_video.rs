@@ -8,13 +8,14 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly by design
 
 use fixtures::{EMPTY_FRAMES, LightGain, Preset, Scene, SceneConfig};
-use ispace::evaluate::TrajectoryScores;
+use formats::{FrameFormat, Sequence};
 use ispace::fixture::write_fixture;
-use ispace::hull::TrainingParams;
-use ispace::locate::{LocateParams, LocateRun, run_locate};
-use ispace::sequence::{FrameFormat, Sequence};
+use ispace::offline::{LocateRun, Recording, run_locate};
+use ispace_core::Resolution;
+use pipeline::evaluate::TrajectoryScores;
+use pipeline::hull::TrainingParams;
+use pipeline::locate::LocateParams;
 use std::path::{Path, PathBuf};
-use visualhull::Resolution;
 
 /// `single` at 320x240 reaches 8.1 mm XY; the real-video presets may be 1.5 times that.
 const MAX_RMSE_XY_M: f64 = 0.012;
@@ -38,8 +39,13 @@ fn write(scene: &Scene, dir: &Path, name: &str, format: FrameFormat) -> PathBuf 
 }
 
 fn locate(path: &Path, training: TrainingParams) -> (LocateRun, TrajectoryScores) {
-    let sequence = Sequence::open(path).unwrap();
-    let run = run_locate(&sequence, LocateParams { training, ..LocateParams::default() }, None, &|_| {}).unwrap();
+    locate_with_clip(path, None, training)
+}
+
+/// [`locate`] with the background learnt from the empty-room clip at `clip`.
+fn locate_with_clip(path: &Path, clip: Option<&Path>, training: TrainingParams) -> (LocateRun, TrajectoryScores) {
+    let recording = Recording::with_clip(Sequence::open(path).unwrap(), clip).unwrap();
+    let run = run_locate(&recording, LocateParams { training, ..LocateParams::default() }, None, &|_| {}).unwrap();
     let scores = run.scores.clone().unwrap();
     (run, scores)
 }
@@ -68,7 +74,7 @@ fn real_camera_jpeg_from_its_empty_start_and_from_a_darker_clip() {
     empty.frames = 15;
     empty.gain = LightGain::Pulse { from_s: -1.0, to_s: 1e6, gain: 0.9, ramp_s: 0.01 };
     let clip = write(&empty, dir.path(), "empty", jpeg);
-    let (_, scores) = locate(&path, TrainingParams { background_clip: Some(clip), ..TrainingParams::default() });
+    let (_, scores) = locate_with_clip(&path, Some(&clip), TrainingParams::default());
     assert_every_robot_and_nothing_else(&scores);
     assert!(scores.rmse_xy_m().unwrap() <= MAX_CLIP_RMSE_XY_M, "{scores:?}");
 }
@@ -112,7 +118,7 @@ fn people_are_other_objects_and_the_robot_among_them_is_kept() {
     let sequence = Sequence::open(&path).unwrap();
     let mut tall = LocateParams::default();
     tall.hull.max_robot_height_m = 1.5;
-    let as_robots = run_locate(&sequence, tall, None, &|_| {}).unwrap().scores.unwrap();
+    let as_robots = run_locate(&Recording::new(sequence.clone()), tall, None, &|_| {}).unwrap().scores.unwrap();
     assert!(as_robots.false_positives > 0, "{as_robots:?}");
     // No other object where the robot is: they are the people (and pieces of them).
     for (k, frame) in run.trajectory.frames.iter().enumerate() {
@@ -142,8 +148,7 @@ fn an_empty_room_clip_under_an_uneven_exposure_change() {
     empty.gain = LightGain::Pulse { from_s: -1.0, to_s: 1e6, gain: 0.9, ramp_s: 0.01 };
     empty.effects.vignetting = 0.25;
     let clip = write(&empty, dir.path(), "empty", FrameFormat::Png);
-    let training = TrainingParams { background_clip: Some(clip), ..TrainingParams::default() };
-    let (_, scores) = locate(&path, training);
+    let (_, scores) = locate_with_clip(&path, Some(&clip), TrainingParams::default());
     assert_every_robot_and_nothing_else(&scores);
     assert!(scores.rmse_xy_m().unwrap() <= MAX_RMSE_XY_M, "{scores:?}");
 }

@@ -4,14 +4,14 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly by design
 
 use fixtures::{Preset, Renderer, Scene, SceneConfig};
+use formats::sensor_yaml::{SensorConfig, SensorYamlError};
+use formats::truth::{read_truth_depth, read_truth_mask, truth_depth_path, truth_mask_path};
+use formats::{FrameFormat, GroundTruthRow, Sequence, SequenceError, SequenceWriter, to_luma};
 use image::{DynamicImage, GrayImage, RgbImage};
-use ispace::fixture::{
-    ground_truth_rows, read_truth_depth, read_truth_mask, truth_depth_path, truth_mask_path, write_fixture,
-};
-use ispace::sequence::{FrameFormat, GroundTruthRow, Sequence, SequenceError, SequenceWriter, to_luma};
+use ispace::fixture::{ground_truth_rows, write_fixture};
+use ispace_core::FrameSource;
+use ispace_core::Resolution;
 use std::path::{Path, PathBuf};
-use visualhull::Resolution;
-use visualhull::sensor_yaml::{SensorConfig, SensorYamlError};
 
 fn small_scene(preset: Preset, frames: usize, cameras: usize) -> Scene {
     let config =
@@ -88,8 +88,7 @@ mod round_trip {
         assert_eq!(first.cameras(), second.cameras());
         for (a, b) in first.streams().iter().zip(second.streams()) {
             assert_eq!(a.sensor, b.sensor);
-            let times =
-                |s: &ispace::sequence::CameraStream| s.frames.iter().map(|f| f.timestamp_ns).collect::<Vec<_>>();
+            let times = |s: &formats::CameraStream| s.frames.iter().map(|f| f.timestamp_ns).collect::<Vec<_>>();
             assert_eq!(times(a), times(b));
         }
         assert_eq!(first.ground_truth().unwrap(), second.ground_truth().unwrap());

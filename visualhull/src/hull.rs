@@ -8,8 +8,9 @@
 //! that sees it, with one miss tolerated when 4 or more cameras see it; 26-connected
 //! components above a minimum volume are the robot candidates.
 
-use crate::{Camera, CameraArray};
-use image::{GrayImage, ImageBuffer, Luma};
+use image::{GrayImage, Luma};
+use ispace_core::DepthMap;
+use ispace_core::{Camera, CameraArray};
 use nalgebra::{Point2, Point3, Vector3};
 use rayon::prelude::*;
 use std::sync::OnceLock;
@@ -21,9 +22,6 @@ const BLOCK_VOXELS: usize = BLOCK * BLOCK * BLOCK;
 const NOT_SEEN: u32 = u32::MAX;
 /// Spacing of the floor samples that find the covered floor area (m).
 const COVERAGE_STEP_M: f64 = 0.05;
-
-/// A depth map: camera-frame Z (m) per pixel, 0 where there is none.
-pub type DepthMap = ImageBuffer<Luma<f32>, Vec<f32>>;
 
 /// Knobs of the carving.
 #[derive(Debug, Clone, PartialEq)]
@@ -1049,7 +1047,7 @@ fn slab(origin: &Point3<f64>, d: &Vector3<f64>, lo: &Point3<f64>, hi: &Point3<f6
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::{Distortion, Intrinsics, Resolution, look_at};
+    use ispace_core::{Distortion, Intrinsics, Resolution, look_at};
 
     fn ring(n: usize) -> CameraArray {
         CameraArray::new((0..n).map(|i| {

@@ -3,8 +3,8 @@
 
 use std::time::Instant;
 
+use ispace_core::Camera;
 use serde::Serialize;
-use visualhull::Camera;
 
 use super::arm::{Arm, Joints};
 use super::metrics::{ErrorStats, error_stats};

@@ -10,9 +10,9 @@
 
 use std::collections::BTreeMap;
 
+use ispace_core::{Camera, Distortion, Intrinsics, Resolution};
 use nalgebra::{Isometry3, IsometryMatrix3, Matrix3, Matrix4, Rotation3, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
-use visualhull::{Camera, Distortion, Intrinsics, Resolution};
 
 use super::ManipulatorError;
 use super::arm::{Arm, DhRow, Marker};
@@ -190,7 +190,7 @@ fn isometry_from_row_major(field: &str, values: &[f64]) -> Result<Isometry3<f64>
     if values.len() != 16 {
         return Err(bad(format!("{field} must have 16 numbers (4x4 row-major), got {}", values.len())));
     }
-    let pose = visualhull::pose_from_matrix(&Matrix4::from_row_slice(values))
+    let pose = ispace_core::pose_from_matrix(&Matrix4::from_row_slice(values))
         .map_err(|e| bad(format!("{field}: {}", e.to_string().replace("field `T_BS`: ", ""))))?;
     Ok(Isometry3::from_parts(pose.translation, UnitQuaternion::from_rotation_matrix(&pose.rotation)))
 }

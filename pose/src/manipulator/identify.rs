@@ -17,9 +17,9 @@
 //! parameter, and several fields per parameter when one length appears twice (the Scorbot's
 //! d5 is both the roll-axis offset and the height of the R sticker on the roll housing).
 
+use ispace_core::Camera;
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
-use visualhull::Camera;
 
 use super::ManipulatorError;
 use super::arm::Arm;

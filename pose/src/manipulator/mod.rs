@@ -34,7 +34,7 @@ pub enum ManipulatorError {
     BadDescription(String),
     /// A camera's numbers are invalid.
     #[error("bad camera: {0}")]
-    Camera(#[from] visualhull::CameraError),
+    Camera(#[from] ispace_core::CameraError),
     /// Neither `camera` nor `cameras` was given.
     #[error("no camera: give `camera` or a non-empty `cameras` list")]
     NoCamera,

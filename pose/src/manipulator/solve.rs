@@ -14,8 +14,8 @@
 //!   elbow-flipped pose, which puts the wrist at the same place, is solved too: the better one
 //!   wins, and when both fit the frame is flagged ambiguous.
 
+use ispace_core::Camera;
 use nalgebra::{DMatrix, DVector, Vector3};
-use visualhull::Camera;
 
 use super::ManipulatorError;
 use super::arm::{Arm, Joints};
@@ -576,7 +576,7 @@ mod tests {
     use super::super::arm::scorbot;
     use super::super::format::simplified_world_from_camera;
     use super::*;
-    use visualhull::{Distortion, Intrinsics, Resolution};
+    use ispace_core::{Distortion, Intrinsics, Resolution};
 
     fn paper_camera() -> Camera {
         Camera::new(
@@ -703,7 +703,7 @@ mod tests {
             Intrinsics { fu: 2500.0, fv: 2500.0, cu: 960.0, cv: 600.0 },
             Distortion { k1: -0.1, k2: 0.01, p1: 0.0, p2: 0.0, k3: 0.0 },
             Resolution { width: 1920, height: 1200 },
-            visualhull::look_at(
+            ispace_core::look_at(
                 &nalgebra::Point3::new(1.2, 0.6, 0.5),
                 &nalgebra::Point3::new(0.0, 0.1, 0.1),
                 &Vector3::z(),

@@ -54,8 +54,8 @@ impl Drop for Server {
 /// The fixture's true masks written as a sequence of binary silhouettes (what another
 /// segmenter would give), with the fixture's cameras and ground truth.
 pub fn masks_sequence(fixture: &Path, out: &Path) -> PathBuf {
-    use ispace::fixture::{read_truth_mask, truth_mask_path};
-    use ispace::sequence::{FrameFormat, Sequence, SequenceWriter};
+    use formats::truth::{read_truth_mask, truth_mask_path};
+    use formats::{FrameFormat, Sequence, SequenceWriter};
     let sequence = Sequence::open(fixture).unwrap();
     let sensors: Vec<_> = sequence.streams().iter().map(|s| (s.id.clone(), s.sensor.clone())).collect();
     let writer = SequenceWriter::create(out, &sensors, FrameFormat::Png).unwrap();

@@ -1,30 +1,13 @@
 //! `groundtruth/data.csv`: the true state of every robot per frame.
 
-use super::SequenceError;
+use crate::SequenceError;
+pub use ispace_core::GroundTruthRow;
 use std::io::Write as _;
 use std::path::Path;
 
 /// The header line, exactly as the design README fixes it.
 pub const GROUND_TRUTH_HEADER: &str = "#timestamp [ns],robot,p_x [m],p_y [m],p_z [m],yaw [rad],\
 v_x [m s^-1],v_y [m s^-1],v_z [m s^-1],w_x [rad s^-1],w_y [rad s^-1],w_z [rad s^-1]";
-
-/// One robot at one instant. `position` is the centre of the robot's bounding box and
-/// `velocity` that point's velocity.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct GroundTruthRow {
-    /// Timestamp (ns) of the frame-set.
-    pub timestamp_ns: u64,
-    /// The robot's id.
-    pub robot: u32,
-    /// Position of the bounding-box centre (m, world).
-    pub position_m: [f64; 3],
-    /// Heading about world z (rad).
-    pub yaw_rad: f64,
-    /// Linear velocity of the centre (m/s).
-    pub velocity_m_s: [f64; 3],
-    /// Angular velocity (rad/s).
-    pub angular_velocity_rad_s: [f64; 3],
-}
 
 /// Reads a ground-truth file; rows must have 12 finite fields.
 pub fn read_ground_truth(path: &Path) -> Result<Vec<GroundTruthRow>, SequenceError> {
@@ -87,7 +70,7 @@ pub fn format_ground_truth(rows: &[GroundTruthRow]) -> String {
 
 /// The records of an ASL CSV file with their 1-based line numbers: `#` lines and blank
 /// lines are skipped, fields are split on commas and trimmed (ASL files quote nothing).
-pub(super) fn csv_records(text: &str) -> impl Iterator<Item = (u64, Vec<&str>)> {
+pub(crate) fn csv_records(text: &str) -> impl Iterator<Item = (u64, Vec<&str>)> {
     text.lines().enumerate().filter_map(|(i, line)| {
         let line = line.trim();
         (!line.is_empty() && !line.starts_with('#')).then(|| (i as u64 + 1, line.split(',').map(str::trim).collect()))

@@ -6,17 +6,16 @@
 //! gain: covered, blinded, lights off) or whose frame is frozen is left out of the carving
 //! for that frame-set, so one bad camera cannot empty the grid.
 
-use crate::sequence::{DecodedFrames, FrameSet, LumaImage, Sequence, SequenceError};
+use ispace_core::{CameraArray, ChromaImage, DecodedFrames, Frame, FrameSet, FrameSource, LumaImage};
 use rayon::prelude::*;
 use segmentation::background::{
-    ChromaImage, LEADING_TRAINING_FRAMES, frozen_sample, is_frozen, shows_empty_start, training_indices,
+    LEADING_TRAINING_FRAMES, frozen_sample, is_frozen, shows_empty_start, training_indices,
 };
 use segmentation::{BackgroundModel, BackgroundParams, SegmentScratch, Silhouette};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use thiserror::Error;
-use visualhull::CameraArray;
-use visualhull::hull::{CandidateProjection, CandidateVolume, GridSpec, HullParams, RobotCandidate, VoxelTables};
+use visualhull::{CandidateProjection, CandidateVolume, GridSpec, HullParams, RobotCandidate, VoxelTables};
 
 /// Foreground fraction above which a silhouette is degenerate.
 pub const DEGENERATE_FRACTION: f32 = 0.5;
@@ -27,9 +26,9 @@ pub const PLAUSIBLE_GAIN: (f32, f32) = (0.25, 4.0);
 /// Why the hull stage cannot start.
 #[derive(Debug, Error)]
 pub enum HullError {
-    /// Reading the sequence failed.
+    /// A frame could not be had.
     #[error(transparent)]
-    Sequence(#[from] SequenceError),
+    Frame(#[from] ispace_core::FrameError),
     /// A camera has no frames to learn its background from.
     #[error("camera {0} has no frames to train its background model on")]
     NoTrainingFrames(String),
@@ -40,14 +39,6 @@ pub enum HullError {
         camera: String,
         /// What went wrong.
         source: segmentation::background::BackgroundError,
-    },
-    /// The empty-room clip cannot serve this sequence.
-    #[error("background clip {path}: {reason}")]
-    BackgroundClip {
-        /// The clip's folder.
-        path: std::path::PathBuf,
-        /// Why.
-        reason: String,
     },
     /// `--empty-until` is before a camera's first frame.
     #[error("camera {camera} has no frame at or before the empty-room time {until_ns} ns")]
@@ -141,28 +132,23 @@ pub struct TrainingParams {
     /// The recording's frames up to this time (ns, inclusive) show the empty room: the models
     /// learn from them, whatever the detection would say.
     pub empty_until_ns: Option<u64>,
-    /// A separate recording of the empty room (an ASL folder holding every camera of the
-    /// sequence, same ids and sizes): the models learn from it.
-    pub background_clip: Option<std::path::PathBuf>,
 }
 
 /// One camera's training frames: `(frame index, luma, colour)`.
 type TrainingFrames = Vec<(usize, LumaImage, Option<ChromaImage>)>;
 
-/// Decodes the frames `indices` of camera `c` of `sequence`; unreadable ones are left out
+/// Decodes the frames `indices` of camera `c` of `source`; unreadable ones are left out
 /// with a warning, not fatal.
 fn decode_training_frames(
-    sequence: &Sequence,
+    source: &dyn FrameSource,
     c: usize,
     indices: &[usize],
     frames: &mut TrainingFrames,
     warnings: &mut Vec<String>,
 ) {
-    let Some(stream) = sequence.streams().get(c) else { return };
-    for &i in indices {
-        let Some(frame) = stream.frames.get(i) else { continue };
-        match sequence.load_colour(c, frame) {
-            Ok((luma, chroma)) => frames.push((i, luma, chroma)),
+    for &i in indices.iter().filter(|&&i| i < source.frame_count(c)) {
+        match source.frame(c, i) {
+            Ok(Frame { luma, chroma }) => frames.push((i, luma, chroma)),
             Err(e) => warnings.push(format!("training frame left out: {e}")),
         }
     }
@@ -177,85 +163,62 @@ fn spread_indices(count: usize) -> Vec<usize> {
 impl HullStage {
     /// Trains the background models of every camera on its first frames (see
     /// [`training_indices`]) and precomputes the voxel tables over the covered floor.
-    pub fn train(sequence: &Sequence, background: &BackgroundParams, hull: HullParams) -> Result<Self, HullError> {
-        Self::train_keeping_frames(sequence, &TrainingParams::default(), background, hull).map(|(stage, _)| stage)
+    pub fn train(source: &dyn FrameSource, background: &BackgroundParams, hull: HullParams) -> Result<Self, HullError> {
+        Self::train_keeping_frames(source, None, &TrainingParams::default(), background, hull).map(|(stage, _)| stage)
     }
 
-    /// Trains as `training` says ([`Self::train`] by default), returning also the leading
-    /// frames it decoded (at most [`LEADING_TRAINING_FRAMES`] per camera), which the run then
-    /// need not decode again.
+    /// Trains as `training` says ([`Self::train`] by default), or on `clip`, a separate
+    /// recording of the empty room with the same cameras (ids and sizes), when there is one.
+    /// Returns also the leading frames it decoded of `source` (at most
+    /// [`LEADING_TRAINING_FRAMES`] per camera), which the run then need not decode again.
+    ///
+    /// This is the one place where training frames are chosen, for recordings and live
+    /// frame-sets alike: the empty-start test, the training indices and the chroma learning.
     pub fn train_keeping_frames(
-        sequence: &Sequence,
+        source: &dyn FrameSource,
+        clip: Option<&dyn FrameSource>,
         training: &TrainingParams,
         background: &BackgroundParams,
         hull: HullParams,
     ) -> Result<(Self, DecodedFrames), HullError> {
+        let cameras = source.cameras();
         if training.masks {
-            return Ok((Self::for_masks(sequence.cameras().clone(), hull)?, DecodedFrames::default()));
+            return Ok((Self::for_masks(cameras.clone(), hull)?, DecodedFrames::default()));
         }
-        let clip = training
-            .background_clip
-            .as_deref()
-            .map(|path| -> Result<Sequence, HullError> {
-                let clip = Sequence::open(path)?;
-                let clip = clip
-                    .with_cameras(sequence.cameras().ids())
-                    .map_err(|e| HullError::BackgroundClip { path: path.to_owned(), reason: e.to_string() })?;
-                for (id, (ours, theirs)) in sequence
-                    .cameras()
-                    .ids()
-                    .iter()
-                    .zip(sequence.cameras().cameras().iter().zip(clip.cameras().cameras()))
-                {
-                    if ours.resolution() != theirs.resolution() {
-                        return Err(HullError::BackgroundClip {
-                            path: path.to_owned(),
-                            reason: format!(
-                                "camera {id} is {}x{} there, {}x{} in the sequence",
-                                theirs.resolution().width,
-                                theirs.resolution().height,
-                                ours.resolution().width,
-                                ours.resolution().height
-                            ),
-                        });
-                    }
-                }
-                Ok(clip)
-            })
-            .transpose()?;
         type Trained = (BackgroundModel, Vec<String>, TrainingFrames);
-        let trained = sequence
-            .streams()
+        let trained = cameras
+            .ids()
             .par_iter()
             .enumerate()
-            .map(|(c, stream)| -> Result<Trained, HullError> {
+            .map(|(c, id)| -> Result<Trained, HullError> {
                 let (mut frames, mut warnings) = (Vec::new(), Vec::new());
-                let known_empty = if let Some(clip) = &clip {
-                    let count = clip.streams().get(c).map_or(0, |s| s.frames.len());
-                    decode_training_frames(clip, c, &spread_indices(count), &mut frames, &mut warnings);
+                let known_empty = if let Some(clip) = clip {
+                    decode_training_frames(clip, c, &spread_indices(clip.frame_count(c)), &mut frames, &mut warnings);
                     true
                 } else if let Some(until) = training.empty_until_ns {
-                    let count = stream.frames.iter().take_while(|f| f.timestamp_ns <= until).count();
-                    decode_training_frames(sequence, c, &spread_indices(count), &mut frames, &mut warnings);
+                    let count = (0..source.frame_count(c))
+                        .take_while(|&i| source.timestamp_ns(c, i).is_some_and(|t| t <= until))
+                        .count();
+                    decode_training_frames(source, c, &spread_indices(count), &mut frames, &mut warnings);
                     if frames.is_empty() {
-                        return Err(HullError::NoEmptyFrames { camera: stream.id.clone(), until_ns: until });
+                        return Err(HullError::NoEmptyFrames { camera: id.clone(), until_ns: until });
                     }
                     true
                 } else {
                     // The leading frames first: when they show the empty space they are all the
                     // training takes, and the frames spread over the sequence for a robust
                     // training (four in five of them) are never decoded.
-                    let indices = training_indices(stream.frames.len());
+                    let indices = training_indices(source.frame_count(c));
                     let (leading, spread) = indices.split_at(LEADING_TRAINING_FRAMES.min(indices.len()));
-                    decode_training_frames(sequence, c, leading, &mut frames, &mut warnings);
+                    decode_training_frames(source, c, leading, &mut frames, &mut warnings);
                     let lumas: Vec<&LumaImage> = frames.iter().map(|(_, f, _)| f).collect();
                     if !shows_empty_start(&lumas, background) {
-                        decode_training_frames(sequence, c, spread, &mut frames, &mut warnings);
+                        decode_training_frames(source, c, spread, &mut frames, &mut warnings);
                     }
                     false
                 };
                 if frames.is_empty() {
-                    return Err(HullError::NoTrainingFrames(stream.id.clone()));
+                    return Err(HullError::NoTrainingFrames(id.clone()));
                 }
                 let lumas: Vec<&LumaImage> = frames.iter().map(|(_, f, _)| f).collect();
                 let trained = if known_empty {
@@ -263,8 +226,7 @@ impl HullStage {
                 } else {
                     BackgroundModel::train(&lumas, background.clone())
                 };
-                let mut model =
-                    trained.map_err(|source| HullError::Background { camera: stream.id.clone(), source })?;
+                let mut model = trained.map_err(|source| HullError::Background { camera: id.clone(), source })?;
                 // Colour frames: the shadow test may also use the background's colour.
                 let chroma: Vec<&ChromaImage> = frames.iter().filter_map(|(_, _, c)| c.as_ref()).collect();
                 if chroma.len() == frames.len() {
@@ -286,10 +248,10 @@ impl HullStage {
             models.push(model);
             warnings.extend(skipped);
             for (i, frame, chroma) in kept {
-                decoded.insert(c, i, frame, chroma);
+                decoded.insert(c, i, Frame { luma: frame, chroma });
             }
         }
-        let mut stage = Self::with_models(sequence.cameras().clone(), models, hull)?;
+        let mut stage = Self::with_models(cameras.clone(), models, hull)?;
         stage.warnings.extend(warnings);
         Ok((stage, decoded))
     }
@@ -501,7 +463,7 @@ impl HullStage {
 }
 
 /// A candidate of the given voxels: centroid, bounding box and volume.
-pub(crate) fn candidate_of(voxels: Vec<u32>, spec: &visualhull::hull::GridSpec) -> RobotCandidate {
+pub(crate) fn candidate_of(voxels: Vec<u32>, spec: &visualhull::GridSpec) -> RobotCandidate {
     let half = nalgebra::Vector3::repeat(0.5 * spec.cell_m);
     let (mut lo, mut hi, mut sum) = (
         nalgebra::Point3::from(nalgebra::Vector3::repeat(f64::INFINITY)),
@@ -547,7 +509,7 @@ const ROBOT_SPLIT_RADIUS_M: f64 = 0.35;
 fn split_tracked_robots(
     candidates: &mut Vec<RobotCandidate>,
     tracked_m: &[nalgebra::Point3<f64>],
-    spec: &visualhull::hull::GridSpec,
+    spec: &visualhull::GridSpec,
     params: &HullParams,
 ) {
     let min_voxels = (params.min_volume_m3 / spec.cell_m.powi(3)).ceil() as usize;
@@ -622,325 +584,4 @@ fn mask_silhouette(image: &LumaImage) -> Silhouette {
         shadows: Vec::new(),
         unexplained: Vec::new(),
     }
-}
-
-/// A candidate as written to `hull.json`.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct CandidateJson {
-    /// Centroid of the component (m).
-    pub centroid: [f64; 3],
-    /// Minimum corner of its bounding box (m).
-    pub bbox_min: [f64; 3],
-    /// Maximum corner (m).
-    pub bbox_max: [f64; 3],
-    /// Occupied volume (m³).
-    pub volume_m3: f64,
-}
-
-impl CandidateJson {
-    /// The JSON form of a candidate.
-    pub fn of(c: &RobotCandidate) -> Self {
-        Self {
-            centroid: c.centroid_m.coords.into(),
-            bbox_min: c.bbox_min_m.coords.into(),
-            bbox_max: c.bbox_max_m.coords.into(),
-            volume_m3: c.volume_m3,
-        }
-    }
-}
-
-/// One frame-set in `hull.json`.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct HullFrameJson {
-    /// The frame-set's time (ns).
-    pub timestamp_ns: u64,
-    /// Robot candidates, largest first.
-    pub candidates: Vec<CandidateJson>,
-    /// Cameras left out of the carving (degenerate or frozen), by id.
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub excluded_cameras: Vec<String>,
-    /// Objects too tall to be robots (`kind: other`: people, furniture).
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub others: Vec<CandidateJson>,
-}
-
-/// The whole of `hull.json`.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct HullJson {
-    /// Per frame-set, in time order.
-    pub frames: Vec<HullFrameJson>,
-}
-
-impl HullFrame {
-    /// The JSON form of this frame-set.
-    pub fn to_json(&self, cameras: &CameraArray) -> HullFrameJson {
-        HullFrameJson {
-            timestamp_ns: self.timestamp_ns,
-            candidates: self.candidates.iter().map(CandidateJson::of).collect(),
-            others: self.others.iter().map(CandidateJson::of).collect(),
-            excluded_cameras: self
-                .status
-                .iter()
-                .zip(cameras.ids())
-                .filter(|(s, _)| matches!(s, CameraStatus::Degenerate { .. } | CameraStatus::Frozen))
-                .map(|(_, id)| id.clone())
-                .collect(),
-        }
-    }
-
-    /// Writes, per camera, the silhouette, the candidate labels and the initial depth as
-    /// 8-bit PNGs for a person to look at: `<dir>/<camera>/<timestamp>_{silhouette,candidates,depth}.png`.
-    pub fn write_debug(&self, dir: &std::path::Path, cameras: &CameraArray) -> Result<(), SequenceError> {
-        use crate::sequence::{FrameFormat, encode_image};
-        for (c, id) in cameras.ids().iter().enumerate() {
-            let folder = dir.join(id);
-            std::fs::create_dir_all(&folder).map_err(SequenceError::io(&folder))?;
-            let ts = self.timestamp_ns;
-            if let Some(s) = &self.silhouettes[c] {
-                encode_image(&folder.join(format!("{ts}_silhouette.png")), &s.mask, FrameFormat::Png)?;
-            }
-            if let Some(p) = &self.projections[c] {
-                encode_image(
-                    &folder.join(format!("{ts}_candidates.png")),
-                    &labels_picture(&p.labels),
-                    FrameFormat::Png,
-                )?;
-                encode_image(&folder.join(format!("{ts}_depth.png")), &depth_picture(&p.depth), FrameFormat::Png)?;
-            }
-        }
-        Ok(())
-    }
-}
-
-/// Region labels in colour for a person to look at (black: background).
-pub(crate) fn labels_picture(labels: &image::GrayImage) -> image::RgbImage {
-    const PALETTE: [[u8; 3]; 6] =
-        [[230, 60, 50], [60, 120, 230], [60, 200, 90], [230, 190, 40], [180, 70, 200], [40, 200, 200]];
-    image::RgbImage::from_fn(labels.width(), labels.height(), |x, y| match labels.get_pixel(x, y).0[0] {
-        0 => image::Rgb([0, 0, 0]),
-        l => image::Rgb(PALETTE[(usize::from(l) - 1) % PALETTE.len()]),
-    })
-}
-
-/// A depth map as grey levels: near is bright, 0 where there is no depth.
-pub(crate) fn depth_picture(depth: &visualhull::hull::DepthMap) -> image::GrayImage {
-    let values = depth.as_raw().iter().filter(|d| **d > 0.0);
-    let (lo, hi) = values.fold((f32::INFINITY, 0.0f32), |(lo, hi), d| (lo.min(*d), hi.max(*d)));
-    image::GrayImage::from_fn(depth.width(), depth.height(), |x, y| {
-        let d = depth.get_pixel(x, y).0[0];
-        image::Luma([if d > 0.0 { (255.0 - 200.0 * (d - lo) / (hi - lo).max(1e-3)) as u8 } else { 0 }])
-    })
-}
-
-/// Everything a run over a sequence produced, for the command line and the benchmarks.
-pub struct HullRun {
-    /// Per frame-set output.
-    pub frames: Vec<HullFrameJson>,
-    /// Position scores, when the sequence has ground truth.
-    pub scores: Option<crate::evaluate::PositionScores>,
-    /// Depth-initialisation errors inside the true masks (m), when the sequence is a fixture.
-    pub depth_errors: crate::evaluate::ErrorHistogram,
-    /// Silhouette pixel counts against the true masks (true positives, false positives,
-    /// false negatives) over frame-sets with robots, when the sequence is a fixture.
-    pub silhouette_counts: [usize; 3],
-    /// Decode time and stage times per frame-set.
-    pub times: Vec<(Duration, StageTimes)>,
-    /// Training and table set-up time.
-    pub setup: Duration,
-    /// Decoding and processing of all frame-sets (no scoring, no debug output).
-    pub processing: Duration,
-    /// How each camera's background was trained.
-    pub training: Vec<segmentation::TrainingMode>,
-    /// Human-readable warnings (cameras left out and back in).
-    pub warnings: Vec<String>,
-    /// The voxel grid, for people: bounds, size and table memory.
-    pub grid: Option<String>,
-    /// On a fixture, the depth errors of the hull of the true masks (see
-    /// [`true_mask_hull_depth_errors`]).
-    pub depth_floor_errors: crate::evaluate::ErrorHistogram,
-}
-
-impl HullRun {
-    /// Silhouette F-measure against the true masks, when there were any.
-    pub fn silhouette_f_measure(&self) -> Option<f64> {
-        let [tp, fp, fneg] = self.silhouette_counts.map(|c| c as f64);
-        (tp + fp + fneg > 0.0).then(|| 2.0 * tp / (2.0 * tp + fp + fneg))
-    }
-}
-
-/// Runs the hull stage over a whole sequence. `progress` is called after every frame-set.
-/// Like [`crate::locate::run_locate`], as one task on rayon's pool.
-pub fn run_hull(
-    sequence: &Sequence,
-    training: &TrainingParams,
-    hull: &HullParams,
-    debug_dir: Option<&std::path::Path>,
-    progress: &(dyn Fn(usize) + Sync),
-) -> Result<HullRun, HullError> {
-    rayon::scope(|_| hull_sequence(sequence, training, hull, debug_dir, progress))
-}
-
-fn hull_sequence(
-    sequence: &Sequence,
-    training: &TrainingParams,
-    hull: &HullParams,
-    debug_dir: Option<&std::path::Path>,
-    progress: &(dyn Fn(usize) + Sync),
-) -> Result<HullRun, HullError> {
-    let setup_started = Instant::now();
-    let (mut stage, mut decoded) =
-        HullStage::train_keeping_frames(sequence, training, &BackgroundParams::default(), hull.clone())?;
-    let setup = setup_started.elapsed();
-    let spec = stage.tables().spec();
-    let dims = spec.dims();
-    let grid = Some(format!(
-        "{}x{}x{} voxels of {:.0} mm from ({:.2}, {:.2}, {:.2}) m, tables {:.0} MB",
-        dims[0],
-        dims[1],
-        dims[2],
-        spec.cell_m * 1e3,
-        spec.origin_m.x,
-        spec.origin_m.y,
-        spec.origin_m.z,
-        stage.tables().memory_bytes() as f64 / 1e6
-    ));
-    let truth = sequence.ground_truth()?;
-    let fixture_truth = crate::fixture::truth_dir(sequence.root()).is_dir();
-    let cameras = sequence.cameras().clone();
-    let mut scores = truth.as_ref().map(|_| crate::evaluate::PositionScores::default());
-    let mut depth_errors = crate::evaluate::ErrorHistogram::default();
-    let mut silhouette_counts = [0usize; 3];
-    let mut processing = Duration::ZERO;
-    let mut frames = Vec::new();
-    let mut times = Vec::new();
-    let mut warnings = stage.training_warnings().to_vec();
-    let mut last_status = vec![CameraStatus::Used; cameras.len()];
-    for (k, index) in sequence.frame_sets().iter().enumerate() {
-        let decode_started = Instant::now();
-        let (set, unreadable) = sequence.load_frame_set_reusing(index, &mut decoded);
-        let decode = decode_started.elapsed();
-        for error in unreadable {
-            warnings.push(format!("t={} ns: frame left out: {error}", index.timestamp_ns));
-        }
-        let frame = stage.process(&set);
-        processing += decode_started.elapsed();
-        for (c, status) in frame.status.iter().enumerate() {
-            let was_out = matches!(last_status[c], CameraStatus::Degenerate { .. } | CameraStatus::Frozen);
-            let is_out = matches!(status, CameraStatus::Degenerate { .. } | CameraStatus::Frozen);
-            if is_out != was_out {
-                let id = &cameras.ids()[c];
-                warnings.push(match status {
-                    CameraStatus::Degenerate { fraction, gain } => format!(
-                        "t={} ns: camera {id} left out: {:.0} % foreground, light gain {gain:.2}",
-                        frame.timestamp_ns,
-                        fraction * 100.0
-                    ),
-                    CameraStatus::Frozen => format!("t={} ns: camera {id} left out: frame frozen", frame.timestamp_ns),
-                    _ => format!("t={} ns: camera {id} back in use", frame.timestamp_ns),
-                });
-            }
-            if *status != CameraStatus::Missing {
-                last_status[c] = *status;
-            }
-        }
-        if let (Some(scores), Some(truth)) = (scores.as_mut(), truth.as_ref()) {
-            let rows: Vec<_> = truth
-                .iter()
-                .filter(|r| r.timestamp_ns.abs_diff(frame.timestamp_ns) <= sequence.default_tolerance_ns())
-                .copied()
-                .collect();
-            let estimates: Vec<_> = frame.candidates.iter().map(|c| c.centroid_m).collect();
-            scores.add(&estimates, &rows);
-        }
-        if fixture_truth {
-            for (c, projection) in frame.projections.iter().enumerate() {
-                let (Some(projection), Some(i)) = (projection, index.frames[c]) else { continue };
-                let id = &cameras.ids()[c];
-                let ts = sequence.streams()[c].frames[i].timestamp_ns;
-                let (Ok(mask), Ok(depth)) = (
-                    crate::fixture::read_truth_mask(&crate::fixture::truth_mask_path(sequence.root(), id, ts)),
-                    crate::fixture::read_truth_depth(&crate::fixture::truth_depth_path(sequence.root(), id, ts)),
-                ) else {
-                    continue;
-                };
-                depth_errors.add_depth_errors(projection.depth.as_raw(), depth.as_raw(), mask.as_raw());
-                if let Some(silhouette) = &frame.silhouettes[c]
-                    && mask.as_raw().iter().any(|m| *m != 0)
-                {
-                    for (found, truth) in silhouette.mask.as_raw().iter().zip(mask.as_raw()) {
-                        match (*found != 0, *truth != 0) {
-                            (true, true) => silhouette_counts[0] += 1,
-                            (true, false) => silhouette_counts[1] += 1,
-                            (false, true) => silhouette_counts[2] += 1,
-                            _ => {}
-                        }
-                    }
-                }
-            }
-        }
-        if let Some(dir) = debug_dir {
-            frame.write_debug(dir, &cameras)?;
-        }
-        frames.push(frame.to_json(&cameras));
-        times.push((decode, frame.times));
-        progress(k + 1);
-    }
-    let training = stage.models().iter().map(BackgroundModel::training).collect();
-    // Every third frame-set is plenty for a median.
-    let depth_floor_errors = if fixture_truth {
-        true_mask_hull_depth_errors(sequence, stage.tables(), 3)?
-    } else {
-        crate::evaluate::ErrorHistogram::default()
-    };
-    Ok(HullRun {
-        frames,
-        scores,
-        depth_errors,
-        silhouette_counts,
-        times,
-        setup,
-        processing,
-        training,
-        warnings,
-        grid,
-        depth_floor_errors,
-    })
-}
-
-/// The floor of the depth initialisation on a fixture: depth errors (m) of the visual hull
-/// carved from the *true* masks (perfect silhouettes) with the same tables, on every
-/// `step`-th frame-set. What the pipeline reaches beyond this is silhouette error; this
-/// itself is the phantom volume of the cameras' hull.
-pub fn true_mask_hull_depth_errors(
-    sequence: &Sequence,
-    tables: &VoxelTables,
-    step: usize,
-) -> Result<crate::evaluate::ErrorHistogram, SequenceError> {
-    use crate::fixture::{read_truth_depth, read_truth_mask, truth_depth_path, truth_mask_path};
-    let root = sequence.root();
-    let ids = sequence.cameras().ids();
-    let mut errors = crate::evaluate::ErrorHistogram::default();
-    for set in sequence.frame_sets().iter().step_by(step.max(1)) {
-        let masks = ids
-            .iter()
-            .map(|id| {
-                read_truth_mask(&truth_mask_path(root, id, set.timestamp_ns)).map(|m| {
-                    image::GrayImage::from_fn(m.width(), m.height(), |x, y| {
-                        image::Luma([if m.get_pixel(x, y).0[0] != 0 { 255 } else { 0 }])
-                    })
-                })
-            })
-            .collect::<Result<Vec<_>, _>>()?;
-        if masks.iter().all(|m| m.as_raw().iter().all(|v| *v == 0)) {
-            continue;
-        }
-        let grid = tables.carve(&masks.iter().map(Some).collect::<Vec<_>>());
-        let candidates = grid.components(tables.params().min_volume_m3);
-        for (c, id) in ids.iter().enumerate() {
-            let projection = tables.project_candidates(c, &candidates, &masks[c]);
-            let truth = read_truth_depth(&truth_depth_path(root, id, set.timestamp_ns))?;
-            errors.add_depth_errors(projection.depth.as_raw(), truth.as_raw(), masks[c].as_raw());
-        }
-    }
-    Ok(errors)
 }

@@ -1,13 +1,12 @@
 //! Live tracking from frame-sets as they arrive (`POST /framesets`): the first frame-sets
-//! train the background models (the room must be empty or the robots moving, as for a
-//! recorded sequence), then every frame-set goes through the [`Locator`].
+//! train the background models exactly as a recording's first frames do
+//! ([`HullStage::train_keeping_frames`] on them as a [`MemoryFrames`] source: the room must be
+//! empty or the robots moving), then every frame-set goes through the [`Locator`].
 
-use crate::hull::{HullError, HullStage};
+use crate::hull::{HullError, HullStage, TrainingParams};
 use crate::locate::{LocateParams, LocatedFrame, Locator};
-use crate::sequence::{FrameSet, LumaImage};
-use segmentation::BackgroundModel;
+use ispace_core::{CameraArray, FrameSet, MemoryFrames};
 use std::sync::Arc;
-use visualhull::CameraArray;
 
 /// Frame-sets collected before tracking starts: 1 s at 15 Hz.
 pub const LIVE_TRAINING_FRAME_SETS: usize = 15;
@@ -95,26 +94,22 @@ impl LiveTracker {
         if self.training.len() < self.need {
             return Ok(Vec::new());
         }
-        let mut models = Vec::with_capacity(self.cameras.len());
-        for (c, id) in self.cameras.ids().iter().enumerate() {
-            let frames: Vec<&LumaImage> = self.training.iter().filter_map(|s| s.images.get(c)?.as_ref()).collect();
-            if frames.is_empty() {
-                return Err(HullError::NoTrainingFrames(id.clone()));
-            }
-            let trained = if self.empty_room {
-                BackgroundModel::train_on_empty(&frames, self.params.background.clone())
-            } else {
-                BackgroundModel::train(&frames, self.params.background.clone())
-            };
-            let mut model = trained.map_err(|source| HullError::Background { camera: id.clone(), source })?;
-            let colour: Vec<&crate::sequence::ChromaImage> =
-                self.training.iter().filter_map(|s| s.chroma.get(c)?.as_ref()).collect();
-            if colour.len() == frames.len() {
-                model.learn_chroma(&colour);
-            }
-            models.push(model);
-        }
-        let stage = HullStage::with_models(self.cameras.clone(), models, self.params.hull.clone())?;
+        // Trained as a recording is: the collected frame-sets are its frames.
+        let buffer = MemoryFrames::new(self.cameras.clone(), std::mem::take(&mut self.training));
+        let training = TrainingParams {
+            // Told the room is empty: every collected frame is the empty room.
+            empty_until_ns: self.empty_room.then_some(u64::MAX),
+            ..self.params.training.clone()
+        };
+        let trained = HullStage::train_keeping_frames(
+            &buffer,
+            None,
+            &training,
+            &self.params.background,
+            self.params.hull.clone(),
+        );
+        self.training = buffer.into_sets();
+        let (stage, _) = trained?;
         let mut gaps: Vec<u64> =
             self.training.windows(2).map(|w| w[1].timestamp_ns.saturating_sub(w[0].timestamp_ns)).collect();
         gaps.sort_unstable();

@@ -5,15 +5,16 @@
 //! half-written sequence where a reader would find it; dropping an unfinished writer
 //! removes the staging folder.
 
-use super::{GroundTruthRow, SequenceError, write_ground_truth};
+use crate::SequenceError;
+use crate::groundtruth::{GroundTruthRow, write_ground_truth};
+use crate::sensor_yaml::{self, SensorConfig};
 use image::codecs::jpeg::JpegEncoder;
 use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 use image::{EncodableLayout, ImageBuffer, PixelWithColorType};
+use ispace_core::CameraArray;
 use std::io::{BufWriter, Write as _};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
-use visualhull::CameraArray;
-use visualhull::sensor_yaml::{self, SensorConfig};
 
 /// How frames are encoded.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

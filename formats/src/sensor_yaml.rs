@@ -7,8 +7,7 @@
 //! keys are ignored, so Kalibr and OpenCV exports load. Writing then reading gives back the
 //! same camera bit for bit.
 
-use crate::camera::pose_from_matrix;
-use crate::{Camera, CameraError, Distortion, Intrinsics, Resolution};
+use ispace_core::{Camera, CameraError, Distortion, Intrinsics, Resolution, pose_from_matrix};
 use nalgebra::Matrix4;
 use serde::Deserialize;
 use std::fmt::Write as _;
@@ -212,7 +211,7 @@ pub fn write(path: &Path, config: &SensorConfig) -> Result<(), SensorYamlError> 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::look_at;
+    use ispace_core::look_at;
     use nalgebra::{Point3, Vector3};
 
     /// EuRoC MH_01 cam0 as shipped (the pose there is the body-frame extrinsic).

@@ -1,8 +1,8 @@
-//! Recorded sequences in the EuRoC/ASL layout: reading, frame-set grouping, ground truth
-//! and writing.
+//! Recorded sequences in the EuRoC/ASL layout: reading (a [`FrameSource`]) and the
+//! folder's rules.
 //!
 //! ```text
-//! <seq>/camN/sensor.yaml       the camera (see visualhull::sensor_yaml)
+//! <seq>/camN/sensor.yaml       the camera (see crate::sensor_yaml)
 //! <seq>/camN/data.csv          "#timestamp [ns],filename", one row per frame
 //! <seq>/camN/data/<ts>.png     8-bit RGB or grey (PNG or JPEG)
 //! <seq>/groundtruth/data.csv   optional, see GroundTruthRow
@@ -12,27 +12,15 @@
 //! and CSV files and checks that every frame file exists; frames are decoded only when
 //! asked for.
 
-mod error;
-mod frameset;
-mod groundtruth;
-mod writer;
-
-pub use error::SequenceError;
-pub use frameset::{FrameSetIndex, group_frame_sets};
-pub use groundtruth::{
-    GROUND_TRUTH_HEADER, GroundTruthRow, format_ground_truth, parse_ground_truth, read_ground_truth, write_ground_truth,
+use crate::error::SequenceError;
+use crate::groundtruth::{GroundTruthRow, csv_records, read_ground_truth};
+use crate::sensor_yaml::{self, SensorConfig};
+use image::{DynamicImage, ImageBuffer};
+use ispace_core::{
+    CameraArray, ChromaImage, DecodedFrames, Frame, FrameError, FrameSet, FrameSetIndex, FrameSource, LumaImage,
+    decode_frame_set,
 };
-pub use writer::{FrameFormat, SequenceWriter, encode_image};
-
-use image::{DynamicImage, ImageBuffer, Luma};
-use rayon::prelude::*;
 use std::path::{Component, Path, PathBuf};
-use visualhull::CameraArray;
-use visualhull::sensor_yaml::{self, SensorConfig};
-
-/// A grey image with intensities in [0, 1] (BT.601 luma of RGB input).
-pub type LumaImage = ImageBuffer<Luma<f32>, Vec<f32>>;
-pub use segmentation::ChromaImage;
 
 /// One row of a camera's `data.csv`.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -62,47 +50,6 @@ impl CameraStream {
     /// Path of the camera's `data.csv`.
     pub fn csv_path(&self) -> PathBuf {
         self.dir.join("data.csv")
-    }
-}
-
-/// The decoded images of one frame-set; `images[c]` is `None` for a camera without a frame
-/// at this instant.
-#[derive(Debug, Clone, PartialEq)]
-pub struct FrameSet {
-    /// The frame-set's time (ns).
-    pub timestamp_ns: u64,
-    /// Per camera, its luminance image.
-    pub images: Vec<Option<LumaImage>>,
-    /// Per camera, its chromaticity when the frame is in colour (for the shadow test).
-    pub chroma: Vec<Option<ChromaImage>>,
-}
-
-/// Frames already decoded (the background training's), by camera and frame index, handed
-/// over once to the frame-set that holds them instead of being decoded again.
-#[derive(Debug, Default)]
-pub struct DecodedFrames {
-    frames: std::collections::HashMap<(usize, usize), (LumaImage, Option<ChromaImage>)>,
-}
-
-impl DecodedFrames {
-    /// Keeps camera `camera`'s frame `index`.
-    pub fn insert(&mut self, camera: usize, index: usize, luma: LumaImage, chroma: Option<ChromaImage>) {
-        self.frames.insert((camera, index), (luma, chroma));
-    }
-
-    /// Takes camera `camera`'s frame `index` out, if kept.
-    pub fn take(&mut self, camera: usize, index: usize) -> Option<(LumaImage, Option<ChromaImage>)> {
-        self.frames.remove(&(camera, index))
-    }
-
-    /// Frames kept.
-    pub fn len(&self) -> usize {
-        self.frames.len()
-    }
-
-    /// Whether none is kept.
-    pub fn is_empty(&self) -> bool {
-        self.frames.is_empty()
     }
 }
 
@@ -148,7 +95,7 @@ fn read_stream(dir: &Path, id: String) -> Result<CameraStream, SequenceError> {
     let text = std::fs::read_to_string(&csv_path).map_err(SequenceError::io(&csv_path))?;
     let data_dir = dir.join("data");
     let mut frames: Vec<FrameRef> = Vec::new();
-    for (row, record) in groundtruth::csv_records(&text) {
+    for (row, record) in csv_records(&text) {
         let bad = |problem: String| SequenceError::BadRow { path: csv_path.clone(), row, problem };
         if record.len() != 2 {
             return Err(bad(format!("expected 2 fields (timestamp, filename), found {}", record.len())));
@@ -271,48 +218,6 @@ impl Sequence {
         &self.streams
     }
 
-    /// The nominal frame period (ns): from the fastest camera's `rate_hz`, else the median
-    /// spacing of the timestamps; `None` for a sequence with at most one frame per camera
-    /// and no rate.
-    pub fn frame_period_ns(&self) -> Option<u64> {
-        let from_rate = self
-            .streams
-            .iter()
-            .filter_map(|s| s.sensor.rate_hz)
-            .fold(None, |m: Option<f64>, r| Some(m.map_or(r, |m| m.max(r))));
-        if let Some(rate) = from_rate {
-            return Some((1e9 / rate).round() as u64);
-        }
-        let mut gaps: Vec<u64> = self
-            .streams
-            .iter()
-            .flat_map(|s| s.frames.windows(2).map(|w| w[1].timestamp_ns - w[0].timestamp_ns))
-            .collect();
-        if gaps.is_empty() {
-            return None;
-        }
-        let middle = gaps.len() / 2;
-        Some(*gaps.select_nth_unstable(middle).1)
-    }
-
-    /// The default grouping tolerance: half the frame period (0 when unknown, i.e. exact
-    /// timestamps only).
-    pub fn default_tolerance_ns(&self) -> u64 {
-        self.frame_period_ns().map_or(0, |p| p / 2)
-    }
-
-    /// Frame-sets with the default tolerance.
-    pub fn frame_sets(&self) -> Vec<FrameSetIndex> {
-        self.frame_sets_with_tolerance(self.default_tolerance_ns())
-    }
-
-    /// Frame-sets grouping frames whose timestamps lie within `tolerance_ns` of each other.
-    pub fn frame_sets_with_tolerance(&self, tolerance_ns: u64) -> Vec<FrameSetIndex> {
-        let timestamps: Vec<Vec<u64>> =
-            self.streams.iter().map(|s| s.frames.iter().map(|f| f.timestamp_ns).collect()).collect();
-        group_frame_sets(&timestamps, tolerance_ns)
-    }
-
     /// Decodes one frame of camera `camera` to luminance, checking its size against
     /// `sensor.yaml`.
     pub fn load(&self, camera: usize, frame: &FrameRef) -> Result<LumaImage, SequenceError> {
@@ -350,58 +255,18 @@ impl Sequence {
         Ok((image, chroma))
     }
 
-    /// Decodes the frames of one frame-set, cameras in parallel.
+    /// Decodes the frames of one frame-set, cameras in parallel; the first frame that cannot
+    /// be read fails it (the pipeline's drivers use [`ispace_core::decode_frame_set`], which
+    /// leaves such a frame out instead).
     pub fn load_frame_set(&self, set: &FrameSetIndex) -> Result<FrameSet, SequenceError> {
-        let (frames, mut errors) = self.load_frame_set_lenient(set);
-        if errors.is_empty() { Ok(frames) } else { Err(errors.swap_remove(0)) }
-    }
-
-    /// Decodes the frames of one frame-set, cameras in parallel, leaving out (and returning
-    /// the error of) any frame that cannot be read, so one corrupt file costs one camera's
-    /// view of one instant rather than the whole run.
-    pub fn load_frame_set_lenient(&self, set: &FrameSetIndex) -> (FrameSet, Vec<SequenceError>) {
-        self.load_frame_set_reusing(set, &mut DecodedFrames::default())
-    }
-
-    /// [`Self::load_frame_set_lenient`], taking the frames `decoded` holds out of it instead
-    /// of decoding them again.
-    pub fn load_frame_set_reusing(
-        &self,
-        set: &FrameSetIndex,
-        decoded: &mut DecodedFrames,
-    ) -> (FrameSet, Vec<SequenceError>) {
-        type Decoded = Option<(LumaImage, Option<ChromaImage>)>;
-        let kept: Vec<Decoded> =
-            set.frames.iter().enumerate().map(|(camera, index)| index.and_then(|i| decoded.take(camera, i))).collect();
-        let results: Vec<Result<Decoded, SequenceError>> = set
-            .frames
-            .par_iter()
-            .zip(kept.into_par_iter())
-            .enumerate()
-            .map(|(camera, (index, kept))| match (index, kept) {
-                (_, Some(frame)) => Ok(Some(frame)),
-                (Some(i), None) => match self.streams.get(camera).and_then(|s| s.frames.get(*i)) {
-                    Some(frame) => self.load_colour(camera, frame).map(Some),
-                    None => Err(SequenceError::NoSuchCamera { index: camera, count: self.streams.len() }),
-                },
-                (None, None) => Ok(None),
-            })
-            .collect();
-        let mut errors = Vec::new();
-        let (images, chroma) = results
-            .into_iter()
-            .map(|r| {
-                r.unwrap_or_else(|e| {
-                    errors.push(e);
-                    None
-                })
-            })
-            .map(|d| match d {
-                Some((luma, chroma)) => (Some(luma), chroma),
-                None => (None, None),
-            })
-            .unzip();
-        (FrameSet { timestamp_ns: set.timestamp_ns, images, chroma }, errors)
+        let (frames, errors) = decode_frame_set(self, set, &mut DecodedFrames::default());
+        match errors.into_iter().next() {
+            None => Ok(frames),
+            Some(error) => Err(match error.into_inner().downcast::<SequenceError>() {
+                Ok(error) => *error,
+                Err(other) => SequenceError::Source(other.to_string()),
+            }),
+        }
     }
 
     /// Path of the ground-truth file (which may not exist).
@@ -416,6 +281,55 @@ impl Sequence {
             return Ok(None);
         }
         read_ground_truth(&path).map(Some)
+    }
+}
+
+impl FrameSource for Sequence {
+    fn cameras(&self) -> &CameraArray {
+        &self.cameras
+    }
+
+    fn frame_count(&self, camera: usize) -> usize {
+        self.streams.get(camera).map_or(0, |s| s.frames.len())
+    }
+
+    fn timestamp_ns(&self, camera: usize, index: usize) -> Option<u64> {
+        Some(self.streams.get(camera)?.frames.get(index)?.timestamp_ns)
+    }
+
+    fn frame(&self, camera: usize, index: usize) -> Result<Frame, FrameError> {
+        let frame = self
+            .streams
+            .get(camera)
+            .and_then(|s| s.frames.get(index))
+            .ok_or(SequenceError::NoSuchCamera { index: camera, count: self.streams.len() })
+            .map_err(FrameError::new)?;
+        let (luma, chroma) = self.load_colour(camera, frame).map_err(FrameError::new)?;
+        Ok(Frame { luma, chroma })
+    }
+
+    /// The nominal frame period (ns): from the fastest camera's `rate_hz`, else the median
+    /// spacing of the timestamps; `None` for a sequence with at most one frame per camera
+    /// and no rate.
+    fn frame_period_ns(&self) -> Option<u64> {
+        let from_rate = self
+            .streams
+            .iter()
+            .filter_map(|s| s.sensor.rate_hz)
+            .fold(None, |m: Option<f64>, r| Some(m.map_or(r, |m| m.max(r))));
+        if let Some(rate) = from_rate {
+            return Some((1e9 / rate).round() as u64);
+        }
+        let mut gaps: Vec<u64> = self
+            .streams
+            .iter()
+            .flat_map(|s| s.frames.windows(2).map(|w| w[1].timestamp_ns - w[0].timestamp_ns))
+            .collect();
+        if gaps.is_empty() {
+            return None;
+        }
+        let middle = gaps.len() / 2;
+        Some(*gaps.select_nth_unstable(middle).1)
     }
 }
 

@@ -1,4 +1,19 @@
-//! Grouping the frames of N cameras into synchronised frame-sets by timestamp.
+//! Frame-sets: the frames of N cameras at one instant, and grouping per-camera timestamps
+//! into them.
+
+use crate::{ChromaImage, LumaImage};
+
+/// The decoded images of one frame-set; `images[c]` is `None` for a camera without a frame
+/// at this instant.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameSet {
+    /// The frame-set's time (ns).
+    pub timestamp_ns: u64,
+    /// Per camera, its luminance image.
+    pub images: Vec<Option<LumaImage>>,
+    /// Per camera, its chromaticity when the frame is in colour (for the shadow test).
+    pub chroma: Vec<Option<ChromaImage>>,
+}
 
 /// Which frame of each camera belongs to one instant. `frames[c]` is the index into camera
 /// `c`'s frame list, or `None` when that camera has no frame at this instant.

@@ -23,7 +23,7 @@
 //! the centroid of its hull carved again from the final curves (each voxel must project into
 //! the robot's refined region in every camera that sees it, one miss tolerated from four
 //! cameras), without the hull's phantom roof and floor skirt
-//! ([`visualhull::hull::body_centre`]). That refined hull also gives the body's footprint
+//! ([`visualhull::body_centre`]). That refined hull also gives the body's footprint
 //! which tells the robot's pixels from the dark floor at its foot. Its velocity is the
 //! motion's, moved to that point. (Carving further by the refined depths was tried and made
 //! positions worse: depth from a robot's own motion is observable only to some centimetres
@@ -31,8 +31,8 @@
 
 use crate::hull::{CameraStatus, HullError, HullFrame, HullStage};
 use crate::position::{BodyFootprint, centroid_position};
-use crate::sequence::{DecodedFrames, FrameSet, Sequence};
 use crate::track::{Measurement, TrackState, Tracker, TrackerParams};
+use ispace_core::{DecodedFrames, FrameSet, FrameSource};
 use nalgebra::{Point3, Rotation3, Vector3};
 use rayon::prelude::*;
 use segmentation::BackgroundParams;
@@ -44,7 +44,7 @@ use std::borrow::Borrow;
 use std::collections::VecDeque;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
-use visualhull::hull::{CandidateProjection, CandidateVolume, HullParams, RobotCandidate, VoxelTables};
+use visualhull::{CandidateProjection, CandidateVolume, HullParams, RobotCandidate, VoxelTables};
 
 /// Pipeline settings.
 #[derive(Debug, Clone, PartialEq)]
@@ -100,15 +100,16 @@ pub struct FloorOccupancy {
     /// Occupied cells as `[ix, iy]`.
     pub cells: Vec<[usize; 2]>,
     /// Objects too tall to be robots, seen in the same frame-set.
-    pub others: Vec<OtherJson>,
+    pub others: Vec<OtherObject>,
 }
 
-/// An object that is no robot (`kind: "other"`: a person, furniture): taller than
-/// [`visualhull::hull::HullParams::max_robot_height_m`]. Not tracked; reported per frame-set.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct OtherJson {
+/// An object that is no robot (a person, furniture): taller than
+/// [`visualhull::HullParams::max_robot_height_m`]. Not tracked; reported per frame-set.
+/// Serialised (for the page's map) as the trajectory JSON's `kind: "other"` entries are.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct OtherObject {
     /// Always `"other"`.
-    pub kind: String,
+    pub kind: &'static str,
     /// Centroid of its hull (m).
     pub position: [f64; 3],
     /// Minimum corner of its hull's bounding box (m).
@@ -117,11 +118,11 @@ pub struct OtherJson {
     pub bbox_max: [f64; 3],
 }
 
-impl OtherJson {
-    /// The JSON form of an object's hull.
+impl OtherObject {
+    /// An object's hull.
     pub fn of(candidate: &RobotCandidate) -> Self {
         Self {
-            kind: "other".to_owned(),
+            kind: "other",
             position: candidate.centroid_m.coords.into(),
             bbox_min: candidate.bbox_min_m.coords.into(),
             bbox_max: candidate.bbox_max_m.coords.into(),
@@ -131,7 +132,7 @@ impl OtherJson {
 
 impl FloorOccupancy {
     /// The floor cells of the robot candidates' and the other objects' voxels.
-    pub fn of(candidates: &[RobotCandidate], others: &[RobotCandidate], spec: &visualhull::hull::GridSpec) -> Self {
+    pub fn of(candidates: &[RobotCandidate], others: &[RobotCandidate], spec: &visualhull::GridSpec) -> Self {
         let mut cells: Vec<[usize; 2]> = candidates
             .iter()
             .chain(others)
@@ -149,7 +150,7 @@ impl FloorOccupancy {
             cell_m: spec.cell_m,
             size: [dims[0], dims[1]],
             cells,
-            others: others.iter().map(OtherJson::of).collect(),
+            others: others.iter().map(OtherObject::of).collect(),
         }
     }
 }
@@ -242,7 +243,7 @@ struct Solver {
 const MAX_LINEARISED_GAP_PERIODS: f64 = 2.5;
 
 /// Pyramid levels a camera needs for a robot at `speed_m_s` and `rate_hz`.
-pub fn pyramid_levels(cameras: &visualhull::CameraArray, speed_m_s: f64, rate_hz: f64) -> usize {
+pub fn pyramid_levels(cameras: &ispace_core::CameraArray, speed_m_s: f64, rate_hz: f64) -> usize {
     cameras
         .cameras()
         .iter()
@@ -259,19 +260,22 @@ pub fn pyramid_levels(cameras: &visualhull::CameraArray, speed_m_s: f64, rate_hz
 }
 
 impl Locator {
-    /// Trains the stage on a sequence and precomputes the cameras' tables.
-    pub fn for_sequence(sequence: &Sequence, params: LocateParams) -> Result<Self, HullError> {
-        Self::for_sequence_keeping_frames(sequence, params).map(|(locator, _)| locator)
+    /// Trains the stage on a recording's frames and precomputes the cameras' tables.
+    pub fn for_source(source: &dyn FrameSource, params: LocateParams) -> Result<Self, HullError> {
+        Self::for_source_keeping_frames(source, None, params).map(|(locator, _)| locator)
     }
 
-    /// [`Self::for_sequence`], returning also the frames the training decoded, for the run.
-    pub fn for_sequence_keeping_frames(
-        sequence: &Sequence,
+    /// [`Self::for_source`], the background learnt from `clip` when there is one (see
+    /// [`HullStage::train_keeping_frames`]), returning also the frames the training decoded,
+    /// for the run.
+    pub fn for_source_keeping_frames(
+        source: &dyn FrameSource,
+        clip: Option<&dyn FrameSource>,
         params: LocateParams,
     ) -> Result<(Self, DecodedFrames), HullError> {
         let (stage, decoded) =
-            HullStage::train_keeping_frames(sequence, &params.training, &params.background, params.hull.clone())?;
-        let rate = sequence.frame_period_ns().map_or(15.0, |p| 1e9 / p as f64);
+            HullStage::train_keeping_frames(source, clip, &params.training, &params.background, params.hull.clone())?;
+        let rate = source.frame_period_ns().map_or(15.0, |p| 1e9 / p as f64);
         Ok((Self::new(stage, rate, params), decoded))
     }
 
@@ -313,6 +317,19 @@ impl Locator {
     pub fn pipelined(mut self, on: bool) -> Self {
         self.pipelined = on;
         self
+    }
+
+    /// Keeps every track's history, so that [`Self::smoothed`] can revise the tracks over
+    /// the whole recording (offline runs).
+    pub fn keeping_history(mut self) -> Self {
+        self.solver.tracker = Tracker::with_history(self.solver.params.tracker);
+        self
+    }
+
+    /// The tracks revised by the fixed-interval smoother, by `(id, timestamp_ns)`; empty
+    /// unless [`Self::keeping_history`].
+    pub fn smoothed(&self) -> std::collections::HashMap<(u32, u64), TrackState> {
+        self.solver.tracker.smoothed()
     }
 
     /// The hull stage (background models, tables).
@@ -569,10 +586,10 @@ impl Solver {
             .map(|(candidate, region)| {
                 let label = region.label;
                 let body = refined_voxels(candidate, label, &states, tables);
-                let layers = visualhull::hull::body_layers(tables.spec(), &body);
+                let layers = visualhull::body_layers(tables.spec(), &body);
                 let hull_position = layers
                     .as_ref()
-                    .map_or(candidate.centroid_m, |l| visualhull::hull::body_centre_in(tables.spec(), &body, l));
+                    .map_or(candidate.centroid_m, |l| visualhull::body_centre_in(tables.spec(), &body, l));
                 let footprint = layers.as_ref().map(|l| BodyFootprint::of(tables.spec(), &body, l));
                 // The rays through the regions' centroids, triangulated: on `single`, tracked
                 // (when introduced), 4.8 / 6.0 mm XY / 3D against 5.2 / 6.4 for the refined
@@ -766,280 +783,9 @@ fn inside_grown_box(p: &Point3<f64>, candidate: &RobotCandidate, margin_m: f64) 
     (0..3).all(|i| p[i] >= lo[i] && p[i] <= hi[i])
 }
 
-/// One robot in the trajectory JSON (design README).
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct RobotJson {
-    /// Persistent id.
-    pub id: u32,
-    /// Body centre (m).
-    pub position: [f64; 3],
-    /// Velocity of that point (m/s).
-    pub velocity: [f64; 3],
-    /// Angular velocity (rad/s).
-    pub angular_velocity: [f64; 3],
-}
-
-impl RobotJson {
-    /// A track's state as written.
-    pub fn of(state: &TrackState) -> Self {
-        Self {
-            id: state.id,
-            position: state.position_m.coords.into(),
-            velocity: state.velocity_m_s.into(),
-            angular_velocity: state.angular_velocity_rad_s.into(),
-        }
-    }
-}
-
-/// One frame-set in the trajectory JSON.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct TrajectoryFrameJson {
-    /// Time (ns).
-    pub timestamp_ns: u64,
-    /// Robots seen.
-    pub robots: Vec<RobotJson>,
-    /// Other objects seen (people, furniture: `kind: other`).
-    #[serde(default, skip_serializing_if = "Vec::is_empty")]
-    pub others: Vec<OtherJson>,
-}
-
-/// The trajectory JSON written by `ispace locate` and served by the API.
-#[derive(Debug, Clone, PartialEq, Default, serde::Serialize, serde::Deserialize)]
-pub struct TrajectoryJson {
-    /// Per frame-set.
-    pub frames: Vec<TrajectoryFrameJson>,
-}
-
-impl LocatedFrame {
-    /// This frame-set in the trajectory JSON.
-    pub fn to_json(&self) -> TrajectoryFrameJson {
-        TrajectoryFrameJson {
-            timestamp_ns: self.timestamp_ns,
-            robots: self.robots.iter().map(RobotJson::of).collect(),
-            others: self.floor.others.clone(),
-        }
-    }
-
-    /// PNGs for a person to look at:
-    /// `<dir>/<camera>/<timestamp>_{regions,contours,depth,silhouette}.png` (final regions in
-    /// colour; region borders in white over the silhouette in grey; final depth, near bright;
-    /// what the curves were given from the background model: its silhouette 255, the pixels
-    /// it explains as shadows in either frame of the pair 96, both 176).
-    pub fn write_debug(
-        &self,
-        dir: &std::path::Path,
-        cameras: &visualhull::CameraArray,
-    ) -> Result<(), crate::sequence::SequenceError> {
-        use crate::hull::{depth_picture, labels_picture};
-        use crate::sequence::{FrameFormat, SequenceError, encode_image};
-        for (state, id) in self.segmentation.iter().zip(cameras.ids()) {
-            let Some(state) = state else { continue };
-            let folder = dir.join(id);
-            std::fs::create_dir_all(&folder).map_err(SequenceError::io(&folder))?;
-            let (w, h) = state.labels.dimensions();
-            let label_at = |x: i64, y: i64| {
-                (x >= 0 && y >= 0 && x < i64::from(w) && y < i64::from(h))
-                    .then(|| state.labels.get_pixel(x as u32, y as u32).0[0])
-            };
-            let contours = image::GrayImage::from_fn(w, h, |x, y| {
-                let l = state.labels.get_pixel(x, y).0[0];
-                let (xi, yi) = (i64::from(x), i64::from(y));
-                let edge = [(1, 0), (-1, 0), (0, 1), (0, -1)]
-                    .iter()
-                    .any(|(dx, dy)| label_at(xi + dx, yi + dy).is_some_and(|n| n != l));
-                let silhouette = state.silhouette.get_pixel(x, y).0[0] != 0;
-                image::Luma([if edge {
-                    255
-                } else if silhouette {
-                    70
-                } else {
-                    0
-                }])
-            });
-            let ts = self.timestamp_ns;
-            encode_image(&folder.join(format!("{ts}_regions.png")), &labels_picture(&state.labels), FrameFormat::Png)?;
-            encode_image(&folder.join(format!("{ts}_contours.png")), &contours, FrameFormat::Png)?;
-            encode_image(&folder.join(format!("{ts}_depth.png")), &depth_picture(&state.depth), FrameFormat::Png)?;
-            encode_image(&folder.join(format!("{ts}_silhouette.png")), &silhouette_picture(state), FrameFormat::Png)?;
-        }
-        Ok(())
-    }
-}
-
-/// The background model's verdicts as the curves saw them: silhouette 255, shadow 96 (a
-/// shadow in either frame of the pair, whose change the background region explains at no
-/// cost), both 176 (a silhouette pixel of frame t that is a shadow in frame t+1), else 0.
-fn silhouette_picture(state: &CameraState) -> image::GrayImage {
-    let mut picture = state.silhouette.clone();
-    for v in picture.iter_mut() {
-        *v = if *v != 0 { 255 } else { 0 };
-    }
-    let raw: &mut [u8] = picture.as_mut();
-    for &i in &state.shadows {
-        if let Some(v) = raw.get_mut(i as usize) {
-            *v = if *v == 255 { 176 } else { 96 };
-        }
-    }
-    picture
-}
-
-/// The outcome of [`run_locate`].
-#[derive(Debug, Clone)]
-pub struct LocateRun {
-    /// The trajectory.
-    pub trajectory: TrajectoryJson,
-    /// Scores, when the sequence has ground truth.
-    pub scores: Option<crate::evaluate::TrajectoryScores>,
-    /// Greedy iterations per frame pair with robots.
-    pub iterations: Vec<usize>,
-    /// Frame pairs whose loop met its tolerances.
-    pub converged: usize,
-    /// Regions whose motion was refused, with the reason.
-    pub refused: Vec<String>,
-    /// Per frame-set: decode time and stage times.
-    pub times: Vec<(Duration, LocateTimes)>,
-    /// Training and table precomputation.
-    pub setup: Duration,
-    /// Pyramid levels used.
-    pub levels: usize,
-    /// Problems met (frames left out, cameras excluded).
-    pub warnings: Vec<String>,
-}
-
-/// Runs the whole pipeline over a sequence. `progress` is called after every frame-set.
-///
-/// The run itself is one task on rayon's pool ([`rayon::scope`]), so that every parallel
-/// stage inside it starts from a worker thread. Started from another thread, each of the
-/// dozen parallel stages of a frame-set would hand its work to the pool and put the caller
-/// to sleep until it is done: a third thread on two cores, woken a thousand times a run
-/// (5 % of the wall time on `single`).
-pub fn run_locate(
-    sequence: &Sequence,
-    params: LocateParams,
-    debug_dir: Option<&std::path::Path>,
-    progress: &(dyn Fn(usize) + Sync),
-) -> Result<LocateRun, HullError> {
-    rayon::scope(|_| locate_sequence(sequence, params, debug_dir, progress))
-}
-
-fn locate_sequence(
-    sequence: &Sequence,
-    params: LocateParams,
-    debug_dir: Option<&std::path::Path>,
-    progress: &(dyn Fn(usize) + Sync),
-) -> Result<LocateRun, HullError> {
-    let setup_started = Instant::now();
-    let smooth = params.smooth;
-    // The training's decoded leading frames are the run's first frame-sets.
-    let (locator, mut decoded) = Locator::for_sequence_keeping_frames(sequence, params)?;
-    let mut locator = locator.pipelined(true);
-    if smooth {
-        locator.solver.tracker = Tracker::with_history(locator.solver.params.tracker);
-    }
-    let setup = setup_started.elapsed();
-    let truth = sequence.ground_truth()?;
-    let frame_s = sequence.frame_period_ns().map_or(1.0 / 15.0, |p| p as f64 * 1e-9);
-    let tolerance = sequence.default_tolerance_ns();
-    let mut run = LocateRun {
-        trajectory: TrajectoryJson::default(),
-        scores: truth.as_ref().map(|_| crate::evaluate::TrajectoryScores::default()),
-        iterations: Vec::new(),
-        converged: 0,
-        refused: Vec::new(),
-        times: Vec::new(),
-        setup,
-        levels: locator.levels(),
-        warnings: locator.stage().training_warnings().to_vec(),
-    };
-    let cameras = sequence.cameras().clone();
-    let record = |run: &mut LocateRun, frame: LocatedFrame, decode: Duration| -> Result<(), HullError> {
-        if let Some(outcome) = &frame.greedy {
-            run.iterations.push(outcome.iterations);
-            run.converged += usize::from(outcome.converged);
-            for region in &outcome.regions {
-                if let Err(e) = &region.motion {
-                    run.refused.push(format!("t={} ns: {e}", frame.timestamp_ns));
-                }
-            }
-        }
-        if let Some(dir) = debug_dir {
-            frame.write_debug(dir, &cameras)?;
-        }
-        // Scored once every frame is in: the smoother revises them.
-        run.trajectory.frames.push(frame.to_json());
-        run.times.push((decode, frame.times));
-        Ok(())
-    };
-    let mut decode_times = std::collections::VecDeque::new();
-    // Each result waits for the next one: a track confirmed there reports its first frame
-    // here too (offline, the confirmation need not cost a robot its first frame).
-    let mut held: Option<(LocatedFrame, Duration)> = None;
-    let mut record = |run: &mut LocateRun, next: Option<(LocatedFrame, Duration)>| -> Result<(), HullError> {
-        if let Some((mut frame, decode)) = held.take() {
-            if let Some((next, _)) = &next {
-                backfill_first_frames(&mut frame, next);
-            }
-            record(run, frame, decode)?;
-        }
-        held = next;
-        Ok(())
-    };
-    for (k, index) in sequence.frame_sets().iter().enumerate() {
-        let (mut decode_time, mut unreadable) = (Duration::ZERO, Vec::new());
-        // Decoded inside the push, beside the greedy loop of an earlier frame-set.
-        let located = locator.push_with(|| {
-            let decode_started = Instant::now();
-            let (set, errors) = sequence.load_frame_set_reusing(index, &mut decoded);
-            (decode_time, unreadable) = (decode_started.elapsed(), errors);
-            set
-        });
-        decode_times.push_back(decode_time);
-        for error in unreadable {
-            run.warnings.push(format!("t={} ns: frame left out: {error}", index.timestamp_ns));
-        }
-        if let Some(frame) = located {
-            let decode = decode_times.pop_front().unwrap_or_default();
-            record(&mut run, Some((frame, decode)))?;
-        }
-        progress(k + 1);
-    }
-    for frame in locator.finish() {
-        let decode = decode_times.pop_front().unwrap_or_default();
-        record(&mut run, Some((frame, decode)))?;
-    }
-    record(&mut run, None)?;
-    if smooth {
-        let smoothed = locator.solver.tracker.smoothed();
-        for frame in &mut run.trajectory.frames {
-            for robot in &mut frame.robots {
-                if let Some(state) = smoothed.get(&(robot.id, frame.timestamp_ns)) {
-                    *robot = RobotJson::of(state);
-                }
-            }
-        }
-    }
-    if let (Some(scores), Some(truth)) = (run.scores.as_mut(), truth.as_ref()) {
-        for frame in &run.trajectory.frames {
-            let rows: Vec<_> =
-                truth.iter().filter(|r| r.timestamp_ns.abs_diff(frame.timestamp_ns) <= tolerance).copied().collect();
-            let estimates: Vec<crate::evaluate::ScoredRobot> = frame
-                .robots
-                .iter()
-                .map(|r| crate::evaluate::ScoredRobot {
-                    id: r.id,
-                    position_m: Point3::from(Vector3::from(r.position)),
-                    velocity_m_s: Vector3::from(r.velocity),
-                    yaw_rate_rad_s: r.angular_velocity[2],
-                })
-                .collect();
-            scores.add(&estimates, &rows, frame_s);
-        }
-    }
-    Ok(run)
-}
-
-/// Adds to `frame` the tentative tracks that `next` reports confirmed.
-fn backfill_first_frames(frame: &mut LocatedFrame, next: &LocatedFrame) {
+/// Adds to `frame` the tentative tracks that `next` reports confirmed: offline, a track's
+/// confirmation one frame-set later need not cost a robot its first frame.
+pub fn backfill_first_frames(frame: &mut LocatedFrame, next: &LocatedFrame) {
     for state in &frame.tentative {
         let confirmed = next.robots.iter().any(|r| r.id == state.id);
         if confirmed && frame.robots.iter().all(|r| r.id != state.id) {

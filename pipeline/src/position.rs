@@ -26,7 +26,7 @@ use nalgebra::{Matrix3, Point3, Vector3};
 use rayon::prelude::*;
 use segmentation::constraint::CameraGeometry;
 use segmentation::greedy::CameraState;
-use visualhull::hull::{BodyLayers, GridSpec};
+use visualhull::{BodyLayers, GridSpec};
 
 /// A region this small is not measured (its centroid is a few pixels' noise).
 const MIN_REGION_PIXELS: usize = 40;
@@ -375,7 +375,7 @@ mod tests {
     use super::*;
     use fixtures::{Preset, Renderer, Scene, SceneConfig};
     use image::GrayImage;
-    use visualhull::hull::DepthMap;
+    use ispace_core::DepthMap;
 
     /// A square lying flat (a robot's top), seen obliquely: its para-perspective image about
     /// its centre is a parallelogram centred on the centre's image, so the centroid of the
@@ -383,7 +383,7 @@ mod tests {
     /// square misses the Jacobian's depth-gradient term, a visible offset here.
     #[test]
     fn the_mapped_centroid_of_an_oblique_square_is_its_centres_image() {
-        use visualhull::{Camera, Distortion, Intrinsics, Resolution, look_at};
+        use ispace_core::{Camera, Distortion, Intrinsics, Resolution, look_at};
         let pose = look_at(&Point3::new(0.4, -2.8, 2.4), &Point3::new(0.0, 0.0, 0.3), &Vector3::z()).unwrap();
         let intrinsics = Intrinsics { fu: 520.0, fv: 520.0, cu: 320.0, cv: 240.0 };
         let camera = Camera::new(intrinsics, Distortion::none(), Resolution { width: 640, height: 480 }, pose).unwrap();

@@ -1,8 +1,8 @@
 //! Errors of reading and writing recorded sequences.
 
+use crate::sensor_yaml::SensorYamlError;
 use std::path::PathBuf;
 use thiserror::Error;
-use visualhull::sensor_yaml::SensorYamlError;
 
 /// Why a sequence (or a part of it) cannot be read or written. Every variant names the file,
 /// and the row where a CSV row is at fault.
@@ -28,7 +28,7 @@ pub enum SequenceError {
         /// The sequence folder.
         path: PathBuf,
         /// What is wrong with the ids.
-        source: visualhull::ArrayError,
+        source: ispace_core::ArrayError,
     },
     /// A camera asked for by id is not in the sequence.
     #[error("no camera {id:?} in the sequence (it has {known})")]
@@ -38,6 +38,9 @@ pub enum SequenceError {
         /// The ids the sequence has.
         known: String,
     },
+    /// A frame failed for a reason that is not the sequence's own.
+    #[error("{0}")]
+    Source(String),
     /// A camera's `sensor.yaml` is unusable.
     #[error(transparent)]
     Sensor(#[from] SensorYamlError),
@@ -149,7 +152,8 @@ pub enum SequenceError {
 }
 
 impl SequenceError {
-    pub(crate) fn io(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> Self {
+    /// Maps an I/O error on `path` to [`SequenceError::Io`] naming it.
+    pub fn io(path: impl Into<PathBuf>) -> impl FnOnce(std::io::Error) -> Self {
         let path = path.into();
         move |source| Self::Io { path, source }
     }

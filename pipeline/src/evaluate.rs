@@ -1,6 +1,6 @@
 //! Scoring results against ground truth: position errors, detections, depth errors.
 
-use crate::sequence::GroundTruthRow;
+use ispace_core::GroundTruthRow;
 use nalgebra::Point3;
 
 /// A candidate farther than this (XY, m) from a true robot does not count as finding it:
