@@ -1,7 +1,10 @@
 //! Pose estimation: robots that carry their own camera (seed 000), from landmark sightings
 //! plus odometry, and manipulator joint angles from coloured markers seen by the fixed
-//! cameras (seed 002). Depends on `visualhull` for the camera model and the one-frame
+//! cameras (seed 002). Depends on `ispace-core` for the camera model and the one-frame
 //! landmark solution; used by `server`.
+//!
+//! Architecture invariant: poses from observations, numbers in and out; no file system, and
+//! nothing of the pipeline or the server (the arm's JSON types are plain serde data).
 //!
 //! - [`onboard`]: the onboard-camera tracker. [`onboard::track_ekf`] is an iterated EKF on the
 //!   6-DOF pose with odometry noise (estimated from the data) in prediction and reprojection

@@ -1,5 +1,8 @@
 //! Per-camera image analysis of the intelligent space (seed 001).
 //!
+//! Architecture invariant: images and camera tables in, arrays out; no file system, no file
+//! format, nothing of the pipeline's orchestration (that is `pipeline`).
+//!
 //! This crate owns the per-camera image analysis and the greedy minimisation of seed 001's
 //! energy. It depends on `ispace-core` for the camera geometry and image types and is used by `server`.
 //!
