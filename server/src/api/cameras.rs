@@ -1,0 +1,210 @@
+//! `/cameras`: the camera array (GET, PUT), landmark calibration, each camera's latest frame
+//! with its robots' regions drawn.
+
+use super::*;
+
+/// Robot colours of the status page (the same list as `web/app.js`).
+pub(super) const PAGE_COLOURS: [[u8; 3]; 10] = [
+    [0xf0, 0x88, 0x3e],
+    [0x58, 0xa6, 0xff],
+    [0x3f, 0xb9, 0x50],
+    [0xd2, 0xa8, 0xff],
+    [0xf7, 0x78, 0xba],
+    [0xe3, 0xb3, 0x41],
+    [0x56, 0xd4, 0xdd],
+    [0xff, 0x7b, 0x72],
+    [0xa5, 0xd6, 0xff],
+    [0x7e, 0xe7, 0x87],
+];
+
+/// The latest frame of a camera as JPEG, with each robot's final region outlined in its colour.
+pub(super) async fn latest_jpeg(
+    State(state): State<Arc<AppState>>,
+    UrlPath(id): UrlPath<String>,
+) -> Result<Response, Problem> {
+    let index = state
+        .cameras
+        .read()
+        .map_err(|_| Problem::internal("camera table poisoned"))?
+        .as_ref()
+        .and_then(|c| c.index_of(&id))
+        .ok_or_else(|| Problem::not_found(format!("no camera {id:?}")))?;
+    let view = state
+        .views
+        .read()
+        .map_err(|_| Problem::internal("view table poisoned"))?
+        .get(index)
+        .cloned()
+        .flatten()
+        .ok_or_else(|| Problem::not_found(format!("no live frame of {id} yet")))?;
+    let timestamp = view.timestamp_ns.to_string();
+    let bytes = tokio::task::spawn_blocking(move || draw_view(&view)).await.map_err(Problem::internal)??;
+    Ok((
+        [(header::CONTENT_TYPE, "image/jpeg".to_owned()), (header::CACHE_CONTROL, "no-store".to_owned())],
+        [("x-timestamp-ns", timestamp)],
+        bytes,
+    )
+        .into_response())
+}
+
+pub(super) fn draw_view(view: &CameraView) -> Result<Vec<u8>, Problem> {
+    let Some(Some(luma)) = view.images.images.get(view.camera) else {
+        return Err(Problem::not_found("no image"));
+    };
+    let (w, h) = luma.dimensions();
+    let mut rgb = image::RgbImage::from_fn(w, h, |x, y| {
+        let v = (luma.get_pixel(x, y).0[0].clamp(0.0, 1.0) * 255.0) as u8;
+        image::Rgb([v, v, v])
+    });
+    if let Some(labels) = &view.labels {
+        let at = |x: i64, y: i64| {
+            (x >= 0 && y >= 0 && x < i64::from(w) && y < i64::from(h))
+                .then(|| labels.get_pixel(x as u32, y as u32).0[0])
+        };
+        for y in 0..h {
+            for x in 0..w {
+                let l = labels.get_pixel(x, y).0[0];
+                if l == 0 {
+                    continue;
+                }
+                let (xi, yi) = (i64::from(x), i64::from(y));
+                let border = [(1, 0), (-1, 0), (0, 1), (0, -1)].iter().any(|(dx, dy)| at(xi + dx, yi + dy) != Some(l));
+                if border {
+                    let id = view.region_ids.get(usize::from(l) - 1).copied().unwrap_or(0);
+                    let colour =
+                        if id == 0 { [255, 255, 255] } else { PAGE_COLOURS[(id as usize - 1) % PAGE_COLOURS.len()] };
+                    rgb.put_pixel(x, y, image::Rgb(colour));
+                }
+            }
+        }
+    }
+    let mut bytes = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, 80).encode_image(&rgb).map_err(Problem::internal)?;
+    Ok(bytes)
+}
+
+/// The camera array as JSON: per camera its id and its `sensor.yaml` keys.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct CamerasJson {
+    /// Cameras.
+    pub cameras: Vec<CameraJson>,
+}
+
+/// One camera: its id and the EuRoC `sensor.yaml` keys (design README).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct CameraJson {
+    /// Id (`cam0`).
+    pub id: String,
+    /// The `sensor.yaml` keys.
+    #[serde(flatten)]
+    pub sensor: serde_json::Map<String, serde_json::Value>,
+}
+
+pub(super) async fn get_cameras(State(state): State<Arc<AppState>>) -> Result<Response, Problem> {
+    match state.lock_store()?.cameras()? {
+        Some(json) => Ok(([(header::CONTENT_TYPE, "application/json")], json).into_response()),
+        None => Err(Problem::not_found("no camera array configured: PUT /api/v1/cameras")),
+    }
+}
+
+pub(super) async fn put_cameras(
+    State(state): State<Arc<AppState>>,
+    body: axum::body::Bytes,
+) -> Result<Response, Problem> {
+    let parsed: CamerasJson = serde_json::from_slice(&body)
+        .map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("not a camera array: {e}")))?;
+    let array = camera_array(&parsed).map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, e))?;
+    let json = serde_json::to_string(&parsed).map_err(Problem::internal)?;
+    state.lock_store()?.put_cameras(&json)?;
+    if let Ok(mut cameras) = state.cameras.write() {
+        *cameras = Some(array.clone());
+    }
+    let _ = state.live.send(LiveMessage::Cameras(array));
+    Ok((StatusCode::OK, [(header::CONTENT_TYPE, "application/json")], json).into_response())
+}
+
+/// A camera pose as the `T_BS` key of `sensor.yaml` (4x4 row-major, camera to world).
+pub(super) fn t_bs_json(camera: &ispace_core::Camera) -> serde_json::Value {
+    let pose = camera.world_from_camera().to_homogeneous();
+    let data: Vec<f64> = (0..4).flat_map(|r| (0..4).map(move |c| pose[(r, c)])).collect();
+    serde_json::json!({"rows": 4, "cols": 4, "data": data})
+}
+
+impl CameraJson {
+    /// The JSON form of a camera's `sensor.yaml` (the format `PUT /cameras` takes).
+    pub fn from_sensor(id: &str, config: &formats::sensor_yaml::SensorConfig) -> Self {
+        let camera = &config.camera;
+        let i = camera.intrinsics();
+        let d = camera.distortion();
+        let mut coefficients = vec![d.k1, d.k2, d.p1, d.p2];
+        if d.k3 != 0.0 {
+            coefficients.push(d.k3);
+        }
+        let r = camera.resolution();
+        let mut sensor = serde_json::json!({
+            "sensor_type": "camera",
+            "T_BS": t_bs_json(camera),
+            "resolution": [r.width, r.height],
+            "camera_model": "pinhole",
+            "intrinsics": [i.fu, i.fv, i.cu, i.cv],
+            "distortion_model": "radial-tangential",
+            "distortion_coefficients": coefficients,
+        });
+        if let Some(rate) = config.rate_hz {
+            sensor["rate_hz"] = serde_json::json!(rate);
+        }
+        let sensor = match sensor {
+            serde_json::Value::Object(map) => map,
+            _ => serde_json::Map::new(),
+        };
+        Self { id: id.to_owned(), sensor }
+    }
+}
+
+/// Calibrates one camera of the array from landmarks and stores its new pose.
+pub(super) async fn calibrate_camera(
+    State(state): State<Arc<AppState>>,
+    UrlPath(id): UrlPath<String>,
+    body: axum::body::Bytes,
+) -> Result<Json<serde_json::Value>, Problem> {
+    let input: crate::calibrate::LandmarksJson = serde_json::from_slice(&body)
+        .map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("not a landmarks document: {e}")))?;
+    let store = state.lock_store()?;
+    let json = store
+        .cameras()?
+        .ok_or_else(|| Problem::new(StatusCode::CONFLICT, "no camera array configured: PUT /api/v1/cameras first"))?;
+    let mut parsed: CamerasJson = serde_json::from_str(&json).map_err(Problem::internal)?;
+    let array = camera_array(&parsed).map_err(Problem::internal)?;
+    let index = array.index_of(&id).ok_or_else(|| Problem::not_found(format!("no camera {id:?}")))?;
+    let (camera, estimate) = crate::calibrate::calibrate(&array.cameras()[index], &input)
+        .map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, format!("camera {id}: {e}")))?;
+    let t_bs = t_bs_json(&camera);
+    parsed.cameras[index].sensor.insert("T_BS".into(), t_bs.clone());
+    let updated = camera_array(&parsed).map_err(Problem::internal)?;
+    store.put_cameras(&serde_json::to_string(&parsed).map_err(Problem::internal)?)?;
+    drop(store);
+    if let Ok(mut cameras) = state.cameras.write() {
+        *cameras = Some(updated.clone());
+    }
+    let _ = state.live.send(LiveMessage::Cameras(updated));
+    let mut answer = crate::calibrate::summary(&estimate, input.landmarks.len());
+    answer["camera"] = serde_json::json!(id);
+    answer["T_BS"] = t_bs["data"].clone();
+    Ok(Json(answer))
+}
+
+/// Validates a camera array: every camera through the `sensor.yaml` reader.
+pub(super) fn camera_array(parsed: &CamerasJson) -> Result<CameraArray, String> {
+    if parsed.cameras.is_empty() {
+        return Err("the camera array is empty".into());
+    }
+    let mut cameras = Vec::new();
+    for camera in &parsed.cameras {
+        // JSON is YAML: the sensor.yaml reader validates every key (NaN, focal, T_BS, ...).
+        let text = serde_json::Value::Object(camera.sensor.clone()).to_string();
+        let config = formats::sensor_yaml::parse(&text, Path::new(&camera.id))
+            .map_err(|e| format!("camera {}: {e}", camera.id))?;
+        cameras.push((camera.id.clone(), config.camera));
+    }
+    CameraArray::new(cameras).map_err(|e| e.to_string())
+}

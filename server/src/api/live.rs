@@ -1,0 +1,233 @@
+//! The live path: `/framesets`, `/background`, `/live`, `/occupancy`, and the worker thread
+//! that runs the live tracker on the frame-sets in arrival order.
+
+use super::*;
+
+impl AppState {
+    fn publish_views(&self, result: &pipeline::live::LiveResult) {
+        let frame = &result.frame;
+        let Ok(mut views) = self.views.write() else { return };
+        views.resize(frame.status.len(), None);
+        let mut used = Vec::new();
+        let ids: Vec<String> =
+            self.cameras.read().ok().and_then(|c| c.as_ref().map(|c| c.ids().to_vec())).unwrap_or_default();
+        for (c, view) in views.iter_mut().enumerate() {
+            if result.images.images.get(c).is_some_and(Option::is_some) {
+                let labels = frame.segmentation.get(c).and_then(|s| s.as_ref()).map(|s| s.labels.clone());
+                *view = Some(CameraView {
+                    timestamp_ns: frame.timestamp_ns,
+                    images: Arc::clone(&result.images),
+                    camera: c,
+                    labels,
+                    region_ids: frame.region_ids.clone(),
+                });
+            }
+            if frame.status.get(c) == Some(&pipeline::hull::CameraStatus::Used)
+                && let Some(id) = ids.get(c)
+            {
+                used.push(id.clone());
+            }
+        }
+        if let Ok(mut occupancy) = self.occupancy.write() {
+            *occupancy = Some((frame.timestamp_ns, frame.floor.clone()));
+        }
+        let _ = self.events.send(ServerEvent::Frame { timestamp_ns: frame.timestamp_ns, cameras_used: used });
+    }
+}
+
+/// The live worker: frame-sets in arrival order through the live tracker.
+pub(super) fn run_live(state: &AppState, messages: &std::sync::mpsc::Receiver<LiveMessage>) {
+    let mut tracker: Option<LiveTracker> = None;
+    while let Ok(first) = messages.recv() {
+        // Real time: when frame-sets arrive faster than they are processed, only the newest
+        // waiting one is taken (camera changes are never skipped).
+        let mut message = first;
+        while let LiveMessage::FrameSet(_) = message {
+            match messages.try_recv() {
+                Ok(next) => message = next,
+                Err(_) => break,
+            }
+        }
+        match message {
+            LiveMessage::Cameras(cameras) => tracker = Some(LiveTracker::new(cameras, LocateParams::default())),
+            LiveMessage::Background(frame_sets) => {
+                if let Some(live) = &tracker {
+                    tracker = Some(LiveTracker::learning_empty_room(
+                        live.cameras().clone(),
+                        LocateParams::default(),
+                        frame_sets,
+                    ));
+                }
+            }
+            LiveMessage::FrameSet(set) => {
+                let Some(live) = tracker.as_mut() else { continue };
+                let pushed = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| live.push(set)));
+                match pushed {
+                    Err(panic) => {
+                        // A frame-set that crashes the pipeline costs the tracks, not the
+                        // server: start over with the same cameras.
+                        eprintln!("error: live tracking crashed, starting over: {}", panic_message(&*panic));
+                        tracker = Some(LiveTracker::new(live.cameras().clone(), LocateParams::default()));
+                    }
+                    Ok(Ok(results)) => {
+                        for result in results {
+                            state.publish_robots("live", &crate::offline::located_json(&result.frame));
+                            state.publish_views(&result);
+                        }
+                    }
+                    Ok(Err(e)) => {
+                        // Training failed (for instance a camera never sent a frame): start over.
+                        eprintln!("warning: live tracking: {e}");
+                        tracker = Some(LiveTracker::new(live.cameras().clone(), LocateParams::default()));
+                    }
+                }
+            }
+        }
+        if let Ok(mut s) = state.live_state.write() {
+            *s = tracker.as_ref().map(LiveTracker::state);
+        }
+    }
+}
+
+/// `POST /background`'s optional body.
+#[derive(Debug, Default, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct BackgroundRequest {
+    /// Frame-sets of the empty room to learn from.
+    frame_sets: Option<usize>,
+}
+
+/// Most frame-sets `POST /background` may ask for (a minute at 15 Hz): the training keeps
+/// them all in memory.
+pub(super) const MAX_BACKGROUND_FRAME_SETS: usize = 900;
+
+pub(super) async fn post_background(
+    State(state): State<Arc<AppState>>,
+    body: axum::body::Bytes,
+) -> Result<Response, Problem> {
+    let request: BackgroundRequest = if body.iter().all(u8::is_ascii_whitespace) {
+        BackgroundRequest::default()
+    } else {
+        serde_json::from_slice(&body).map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("body: {e}")))?
+    };
+    let frame_sets = request.frame_sets.unwrap_or(pipeline::live::LIVE_TRAINING_FRAME_SETS);
+    if !(2..=MAX_BACKGROUND_FRAME_SETS).contains(&frame_sets) {
+        return Err(Problem::new(
+            StatusCode::BAD_REQUEST,
+            format!("frame_sets {frame_sets}: between 2 and {MAX_BACKGROUND_FRAME_SETS}"),
+        ));
+    }
+    if state.cameras.read().map_err(|_| Problem::internal("camera table poisoned"))?.is_none() {
+        return Err(Problem::new(StatusCode::CONFLICT, "no camera array configured: PUT /api/v1/cameras first"));
+    }
+    state
+        .live
+        .send(LiveMessage::Background(frame_sets))
+        .map_err(|_| Problem::internal("the live worker has stopped"))?;
+    Ok((
+        StatusCode::ACCEPTED,
+        Json(serde_json::json!({"state": "training", "frame_sets": frame_sets, "empty_room": true})),
+    )
+        .into_response())
+}
+
+pub(super) async fn get_live(State(state): State<Arc<AppState>>) -> Result<Json<serde_json::Value>, Problem> {
+    let live = *state.live_state.read().map_err(|_| Problem::internal("live state poisoned"))?;
+    Ok(Json(match live {
+        Some(s) => serde_json::to_value(s).map_err(Problem::internal)?,
+        None => serde_json::json!({"state": "no cameras"}),
+    }))
+}
+
+/// A live frame-set: multipart, one image part per camera named by its id, and a
+/// `timestamp_ns` field. Cameras without a part are missing from the frame-set.
+pub(super) async fn post_frameset(
+    State(state): State<Arc<AppState>>,
+    mut multipart: axum::extract::Multipart,
+) -> Result<Response, Problem> {
+    let mut timestamp_ns = None;
+    // The whole body is read before anything is refused: an answer sent over an unread body
+    // makes the client's next request on the same connection fail.
+    let mut named: Vec<(String, axum::body::Bytes)> = Vec::new();
+    while let Some(field) =
+        multipart.next_field().await.map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("multipart: {e}")))?
+    {
+        let name = field.name().unwrap_or_default().to_owned();
+        let data =
+            field.bytes().await.map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("part {name:?}: {e}")))?;
+        if name == "timestamp_ns" {
+            let text = std::str::from_utf8(&data).unwrap_or_default().trim().to_owned();
+            timestamp_ns = Some(
+                text.parse::<u64>()
+                    .map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("timestamp_ns {text:?}: {e}")))?,
+            );
+            continue;
+        }
+        named.push((name, data));
+    }
+    let cameras =
+        state.cameras.read().map_err(|_| Problem::internal("camera table poisoned"))?.clone().ok_or_else(|| {
+            Problem::new(StatusCode::CONFLICT, "no camera array configured: PUT /api/v1/cameras first")
+        })?;
+    let mut parts: Vec<(usize, axum::body::Bytes)> = Vec::new();
+    for (name, data) in named {
+        let index = cameras.index_of(&name).ok_or_else(|| {
+            Problem::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                format!("no camera {name:?} in the array ({})", cameras.ids().join(", ")),
+            )
+        })?;
+        parts.push((index, data));
+    }
+    let timestamp_ns =
+        timestamp_ns.ok_or_else(|| Problem::new(StatusCode::BAD_REQUEST, "the frame-set has no timestamp_ns field"))?;
+    if parts.is_empty() {
+        return Err(Problem::new(StatusCode::BAD_REQUEST, "the frame-set has no images"));
+    }
+    let decoding_cameras = cameras.clone();
+    type Decoded = (Vec<Option<LumaImage>>, Vec<Option<ispace_core::ChromaImage>>);
+    let (images, chroma) = tokio::task::spawn_blocking(move || -> Result<Decoded, Problem> {
+        let mut images: Vec<Option<LumaImage>> = vec![None; decoding_cameras.len()];
+        let mut chroma = vec![None; decoding_cameras.len()];
+        for (index, data) in parts {
+            let id = &decoding_cameras.ids()[index];
+            let (image, colour) = formats::decode_frame(&data)
+                .map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, format!("camera {id}: {e}")))?;
+            let r = decoding_cameras.cameras()[index].resolution();
+            if image.dimensions() != (r.width, r.height) {
+                return Err(Problem::new(
+                    StatusCode::UNPROCESSABLE_ENTITY,
+                    format!(
+                        "camera {id}: image is {}x{}, the camera is {}x{}",
+                        image.width(),
+                        image.height(),
+                        r.width,
+                        r.height
+                    ),
+                ));
+            }
+            images[index] = Some(image);
+            chroma[index] = colour;
+        }
+        Ok((images, chroma))
+    })
+    .await
+    .map_err(Problem::internal)??;
+    let received: Vec<&str> =
+        images.iter().zip(cameras.ids()).filter(|(i, _)| i.is_some()).map(|(_, id)| id.as_str()).collect();
+    let body = serde_json::json!({"timestamp_ns": timestamp_ns, "cameras": received});
+    state
+        .live
+        .send(LiveMessage::FrameSet(FrameSet { timestamp_ns, images, chroma }))
+        .map_err(|_| Problem::internal("the live worker has stopped"))?;
+    Ok((StatusCode::ACCEPTED, Json(body)).into_response())
+}
+
+pub(super) async fn get_occupancy(State(state): State<Arc<AppState>>) -> Result<Json<serde_json::Value>, Problem> {
+    let occupancy = state.occupancy.read().map_err(|_| Problem::internal("occupancy poisoned"))?;
+    let (timestamp_ns, floor) =
+        occupancy.as_ref().ok_or_else(|| Problem::not_found("no live frame-set processed yet"))?;
+    let mut value = serde_json::to_value(floor).map_err(Problem::internal)?;
+    value["timestamp_ns"] = serde_json::json!(timestamp_ns);
+    Ok(Json(value))
+}

@@ -1,0 +1,114 @@
+//! `/robots` and `/events`: the robots' latest states, their trajectories, and the live
+//! event stream.
+
+use super::*;
+
+/// A robot's latest state as served by `/robots`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RobotStatus {
+    /// Id.
+    pub id: u32,
+    /// What it is (`mobile`: localised by the fixed cameras).
+    pub kind: String,
+    /// Time of the state (ns).
+    pub timestamp_ns: u64,
+    /// Where it came from (`live`).
+    pub source: String,
+    /// Position (m).
+    pub position: [f64; 3],
+    /// Velocity (m/s).
+    pub velocity: [f64; 3],
+    /// Angular velocity (rad/s).
+    pub angular_velocity: [f64; 3],
+}
+
+pub(super) fn robot_status(robot: &RobotJson, timestamp_ns: u64, source: &str) -> RobotStatus {
+    RobotStatus {
+        id: robot.id,
+        kind: "mobile".to_owned(),
+        timestamp_ns,
+        source: source.to_owned(),
+        position: robot.position,
+        velocity: robot.velocity,
+        angular_velocity: robot.angular_velocity,
+    }
+}
+
+/// Mobile robots (kind `mobile`, [`RobotStatus`]), the other objects of the latest live
+/// frame-set (kind `other`: people, furniture; no id), then manipulators (kind
+/// `manipulator`: the latest joints of `POST /manipulators/{id}/observations`, with their
+/// `variables`).
+pub(super) async fn list_robots(State(state): State<Arc<AppState>>) -> Result<Json<Vec<serde_json::Value>>, Problem> {
+    let mut out = Vec::new();
+    {
+        let robots = state.robots.read().map_err(|_| Problem::internal("robot table poisoned"))?;
+        let latest: Vec<&RobotStatus> = robots.values().filter_map(|h| h.last()).collect();
+        // A robot whose track ended (not seen for a second while its source went on) is gone.
+        let newest =
+            |source: &str| latest.iter().filter(|r| r.source == source).map(|r| r.timestamp_ns).max().unwrap_or(0);
+        for r in latest.iter().filter(|r| r.timestamp_ns + STALE_AFTER_NS >= newest(&r.source)) {
+            out.push(serde_json::to_value(r).map_err(Problem::internal)?);
+        }
+    }
+    // Other objects (people, furniture) of the latest live frame-set: no ids, not tracked.
+    if let Some((timestamp_ns, floor)) =
+        state.occupancy.read().map_err(|_| Problem::internal("occupancy poisoned"))?.as_ref()
+    {
+        for other in &floor.others {
+            let mut value = serde_json::to_value(other).map_err(Problem::internal)?;
+            value["timestamp_ns"] = serde_json::json!(timestamp_ns);
+            out.push(value);
+        }
+    }
+    out.extend(manipulators::robot_entries(&state));
+    Ok(Json(out))
+}
+
+pub(super) async fn get_robot(
+    State(state): State<Arc<AppState>>,
+    UrlPath(id): UrlPath<String>,
+) -> Result<Json<RobotStatus>, Problem> {
+    let robot = id.parse::<u32>().map_err(|_| Problem::not_found(format!("no robot {id:?}")))?;
+    let robots = state.robots.read().map_err(|_| Problem::internal("robot table poisoned"))?;
+    robots
+        .get(&robot)
+        .and_then(|h| h.last().cloned())
+        .map(Json)
+        .ok_or_else(|| Problem::not_found(format!("no robot {id}")))
+}
+
+/// `?since=` (ns): only states after that time.
+#[derive(Debug, serde::Deserialize)]
+pub(super) struct Since {
+    pub(super) since: Option<u64>,
+}
+
+pub(super) async fn get_robot_trajectory(
+    State(state): State<Arc<AppState>>,
+    UrlPath(id): UrlPath<String>,
+    Query(query): Query<Since>,
+) -> Result<Json<Vec<RobotStatus>>, Problem> {
+    let robot = id.parse::<u32>().map_err(|_| Problem::not_found(format!("no robot {id:?}")))?;
+    let robots = state.robots.read().map_err(|_| Problem::internal("robot table poisoned"))?;
+    let history = robots.get(&robot).ok_or_else(|| Problem::not_found(format!("no robot {id}")))?;
+    let since = query.since.unwrap_or(0);
+    Ok(Json(history.iter().filter(|s| s.timestamp_ns > since).cloned().collect()))
+}
+
+pub(super) async fn events(
+    State(state): State<Arc<AppState>>,
+) -> Sse<impl futures_util::Stream<Item = Result<Event, std::convert::Infallible>>> {
+    let stream =
+        tokio_stream::wrappers::BroadcastStream::new(state.events.subscribe()).filter_map(|event| async move {
+            // A subscriber that falls behind skips what it missed rather than stalling the rest.
+            let event = event.ok()?;
+            let kind = match &event {
+                ServerEvent::Job(_) => "job",
+                ServerEvent::Robot(_) => "robot",
+                ServerEvent::Frame { .. } => "frame",
+                ServerEvent::Manipulator { .. } => "manipulator",
+            };
+            Event::default().event(kind).json_data(&event).ok().map(Ok)
+        });
+    Sse::new(stream).keep_alive(KeepAlive::default())
+}

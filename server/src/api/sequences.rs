@@ -1,0 +1,259 @@
+//! `/sequences`: recordings posted as jobs (streamed to disk, extracted safely, queued), the
+//! job worker that runs the offline driver on them, their trajectories.
+
+use super::*;
+
+pub(super) async fn list_sequences(State(state): State<Arc<AppState>>) -> Result<Json<Vec<JobRecord>>, Problem> {
+    Ok(Json(state.lock_store()?.jobs()?))
+}
+
+pub(super) async fn get_sequence(
+    State(state): State<Arc<AppState>>,
+    UrlPath(id): UrlPath<String>,
+) -> Result<Json<JobRecord>, Problem> {
+    state.lock_store()?.job(&id)?.map(Json).ok_or_else(|| Problem::not_found(format!("no sequence {id:?}")))
+}
+
+pub(super) async fn get_trajectory(
+    State(state): State<Arc<AppState>>,
+    UrlPath(id): UrlPath<String>,
+) -> Result<Response, Problem> {
+    let store = state.lock_store()?;
+    let job = store.job(&id)?.ok_or_else(|| Problem::not_found(format!("no sequence {id:?}")))?;
+    match store.trajectory(&id)? {
+        Some(json) => Ok(([(header::CONTENT_TYPE, "application/json")], json).into_response()),
+        None => Err(Problem::new(StatusCode::CONFLICT, format!("sequence {id:?} is {:?}, not done", job.state))),
+    }
+}
+
+pub(super) async fn delete_sequence(
+    State(state): State<Arc<AppState>>,
+    UrlPath(id): UrlPath<String>,
+) -> Result<StatusCode, Problem> {
+    {
+        let store = state.lock_store()?;
+        let job = store.job(&id)?.ok_or_else(|| Problem::not_found(format!("no sequence {id:?}")))?;
+        if job.state == JobState::Running {
+            return Err(Problem::new(StatusCode::CONFLICT, format!("sequence {id:?} is being processed")));
+        }
+        store.delete_job(&id)?;
+    }
+    let dir = state.config.data_dir.join("jobs").join(&id);
+    let _ = tokio::fs::remove_dir_all(&dir).await;
+    Ok(StatusCode::NO_CONTENT)
+}
+
+/// A job id: time-ordered and unique within the process.
+pub(super) fn new_job_id() -> String {
+    static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    format!("{:x}-{:x}-{n}", now_ns(), std::process::id())
+}
+
+/// How much of a refused request's body the server still reads, and for how long.
+pub(super) const LINGER_BYTES: u64 = 256 << 20;
+
+pub(super) const LINGER_TIME: Duration = Duration::from_secs(20);
+
+/// Reads and discards the rest of a refused request's body (up to [`LINGER_BYTES`] or
+/// [`LINGER_TIME`]). A client such as ureq sends its whole body before it reads the answer;
+/// closing on it mid-upload gives it a broken pipe instead of the 413 or 401 (the "lingering
+/// close" of nginx).
+pub(super) async fn discard_rest(stream: &mut axum::body::BodyDataStream) {
+    let drain = async {
+        let mut drained = 0u64;
+        while let Some(Ok(chunk)) = stream.next().await {
+            drained += chunk.len() as u64;
+            if drained > LINGER_BYTES {
+                break;
+            }
+        }
+    };
+    let _ = tokio::time::timeout(LINGER_TIME, drain).await;
+}
+
+/// A problem answered with `Connection: close`, after a body that was not read.
+pub(super) fn closing(problem: Problem) -> Response {
+    let mut response = problem.into_response();
+    response.headers_mut().insert(header::CONNECTION, HeaderValue::from_static("close"));
+    response
+}
+
+pub(super) fn content_length(headers: &HeaderMap) -> Option<u64> {
+    headers.get(header::CONTENT_LENGTH)?.to_str().ok()?.parse().ok()
+}
+
+pub(super) fn too_large(limit: u64) -> Problem {
+    Problem::new(StatusCode::PAYLOAD_TOO_LARGE, format!("the body is larger than {limit} bytes"))
+}
+
+/// `POST /sequences`'s query.
+#[derive(Debug, Default, serde::Deserialize)]
+pub(super) struct SequenceQuery {
+    /// What the frames are: `frames` (camera images, the default) or `masks` (binary
+    /// silhouettes from another segmenter).
+    input: Option<String>,
+}
+
+pub(super) async fn post_sequence(
+    State(state): State<Arc<AppState>>,
+    Query(query): Query<SequenceQuery>,
+    headers: HeaderMap,
+    body: Body,
+) -> Result<Response, Problem> {
+    let input = query.input.unwrap_or_else(|| "frames".to_owned());
+    if input != "frames" && input != "masks" {
+        discard_rest(&mut body.into_data_stream()).await;
+        return Ok(closing(Problem::new(
+            StatusCode::BAD_REQUEST,
+            format!("input {input:?}: frames (camera images) or masks (binary silhouettes)"),
+        )));
+    }
+    let limit = state.config.sequence_limit_bytes;
+    if content_length(&headers).is_some_and(|length| length > limit) {
+        discard_rest(&mut body.into_data_stream()).await;
+        return Ok(closing(too_large(limit)));
+    }
+    let id = new_job_id();
+    let upload = state.config.data_dir.join("uploads").join(format!("{id}.tar"));
+    // Stream the body to disk, counting.
+    let mut stream = body.into_data_stream();
+    let written = async {
+        let mut file = tokio::fs::File::create(&upload).await.map_err(Problem::internal)?;
+        let mut total = 0u64;
+        while let Some(chunk) = stream.next().await {
+            let chunk = chunk.map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("reading the body: {e}")))?;
+            total += chunk.len() as u64;
+            if total > limit {
+                return Err(too_large(limit));
+            }
+            file.write_all(&chunk).await.map_err(Problem::internal)?;
+        }
+        file.flush().await.map_err(Problem::internal)?;
+        Ok::<u64, Problem>(total)
+    }
+    .await;
+    if let Err(problem) = written {
+        let _ = tokio::fs::remove_file(&upload).await;
+        if problem.status == StatusCode::PAYLOAD_TOO_LARGE {
+            discard_rest(&mut stream).await;
+            return Ok(closing(problem));
+        }
+        return Err(problem);
+    }
+    let jobs_dir = state.config.data_dir.join("jobs");
+    let job_id = id.clone();
+    let extracted = tokio::task::spawn_blocking(move || extract_upload(&upload, &jobs_dir, &job_id))
+        .await
+        .map_err(Problem::internal)?;
+    extracted?;
+    state.lock_store()?.insert_job_of(&id, now_ns(), &input)?;
+    state.publish_job(&id);
+    state.queue.send(id.clone()).map_err(|_| Problem::internal("the worker has stopped"))?;
+    let location = format!("/api/v1/sequences/{id}");
+    let body = serde_json::json!({"id": id, "state": "queued", "location": location});
+    Ok((StatusCode::ACCEPTED, [(header::LOCATION, location)], Json(body)).into_response())
+}
+
+/// Extracts an uploaded archive into `jobs/<id>/` through a staging folder, and checks it
+/// is a readable sequence; on any error nothing is left behind.
+pub(super) fn extract_upload(upload: &Path, jobs_dir: &Path, id: &str) -> Result<(), Problem> {
+    let staging = jobs_dir.join(format!(".{id}.partial"));
+    let result = (|| {
+        std::fs::create_dir_all(&staging).map_err(Problem::internal)?;
+        let file = std::fs::File::open(upload).map_err(Problem::internal)?;
+        crate::archive::extract(file, &staging, &crate::archive::ArchiveLimits::default())
+            .map_err(|e| Problem::new(StatusCode::BAD_REQUEST, e.to_string()))?;
+        let root = crate::archive::sequence_root(&staging);
+        Sequence::open(&root)
+            .map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, format!("not a sequence: {e}")))?;
+        std::fs::rename(&staging, jobs_dir.join(id)).map_err(Problem::internal)
+    })();
+    let _ = std::fs::remove_file(upload);
+    if result.is_err() {
+        let _ = std::fs::remove_dir_all(&staging);
+    }
+    result
+}
+
+/// Runs one job on the worker thread.
+pub(super) fn run_job(state: &AppState, id: &str) {
+    let dir = state.config.data_dir.join("jobs").join(id);
+    // A panic in the pipeline fails this job with its message; the worker goes on with the
+    // next one (nothing it shares with later jobs is left half-changed: the store is written
+    // only below, and the progress callback's lock guards are released before it returns).
+    let outcome = guarded(|| locate_job(state, id, &dir));
+    if let Ok(mut store) = state.store.lock() {
+        let stored = match &outcome {
+            Ok((trajectory, summary)) => serde_json::to_string(trajectory)
+                .map_err(|e| e.to_string())
+                .and_then(|json| store.finish(id, &json, summary).map_err(|e| e.to_string())),
+            Err(e) => Err(e.clone()),
+        };
+        if let Err(e) = stored {
+            let _ = store.fail(id, &e);
+        }
+    }
+    state.publish_job(id);
+}
+
+/// `work`'s result, or its panic as an error naming the panic's message.
+pub(super) fn guarded<T>(work: impl FnOnce() -> Result<T, String>) -> Result<T, String> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(work))
+        .unwrap_or_else(|panic| Err(format!("internal error: {}", panic_message(&*panic))))
+}
+
+/// The text of a caught panic's payload.
+pub(super) fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    payload
+        .downcast_ref::<&str>()
+        .map(|s| (*s).to_owned())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "a panic without a message".to_owned())
+}
+
+/// A job's pipeline run: the trajectory and its summary.
+pub(super) fn locate_job(
+    state: &AppState,
+    id: &str,
+    dir: &Path,
+) -> Result<(TrajectoryJson, serde_json::Value), String> {
+    let sequence = Sequence::open(&crate::archive::sequence_root(dir)).map_err(|e| e.to_string())?;
+    let total = ispace_core::FrameSource::frame_sets(&sequence).len() as u64;
+    let input = {
+        let store = state.store.lock().map_err(|_| "database lock poisoned")?;
+        store.set_running(id, total).map_err(|e| e.to_string())?;
+        store.job_input(id).map_err(|e| e.to_string())?
+    };
+    state.publish_job(id);
+    let params = LocateParams {
+        training: pipeline::hull::TrainingParams { masks: input == "masks", ..Default::default() },
+        ..LocateParams::default()
+    };
+    // A recording's robots are not in the space now: they are served by the job's
+    // trajectory, not under /robots (whose ids are the live tracker's).
+    let run = run_locate(&Recording::new(sequence), params, None, &|done| {
+        if let Ok(store) = state.store.lock() {
+            let _ = store.set_progress(id, done as u64);
+        }
+        state.publish_job(id);
+    })
+    .map_err(|e| e.to_string())?;
+    let mut summary = serde_json::json!({
+        "frame_sets": run.trajectory.frames.len(),
+        "mean_greedy_iterations": run.iterations.iter().sum::<usize>() as f64 / run.iterations.len().max(1) as f64,
+        "warnings": run.warnings,
+    });
+    if let Some(scores) = &run.scores {
+        summary["ground_truth"] = serde_json::json!({
+            "position_rmse_xy_m": scores.rmse_xy_m(),
+            "position_rmse_3d_m": scores.rmse_xyz_m(),
+            "velocity_rmse_m_per_frame": scores.rmse_velocity_m_per_frame(),
+            "yaw_rate_rmse_rad_s": scores.rmse_yaw_rate_rad_s(),
+            "id_switches": scores.id_switches,
+            "missed": scores.missed,
+            "false_robots": scores.false_positives,
+        });
+    }
+    Ok((run.trajectory, summary))
+}

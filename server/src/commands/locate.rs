@@ -1,0 +1,109 @@
+//! `ispace locate`: the whole pipeline over a recording, with its figures.
+
+use crate::*;
+
+#[derive(clap::Args)]
+pub(crate) struct LocateArgs {
+    /// The ASL sequence folder.
+    sequence: PathBuf,
+    #[command(flatten)]
+    training: TrainingArgs,
+    /// Where to write the trajectory (JSON).
+    #[arg(long, default_value = "trajectory.json")]
+    out: PathBuf,
+    /// Write per-camera final regions, contours and depth maps as PNG here.
+    #[arg(long)]
+    debug_dir: Option<PathBuf>,
+    /// Use only these cameras (comma-separated ids, e.g. cam0,cam2).
+    #[arg(long, value_delimiter = ',')]
+    cameras: Option<Vec<String>>,
+    /// Ablation: positions from the hull centroids only, velocities by the tracker's finite
+    /// differences (the simple tracker the full method is compared with).
+    #[arg(long)]
+    hull_only: bool,
+    /// Ablation: no coarse-to-fine pyramid (the paper's single linearisation).
+    #[arg(long)]
+    no_pyramid: bool,
+    /// Report the causal filter's estimates, as a live run would, instead of the tracks
+    /// smoothed over the whole sequence.
+    #[arg(long)]
+    causal: bool,
+}
+
+pub(crate) fn locate(args: LocateArgs) -> Result<()> {
+    use ispace::offline::{Recording, run_locate};
+    use pipeline::locate::LocateParams;
+    let started = Instant::now();
+    let mut sequence = Sequence::open(&args.sequence)?;
+    if let Some(ids) = &args.cameras {
+        sequence = sequence.with_cameras(ids)?;
+    }
+    let params = LocateParams {
+        hull_only: args.hull_only,
+        pyramid: !args.no_pyramid,
+        smooth: !args.causal,
+        training: args.training.params(),
+        hull: args.training.hull(),
+        ..LocateParams::default()
+    };
+    let recording = Recording::with_clip(sequence, args.training.background.as_deref())?;
+    let total = recording.sequence.frame_sets().len();
+    let bar = progress_bar(total as u64, "locate");
+    let run = run_locate(&recording, params, args.debug_dir.as_deref(), &|done| bar.set_position(done as u64))?;
+    bar.finish_and_clear();
+    for warning in &run.warnings {
+        eprintln!("warning: {warning}");
+    }
+    write_atomically(&args.out, &serde_json::to_vec_pretty(&run.trajectory)?)?;
+    let elapsed = started.elapsed();
+    let robots: usize = run.trajectory.frames.iter().map(|f| f.robots.len()).sum();
+    println!(
+        "{} frame-sets, {robots} robot positions -> {} ({:.1} s, {:.1} frame-sets/s end to end)",
+        run.trajectory.frames.len(),
+        args.out.display(),
+        elapsed.as_secs_f64(),
+        run.trajectory.frames.len() as f64 / elapsed.as_secs_f64().max(1e-9)
+    );
+    if !run.iterations.is_empty() {
+        println!(
+            "greedy loop: {:.2} iterations on average, converged in {}/{} frame pairs; pyramid of {} levels",
+            run.iterations.iter().sum::<usize>() as f64 / run.iterations.len() as f64,
+            run.converged,
+            run.iterations.len(),
+            run.levels
+        );
+    }
+    for refused in run.refused.iter().take(5) {
+        println!("  motion refused: {refused}");
+    }
+    if run.refused.len() > 5 {
+        println!("  ... {} refusals in all", run.refused.len());
+    }
+    let mean = |f: &dyn Fn(&pipeline::locate::LocateTimes) -> Duration| {
+        run.times.iter().map(|(_, t)| f(t).as_secs_f64()).sum::<f64>() / run.times.len().max(1) as f64 * 1e3
+    };
+    let decode = run.times.iter().map(|(d, _)| d.as_secs_f64()).sum::<f64>() / run.times.len().max(1) as f64 * 1e3;
+    println!(
+        "time per frame-set (ms, each stage's wall time; a frame-set's greedy loop and tracking run beside a later one's decoding, hull stage and pyramids, so they add up to more than the run): decode {decode:.1}, hull stage {:.1}, pyramids {:.1}, greedy {:.1}, tracking {:.1}; setup {:.2} s",
+        mean(&|t| t.hull),
+        mean(&|t| t.pyramids),
+        mean(&|t| t.greedy),
+        mean(&|t| t.tracking),
+        run.setup.as_secs_f64()
+    );
+    if let Some(scores) = &run.scores {
+        let mm = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{:.1}", v * 1e3));
+        println!(
+            "against ground truth: position RMSE {} mm XY, {} mm 3D; velocity RMSE {} mm/frame; yaw-rate RMSE {} rad/s",
+            mm(scores.rmse_xy_m()),
+            mm(scores.rmse_xyz_m()),
+            mm(scores.rmse_velocity_m_per_frame()),
+            scores.rmse_yaw_rate_rad_s().map_or("-".to_owned(), |v| format!("{v:.3}"))
+        );
+        println!(
+            "  {} id switches, {} missed and {} false robots (of {} true robot-frames)",
+            scores.id_switches, scores.missed, scores.false_positives, scores.truth_count
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,213 @@
+//! `ispace serve`, `ispace demo`, `ispace post`, `ispace load`: the server and its clients.
+
+use crate::*;
+
+#[derive(clap::Args)]
+pub(crate) struct DemoArgs {
+    /// Address to listen on.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    bind: std::net::SocketAddr,
+    /// Scene preset.
+    #[arg(long, default_value = "two-robots")]
+    scene: String,
+    /// Frames per loop.
+    #[arg(long, default_value_t = 120)]
+    frames: usize,
+    /// Image size, WIDTHxHEIGHT: small enough that two cores keep up with 15 Hz.
+    #[arg(long, default_value = "320x240", value_parser = parse_size)]
+    size: Resolution,
+    /// Number of cameras.
+    #[arg(long, default_value_t = 4)]
+    cameras: usize,
+    /// Stop after this many loops (default: run until Ctrl-C).
+    #[arg(long)]
+    loops: Option<usize>,
+}
+
+#[derive(clap::Args)]
+pub(crate) struct ServeArgs {
+    /// Address to listen on (a non-loopback address needs a token).
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    bind: std::net::SocketAddr,
+    /// Data directory (database, uploads, sequences).
+    #[arg(long, default_value = "ispace-data")]
+    data: PathBuf,
+    /// Bearer token required by every mutating request.
+    #[arg(long, env = "ISPACE_TOKEN", hide_env_values = true)]
+    token: Option<String>,
+    /// Largest sequence upload (MiB).
+    #[arg(long, default_value_t = 4096)]
+    max_sequence_mib: u64,
+    /// Largest other request body, such as a frame-set (MiB).
+    #[arg(long, default_value_t = 64)]
+    max_body_mib: usize,
+}
+
+#[derive(clap::Args)]
+pub(crate) struct LoadArgs {
+    /// A sequence to process during the load (and once without, for the slowdown).
+    sequence: PathBuf,
+    /// The server.
+    #[arg(long)]
+    server: String,
+    /// Clients polling GET /robots back to back.
+    #[arg(long, default_value_t = 100)]
+    clients: usize,
+    /// Subscribers of /events.
+    #[arg(long, default_value_t = 20)]
+    subscribers: usize,
+    /// Each client's polling period (ms); 0 polls back to back.
+    #[arg(long, default_value_t = 100)]
+    interval_ms: u64,
+    /// Bearer token.
+    #[arg(long, env = "ISPACE_TOKEN", hide_env_values = true)]
+    token: Option<String>,
+}
+
+#[derive(clap::Args)]
+pub(crate) struct PostArgs {
+    /// The ASL sequence folder.
+    sequence: PathBuf,
+    /// The server, e.g. http://127.0.0.1:8080.
+    #[arg(long)]
+    server: String,
+    /// Bearer token.
+    #[arg(long, env = "ISPACE_TOKEN", hide_env_values = true)]
+    token: Option<String>,
+}
+
+pub(crate) fn demo(args: DemoArgs) -> Result<()> {
+    let preset: Preset = args.scene.parse()?;
+    let scene = Scene::preset(
+        preset,
+        &SceneConfig { frames: args.frames, resolution: args.size, cameras: args.cameras, ..SceneConfig::default() },
+    )?;
+    let data = std::env::temp_dir().join(format!("ispace-demo-{}", std::process::id()));
+    let config = ispace::api::ServerConfig::new(data.clone());
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting the runtime")?;
+    let listener = runtime.block_on(ispace::api::bind_checked(args.bind, &config))?;
+    let address = listener.local_addr()?;
+    let server = runtime.spawn(ispace::api::serve_on(listener, config));
+    println!("open http://{address}/ (Ctrl-C to stop)");
+    let client = ispace::client::Client::new(&format!("http://{address}"), None);
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let feeding = {
+        let stop = stop.clone();
+        std::thread::spawn(move || ispace::demo::run_feed(&client, &scene, args.loops, &stop))
+    };
+    let result = runtime.block_on(async {
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => Ok(()),
+            done = tokio::task::spawn_blocking(move || feeding.join()) => match done {
+                Ok(Ok(result)) => result.map(drop).map_err(anyhow::Error::from),
+                _ => Err(anyhow::anyhow!("the feed stopped")),
+            },
+        }
+    });
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    server.abort();
+    let _ = std::fs::remove_dir_all(&data);
+    result
+}
+
+pub(crate) fn serve(args: ServeArgs) -> Result<()> {
+    let mut config = ispace::api::ServerConfig::new(args.data);
+    config.token = args.token.filter(|t| !t.is_empty());
+    config.sequence_limit_bytes = args.max_sequence_mib << 20;
+    config.body_limit_bytes = args.max_body_mib << 20;
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting the runtime")?;
+    runtime.block_on(ispace::api::serve(args.bind, config))?;
+    Ok(())
+}
+
+pub(crate) fn load(args: LoadArgs) -> Result<()> {
+    use ispace::client::Client;
+    let client = Client::new(&args.server, args.token.clone());
+    let sequence = args.sequence.clone();
+    let process = move |client: &Client| -> Result<f64> {
+        let started = Instant::now();
+        let id = client.post_sequence(&sequence, &|_| {})?["id"].as_str().context("no job id")?.to_owned();
+        loop {
+            let job = client.get(&format!("/sequences/{id}"))?;
+            match job["state"].as_str() {
+                Some("done") => return Ok(started.elapsed().as_secs_f64()),
+                Some("failed") => bail!("job {id} failed: {}", job["error"]),
+                _ => std::thread::sleep(Duration::from_millis(50)),
+            }
+        }
+    };
+    let quiet = process(&client)?;
+    println!("sequence alone: {quiet:.2} s");
+    let (report, loaded) = ispace::client::load(
+        &args.server,
+        args.clients,
+        args.subscribers,
+        Duration::from_millis(args.interval_ms),
+        || process(&client),
+    );
+    let loaded = loaded?;
+    println!(
+        "{} clients on /robots every {} ms, {} on /events: {:.0} requests/s, p50 {:.2} ms, p99 {:.2} ms, {} errors of {}; {} events received",
+        args.clients,
+        args.interval_ms,
+        args.subscribers,
+        report.requests_per_s,
+        report.p50_s * 1e3,
+        report.p99_s * 1e3,
+        report.errors,
+        report.requests,
+        report.events
+    );
+    println!("sequence under load: {loaded:.2} s ({:+.0} %)", (loaded / quiet - 1.0) * 100.0);
+    Ok(())
+}
+
+pub(crate) fn post(args: PostArgs) -> Result<()> {
+    use ispace::client::Client;
+    // Refuse a folder that is not a sequence before sending anything.
+    let sequence = Sequence::open(&args.sequence)?;
+    let total: u64 = sequence
+        .streams()
+        .iter()
+        .flat_map(|s| s.frames.iter())
+        .filter_map(|f| std::fs::metadata(&f.file).ok())
+        .map(|m| m.len())
+        .sum();
+    let client = Client::new(&args.server, args.token);
+    let bar = progress_bar(total, "upload");
+    let posted = client.post_sequence(&args.sequence, &|sent| bar.set_position(sent.min(total)))?;
+    bar.finish_and_clear();
+    let id = posted["id"].as_str().context("the server's answer has no job id")?.to_owned();
+    println!("posted as job {id}");
+    let bar = progress_bar(0, "processing");
+    let job = loop {
+        let job = client.get(&format!("/sequences/{id}"))?;
+        bar.set_length(job["frames_total"].as_u64().unwrap_or(0));
+        bar.set_position(job["frames_done"].as_u64().unwrap_or(0));
+        match job["state"].as_str() {
+            Some("done") | Some("failed") => break job,
+            _ => std::thread::sleep(Duration::from_millis(250)),
+        }
+    };
+    bar.finish_and_clear();
+    if job["state"] == "failed" {
+        bail!("job {id} failed: {}", job["error"].as_str().unwrap_or("unknown error"));
+    }
+    let summary = &job["summary"];
+    println!("job {id} done: {} frame-sets", summary["frame_sets"]);
+    if let Some(truth) = summary.get("ground_truth") {
+        let mm = |v: &serde_json::Value| v.as_f64().map_or("-".to_owned(), |v| format!("{:.1}", v * 1e3));
+        println!(
+            "against ground truth: position RMSE {} mm XY, {} mm 3D; velocity RMSE {} mm/frame; yaw-rate RMSE {} rad/s; {} id switches, {} missed, {} false",
+            mm(&truth["position_rmse_xy_m"]),
+            mm(&truth["position_rmse_3d_m"]),
+            mm(&truth["velocity_rmse_m_per_frame"]),
+            truth["yaw_rate_rmse_rad_s"].as_f64().map_or("-".to_owned(), |v| format!("{v:.3}")),
+            truth["id_switches"],
+            truth["missed"],
+            truth["false_robots"]
+        );
+    }
+    println!("trajectory: {}/api/v1/sequences/{id}/trajectory", args.server.trim_end_matches('/'));
+    Ok(())
+}
