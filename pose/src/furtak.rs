@@ -14,7 +14,8 @@
 //! odometry), so `A2` keeps the sign and scale of a scene depth at every step. This is a
 //! change of coordinates only; poses are returned in the input's world frame.
 
-use crate::onboard::{MIN_INITIAL_LANDMARKS, OnboardCamera, OnboardError, PoseOutput, Step};
+use crate::onboard::{MIN_INITIAL_LANDMARKS, OnboardError, PoseOutput, Step};
+use ispace_core::Intrinsics;
 use ispace_core::calibration::{Landmark, estimate_pose};
 use nalgebra::{
     DMatrix, DVector, IsometryMatrix3, Matrix3, Matrix6, Point3, Rotation3, SMatrix, SVector, Translation3, Vector3,
@@ -28,13 +29,13 @@ const ORIGIN_DISTANCE_FACTOR: f64 = 4.0;
 
 /// The 11-vector of a pose (camera_from_world rotation rows x, y, z = a1, a3, a2; centre `c`
 /// in the filter's frame) for a camera of intrinsics `k`.
-fn g_of_pose(k: &OnboardCamera, rotation: &Rotation3<f64>, centre: &Vector3<f64>) -> G {
+fn g_of_pose(k: &Intrinsics, rotation: &Rotation3<f64>, centre: &Vector3<f64>) -> G {
     let r = rotation.inverse(); // camera_from_world
     let (a1, a3, a2) = (r.matrix().row(0).transpose(), r.matrix().row(1).transpose(), r.matrix().row(2).transpose());
     let big_a2 = a2.dot(centre);
     let a_prime = a2 / big_a2;
-    let b_prime = -(a1 * k.fx + a2 * k.cx) / big_a2;
-    let d_prime = -(a3 * k.fy + a2 * k.cy) / big_a2;
+    let b_prime = -(a1 * k.fu + a2 * k.cu) / big_a2;
+    let d_prime = -(a3 * k.fv + a2 * k.cv) / big_a2;
     let mut g = G::zeros();
     g.fixed_rows_mut::<3>(0).copy_from(&a_prime);
     g.fixed_rows_mut::<3>(3).copy_from(&b_prime);
@@ -46,7 +47,7 @@ fn g_of_pose(k: &OnboardCamera, rotation: &Rotation3<f64>, centre: &Vector3<f64>
 
 /// The pose of an 11-vector: world_from_camera rotation and centre (filter frame). `sign` is
 /// the sign of A2 (the origin's side of the principal plane), known from the prediction.
-fn pose_of_g(k: &OnboardCamera, g: &G, sign: f64) -> Option<(Rotation3<f64>, Vector3<f64>)> {
+fn pose_of_g(k: &Intrinsics, g: &G, sign: f64) -> Option<(Rotation3<f64>, Vector3<f64>)> {
     let a_prime = g.fixed_rows::<3>(0).into_owned();
     let b_prime = g.fixed_rows::<3>(3).into_owned();
     let d_prime = g.fixed_rows::<3>(6).into_owned();
@@ -54,8 +55,8 @@ fn pose_of_g(k: &OnboardCamera, g: &G, sign: f64) -> Option<(Rotation3<f64>, Vec
     let centre = m.try_inverse()? * Vector3::new(1.0, -g[9], -g[10]);
     let big_a2 = sign / a_prime.norm();
     let a2 = a_prime * big_a2;
-    let a1 = -(b_prime * big_a2 + a2 * k.cx) / k.fx;
-    let a3 = -(d_prime * big_a2 + a2 * k.cy) / k.fy;
+    let a1 = -(b_prime * big_a2 + a2 * k.cu) / k.fu;
+    let a3 = -(d_prime * big_a2 + a2 * k.cv) / k.fv;
     let rows = Matrix3::from_rows(&[a1.transpose(), a3.transpose(), a2.transpose()]);
     let svd = rows.svd(true, true);
     let (u, v_t) = (svd.u?, svd.v_t?);
@@ -92,7 +93,7 @@ fn system(
 
 /// The paper's filter over all steps. Poses come with a zero covariance: the method keeps
 /// `Q`, an information matrix over `g`, not over the pose.
-pub fn track_furtak(camera: &OnboardCamera, steps: &[Step]) -> Result<Vec<PoseOutput>, OnboardError> {
+pub fn track_furtak(camera: &Intrinsics, steps: &[Step]) -> Result<Vec<PoseOutput>, OnboardError> {
     let first = steps.first().ok_or(OnboardError::NoSteps)?;
     if first.observations.len() < MIN_INITIAL_LANDMARKS {
         return Err(OnboardError::TooFewToStart { found: first.observations.len() });
@@ -178,7 +179,7 @@ mod tests {
 
     #[test]
     fn g_and_pose_are_inverse() {
-        let k = OnboardCamera { fx: 1000.0, fy: 990.0, cx: 600.0, cy: 580.0 };
+        let k = Intrinsics { fu: 1000.0, fv: 990.0, cu: 600.0, cv: 580.0 };
         let rotation = Rotation3::new(Vector3::new(0.3, -1.2, 0.4));
         let centre = Vector3::new(-2.0, 0.5, 7.0);
         let g = g_of_pose(&k, &rotation, &centre);

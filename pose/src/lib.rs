@@ -22,8 +22,8 @@ pub mod onboard;
 
 /// The seed-000 fixture scenarios in the tracker's types, for the tests of both filters.
 #[cfg(test)]
-pub(crate) fn scenario_steps(s: &fixtures::onboard::OnboardScenario) -> (onboard::OnboardCamera, Vec<onboard::Step>) {
-    let k = onboard::OnboardCamera { fx: s.camera.fx, fy: s.camera.fy, cx: s.camera.cx, cy: s.camera.cy };
+pub(crate) fn scenario_steps(s: &fixtures::onboard::OnboardScenario) -> (ispace_core::Intrinsics, Vec<onboard::Step>) {
+    let k = s.camera;
     let steps = s
         .steps
         .iter()

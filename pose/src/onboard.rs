@@ -27,19 +27,6 @@ use nalgebra::{
 };
 use thiserror::Error;
 
-/// Pinhole intrinsics of the onboard camera (px); its images are taken as undistorted.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct OnboardCamera {
-    /// Horizontal focal length.
-    pub fx: f64,
-    /// Vertical focal length.
-    pub fy: f64,
-    /// Principal point column.
-    pub cx: f64,
-    /// Principal point row.
-    pub cy: f64,
-}
-
 /// One step of the input: odometry since the previous step and the landmarks seen.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Step {
@@ -135,17 +122,17 @@ pub enum OnboardError {
     },
 }
 
-fn pixel_jacobian(k: &OnboardCamera, p: &Point3<f64>) -> (Point2<f64>, Matrix2x3<f64>) {
+fn pixel_jacobian(k: &Intrinsics, p: &Point3<f64>) -> (Point2<f64>, Matrix2x3<f64>) {
     let iz = 1.0 / p.z;
     (
-        Point2::new(k.fx * p.x * iz + k.cx, k.fy * p.y * iz + k.cy),
-        Matrix2x3::new(k.fx * iz, 0.0, -k.fx * p.x * iz * iz, 0.0, k.fy * iz, -k.fy * p.y * iz * iz),
+        Point2::new(k.fu * p.x * iz + k.cu, k.fv * p.y * iz + k.cv),
+        Matrix2x3::new(k.fu * iz, 0.0, -k.fu * p.x * iz * iz, 0.0, k.fv * iz, -k.fv * p.y * iz * iz),
     )
 }
 
 /// One iterated-EKF update of `(rotation, centre, covariance)` with the step's observations.
 fn update(
-    k: &OnboardCamera,
+    k: &Intrinsics,
     params: &EkfParams,
     rotation: &mut Rotation3<f64>,
     centre: &mut Point3<f64>,
@@ -207,11 +194,11 @@ const MIN_NOISE_PAIRS: usize = 5;
 const MIN_ODOMETRY_SIGMA: (f64, f64) = (2e-4, 2e-4);
 
 /// The onboard pinhole as the library's camera type (any pose), for the one-frame solution.
-pub(crate) fn library_camera(camera: &OnboardCamera) -> Result<Camera, OnboardError> {
+pub(crate) fn library_camera(camera: &Intrinsics) -> Result<Camera, OnboardError> {
     Camera::new(
-        Intrinsics { fu: camera.fx, fv: camera.fy, cu: camera.cx, cv: camera.cy },
+        *camera,
         Distortion::none(),
-        Resolution { width: (2.0 * camera.cx).max(1.0) as u32, height: (2.0 * camera.cy).max(1.0) as u32 },
+        Resolution { width: (2.0 * camera.cu).max(1.0) as u32, height: (2.0 * camera.cv).max(1.0) as u32 },
         IsometryMatrix3::identity(),
     )
     .map_err(|e| OnboardError::Camera(e.to_string()))
@@ -221,7 +208,7 @@ pub(crate) fn library_camera(camera: &OnboardCamera) -> Result<Camera, OnboardEr
 /// least [`MIN_INITIAL_LANDMARKS`] landmarks, without odometry or any other step: what
 /// per-frame PnP gives, the reference the filters must beat. `None` for the other steps and
 /// for degenerate landmark sets.
-pub fn one_frame_poses(camera: &OnboardCamera, steps: &[Step]) -> Result<Vec<Option<PoseEstimate>>, OnboardError> {
+pub fn one_frame_poses(camera: &Intrinsics, steps: &[Step]) -> Result<Vec<Option<PoseEstimate>>, OnboardError> {
     let cam = library_camera(camera)?;
     Ok(steps
         .iter()
@@ -238,7 +225,7 @@ pub fn one_frame_poses(camera: &OnboardCamera, steps: &[Step]) -> Result<Vec<Opt
 /// the reported motion is compared with the motion between the two solutions. The spread of
 /// the differences (robustly, 1.4826 MAD) minus what the one-frame solutions' own
 /// covariances explain is the odometry's. `None` when fewer than 5 such pairs exist.
-pub fn odometry_noise_from_data(camera: &OnboardCamera, steps: &[Step]) -> Option<(f64, f64)> {
+pub fn odometry_noise_from_data(camera: &Intrinsics, steps: &[Step]) -> Option<(f64, f64)> {
     let solutions = one_frame_poses(camera, steps).ok()?;
     let (mut dt, mut dr, mut pnp_t, mut pnp_r) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for (k, step) in steps.iter().enumerate().skip(1) {
@@ -277,7 +264,7 @@ struct Prediction {
 
 /// Tracks the camera over all steps, causally: each pose uses only the steps up to it (see
 /// the module documentation).
-pub fn track_ekf(camera: &OnboardCamera, steps: &[Step], params: &EkfParams) -> Result<Vec<PoseOutput>, OnboardError> {
+pub fn track_ekf(camera: &Intrinsics, steps: &[Step], params: &EkfParams) -> Result<Vec<PoseOutput>, OnboardError> {
     forward(camera, steps, params).map(|(poses, _)| poses)
 }
 
@@ -285,7 +272,7 @@ pub fn track_ekf(camera: &OnboardCamera, steps: &[Step], params: &EkfParams) -> 
 /// recorded sequence: every pose then also uses the steps after it. Where odometry is good
 /// and landmarks are few this is what brings the filter to the offline optimum.
 pub fn track_ekf_smoothed(
-    camera: &OnboardCamera,
+    camera: &Intrinsics,
     steps: &[Step],
     params: &EkfParams,
 ) -> Result<Vec<PoseOutput>, OnboardError> {
@@ -314,7 +301,7 @@ pub fn track_ekf_smoothed(
 
 /// The forward filter, with what it predicted at every step after the first.
 fn forward(
-    camera: &OnboardCamera,
+    camera: &Intrinsics,
     steps: &[Step],
     params: &EkfParams,
 ) -> Result<(Vec<PoseOutput>, Vec<Prediction>), OnboardError> {
@@ -397,7 +384,7 @@ fn forward(
 /// The reference the filters are compared against; its Jacobian is by central differences
 /// (offline, so simplicity over speed).
 pub fn batch_optimum(
-    camera: &OnboardCamera,
+    camera: &Intrinsics,
     steps: &[Step],
     params: &EkfParams,
     start: &[IsometryMatrix3<f64>],
@@ -414,7 +401,7 @@ pub fn batch_optimum(
         (params.odometry_sigma_m, params.odometry_sigma_rad) = (sigma_t, sigma_r);
     }
     struct Batch<'a> {
-        camera: &'a OnboardCamera,
+        camera: &'a Intrinsics,
         steps: &'a [Step],
         params: EkfParams,
     }
@@ -472,7 +459,7 @@ mod tests {
     use super::*;
     use fixtures::onboard::{Experiment, OnboardScenario, experiment};
 
-    fn steps_of(s: &OnboardScenario) -> (OnboardCamera, Vec<Step>) {
+    fn steps_of(s: &OnboardScenario) -> (Intrinsics, Vec<Step>) {
         crate::scenario_steps(s)
     }
 

@@ -2,8 +2,9 @@
 //! `pose::onboard`, and the seed-000 experiments written in that format.
 
 use fixtures::onboard::OnboardScenario;
+use ispace_core::Intrinsics;
 use nalgebra::{IsometryMatrix3, Point2, Point3, Rotation3, Translation3, Vector3};
-use pose::onboard::{OnboardCamera, PoseOutput, Step};
+use pose::onboard::{PoseOutput, Step};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use thiserror::Error;
@@ -102,10 +103,10 @@ pub struct PosesJson {
 }
 
 /// Parses an input file into the tracker's types.
-pub fn parse_input(text: &str) -> Result<(OnboardCamera, Vec<Step>), OnboardInputError> {
+pub fn parse_input(text: &str) -> Result<(Intrinsics, Vec<Step>), OnboardInputError> {
     let input: OnboardInputJson = serde_json::from_str(text)?;
     let c = input.camera;
-    let camera = OnboardCamera { fx: c.fx, fy: c.fy, cx: c.cx, cy: c.cy };
+    let camera = Intrinsics { fu: c.fx, fv: c.fy, cu: c.cx, cv: c.cy };
     let steps = input
         .steps
         .iter()
@@ -155,8 +156,8 @@ pub fn poses_json(poses: &[PoseOutput]) -> PosesJson {
 }
 
 /// A seed-000 experiment in the tracker's types.
-pub fn scenario_steps(s: &OnboardScenario) -> (OnboardCamera, Vec<Step>) {
-    let camera = OnboardCamera { fx: s.camera.fx, fy: s.camera.fy, cx: s.camera.cx, cy: s.camera.cy };
+pub fn scenario_steps(s: &OnboardScenario) -> (Intrinsics, Vec<Step>) {
+    let camera = s.camera;
     let steps = s
         .steps
         .iter()
@@ -172,7 +173,7 @@ pub fn scenario_steps(s: &OnboardScenario) -> (OnboardCamera, Vec<Step>) {
 /// A seed-000 experiment as an input file, and its true poses in the output format.
 pub fn scenario_json(s: &OnboardScenario) -> (OnboardInputJson, PosesJson) {
     let input = OnboardInputJson {
-        camera: CameraJson { fx: s.camera.fx, fy: s.camera.fy, cx: s.camera.cx, cy: s.camera.cy },
+        camera: CameraJson { fx: s.camera.fu, fy: s.camera.fv, cx: s.camera.cu, cy: s.camera.cv },
         landmarks: s.landmarks.iter().map(|(name, p)| (name.clone(), p.coords.into())).collect(),
         steps: s
             .steps
