@@ -1,5 +1,6 @@
 //! Scoring results against ground truth: position errors, detections, depth errors.
 
+use crate::track::TrackState;
 use ispace_core::GroundTruthRow;
 use nalgebra::Point3;
 
@@ -229,26 +230,14 @@ pub struct TrajectoryScores {
     last_id: std::collections::HashMap<u32, u32>,
 }
 
-/// One estimated robot as scored.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ScoredRobot {
-    /// Track id.
-    pub id: u32,
-    /// Position (m).
-    pub position_m: Point3<f64>,
-    /// Velocity (m/s).
-    pub velocity_m_s: nalgebra::Vector3<f64>,
-    /// Yaw rate (rad/s).
-    pub yaw_rate_rad_s: f64,
-}
-
 fn rms(values: &[f64]) -> Option<f64> {
     (!values.is_empty()).then(|| (values.iter().sum::<f64>() / values.len() as f64).sqrt())
 }
 
 impl TrajectoryScores {
-    /// Adds one frame-set (`frame_s`: the frame period, for errors per frame).
-    pub fn add(&mut self, estimates: &[ScoredRobot], truth: &[GroundTruthRow], frame_s: f64) {
+    /// Adds one frame-set's tracks (`frame_s`: the frame period, for errors per frame); the
+    /// yaw rate scored is the tracks' angular velocity about z.
+    pub fn add(&mut self, estimates: &[TrackState], truth: &[GroundTruthRow], frame_s: f64) {
         let positions: Vec<Point3<f64>> = estimates.iter().map(|e| e.position_m).collect();
         let (pairs, used_e, used_t) = match_nearest(&positions, truth);
         for (d, e, t) in pairs {
@@ -258,7 +247,7 @@ impl TrajectoryScores {
             self.xyz_sq.push(d * d + dz * dz);
             let dv = est.velocity_m_s - nalgebra::Vector3::from(row.velocity_m_s);
             self.velocity_sq.push((dv * frame_s).norm_squared());
-            self.yaw_rate_sq.push((est.yaw_rate_rad_s - row.angular_velocity_rad_s[2]).powi(2));
+            self.yaw_rate_sq.push((est.angular_velocity_rad_s.z - row.angular_velocity_rad_s[2]).powi(2));
             if let Some(previous) = self.last_id.insert(row.robot, est.id)
                 && previous != est.id
             {

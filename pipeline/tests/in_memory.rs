@@ -5,7 +5,7 @@
 
 use fixtures::{Preset, Renderer, Scene, SceneConfig};
 use ispace_core::{ChromaImage, FrameSet, FrameSource, GroundTruthRow, LumaImage, MemoryFrames, Resolution};
-use pipeline::evaluate::{ScoredRobot, TrajectoryScores};
+use pipeline::evaluate::TrajectoryScores;
 use pipeline::live::LiveTracker;
 use pipeline::locate::{LocateParams, LocatedFrame, Locator, backfill_first_frames};
 use std::sync::Arc;
@@ -61,17 +61,7 @@ fn score(scene: &Scene, located: &[LocatedFrame]) -> TrajectoryScores {
     let frame_s = 1.0 / scene.rate_hz;
     for frame in located {
         let k = (0..scene.frames).find(|&k| scene.timestamp_ns(k) == frame.timestamp_ns).unwrap();
-        let estimates: Vec<ScoredRobot> = frame
-            .robots
-            .iter()
-            .map(|r| ScoredRobot {
-                id: r.id,
-                position_m: r.position_m,
-                velocity_m_s: r.velocity_m_s,
-                yaw_rate_rad_s: r.angular_velocity_rad_s[2],
-            })
-            .collect();
-        scores.add(&estimates, &truth(scene, k), frame_s);
+        scores.add(&frame.robots, &truth(scene, k), frame_s);
     }
     scores
 }

@@ -638,17 +638,7 @@ fn locate_recording(
     if let Some(scores) = run.scores.as_mut() {
         for frame in &kept {
             let Some(rows) = driver.truth_at(frame.timestamp_ns) else { continue };
-            let estimates: Vec<pipeline::evaluate::ScoredRobot> = frame
-                .robots
-                .iter()
-                .map(|r| pipeline::evaluate::ScoredRobot {
-                    id: r.id,
-                    position_m: r.position_m,
-                    velocity_m_s: r.velocity_m_s,
-                    yaw_rate_rad_s: r.angular_velocity_rad_s[2],
-                })
-                .collect();
-            scores.add(&estimates, &rows, frame_s);
+            scores.add(&frame.robots, &rows, frame_s);
         }
     }
     run.trajectory.frames = kept.iter().map(|f| trajectory_frame_json(f.timestamp_ns, &f.robots, &f.others)).collect();
