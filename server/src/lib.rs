@@ -13,6 +13,8 @@
 //! - [`api`]: the HTTP API (`ispace serve`) with its [`store`] (SQLite), safe [`archive`]
 //!   extraction, live tracking of posted frame-sets, and the [`client`] of `ispace post`;
 //! - [`demo`]: a rendered fixture fed to the live path (`ispace demo`);
+//! - [`replay`]: a recording posted to the live path at its rate, the answers scored
+//!   (`ispace replay`, the live benchmark);
 //! - [`calibrate`]: landmark calibration of a fixed camera (CLI and API);
 //! - [`onboard`]: the JSON formats of onboard-camera tracking (`ispace onboard`);
 //! - [`manipulator`]: the arm sessions, fixture writer and bench of seed 002;
@@ -27,4 +29,5 @@ pub mod fixture;
 pub mod manipulator;
 pub mod offline;
 pub mod onboard;
+pub mod replay;
 pub mod store;

@@ -41,6 +41,9 @@ enum Command {
     /// Load a server: clients polling /robots and /events subscribers while a sequence is
     /// processed; prints requests/s, latencies, errors and the processing slowdown.
     Load(LoadArgs),
+    /// Post a recorded sequence to a server's live path at its recorded rate and print what
+    /// the server answered: frame-sets located, robots, latency, and the live errors.
+    Replay(ReplayArgs),
     /// Time the pipeline stages on a sequence and print figures.
     Bench(BenchArgs),
     /// Compute a fixed camera's pose from landmarks with known world positions.
@@ -93,6 +96,7 @@ fn main() -> std::process::ExitCode {
         Command::Demo(args) => demo(args),
         Command::Post(args) => post(args),
         Command::Load(args) => load(args),
+        Command::Replay(args) => replay(args),
         Command::Bench(args) => bench(args),
         Command::Calibrate(args) => calibrate(args),
         Command::Onboard(args) => onboard(args),

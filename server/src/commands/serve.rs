@@ -211,3 +211,40 @@ pub(crate) fn post(args: PostArgs) -> Result<()> {
     println!("trajectory: {}/api/v1/sequences/{id}/trajectory", args.server.trim_end_matches('/'));
     Ok(())
 }
+
+#[derive(clap::Args)]
+pub(crate) struct ReplayArgs {
+    /// The ASL sequence folder.
+    sequence: PathBuf,
+    /// The server, e.g. http://127.0.0.1:8080 (its cameras are set to the sequence's).
+    #[arg(long)]
+    server: String,
+    /// Times the recorded rate (2 = twice as fast).
+    #[arg(long, default_value_t = 1.0)]
+    speed: f64,
+    /// Seconds without an event after the last frame-set before the figures are taken.
+    #[arg(long, default_value_t = 3.0)]
+    settle: f64,
+    /// Bearer token.
+    #[arg(long, env = "ISPACE_TOKEN", hide_env_values = true)]
+    token: Option<String>,
+}
+
+pub(crate) fn replay(args: ReplayArgs) -> Result<()> {
+    use ispace::client::Client;
+    let sequence = Sequence::open(&args.sequence)?;
+    let total = sequence.frame_sets().len();
+    let client = Client::new(&args.server, args.token.clone());
+    let bar = progress_bar(total as u64, "replay");
+    let report = ispace::replay::replay(
+        &client,
+        &args.server,
+        &sequence,
+        args.speed,
+        Duration::from_secs_f64(args.settle.max(0.0)),
+        &|done| bar.set_position(done as u64),
+    )?;
+    bar.finish_and_clear();
+    println!("{}", report.summary());
+    Ok(())
+}

@@ -1,0 +1,301 @@
+//! `ispace replay`: a recorded sequence posted to a server's live path at its recorded rate
+//! (or faster, or slower), with the server's answers followed on `/events`: how many
+//! frame-sets were located, how many robots each reported, the latency from a frame-set's
+//! POST to its robot events, and, with ground truth, the live errors. A user checks a
+//! deployment with it; it is also the live benchmark.
+//!
+//! The frames are posted as their files' bytes (no re-encoding), one multipart request per
+//! frame-set, each at `start + (t - t0) / speed`; a POST that is late does not delay the
+//! schedule of the next.
+
+use crate::api::RobotStatus;
+use crate::client::{Client, ClientError};
+use formats::{Sequence, SequenceError};
+use ispace_core::FrameSource;
+use pipeline::evaluate::TrajectoryScores;
+use pipeline::track::TrackState;
+use std::collections::BTreeMap;
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+/// Why a replay stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    /// The server refused or could not be reached.
+    #[error(transparent)]
+    Client(#[from] ClientError),
+    /// The sequence could not be read.
+    #[error(transparent)]
+    Sequence(#[from] SequenceError),
+    /// `/events` could not be followed.
+    #[error("{url}: cannot follow the events: {reason}")]
+    Events {
+        /// The events URL.
+        url: String,
+        /// Why.
+        reason: String,
+    },
+    /// The speed is not a positive number.
+    #[error("speed {0}: must be a positive number")]
+    Speed(f64),
+}
+
+/// What a replay measured.
+#[derive(Debug, Clone, Default)]
+pub struct ReplayReport {
+    /// Frame-sets posted.
+    pub posted: usize,
+    /// Frame-sets whose POST the server refused (with the first refusal's message).
+    pub refused: usize,
+    /// The first refusal.
+    pub first_refusal: Option<String>,
+    /// Frame-sets the server reported located (a `frame` event).
+    pub located: usize,
+    /// Robot events received.
+    pub robot_events: usize,
+    /// Located frame-sets by how many robots each reported.
+    pub robots_per_frame_set: BTreeMap<usize, usize>,
+    /// Seconds from a frame-set's POST to each of its robot events, over frame-sets posted at
+    /// least a second after the first one was located (the background training's burst is
+    /// not a latency), sorted.
+    pub latencies_s: Vec<f64>,
+    /// Scores of the robot events against the ground truth, when the sequence has it.
+    pub scores: Option<TrajectoryScores>,
+    /// Wall time of the posting (s).
+    pub posting_s: f64,
+}
+
+impl ReplayReport {
+    /// The `q`-quantile of the latencies (s).
+    pub fn latency_quantile_s(&self, q: f64) -> Option<f64> {
+        let n = self.latencies_s.len();
+        (n > 0).then(|| self.latencies_s[(((n - 1) as f64) * q.clamp(0.0, 1.0)).round() as usize])
+    }
+
+    /// The report as a person reads it.
+    pub fn summary(&self) -> String {
+        let mut lines = vec![format!(
+            "{} frame-sets posted in {:.1} s ({} refused), {} located by the server ({} dropped or not yet answered)",
+            self.posted,
+            self.posting_s,
+            self.refused,
+            self.located,
+            self.posted.saturating_sub(self.refused + self.located)
+        )];
+        if let Some(refusal) = &self.first_refusal {
+            lines.push(format!("  first refusal: {refusal}"));
+        }
+        let histogram: Vec<String> = self.robots_per_frame_set.iter().map(|(n, k)| format!("{n}: {k}")).collect();
+        lines.push(format!(
+            "robots per located frame-set: {} ({} robot events)",
+            histogram.join(", "),
+            self.robot_events
+        ));
+        match (self.latency_quantile_s(0.5), self.latency_quantile_s(0.95), self.latencies_s.last()) {
+            (Some(p50), Some(p95), Some(max)) => lines.push(format!(
+                "latency, POST to robot event (after the first second): p50 {:.0} ms, p95 {:.0} ms, max {:.0} ms over {} events",
+                p50 * 1e3,
+                p95 * 1e3,
+                max * 1e3,
+                self.latencies_s.len()
+            )),
+            _ => lines.push("latency: no robot event after the first second".to_owned()),
+        }
+        if let Some(s) = &self.scores {
+            let found = s.truth_count.saturating_sub(s.missed);
+            lines.push(format!(
+                "against ground truth: {found} of {} true robot-frames reported ({:.1} %), XY RMSE {}, {} id switches, {} false robots",
+                s.truth_count,
+                100.0 * found as f64 / s.truth_count.max(1) as f64,
+                s.rmse_xy_m().map_or("-".to_owned(), |r| format!("{:.1} mm", r * 1e3)),
+                s.id_switches,
+                s.false_positives
+            ));
+        }
+        lines.join("\n")
+    }
+}
+
+/// One server-sent event as the replay keeps it.
+enum Heard {
+    /// The events stream is open.
+    Connected,
+    /// A robot's state, when it arrived.
+    Robot(RobotStatus, Instant),
+    /// A frame-set located.
+    Frame(u64),
+}
+
+/// Follows `/events` on a thread of its own (detached: it blocks on the stream and ends with
+/// the process or the server).
+fn follow_events(url: String, out: mpsc::Sender<Heard>) {
+    std::thread::spawn(move || {
+        let agent: ureq::Agent = ureq::Agent::config_builder().timeout_global(None).build().into();
+        let Ok(response) = agent.get(&url).call() else { return };
+        if out.send(Heard::Connected).is_err() {
+            return;
+        }
+        let mut reader = std::io::BufReader::new(response.into_body().into_reader());
+        let (mut line, mut kind) = (String::new(), String::new());
+        loop {
+            line.clear();
+            match std::io::BufRead::read_line(&mut reader, &mut line) {
+                Ok(0) | Err(_) => return,
+                Ok(_) => {}
+            }
+            let text = line.trim_end();
+            if let Some(name) = text.strip_prefix("event:") {
+                kind = name.trim().to_owned();
+            } else if let Some(data) = text.strip_prefix("data:") {
+                let heard = match kind.as_str() {
+                    "robot" => serde_json::from_str::<RobotStatus>(data.trim())
+                        .ok()
+                        .filter(|r| r.kind == "mobile")
+                        .map(|r| Heard::Robot(r, Instant::now())),
+                    "frame" => serde_json::from_str::<serde_json::Value>(data.trim())
+                        .ok()
+                        .and_then(|v| v["timestamp_ns"].as_u64())
+                        .map(Heard::Frame),
+                    _ => None,
+                };
+                if let Some(heard) = heard
+                    && out.send(heard).is_err()
+                {
+                    return;
+                }
+            }
+        }
+    });
+}
+
+/// The camera array of a sequence as `PUT /cameras` takes it.
+pub fn cameras_json(sequence: &Sequence) -> serde_json::Value {
+    let cameras: Vec<serde_json::Value> = sequence
+        .streams()
+        .iter()
+        .map(|s| serde_json::to_value(crate::api::CameraJson::from_sensor(&s.id, &s.sensor)).unwrap_or_default())
+        .collect();
+    serde_json::json!({ "cameras": cameras })
+}
+
+/// Replays `sequence` into the live path of the server `base` at `speed` times its recorded
+/// rate: sets the server's cameras to the sequence's (which starts the live tracker over),
+/// posts every frame-set on schedule, waits `settle` after the last for the answers, and
+/// scores what `/events` said. `progress` gets the frame-sets posted so far.
+pub fn replay(
+    client: &Client,
+    base: &str,
+    sequence: &Sequence,
+    speed: f64,
+    settle: Duration,
+    progress: &dyn Fn(usize),
+) -> Result<ReplayReport, ReplayError> {
+    if !(speed.is_finite() && speed > 0.0) {
+        return Err(ReplayError::Speed(speed));
+    }
+    let truth = sequence.ground_truth()?;
+    let sets = sequence.frame_sets();
+    let (heard_tx, heard) = mpsc::channel();
+    let url = format!("{}/api/v1/events", base.trim_end_matches('/'));
+    follow_events(url.clone(), heard_tx);
+    match heard.recv_timeout(Duration::from_secs(10)) {
+        Ok(Heard::Connected) => {}
+        _ => return Err(ReplayError::Events { url, reason: "no answer within 10 s".to_owned() }),
+    }
+    client.put_json("/cameras", &cameras_json(sequence))?;
+    let mut report = ReplayReport::default();
+    let mut posted_at: BTreeMap<u64, Instant> = BTreeMap::new();
+    let (mut robots, mut located): (Vec<(RobotStatus, Instant)>, BTreeMap<u64, Instant>) =
+        (Vec::new(), BTreeMap::new());
+    let drain = |robots: &mut Vec<(RobotStatus, Instant)>, located: &mut BTreeMap<u64, Instant>| {
+        while let Ok(h) = heard.try_recv() {
+            match h {
+                Heard::Robot(r, at) => robots.push((r, at)),
+                Heard::Frame(t) => {
+                    located.entry(t).or_insert_with(Instant::now);
+                }
+                Heard::Connected => {}
+            }
+        }
+    };
+    let first_ns = sets.first().map_or(0, |s| s.timestamp_ns);
+    let started = Instant::now();
+    for (k, set) in sets.iter().enumerate() {
+        let due = Duration::from_secs_f64((set.timestamp_ns - first_ns) as f64 * 1e-9 / speed);
+        if let Some(wait) = due.checked_sub(started.elapsed()) {
+            std::thread::sleep(wait);
+        }
+        let mut images: Vec<(String, Vec<u8>)> = Vec::new();
+        for (c, index) in set.frames.iter().enumerate() {
+            let (Some(i), Some(stream)) = (index, sequence.streams().get(c)) else { continue };
+            let Some(frame) = stream.frames.get(*i) else { continue };
+            let bytes = std::fs::read(&frame.file).map_err(SequenceError::io(&frame.file))?;
+            images.push((stream.id.clone(), bytes));
+        }
+        let parts: Vec<(&str, &[u8])> = images.iter().map(|(id, b)| (id.as_str(), b.as_slice())).collect();
+        posted_at.insert(set.timestamp_ns, Instant::now());
+        if let Err(e) = client.post_frameset(set.timestamp_ns, &parts) {
+            report.refused += 1;
+            report.first_refusal.get_or_insert_with(|| e.to_string());
+        }
+        report.posted += 1;
+        drain(&mut robots, &mut located);
+        progress(k + 1);
+    }
+    report.posting_s = started.elapsed().as_secs_f64();
+    // The answers of the last frame-sets: wait until the events stop for `settle`.
+    let mut quiet_since = Instant::now();
+    let mut seen = robots.len() + located.len();
+    while quiet_since.elapsed() < settle {
+        std::thread::sleep(Duration::from_millis(50));
+        drain(&mut robots, &mut located);
+        if robots.len() + located.len() != seen {
+            seen = robots.len() + located.len();
+            quiet_since = Instant::now();
+        }
+    }
+    report.located = located.keys().filter(|t| posted_at.contains_key(t)).count();
+    report.robot_events = robots.len();
+    // Latency from the frame-sets posted a second after the first was located.
+    let steady_from = located.values().min().map(|&first| first + Duration::from_secs(1));
+    let mut by_frame: BTreeMap<u64, Vec<&RobotStatus>> = BTreeMap::new();
+    for (robot, at) in &robots {
+        by_frame.entry(robot.timestamp_ns).or_default().push(robot);
+        if let (Some(&posted), Some(steady)) = (posted_at.get(&robot.timestamp_ns), steady_from)
+            && posted >= steady
+        {
+            report.latencies_s.push(at.saturating_duration_since(posted).as_secs_f64());
+        }
+    }
+    report.latencies_s.sort_by(f64::total_cmp);
+    for t in located.keys().filter(|t| posted_at.contains_key(t)) {
+        *report.robots_per_frame_set.entry(by_frame.get(t).map_or(0, Vec::len)).or_insert(0) += 1;
+    }
+    if let Some(truth) = truth {
+        let tolerance = sequence.default_tolerance_ns();
+        let frame_s = sequence.frame_period_ns().map_or(1.0 / 15.0, |p| p as f64 * 1e-9);
+        let mut scores = TrajectoryScores::default();
+        for set in &sets {
+            let rows: Vec<_> =
+                truth.iter().filter(|r| r.timestamp_ns.abs_diff(set.timestamp_ns) <= tolerance).copied().collect();
+            let states: Vec<TrackState> = by_frame
+                .get(&set.timestamp_ns)
+                .map(|rs| rs.iter().map(|r| track_state(r)).collect())
+                .unwrap_or_default();
+            scores.add(&states, &rows, frame_s);
+        }
+        report.scores = Some(scores);
+    }
+    Ok(report)
+}
+
+/// A robot event as the scores take it.
+fn track_state(r: &RobotStatus) -> TrackState {
+    TrackState {
+        id: r.id,
+        position_m: r.position.into(),
+        velocity_m_s: r.velocity.into(),
+        angular_velocity_rad_s: r.angular_velocity.into(),
+        position_sigma_m: nalgebra::Vector3::zeros(),
+    }
+}

@@ -1,0 +1,77 @@
+//! `ispace replay` against a real server process: a rendered recording posted to the live
+//! path on its schedule, the server's answers followed on `/events` and scored. Counts, ids
+//! and errors are asserted, never times.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod common;
+
+use common::Server;
+use fixtures::{Preset, Scene, SceneConfig};
+use formats::{FrameFormat, Sequence};
+use ispace::fixture::write_fixture;
+use ispace_core::Resolution;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+fn fixture(dir: &Path, frames: usize) -> PathBuf {
+    let config = SceneConfig { frames, resolution: Resolution { width: 320, height: 240 }, ..SceneConfig::default() };
+    let scene = Scene::preset(Preset::Single, &config).unwrap();
+    write_fixture(&scene, &dir.join("seq"), FrameFormat::Jpeg { quality: 90 }, &|_| {}).unwrap()
+}
+
+/// At half the recorded rate the server answers almost every frame-set: the figures say what
+/// it answered, against the ground truth.
+#[test]
+fn a_replay_scores_what_the_live_path_answered() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = fixture(dir.path(), 40);
+    let server = Server::start(&dir.path().join("data"), &[]);
+    let sequence = Sequence::open(&seq).unwrap();
+    let report =
+        ispace::replay::replay(&server.client(None), &server.url, &sequence, 0.5, Duration::from_secs(3), &|_| {})
+            .unwrap();
+    eprintln!("{}", report.summary());
+    assert_eq!((report.posted, report.refused), (40, 0), "{}", report.summary());
+    // The live path keeps only the newest waiting frame-set when it falls behind (after the
+    // background training's burst), so not every one need be answered; most are.
+    assert!(report.located >= 30, "{}", report.summary());
+    let scores = report.scores.as_ref().unwrap();
+    assert_eq!((scores.id_switches, scores.false_positives), (0, 0), "{}", report.summary());
+    assert!(scores.truth_count - scores.missed >= scores.truth_count / 2, "{}", report.summary());
+    assert!(scores.rmse_xy_m().unwrap() < 0.03, "{}", report.summary());
+    assert_eq!(report.robot_events, report.robots_per_frame_set.iter().map(|(n, k)| n * k).sum::<usize>());
+    assert!(!report.latencies_s.is_empty(), "{}", report.summary());
+}
+
+/// The command prints the same report; a bad speed and an unreachable server are errors that
+/// say so.
+#[test]
+fn the_replay_command() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = fixture(dir.path(), 12);
+    let server = Server::start(&dir.path().join("data"), &[]);
+    let run = |args: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_ispace"))
+            .arg("replay")
+            .arg(&seq)
+            .args(args)
+            .env_remove("ISPACE_TOKEN")
+            .output()
+            .unwrap()
+    };
+    let output = run(&["--server", &server.url, "--speed", "4", "--settle", "1"]);
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(output.status.success(), "{stdout}{}", String::from_utf8_lossy(&output.stderr));
+    assert!(stdout.contains("12 frame-sets posted"), "{stdout}");
+    assert!(stdout.contains("against ground truth"), "{stdout}");
+    let output = run(&["--server", &server.url, "--speed", "0"]);
+    assert!(!output.status.success());
+    assert!(String::from_utf8_lossy(&output.stderr).contains("speed 0"), "{}", String::from_utf8_lossy(&output.stderr));
+    let output = run(&["--server", "http://127.0.0.1:9", "--settle", "0"]);
+    assert!(!output.status.success());
+    assert!(
+        String::from_utf8_lossy(&output.stderr).contains("127.0.0.1:9"),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+}
