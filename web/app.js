@@ -315,12 +315,28 @@ async function loadSnapshot() {
       }
     }
   } catch (e) { /* idem */ }
-  try {
-    const live = await getJson("/live");
-    document.getElementById("live").textContent = live.state === "training" ? `live: learning the background ${live.have}/${live.need}` : `live: ${live.state}`;
-  } catch (e) { /* idem */ }
+  await refreshLive();
   render();
 }
+
+// The live path's state and figures (GET /live): arrival rate, the share of frame-sets the
+// greedy loop refined (the rest were located by their hulls: no time), latency from a
+// frame-set's arrival to its result.
+async function refreshLive() {
+  try {
+    const live = await getJson("/live");
+    let text = live.state === "training" ? `live: learning the background ${live.have}/${live.need}` : `live: ${live.state}`;
+    const s = live.stats;
+    if (s && s.located > 0) {
+      const refined = s.refined_fraction == null ? "" : ` · ${Math.round(100 * s.refined_fraction)} % refined`;
+      const latency = s.latency_ms && s.latency_ms.p50 != null ? ` · latency p50 ${Math.round(s.latency_ms.p50)} ms, p95 ${Math.round(s.latency_ms.p95)} ms` : "";
+      text += ` · ${s.arrival_hz.toFixed(1)} Hz in${refined}${latency}`;
+      if (s.skipped > 1) text += ` · ${s.skipped} unanswered`;
+    }
+    document.getElementById("live").textContent = text;
+  } catch (e) { /* shown by the connection state */ }
+}
+setInterval(refreshLive, 2000);
 
 function connect() {
   // EventSource reconnects by itself; the page only reports the state.

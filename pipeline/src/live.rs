@@ -4,7 +4,8 @@
 //! empty or the robots moving), then every frame-set goes through the [`Locator`].
 
 use crate::hull::{HullError, HullStage, TrainingParams};
-use crate::locate::{LocateParams, LocatedFrame, Locator};
+use crate::locate::{Budget, LocateParams, LocatedFrame, Locator};
+use crate::track::TrackState;
 use ispace_core::{CameraArray, FrameSet, MemoryFrames};
 use std::sync::Arc;
 
@@ -39,6 +40,8 @@ pub struct LiveTracker {
     locator: Option<Locator>,
     /// The frame-set the locator holds until the next one arrives.
     pending: Option<Arc<FrameSet>>,
+    /// The last result's tentative tracks, with its time.
+    tentative: Option<(u64, Vec<TrackState>)>,
 }
 
 /// A frame-set's result with its images (for the camera tiles of the status page).
@@ -47,6 +50,10 @@ pub struct LiveResult {
     pub frame: LocatedFrame,
     /// The images it was computed from.
     pub images: Arc<FrameSet>,
+    /// Tracks confirmed in this frame-set as they were in the previous one, where they
+    /// started (its time, their states): a robot's first frame, reported one frame-set late
+    /// as the offline run backfills it, instead of not at all.
+    pub first_frames: Option<(u64, Vec<TrackState>)>,
 }
 
 impl LiveTracker {
@@ -60,6 +67,7 @@ impl LiveTracker {
             training: Vec::new(),
             locator: None,
             pending: None,
+            tentative: None,
         }
     }
 
@@ -86,9 +94,17 @@ impl LiveTracker {
     /// Takes one frame-set (images in camera order); returns the frame-sets whose result is
     /// now known (none while training; the training frame-sets themselves once it is done).
     pub fn push(&mut self, set: FrameSet) -> Result<Vec<LiveResult>, HullError> {
+        self.push_budgeted(set, Budget::Full)
+    }
+
+    /// [`Self::push`] with what the frame-set pair it completes may spend (see [`Budget`]).
+    /// The training frame-sets, located in one burst when the training is done, are history
+    /// by then: all but the last two are located by their hulls, so the burst does not hold
+    /// up the frame-sets arriving meanwhile.
+    pub fn push_budgeted(&mut self, set: FrameSet, budget: Budget) -> Result<Vec<LiveResult>, HullError> {
         let set = Arc::new(set);
         if self.locator.is_some() {
-            return Ok(self.locate(set).into_iter().collect());
+            return Ok(self.locate(set, budget).into_iter().collect());
         }
         self.training.push(set);
         if self.training.len() < self.need {
@@ -116,17 +132,26 @@ impl LiveTracker {
         let period = gaps.get(gaps.len() / 2).copied().filter(|p| *p > 0).unwrap_or(66_666_667);
         self.locator = Some(Locator::new(stage, 1e9 / period as f64, self.params.clone()));
         let mut out = Vec::new();
-        for set in std::mem::take(&mut self.training) {
-            out.extend(self.locate(set));
+        let sets = std::mem::take(&mut self.training);
+        let count = sets.len();
+        for (k, set) in sets.into_iter().enumerate() {
+            out.extend(self.locate(set, if k + 2 >= count { budget } else { Budget::HullOnly }));
         }
         Ok(out)
     }
 
-    fn locate(&mut self, set: Arc<FrameSet>) -> Option<LiveResult> {
+    fn locate(&mut self, set: Arc<FrameSet>, budget: Budget) -> Option<LiveResult> {
         // On rayon's pool, as `run_locate` does (see there why).
         let locator = self.locator.as_mut()?;
-        let frame = rayon::scope(|_| locator.push(&set));
+        let frame = rayon::scope(|_| locator.push_budgeted(&set, budget));
         let images = self.pending.replace(set);
-        Some(LiveResult { frame: frame?, images: images? })
+        let frame = frame?;
+        let first_frames = self.tentative.take().and_then(|(timestamp_ns, tentative)| {
+            let confirmed: Vec<TrackState> =
+                tentative.into_iter().filter(|t| frame.robots.iter().any(|r| r.id == t.id)).collect();
+            (!confirmed.is_empty()).then_some((timestamp_ns, confirmed))
+        });
+        self.tentative = Some((frame.timestamp_ns, frame.tentative.clone()));
+        Some(LiveResult { frame, images: images?, first_frames })
     }
 }

@@ -197,6 +197,19 @@ struct Pending {
     times: LocateTimes,
 }
 
+/// What the greedy loop of one frame-set pair may spend.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Budget {
+    /// To its tolerances (offline).
+    Full,
+    /// No iteration after this instant (the first always runs): the anytime loop of a live
+    /// feed, stopped when the next frame-set is due.
+    Until(Instant),
+    /// No greedy loop: the hull's positions through the tracker, when frame-sets arrive
+    /// faster than they can be refined. The frame-set still gets its estimate.
+    HullOnly,
+}
+
 /// The pipeline's state over a stream of frame-sets.
 pub struct Locator {
     stage: HullStage,
@@ -226,6 +239,8 @@ struct FrontEnd {
 
 /// What solves a pair of frame-sets and tracks the robots.
 struct Solver {
+    /// What the next pair may spend.
+    budget: Budget,
     tables: Arc<VoxelTables>,
     /// Per camera, its sensor noise (fixed once trained).
     noise_sigma: Vec<f32>,
@@ -306,7 +321,15 @@ impl Locator {
         };
         let noise_sigma = stage.models().iter().map(|m| m.noise_sigma()).collect();
         let period_s = 1.0 / rate_hz.max(1e-3);
-        let solver = Solver { tables, noise_sigma, geometry, tracker: Tracker::new(params.tracker), params, period_s };
+        let solver = Solver {
+            budget: Budget::Full,
+            tables,
+            noise_sigma,
+            geometry,
+            tracker: Tracker::new(params.tracker),
+            params,
+            period_s,
+        };
         Self { stage, front, solver, waiting: VecDeque::new(), before: None, pipelined: false }
     }
 
@@ -346,6 +369,16 @@ impl Locator {
     /// whose next frame-set is in (the previous one, or with pipelining the one before it).
     pub fn push(&mut self, set: &FrameSet) -> Option<LocatedFrame> {
         self.push_with(|| set)
+    }
+
+    /// [`Self::push`] with what the pair this frame-set completes may spend (live: from the
+    /// arrival rate). Every frame-set still gets its hull stage and pyramids, so the pair
+    /// after a hull-only one runs the greedy loop as usual.
+    pub fn push_budgeted(&mut self, set: &FrameSet, budget: Budget) -> Option<LocatedFrame> {
+        self.solver.budget = budget;
+        let located = self.push_with(|| set);
+        self.solver.budget = Budget::Full;
+        located
     }
 
     /// [`Self::push`] with the frame-set from `load` (decoding it, say): pipelined, the
@@ -496,7 +529,7 @@ impl Solver {
         let split = candidates.len() != frame.candidates.len();
 
         let linearisable = dt_s.abs() >= 1e-6 && dt_s.abs() <= MAX_LINEARISED_GAP_PERIODS * self.period_s;
-        if self.params.hull_only || candidates.is_empty() || !linearisable {
+        if self.params.hull_only || candidates.is_empty() || !linearisable || self.budget == Budget::HullOnly {
             return self.locate_by_hull(frame, &candidates, previous.times);
         }
         // Initial curves and depths: the hull stage's, or the split candidates' projections.
@@ -577,7 +610,11 @@ impl Solver {
             .collect();
         let mut times = previous.times;
         let greedy_started = Instant::now();
-        let outcome = minimise(&frames, &mut states, &regions, &self.params.greedy);
+        let mut greedy = self.params.greedy;
+        if let Budget::Until(deadline) = self.budget {
+            greedy.deadline = Some(deadline);
+        }
+        let outcome = minimise(&frames, &mut states, &regions, &greedy);
         times.greedy = greedy_started.elapsed();
         let tracking_started = Instant::now();
         let measurements: Vec<Measurement> = candidates

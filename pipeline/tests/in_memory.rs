@@ -7,7 +7,7 @@ use fixtures::{Preset, Renderer, Scene, SceneConfig};
 use ispace_core::{ChromaImage, FrameSet, FrameSource, GroundTruthRow, LumaImage, MemoryFrames, Resolution};
 use pipeline::evaluate::TrajectoryScores;
 use pipeline::live::LiveTracker;
-use pipeline::locate::{LocateParams, LocatedFrame, Locator, backfill_first_frames};
+use pipeline::locate::{Budget, LocateParams, LocatedFrame, Locator, backfill_first_frames};
 use std::sync::Arc;
 
 /// Causal RMSE (XY) allowed at 320x240; this run measures 7.3 mm.
@@ -106,7 +106,11 @@ fn live_training_is_the_recordings_training() {
         pipeline::hull::HullStage::train(&first, &LocateParams::default().background, LocateParams::default().hull)
             .unwrap();
     let mut locator = Locator::new(stage, scene.rate_hz, LocateParams::default());
-    let from_memory: Vec<LocatedFrame> = sets.iter().filter_map(|s| locator.push(s)).collect();
+    // The live tracker locates its training frame-sets in one burst, all but the last two
+    // by their hulls (they are history by then): the same budgets here.
+    let budget = |k: usize| if k + 2 < need { Budget::HullOnly } else { Budget::Full };
+    let from_memory: Vec<LocatedFrame> =
+        sets.iter().enumerate().filter_map(|(k, s)| locator.push_budgeted(s, budget(k))).collect();
     assert_eq!(from_live.len(), from_memory.len());
     assert!(from_live.iter().any(|f| f.robots.len() == 2), "both robots are tracked");
     for (a, b) in from_live.iter().zip(&from_memory) {
@@ -119,4 +123,71 @@ fn live_training_is_the_recordings_training() {
             assert!((ra.velocity_m_s - rb.velocity_m_s).norm() < 1e-9, "at {} ns", a.timestamp_ns);
         }
     }
+}
+
+/// Locates `sets` (a fresh locator trained on the first `need` of them), each pair with the
+/// budget `budget(k)`, and scores the results.
+fn locate_budgeted(
+    scene: &Scene,
+    sets: &[Arc<FrameSet>],
+    budget: impl Fn(usize) -> Budget,
+) -> (Vec<LocatedFrame>, TrajectoryScores) {
+    let need = pipeline::live::LIVE_TRAINING_FRAME_SETS;
+    let first = MemoryFrames::new(scene.cameras.clone(), sets[..need].to_vec());
+    let params = LocateParams::default();
+    let stage = pipeline::hull::HullStage::train(&first, &params.background, params.hull.clone()).unwrap();
+    let mut locator = Locator::new(stage, scene.rate_hz, params);
+    let located: Vec<LocatedFrame> =
+        sets.iter().enumerate().filter_map(|(k, s)| locator.push_budgeted(s, budget(k))).collect();
+    let scores = score(scene, &located);
+    (located, scores)
+}
+
+/// A consumer that never has time for the greedy loop (frame-sets always waiting): every
+/// frame-set still gets its robots from the hull and the tracker, under the same ids.
+#[test]
+fn with_no_time_for_the_greedy_loop_every_frame_set_still_gets_its_robots() {
+    let (scene, sets) = rendered(Preset::TwoRobots, 30);
+    let (located, scores) = locate_budgeted(&scene, &sets, |_| Budget::HullOnly);
+    assert_eq!(located.len(), sets.len() - 1, "every frame-set but the last is answered");
+    assert!(located.iter().all(|f| f.greedy.is_none()));
+    // Confirmed on its second frame: only the robots' first frames are not reported.
+    assert_eq!((scores.id_switches, scores.false_positives), (0, 0), "{scores:?}");
+    assert!(scores.missed <= 2 + 2, "{scores:?}");
+    assert!(scores.rmse_xy_m().unwrap() < 0.03, "{scores:?}");
+}
+
+/// A budget already spent when the pair starts (a slow machine, simulated): the loop runs
+/// its one iteration and stops, and the results are still robots in place.
+#[test]
+fn a_spent_budget_stops_the_loop_after_one_iteration() {
+    let (scene, sets) = rendered(Preset::Single, 30);
+    let (located, scores) = locate_budgeted(&scene, &sets, |_| Budget::Until(std::time::Instant::now()));
+    let iterations: Vec<usize> = located.iter().filter_map(|f| f.greedy.as_ref()).map(|g| g.iterations).collect();
+    assert!(!iterations.is_empty());
+    assert!(iterations.iter().all(|&i| i == 1), "{iterations:?}");
+    assert_eq!((scores.id_switches, scores.false_positives), (0, 0), "{scores:?}");
+    assert!(scores.rmse_xy_m().unwrap() < MAX_CAUSAL_RMSE_XY_M, "{scores:?}");
+}
+
+/// Frame-sets missing for several frame periods, and a camera missing from some frame-sets:
+/// the tracks go on under their ids.
+#[test]
+fn a_gap_and_a_missing_camera_keep_the_ids() {
+    let (scene, mut sets) = rendered(Preset::Single, 34);
+    // Camera 2 sends nothing in frame-sets 20-23.
+    for set in &mut sets[20..24] {
+        let mut s = set.as_ref().clone();
+        s.images[2] = None;
+        s.chroma[2] = None;
+        *set = Arc::new(s);
+    }
+    // Frame-sets 26-29 never arrive: a gap of five frame periods.
+    sets.drain(26..30);
+    let (located, scores) = locate_budgeted(&scene, &sets, |_| Budget::Full);
+    assert_eq!(located.len(), sets.len() - 1);
+    assert_eq!((scores.id_switches, scores.false_positives), (0, 0), "{scores:?}");
+    let after_gap = located.iter().filter(|f| f.timestamp_ns >= scene.timestamp_ns(30)).count();
+    assert!(after_gap >= 2 && located.iter().rev().take(after_gap).all(|f| f.robots.len() == 1));
+    assert!(scores.missed <= 2, "{scores:?}");
 }

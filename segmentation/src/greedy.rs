@@ -62,6 +62,9 @@ pub struct GreedyParams {
     /// depths change it by little more: the second level's reach (a few pixels) is ample,
     /// and the coarser levels cost 10-15 % of the loop for nothing.
     pub refine_coarsest_level: usize,
+    /// Anytime: no iteration starts after this instant (the first always runs). Live, it is
+    /// when the next frame-set is due; offline there is none and the tolerances decide.
+    pub deadline: Option<std::time::Instant>,
 }
 
 impl Default for GreedyParams {
@@ -78,6 +81,7 @@ impl Default for GreedyParams {
             cost_cap: 9.0,
             crop_margin_px: 8,
             refine_coarsest_level: 1,
+            deadline: None,
         }
     }
 }
@@ -186,6 +190,9 @@ pub fn minimise(
     let mut iterations = 0;
     let mut previous_change = (f64::INFINITY, f64::INFINITY);
     for iteration in 0..params.max_iterations {
+        if iteration > 0 && params.deadline.is_some_and(|d| std::time::Instant::now() >= d) {
+            break;
+        }
         iterations = iteration + 1;
         // Step 1: motions (coarse-to-fine on the first pass, then refinement on the finest
         // levels from the previous solution).

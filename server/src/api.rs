@@ -166,6 +166,7 @@ pub struct AppState {
     queue: std::sync::mpsc::Sender<String>,
     live: std::sync::mpsc::Sender<LiveMessage>,
     live_state: RwLock<Option<LiveState>>,
+    live_stats: RwLock<LiveStats>,
     cameras: RwLock<Option<CameraArray>>,
     events: broadcast::Sender<ServerEvent>,
     robots: RwLock<BTreeMap<u32, Vec<RobotStatus>>>,
@@ -188,8 +189,8 @@ struct CameraView {
 enum LiveMessage {
     /// A new camera array: start over.
     Cameras(CameraArray),
-    /// A frame-set in the array's camera order.
-    FrameSet(FrameSet),
+    /// A frame-set in the array's camera order, and when its POST arrived.
+    FrameSet(FrameSet, std::time::Instant),
     /// The room is empty now: learn the background from this many frame-sets, then track.
     Background(usize),
 }
@@ -254,6 +255,7 @@ pub fn app(config: ServerConfig) -> Result<Router, ServeError> {
         queue,
         live,
         live_state: RwLock::new(None),
+        live_stats: RwLock::new(LiveStats::default()),
         cameras: RwLock::new(cameras.clone()),
         events,
         robots: RwLock::new(BTreeMap::new()),

@@ -124,6 +124,13 @@ async fn the_page_shows_robots_tiles_and_jobs_while_the_demo_feed_runs() {
     .await;
     wait_for(
         &page,
+        "the live figures (arrival rate, refined share, latency)",
+        "/Hz in .* refined .* latency p50 \\d+ ms/.test(document.getElementById('live').textContent)",
+        Duration::from_secs(30),
+    )
+    .await;
+    wait_for(
+        &page,
         "camera tiles with images",
         "document.querySelectorAll('#tiles figure[data-loaded=true]').length === 4",
         Duration::from_secs(30),

@@ -19,28 +19,38 @@ fn fixture(dir: &Path, frames: usize) -> PathBuf {
     write_fixture(&scene, &dir.join("seq"), FrameFormat::Jpeg { quality: 90 }, &|_| {}).unwrap()
 }
 
-/// At half the recorded rate the server answers almost every frame-set: the figures say what
-/// it answered, against the ground truth.
-#[test]
-fn a_replay_scores_what_the_live_path_answered() {
+/// Replays `frames` rendered frame-sets at `speed` times their rate into a fresh server.
+fn replayed(frames: usize, speed: f64) -> ispace::replay::ReplayReport {
     let dir = tempfile::tempdir().unwrap();
-    let seq = fixture(dir.path(), 40);
+    let seq = fixture(dir.path(), frames);
     let server = Server::start(&dir.path().join("data"), &[]);
     let sequence = Sequence::open(&seq).unwrap();
     let report =
-        ispace::replay::replay(&server.client(None), &server.url, &sequence, 0.5, Duration::from_secs(3), &|_| {})
+        ispace::replay::replay(&server.client(None), &server.url, &sequence, speed, Duration::from_secs(3), &|_| {})
             .unwrap();
-    eprintln!("{}", report.summary());
-    assert_eq!((report.posted, report.refused), (40, 0), "{}", report.summary());
-    // The live path keeps only the newest waiting frame-set when it falls behind (after the
-    // background training's burst), so not every one need be answered; most are.
-    assert!(report.located >= 30, "{}", report.summary());
-    let scores = report.scores.as_ref().unwrap();
-    assert_eq!((scores.id_switches, scores.false_positives), (0, 0), "{}", report.summary());
-    assert!(scores.truth_count - scores.missed >= scores.truth_count / 2, "{}", report.summary());
-    assert!(scores.rmse_xy_m().unwrap() < 0.03, "{}", report.summary());
-    assert_eq!(report.robot_events, report.robots_per_frame_set.iter().map(|(n, k)| n * k).sum::<usize>());
-    assert!(!report.latencies_s.is_empty(), "{}", report.summary());
+    eprintln!("at {speed}x:\n{}", report.summary());
+    report
+}
+
+/// The server answers every frame-set but the last (whose motion waits for the next one),
+/// at the recorded rate and when frame-sets come four times faster than that (a consumer
+/// that cannot keep up refines fewer of them, it does not drop them), with the same ids.
+#[test]
+fn every_frame_set_is_answered_at_any_speed() {
+    for speed in [1.0, 4.0] {
+        let report = replayed(40, speed);
+        assert_eq!((report.posted, report.refused), (40, 0), "{}", report.summary());
+        assert_eq!(report.located, 39, "{}", report.summary());
+        let scores = report.scores.as_ref().unwrap();
+        assert_eq!((scores.id_switches, scores.false_positives), (0, 0), "{}", report.summary());
+        // The last frame-set's robot is not answered yet; every other robot-frame is, its
+        // first frame one frame-set late.
+        assert!(scores.missed <= 1, "{}", report.summary());
+        assert!(scores.rmse_xy_m().unwrap() < 0.03, "{}", report.summary());
+        assert_eq!(report.robot_events, report.robots_per_frame_set.iter().map(|(n, k)| n * k).sum::<usize>());
+        // At 4x the recording is over within its first second: no steady-state latency.
+        assert!(speed > 1.0 || !report.latencies_s.is_empty(), "{}", report.summary());
+    }
 }
 
 /// The command prints the same report; a bad speed and an unreachable server are errors that

@@ -2,6 +2,7 @@
 //! that runs the live tracker on the frame-sets in arrival order.
 
 use super::*;
+use pipeline::locate::Budget;
 
 impl AppState {
     fn publish_views(&self, result: &pipeline::live::LiveResult) {
@@ -35,21 +36,123 @@ impl AppState {
     }
 }
 
-/// The live worker: frame-sets in arrival order through the live tracker.
+/// Frame-sets over which the live figures are taken (20 s at 15 Hz).
+const STATS_WINDOW: usize = 300;
+
+/// What the live path did lately, for `GET /live` and the page.
+#[derive(Debug, Clone, Default)]
+pub(super) struct LiveStats {
+    /// Arrival times of the last frame-sets.
+    arrivals: std::collections::VecDeque<std::time::Instant>,
+    /// Per located frame-set of the window: seconds from its POST to its result, and
+    /// whether the greedy loop refined it.
+    results: std::collections::VecDeque<(f64, bool)>,
+    /// Frame-sets received since the cameras were set.
+    pub(super) received: u64,
+    /// Frame-sets located.
+    pub(super) located: u64,
+    /// Of those, located by their hulls only (no time for the greedy loop).
+    pub(super) hull_only: u64,
+}
+
+impl LiveStats {
+    fn arrived(&mut self, at: std::time::Instant) {
+        self.received += 1;
+        self.arrivals.push_back(at);
+        if self.arrivals.len() > STATS_WINDOW {
+            self.arrivals.pop_front();
+        }
+    }
+
+    fn located(&mut self, latency_s: f64, refined: bool) {
+        self.located += 1;
+        self.hull_only += u64::from(!refined);
+        self.results.push_back((latency_s, refined));
+        if self.results.len() > STATS_WINDOW {
+            self.results.pop_front();
+        }
+    }
+
+    /// The frame period of the feed, from the median gap of the recent arrivals.
+    fn period_s(&self) -> Option<f64> {
+        let mut gaps: Vec<f64> = self
+            .arrivals
+            .iter()
+            .zip(self.arrivals.iter().skip(1))
+            .map(|(a, b)| b.saturating_duration_since(*a).as_secs_f64())
+            .collect();
+        if gaps.len() < 2 {
+            return None;
+        }
+        gaps.sort_by(f64::total_cmp);
+        Some(gaps[gaps.len() / 2]).filter(|p| *p > 0.0)
+    }
+
+    /// The figures as `GET /live` serves them.
+    pub(super) fn to_json(&self) -> serde_json::Value {
+        let rate = |times: &std::collections::VecDeque<std::time::Instant>| match (times.front(), times.back()) {
+            (Some(a), Some(b)) if times.len() > 1 => {
+                (times.len() - 1) as f64 / b.saturating_duration_since(*a).as_secs_f64().max(1e-9)
+            }
+            _ => 0.0,
+        };
+        let mut latencies: Vec<f64> = self.results.iter().map(|(l, _)| *l).collect();
+        latencies.sort_by(f64::total_cmp);
+        let at = |q: f64| {
+            (!latencies.is_empty()).then(|| latencies[((latencies.len() - 1) as f64 * q).round() as usize] * 1e3)
+        };
+        let refined = self.results.iter().filter(|(_, r)| *r).count();
+        serde_json::json!({
+            "received": self.received,
+            "located": self.located,
+            "hull_only": self.hull_only,
+            "skipped": self.received.saturating_sub(self.located),
+            "arrival_hz": rate(&self.arrivals),
+            "refined_fraction": if self.results.is_empty() { serde_json::Value::Null } else { serde_json::json!(refined as f64 / self.results.len() as f64) },
+            "latency_ms": {"p50": at(0.5), "p95": at(0.95), "max": at(1.0)},
+        })
+    }
+}
+
+/// The live worker: every frame-set, in arrival order, through the live tracker. None is
+/// skipped: when frame-sets wait (the feed is faster than the greedy loop), the pair gets
+/// no greedy loop and the frame-set is located by its hull and the tracker
+/// ([`Budget::HullOnly`]); otherwise the loop may run until the next frame-set is due
+/// ([`Budget::Until`], from the measured arrival rate), so a slow machine degrades the
+/// refinement, not the frame-sets reported or the tracks.
 pub(super) fn run_live(state: &AppState, messages: &std::sync::mpsc::Receiver<LiveMessage>) {
     let mut tracker: Option<LiveTracker> = None;
-    while let Ok(first) = messages.recv() {
-        // Real time: when frame-sets arrive faster than they are processed, only the newest
-        // waiting one is taken (camera changes are never skipped).
-        let mut message = first;
-        while let LiveMessage::FrameSet(_) = message {
-            match messages.try_recv() {
-                Ok(next) => message = next,
-                Err(_) => break,
+    let mut waiting: std::collections::VecDeque<LiveMessage> = std::collections::VecDeque::new();
+    // When each waiting or unanswered frame-set's POST arrived, by timestamp.
+    let mut arrived_at: BTreeMap<u64, std::time::Instant> = BTreeMap::new();
+    let arrive = |message: LiveMessage,
+                  waiting: &mut std::collections::VecDeque<LiveMessage>,
+                  arrived_at: &mut BTreeMap<u64, std::time::Instant>| {
+        if let LiveMessage::FrameSet(set, at) = &message {
+            arrived_at.insert(set.timestamp_ns, *at);
+            if let Ok(mut stats) = state.live_stats.write() {
+                stats.arrived(*at);
             }
         }
+        waiting.push_back(message);
+    };
+    loop {
+        if waiting.is_empty() {
+            let Ok(message) = messages.recv() else { return };
+            arrive(message, &mut waiting, &mut arrived_at);
+        }
+        // What else has arrived meanwhile tells how far behind the feed this worker is.
+        while let Ok(next) = messages.try_recv() {
+            arrive(next, &mut waiting, &mut arrived_at);
+        }
+        let Some(message) = waiting.pop_front() else { continue };
         match message {
-            LiveMessage::Cameras(cameras) => tracker = Some(LiveTracker::new(cameras, LocateParams::default())),
+            LiveMessage::Cameras(cameras) => {
+                tracker = Some(LiveTracker::new(cameras, LocateParams::default()));
+                if let Ok(mut stats) = state.live_stats.write() {
+                    *stats = LiveStats::default();
+                }
+            }
             LiveMessage::Background(frame_sets) => {
                 if let Some(live) = &tracker {
                     tracker = Some(LiveTracker::learning_empty_room(
@@ -59,9 +162,18 @@ pub(super) fn run_live(state: &AppState, messages: &std::sync::mpsc::Receiver<Li
                     ));
                 }
             }
-            LiveMessage::FrameSet(set) => {
+            LiveMessage::FrameSet(set, received) => {
                 let Some(live) = tracker.as_mut() else { continue };
-                let pushed = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| live.push(set)));
+                let behind = waiting.iter().any(|m| matches!(m, LiveMessage::FrameSet(..)));
+                let period = state.live_stats.read().ok().and_then(|s| s.period_s());
+                let budget = match period {
+                    _ if behind => Budget::HullOnly,
+                    // The next frame-set is due a period after this one arrived; leave a
+                    // tenth of it for tracking and publishing.
+                    Some(p) => Budget::Until(received + std::time::Duration::from_secs_f64(0.9 * p)),
+                    None => Budget::Full,
+                };
+                let pushed = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| live.push_budgeted(set, budget)));
                 match pushed {
                     Err(panic) => {
                         // A frame-set that crashes the pipeline costs the tracks, not the
@@ -71,8 +183,17 @@ pub(super) fn run_live(state: &AppState, messages: &std::sync::mpsc::Receiver<Li
                     }
                     Ok(Ok(results)) => {
                         for result in results {
+                            if let Some((timestamp_ns, first)) = &result.first_frames {
+                                let late = crate::offline::trajectory_frame_json(*timestamp_ns, first, &[]);
+                                state.publish_robots("live", &late);
+                            }
                             state.publish_robots("live", &crate::offline::located_json(&result.frame));
                             state.publish_views(&result);
+                            let received = arrived_at.get(&result.frame.timestamp_ns).copied();
+                            if let Ok(mut stats) = state.live_stats.write() {
+                                let latency = received.map_or(0.0, |r| r.elapsed().as_secs_f64());
+                                stats.located(latency, result.frame.greedy.is_some());
+                            }
                         }
                     }
                     Ok(Err(e)) => {
@@ -82,6 +203,11 @@ pub(super) fn run_live(state: &AppState, messages: &std::sync::mpsc::Receiver<Li
                     }
                 }
             }
+        }
+        // A frame-set's result comes with the next one's (or the training's end): keep the
+        // arrival times that may still be asked for.
+        while arrived_at.len() > STATS_WINDOW {
+            arrived_at.pop_first();
         }
         if let Ok(mut s) = state.live_state.write() {
             *s = tracker.as_ref().map(LiveTracker::state);
@@ -133,10 +259,12 @@ pub(super) async fn post_background(
 
 pub(super) async fn get_live(State(state): State<Arc<AppState>>) -> Result<Json<serde_json::Value>, Problem> {
     let live = *state.live_state.read().map_err(|_| Problem::internal("live state poisoned"))?;
-    Ok(Json(match live {
+    let mut body = match live {
         Some(s) => serde_json::to_value(s).map_err(Problem::internal)?,
         None => serde_json::json!({"state": "no cameras"}),
-    }))
+    };
+    body["stats"] = state.live_stats.read().map_err(|_| Problem::internal("live stats poisoned"))?.to_json();
+    Ok(Json(body))
 }
 
 /// A live frame-set: multipart, one image part per camera named by its id, and a
@@ -145,6 +273,7 @@ pub(super) async fn post_frameset(
     State(state): State<Arc<AppState>>,
     mut multipart: axum::extract::Multipart,
 ) -> Result<Response, Problem> {
+    let received_at = std::time::Instant::now();
     let mut timestamp_ns = None;
     // The whole body is read before anything is refused: an answer sent over an unread body
     // makes the client's next request on the same connection fail.
@@ -218,7 +347,7 @@ pub(super) async fn post_frameset(
     let body = serde_json::json!({"timestamp_ns": timestamp_ns, "cameras": received});
     state
         .live
-        .send(LiveMessage::FrameSet(FrameSet { timestamp_ns, images, chroma }))
+        .send(LiveMessage::FrameSet(FrameSet { timestamp_ns, images, chroma }, received_at))
         .map_err(|_| Problem::internal("the live worker has stopped"))?;
     Ok((StatusCode::ACCEPTED, Json(body)).into_response())
 }
