@@ -54,6 +54,9 @@ pub struct LiveResult {
     /// started (its time, their states): a robot's first frame, reported one frame-set late
     /// as the offline run backfills it, instead of not at all.
     pub first_frames: Option<(u64, Vec<TrackState>)>,
+    /// Early estimates of the frame-set just pushed (see [`Locator::preview`]): its robots
+    /// now, predicted, before its measured result comes with the next frame-set.
+    pub preview: Option<(u64, Vec<TrackState>)>,
 }
 
 impl LiveTracker {
@@ -152,6 +155,7 @@ impl LiveTracker {
             (!confirmed.is_empty()).then_some((timestamp_ns, confirmed))
         });
         self.tentative = Some((frame.timestamp_ns, frame.tentative.clone()));
-        Some(LiveResult { frame, images: images?, first_frames })
+        let preview = locator.preview();
+        Some(LiveResult { frame, images: images?, first_frames, preview })
     }
 }

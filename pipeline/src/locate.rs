@@ -406,6 +406,22 @@ impl Locator {
         result
     }
 
+    /// Early estimates of the newest frame-set pushed, whose motion waits for the next one:
+    /// each confirmed track's prediction at its time where its hull holds a robot candidate
+    /// within the association gate. The tracker is not changed; the frame-set's measured
+    /// result follows with the next push.
+    pub fn preview(&self) -> Option<(u64, Vec<TrackState>)> {
+        let newest = self.waiting.back()?;
+        let frame = &newest.frame;
+        let gate = self.solver.params.tracker.gate_m;
+        let predicted = self.solver.tracker.predict(frame.timestamp_ns);
+        let seen: Vec<TrackState> = predicted
+            .into_iter()
+            .filter(|t| frame.candidates.iter().any(|c| (c.centroid_m.xy() - t.position_m.xy()).norm() <= gate))
+            .collect();
+        Some((frame.timestamp_ns, seen))
+    }
+
     /// The results still held, in order: with no next frame-set, the last one's motion and
     /// curves are solved against the one before it (the motion backwards in time); hull
     /// positions when it is the only one.

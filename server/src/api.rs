@@ -44,8 +44,8 @@ use cameras::*;
 pub use cameras::{CameraJson, CamerasJson};
 use live::*;
 pub use openapi::{ENDPOINTS, Endpoint, openapi};
-pub use robots::RobotStatus;
 use robots::*;
+pub use robots::{Estimate, RobotStatus};
 use sequences::*;
 
 /// Server settings.
@@ -216,11 +216,20 @@ impl AppState {
     }
 
     fn publish_robots(&self, source: &str, frame: &TrajectoryFrameJson) {
+        self.publish_estimates(source, frame, Estimate::Measured);
+    }
+
+    /// Publishes a frame-set's robots; a measured state replaces the predicted one of the
+    /// same frame-set in the robots' histories (the events keep both, in order).
+    fn publish_estimates(&self, source: &str, frame: &TrajectoryFrameJson, estimate: Estimate) {
         let Ok(mut robots) = self.robots.write() else { return };
         for robot in &frame.robots {
-            let status = robot_status(robot, frame.timestamp_ns, source);
+            let mut status = robot_status(robot, frame.timestamp_ns, source);
+            status.estimate = estimate;
             let history = robots.entry(robot.id).or_default();
-            if history.len() >= ROBOT_HISTORY {
+            if history.last().is_some_and(|last| last.timestamp_ns == status.timestamp_ns) {
+                history.pop();
+            } else if history.len() >= ROBOT_HISTORY {
                 history.remove(0);
             }
             history.push(status.clone());

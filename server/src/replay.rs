@@ -8,7 +8,7 @@
 //! frame-set, each at `start + (t - t0) / speed`; a POST that is late does not delay the
 //! schedule of the next.
 
-use crate::api::RobotStatus;
+use crate::api::{Estimate, RobotStatus};
 use crate::client::{Client, ClientError};
 use formats::{Sequence, SequenceError};
 use ispace_core::FrameSource;
@@ -51,25 +51,32 @@ pub struct ReplayReport {
     pub first_refusal: Option<String>,
     /// Frame-sets the server reported located (a `frame` event).
     pub located: usize,
-    /// Robot events received.
+    /// Robot events received (an early `predicted` one and the `measured` one per robot and
+    /// frame-set when the server publishes early estimates).
     pub robot_events: usize,
+    /// Of those, early estimates (`estimate: predicted`).
+    pub predicted_events: usize,
     /// Located frame-sets by how many robots each reported.
     pub robots_per_frame_set: BTreeMap<usize, usize>,
-    /// Seconds from a frame-set's POST to each of its robot events, over frame-sets posted at
-    /// least a second after the first one was located (the background training's burst is
-    /// not a latency), sorted.
+    /// Seconds from a frame-set's POST to each of its robots' first event (early or
+    /// measured), over frame-sets posted at least a second after the first one was located
+    /// (the background training's burst is not a latency), sorted.
     pub latencies_s: Vec<f64>,
-    /// Scores of the robot events against the ground truth, when the sequence has it.
+    /// The same to each robot's measured event, sorted.
+    pub measured_latencies_s: Vec<f64>,
+    /// Scores of the measured robot events against the ground truth, when the sequence has
+    /// it.
     pub scores: Option<TrajectoryScores>,
+    /// Scores of the early estimates alone (when the server published any).
+    pub early_scores: Option<TrajectoryScores>,
     /// Wall time of the posting (s).
     pub posting_s: f64,
 }
 
 impl ReplayReport {
-    /// The `q`-quantile of the latencies (s).
+    /// The `q`-quantile of the latencies to the first event (s).
     pub fn latency_quantile_s(&self, q: f64) -> Option<f64> {
-        let n = self.latencies_s.len();
-        (n > 0).then(|| self.latencies_s[(((n - 1) as f64) * q.clamp(0.0, 1.0)).round() as usize])
+        quantile(&self.latencies_s, q)
     }
 
     /// The report as a person reads it.
@@ -87,19 +94,25 @@ impl ReplayReport {
         }
         let histogram: Vec<String> = self.robots_per_frame_set.iter().map(|(n, k)| format!("{n}: {k}")).collect();
         lines.push(format!(
-            "robots per located frame-set: {} ({} robot events)",
+            "robots per located frame-set: {} ({} robot events, {} of them early estimates)",
             histogram.join(", "),
-            self.robot_events
+            self.robot_events,
+            self.predicted_events
         ));
-        match (self.latency_quantile_s(0.5), self.latency_quantile_s(0.95), self.latencies_s.last()) {
-            (Some(p50), Some(p95), Some(max)) => lines.push(format!(
-                "latency, POST to robot event (after the first second): p50 {:.0} ms, p95 {:.0} ms, max {:.0} ms over {} events",
+        let latency = |name: &str, sorted: &[f64]| match (quantile(sorted, 0.5), quantile(sorted, 0.95), sorted.last())
+        {
+            (Some(p50), Some(p95), Some(max)) => format!(
+                "latency, POST to {name} (after the first second): p50 {:.0} ms, p95 {:.0} ms, max {:.0} ms over {} robot-frames",
                 p50 * 1e3,
                 p95 * 1e3,
                 max * 1e3,
-                self.latencies_s.len()
-            )),
-            _ => lines.push("latency: no robot event after the first second".to_owned()),
+                sorted.len()
+            ),
+            _ => format!("latency to {name}: no robot event after the first second"),
+        };
+        lines.push(latency("a robot's first event", &self.latencies_s));
+        if self.predicted_events > 0 {
+            lines.push(latency("its measured event", &self.measured_latencies_s));
         }
         if let Some(s) = &self.scores {
             let found = s.truth_count.saturating_sub(s.missed);
@@ -112,8 +125,22 @@ impl ReplayReport {
                 s.false_positives
             ));
         }
+        if let Some(s) = &self.early_scores {
+            lines.push(format!(
+                "  the early estimates alone: XY RMSE {}, {} id switches, {} false robots",
+                s.rmse_xy_m().map_or("-".to_owned(), |r| format!("{:.1} mm", r * 1e3)),
+                s.id_switches,
+                s.false_positives
+            ));
+        }
         lines.join("\n")
     }
+}
+
+/// The `q`-quantile of sorted values.
+fn quantile(sorted: &[f64], q: f64) -> Option<f64> {
+    let n = sorted.len();
+    (n > 0).then(|| sorted[(((n - 1) as f64) * q.clamp(0.0, 1.0)).round() as usize])
 }
 
 /// One server-sent event as the replay keeps it.
@@ -256,35 +283,58 @@ pub fn replay(
     }
     report.located = located.keys().filter(|t| posted_at.contains_key(t)).count();
     report.robot_events = robots.len();
+    report.predicted_events = robots.iter().filter(|(r, _)| r.estimate == Estimate::Predicted).count();
+    // Per frame-set and robot: its first event's arrival, its measured state and arrival.
+    type Answer<'a> = (Instant, Option<(&'a RobotStatus, Instant)>);
+    let mut early: BTreeMap<u64, Vec<&RobotStatus>> = BTreeMap::new();
+    for (robot, _) in robots.iter().filter(|(r, _)| r.estimate == Estimate::Predicted) {
+        early.entry(robot.timestamp_ns).or_default().push(robot);
+    }
+    let mut by_frame: BTreeMap<u64, BTreeMap<u32, Answer<'_>>> = BTreeMap::new();
+    for (robot, at) in &robots {
+        let entry = by_frame.entry(robot.timestamp_ns).or_default().entry(robot.id).or_insert((*at, None));
+        if robot.estimate == Estimate::Measured {
+            entry.1 = Some((robot, *at));
+        }
+    }
     // Latency from the frame-sets posted a second after the first was located.
     let steady_from = located.values().min().map(|&first| first + Duration::from_secs(1));
-    let mut by_frame: BTreeMap<u64, Vec<&RobotStatus>> = BTreeMap::new();
-    for (robot, at) in &robots {
-        by_frame.entry(robot.timestamp_ns).or_default().push(robot);
-        if let (Some(&posted), Some(steady)) = (posted_at.get(&robot.timestamp_ns), steady_from)
-            && posted >= steady
-        {
-            report.latencies_s.push(at.saturating_duration_since(posted).as_secs_f64());
+    for (t, robots) in &by_frame {
+        let (Some(&posted), Some(steady)) = (posted_at.get(t), steady_from) else { continue };
+        if posted < steady {
+            continue;
+        }
+        for (first, measured) in robots.values() {
+            report.latencies_s.push(first.saturating_duration_since(posted).as_secs_f64());
+            if let Some((_, at)) = measured {
+                report.measured_latencies_s.push(at.saturating_duration_since(posted).as_secs_f64());
+            }
         }
     }
     report.latencies_s.sort_by(f64::total_cmp);
+    report.measured_latencies_s.sort_by(f64::total_cmp);
+    let measured_of = |t: &u64| -> Vec<&RobotStatus> {
+        by_frame.get(t).map(|m| m.values().filter_map(|(_, r)| r.map(|(r, _)| r)).collect()).unwrap_or_default()
+    };
     for t in located.keys().filter(|t| posted_at.contains_key(t)) {
-        *report.robots_per_frame_set.entry(by_frame.get(t).map_or(0, Vec::len)).or_insert(0) += 1;
+        *report.robots_per_frame_set.entry(measured_of(t).len()).or_insert(0) += 1;
     }
     if let Some(truth) = truth {
         let tolerance = sequence.default_tolerance_ns();
         let frame_s = sequence.frame_period_ns().map_or(1.0 / 15.0, |p| p as f64 * 1e-9);
-        let mut scores = TrajectoryScores::default();
+        let (mut scores, mut early_scores) = (TrajectoryScores::default(), TrajectoryScores::default());
         for set in &sets {
             let rows: Vec<_> =
                 truth.iter().filter(|r| r.timestamp_ns.abs_diff(set.timestamp_ns) <= tolerance).copied().collect();
-            let states: Vec<TrackState> = by_frame
-                .get(&set.timestamp_ns)
-                .map(|rs| rs.iter().map(|r| track_state(r)).collect())
-                .unwrap_or_default();
+            let states: Vec<TrackState> = measured_of(&set.timestamp_ns).into_iter().map(track_state).collect();
             scores.add(&states, &rows, frame_s);
+            if let Some(predicted) = early.get(&set.timestamp_ns) {
+                let states: Vec<TrackState> = predicted.iter().map(|r| track_state(r)).collect();
+                early_scores.add(&states, &rows, frame_s);
+            }
         }
         report.scores = Some(scores);
+        report.early_scores = (report.predicted_events > 0).then_some(early_scores);
     }
     Ok(report)
 }

@@ -47,7 +47,10 @@ fn every_frame_set_is_answered_at_any_speed() {
         // first frame one frame-set late.
         assert!(scores.missed <= 1, "{}", report.summary());
         assert!(scores.rmse_xy_m().unwrap() < 0.03, "{}", report.summary());
-        assert_eq!(report.robot_events, report.robots_per_frame_set.iter().map(|(n, k)| n * k).sum::<usize>());
+        // One measured event per reported robot-frame, besides the early estimates.
+        let measured = report.robots_per_frame_set.iter().map(|(n, k)| n * k).sum::<usize>();
+        assert_eq!(report.robot_events, measured + report.predicted_events, "{}", report.summary());
+        assert!(report.predicted_events > 0, "{}", report.summary());
         // At 4x the recording is over within its first second: no steady-state latency.
         assert!(speed > 1.0 || !report.latencies_s.is_empty(), "{}", report.summary());
     }

@@ -182,13 +182,22 @@ pub(super) fn run_live(state: &AppState, messages: &std::sync::mpsc::Receiver<Li
                         tracker = Some(LiveTracker::new(live.cameras().clone(), LocateParams::default()));
                     }
                     Ok(Ok(results)) => {
-                        for result in results {
+                        let count = results.len();
+                        for (k, result) in results.into_iter().enumerate() {
                             if let Some((timestamp_ns, first)) = &result.first_frames {
                                 let late = crate::offline::trajectory_frame_json(*timestamp_ns, first, &[]);
                                 state.publish_robots("live", &late);
                             }
                             state.publish_robots("live", &crate::offline::located_json(&result.frame));
                             state.publish_views(&result);
+                            // The newest frame-set's early estimates (of a burst, only the last
+                            // result's are news).
+                            if k + 1 == count
+                                && let Some((timestamp_ns, predicted)) = &result.preview
+                            {
+                                let early = crate::offline::trajectory_frame_json(*timestamp_ns, predicted, &[]);
+                                state.publish_estimates("live", &early, Estimate::Predicted);
+                            }
                             let received = arrived_at.get(&result.frame.timestamp_ns).copied();
                             if let Ok(mut stats) = state.live_stats.write() {
                                 let latency = received.map_or(0.0, |r| r.elapsed().as_secs_f64());

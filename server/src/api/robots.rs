@@ -20,6 +20,22 @@ pub struct RobotStatus {
     pub velocity: [f64; 3],
     /// Angular velocity (rad/s).
     pub angular_velocity: [f64; 3],
+    /// `measured` (the frame-set's own result), or `predicted`: the live path's early
+    /// estimate of a frame-set whose motion waits for the next one (the track's prediction
+    /// where the hull shows the robot), replaced by the measured one a frame-set later.
+    #[serde(default)]
+    pub estimate: Estimate,
+}
+
+/// How a robot state was obtained.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Estimate {
+    /// From the frame-set's own measurements.
+    #[default]
+    Measured,
+    /// Predicted by the track, the robot seen in the frame-set's hull; revised later.
+    Predicted,
 }
 
 pub(super) fn robot_status(robot: &RobotJson, timestamp_ns: u64, source: &str) -> RobotStatus {
@@ -31,6 +47,7 @@ pub(super) fn robot_status(robot: &RobotJson, timestamp_ns: u64, source: &str) -
         position: robot.position,
         velocity: robot.velocity,
         angular_velocity: robot.angular_velocity,
+        estimate: Estimate::Measured,
     }
 }
 
