@@ -169,7 +169,7 @@ pub struct AppState {
     live_stats: RwLock<LiveStats>,
     cameras: RwLock<Option<CameraArray>>,
     events: broadcast::Sender<ServerEvent>,
-    robots: RwLock<BTreeMap<u32, Vec<RobotStatus>>>,
+    robots: RwLock<BTreeMap<u32, std::collections::VecDeque<RobotStatus>>>,
     views: RwLock<Vec<Option<CameraView>>>,
     occupancy: RwLock<Option<(u64, pipeline::locate::FloorOccupancy)>>,
     manipulators: RwLock<manipulators::Manipulators>,
@@ -199,8 +199,13 @@ enum LiveMessage {
 /// tracker drops a track after a second without a match).
 const STALE_AFTER_NS: u64 = 1_000_000_000;
 
-/// Most states kept per robot for `/robots/{id}/trajectory`.
-const ROBOT_HISTORY: usize = 100_000;
+/// How far back each robot's states are kept for `/robots/{id}/trajectory` (ns): ten
+/// minutes, so that a server running for weeks holds a bounded history (a whole run's
+/// trajectory is a recording's job).
+pub(crate) const HISTORY_NS: u64 = 600_000_000_000;
+
+/// Most robots whose histories are kept; the one updated longest ago goes first.
+const MAX_ROBOTS_KEPT: usize = 256;
 
 impl AppState {
     fn lock_store(&self) -> Result<std::sync::MutexGuard<'_, Store>, Problem> {
@@ -226,13 +231,21 @@ impl AppState {
         for robot in &frame.robots {
             let mut status = robot_status(robot, frame.timestamp_ns, source);
             status.estimate = estimate;
-            let history = robots.entry(robot.id).or_default();
-            if history.last().is_some_and(|last| last.timestamp_ns == status.timestamp_ns) {
-                history.pop();
-            } else if history.len() >= ROBOT_HISTORY {
-                history.remove(0);
+            if !robots.contains_key(&robot.id) && robots.len() >= MAX_ROBOTS_KEPT {
+                let oldest =
+                    robots.iter().min_by_key(|(_, h)| h.back().map_or(0, |s| s.timestamp_ns)).map(|(id, _)| *id);
+                if let Some(oldest) = oldest {
+                    robots.remove(&oldest);
+                }
             }
-            history.push(status.clone());
+            let history = robots.entry(robot.id).or_default();
+            if history.back().is_some_and(|last| last.timestamp_ns == status.timestamp_ns) {
+                history.pop_back();
+            }
+            history.push_back(status.clone());
+            while history.front().is_some_and(|s| s.timestamp_ns + HISTORY_NS < status.timestamp_ns) {
+                history.pop_front();
+            }
             let _ = self.events.send(ServerEvent::Robot(status));
         }
     }

@@ -17,11 +17,14 @@ use std::sync::{Arc, Mutex};
 /// Most joint estimates kept per arm.
 const HISTORY: usize = 100_000;
 
+/// [`super::HISTORY_NS`] in the joints' timestamp type.
+const HISTORY_NS_I64: i64 = super::HISTORY_NS as i64;
+
 /// One registered arm.
 pub(super) struct Manipulator {
     setup: SetupJson,
     session: ManipulatorSession,
-    history: Vec<JointsFrameJson>,
+    history: std::collections::VecDeque<JointsFrameJson>,
 }
 
 /// The registered arms.
@@ -38,7 +41,7 @@ fn valid_id(id: &str) -> Result<(), Problem> {
 
 fn build(setup: SetupJson) -> Result<Manipulator, String> {
     let checked = setup.setup().map_err(|e| e.to_string())?;
-    Ok(Manipulator { setup, session: ManipulatorSession::new(checked), history: Vec::new() })
+    Ok(Manipulator { setup, session: ManipulatorSession::new(checked), history: std::collections::VecDeque::new() })
 }
 
 /// The arms stored in the database (an entry that no longer parses is skipped with a
@@ -91,7 +94,7 @@ fn summary(id: &str, arm: &Manipulator) -> ManipulatorSummary {
         cameras: setup.cameras.len(),
         variables: variable_names(setup.arm.joint_count()),
         observations: arm.history.len(),
-        latest: arm.history.last().cloned(),
+        latest: arm.history.back().cloned(),
     }
 }
 
@@ -212,10 +215,15 @@ pub(super) async fn post_observation(
         };
         let frame = result.map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, e.to_string()))?;
         if frame.theta.is_some() {
-            if arm.history.len() >= HISTORY {
-                arm.history.remove(0);
+            arm.history.push_back(frame.clone());
+            while arm.history.len() > HISTORY
+                || arm
+                    .history
+                    .front()
+                    .is_some_and(|f| f.timestamp_ns.saturating_add(HISTORY_NS_I64) < frame.timestamp_ns)
+            {
+                arm.history.pop_front();
             }
-            arm.history.push(frame.clone());
         }
         Ok(frame)
     })
@@ -235,7 +243,7 @@ pub(super) fn robot_entries(state: &AppState) -> Vec<serde_json::Value> {
     arms.iter()
         .filter_map(|(id, arm)| {
             let arm = arm.lock().ok()?;
-            let latest = arm.history.last()?;
+            let latest = arm.history.back()?;
             let mut entry = serde_json::to_value(latest).ok()?;
             entry["id"] = serde_json::json!(id);
             entry["kind"] = serde_json::json!("manipulator");

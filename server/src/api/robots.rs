@@ -59,7 +59,7 @@ pub(super) async fn list_robots(State(state): State<Arc<AppState>>) -> Result<Js
     let mut out = Vec::new();
     {
         let robots = state.robots.read().map_err(|_| Problem::internal("robot table poisoned"))?;
-        let latest: Vec<&RobotStatus> = robots.values().filter_map(|h| h.last()).collect();
+        let latest: Vec<&RobotStatus> = robots.values().filter_map(|h| h.back()).collect();
         // A robot whose track ended (not seen for a second while its source went on) is gone.
         let newest =
             |source: &str| latest.iter().filter(|r| r.source == source).map(|r| r.timestamp_ns).max().unwrap_or(0);
@@ -89,7 +89,7 @@ pub(super) async fn get_robot(
     let robots = state.robots.read().map_err(|_| Problem::internal("robot table poisoned"))?;
     robots
         .get(&robot)
-        .and_then(|h| h.last().cloned())
+        .and_then(|h| h.back().cloned())
         .map(Json)
         .ok_or_else(|| Problem::not_found(format!("no robot {id}")))
 }
