@@ -231,6 +231,12 @@ impl AppState {
         for robot in &frame.robots {
             let mut status = robot_status(robot, frame.timestamp_ns, source);
             status.estimate = estimate;
+            if !robots.contains_key(&robot.id) {
+                // A new robot: those gone for longer than the history keeps go.
+                robots.retain(|_, h| {
+                    h.back().is_some_and(|last| last.timestamp_ns.saturating_add(HISTORY_NS) >= status.timestamp_ns)
+                });
+            }
             if !robots.contains_key(&robot.id) && robots.len() >= MAX_ROBOTS_KEPT {
                 let oldest =
                     robots.iter().min_by_key(|(_, h)| h.back().map_or(0, |s| s.timestamp_ns)).map(|(id, _)| *id);
@@ -243,7 +249,7 @@ impl AppState {
                 history.pop_back();
             }
             history.push_back(status.clone());
-            while history.front().is_some_and(|s| s.timestamp_ns + HISTORY_NS < status.timestamp_ns) {
+            while history.front().is_some_and(|s| s.timestamp_ns.saturating_add(HISTORY_NS) < status.timestamp_ns) {
                 history.pop_front();
             }
             let _ = self.events.send(ServerEvent::Robot(status));
