@@ -327,3 +327,56 @@ mod never_panics {
         }
     }
 }
+
+/// Example 1 sampled sparsely (every 5th to 20th frame: a slow camera, a dropped stream):
+/// the gripper closes and opens again between samples. theta_5 is undetermined while it is
+/// closed; its held value must not be the start of the next solve as if it were an
+/// estimate, or the first open frames stay at it. Solved as the session solves (the held
+/// variables re-acquired from spread starts), every determined theta_5 lies within 5
+/// standard deviations of the truth, or the frame says it is ambiguous; the plain warm start
+/// fails that on some of these samplings.
+#[test]
+fn theta_5_is_reacquired_when_the_gripper_opens_between_sparse_frames() {
+    use pose::manipulator::solve::{solve, solve_reacquiring};
+    let arm = scorbot();
+    let params = SolveParams::default();
+    let (mut reopened, mut wrong_before) = (0, 0);
+    for which in [Example::One, Example::Two] {
+        let seq = fx::example(which, vec![fx::paper_camera(1.0)], 1.0, 1);
+        for step in 5..=20 {
+            let frames: Vec<TruthFrame> = truth_frames(&seq).into_iter().step_by(step).collect();
+            let mut reacquiring: (Option<Joints>, Vec<bool>) = (None, Vec::new());
+            let mut plain: Option<Joints> = None;
+            let mut was_undetermined = false;
+            for frame in &frames {
+                let (start, held) = (reacquiring.0.as_ref(), &reacquiring.1);
+                let sol = solve_reacquiring(&arm, &seq.cameras, &frame.observations, start, held, &params).unwrap();
+                let old = solve(&arm, &seq.cameras, &frame.observations, plain.as_ref(), &params).unwrap();
+                let truth = frame.truth.theta_rad[4];
+                let off = |a: f64| {
+                    ((a - truth + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI)
+                        .abs()
+                };
+                if let Some(std) = sol.std[4] {
+                    if was_undetermined {
+                        reopened += 1;
+                        wrong_before += usize::from(old.std[4].is_some_and(|s| off(old.joints.theta_rad[4]) > 5.0 * s));
+                    }
+                    assert!(
+                        off(sol.joints.theta_rad[4]) <= 5.0 * std || sol.ambiguous,
+                        "{which:?} every {step}th frame, t={} ns: theta_5 {:.1} deg, truth {:.1} deg, std {:.2} deg",
+                        frame.timestamp_ns,
+                        sol.joints.theta_rad[4].to_degrees(),
+                        truth.to_degrees(),
+                        std.to_degrees()
+                    );
+                }
+                was_undetermined = sol.std[4].is_none();
+                reacquiring = (Some(sol.joints.clone()), sol.std.iter().map(Option::is_none).collect());
+                plain = Some(old.joints);
+            }
+        }
+    }
+    eprintln!("{reopened} re-opened frames; the plain warm start was more than 5 sigma off on {wrong_before}");
+    assert!(reopened >= 16, "the samplings have frames where the gripper opens again");
+}

@@ -8,7 +8,7 @@ use serde::Serialize;
 
 use super::arm::{Arm, Joints};
 use super::metrics::{ErrorStats, error_stats};
-use super::solve::{MarkerObservation, SolveParams, cramer_rao, mirror_starts, roll_joints, solve};
+use super::solve::{MarkerObservation, SolveParams, cramer_rao, mirror_starts, roll_joints, solve_reacquiring};
 
 /// A frame with its truth.
 #[derive(Debug, Clone)]
@@ -80,10 +80,11 @@ pub fn evaluate(
     let mut closed_gap = Vec::new();
     let (mut failed, mut ambiguous, mut on_mirror, mut inconsistent) = (0, 0, 0, 0);
     let mut previous: Option<Joints> = None;
+    let mut held: Vec<bool> = Vec::new();
     let mut times = Vec::with_capacity(frames.len());
     for frame in frames {
         let started = Instant::now();
-        let result = solve(arm, cameras, &frame.observations, previous.as_ref(), params);
+        let result = solve_reacquiring(arm, cameras, &frame.observations, previous.as_ref(), &held, params);
         times.push(started.elapsed().as_secs_f64() * 1e6);
         let Ok(sol) = result else {
             failed += 1;
@@ -124,6 +125,7 @@ pub fn evaluate(
                 bound[v].push(c[(v, v)] / over * unit * unit);
             }
         }
+        held = sol.std.iter().map(Option::is_none).collect();
         previous = Some(sol.joints);
     }
     let variables = (0..nv)

@@ -336,6 +336,28 @@ pub fn solve(
     start: Option<&Joints>,
     params: &SolveParams,
 ) -> Result<Solution, ManipulatorError> {
+    solve_reacquiring(arm, cameras, observations, start, &[], params)
+}
+
+/// Starts per variable re-acquired by [`solve_reacquiring`]: spread over its range, so that
+/// every basin of a roll (and its mirror half a turn away) has one.
+const REACQUIRE_STARTS_ANGLE: usize = 8;
+/// Starts for a re-acquired gap, spread over its range.
+const REACQUIRE_STARTS_GAP: usize = 3;
+
+/// [`solve`], where `held[v]` says that variable `v` of `start` was not determined in the
+/// frame it comes from: its value is a held guess, not an estimate. Each held variable the
+/// markers depend on now is solved afresh, from starts spread over its range (every
+/// combination, the other variables at `start`), beside `start` itself; two of them that fit
+/// within the noise and differ make the frame `ambiguous`.
+pub fn solve_reacquiring(
+    arm: &Arm,
+    cameras: &[Camera],
+    observations: &[MarkerObservation],
+    start: Option<&Joints>,
+    held: &[bool],
+    params: &SolveParams,
+) -> Result<Solution, ManipulatorError> {
     let n = arm.joint_count();
     let nv = arm.variable_count();
     for obs in observations {
@@ -399,6 +421,28 @@ pub fn solve(
     });
     let grids: &[(usize, usize)] = if let Some(base) = &start_x {
         consider(base, &mut best, &mut scratch, &mut iterations);
+        // Variables held while undetermined and determined again: afresh from spread starts.
+        let reacquired: Vec<usize> =
+            (0..nv).filter(|&v| held.get(v).copied().unwrap_or(false) && structural[v]).collect();
+        let mut starts = vec![base.clone()];
+        for &v in &reacquired {
+            let count = if v == n { REACQUIRE_STARTS_GAP } else { REACQUIRE_STARTS_ANGLE };
+            let (low, high) = (problem.lo[v], problem.hi[v]);
+            let mut spread = Vec::with_capacity(starts.len() * count);
+            for x in &starts {
+                for k in 0..count {
+                    let mut y = x.clone();
+                    y[v] = low + (k as f64 + 0.5) / count as f64 * (high - low);
+                    spread.push(y);
+                }
+            }
+            starts = spread;
+        }
+        if !reacquired.is_empty() {
+            for x in &starts {
+                consider(x, &mut best, &mut scratch, &mut iterations);
+            }
+        }
         // A fit from the previous frame far worse than the noise allows: theta_n may have been
         // unobservable there (its value a guess), and the gap is bounded below, so a start half
         // a turn off stalls at gap = 0; or the arm moved further than one frame should. Try

@@ -16,7 +16,8 @@ use pose::manipulator::format::{
 use pose::manipulator::identify::{IdentifyJson, StaticPoseJson, scorbot_parameters};
 use pose::manipulator::scale::{ScaleInput, ScalePoint};
 use pose::manipulator::solve::project_markers;
-use pose::manipulator::{Joints, ManipulatorError, MarkerObservation, SolveParams, scorbot, solve};
+use pose::manipulator::solve::solve_reacquiring;
+use pose::manipulator::{Joints, ManipulatorError, MarkerObservation, SolveParams, scorbot};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -66,6 +67,8 @@ pub struct ManipulatorSession {
     setup: Setup,
     params: SolveParams,
     previous: Option<Joints>,
+    /// Which variables of `previous` its frame did not determine (held, not estimated).
+    held: Vec<bool>,
 }
 
 /// Names of the variables of an arm: theta1..thetaN, gap.
@@ -77,7 +80,7 @@ impl ManipulatorSession {
     /// A session for a checked setup.
     pub fn new(setup: Setup) -> Self {
         let params = SolveParams { pixel_sigma: setup.pixel_sigma, ..SolveParams::default() };
-        Self { setup, params, previous: None }
+        Self { setup, params, previous: None, held: Vec::new() }
     }
 
     /// The setup.
@@ -194,7 +197,14 @@ impl ManipulatorSession {
             .map(|(_, marker)| marker.name.clone())
             .collect();
         let names = variable_names(arm.joint_count());
-        match solve(arm, &self.setup.cameras, observations, self.previous.as_ref(), &self.params) {
+        match solve_reacquiring(
+            arm,
+            &self.setup.cameras,
+            observations,
+            self.previous.as_ref(),
+            &self.held,
+            &self.params,
+        ) {
             Ok(sol) => {
                 let unobservable =
                     sol.std.iter().zip(&names).filter(|(s, _)| s.is_none()).map(|(_, n)| n.clone()).collect();
@@ -213,6 +223,7 @@ impl ManipulatorSession {
                 };
                 // An inconsistent fit (markers no pose explains) does not seed the next frame.
                 if sol.consistent {
+                    self.held = sol.std.iter().map(Option::is_none).collect();
                     self.previous = Some(sol.joints);
                 }
                 frame
