@@ -6,7 +6,7 @@
 
 use fixtures::{Preset, Renderer, Scene, SceneConfig};
 use formats::sensor_yaml::{SensorConfig, SensorYamlError};
-use formats::{FrameFormat, GroundTruthRow, Sequence, SequenceError, SequenceWriter};
+use formats::{FrameFormat, Sequence, SequenceError, SequenceWriter};
 use image::{GrayImage, RgbImage};
 use ispace_core::{FrameSource, Resolution};
 use std::path::{Path, PathBuf};
@@ -25,22 +25,6 @@ fn sensors(scene: &Scene) -> Vec<(String, SensorConfig)> {
         .collect()
 }
 
-/// The scene's true robot states as ground-truth rows.
-fn ground_truth_rows(scene: &Scene, frame: usize) -> Vec<GroundTruthRow> {
-    scene
-        .robot_states(frame)
-        .iter()
-        .map(|s| GroundTruthRow {
-            timestamp_ns: scene.timestamp_ns(frame),
-            robot: u32::from(s.id),
-            position_m: s.centre.coords.into(),
-            yaw_rad: s.yaw_rad,
-            velocity_m_s: s.velocity.into(),
-            angular_velocity_rad_s: s.angular_velocity.into(),
-        })
-        .collect()
-}
-
 /// A small written sequence in a temporary folder: 3 cameras, 12 frames, with ground truth.
 fn written(format: FrameFormat) -> (tempfile::TempDir, PathBuf, Scene) {
     let dir = tempfile::tempdir().unwrap();
@@ -51,7 +35,7 @@ fn written(format: FrameFormat) -> (tempfile::TempDir, PathBuf, Scene) {
         for camera in 0..scene.cameras.len() {
             writer.write_frame(camera, scene.timestamp_ns(frame), &renderer.render(frame, camera).rgb).unwrap();
         }
-        writer.add_ground_truth(&ground_truth_rows(&scene, frame));
+        writer.add_ground_truth(&scene.ground_truth(frame));
     }
     let path = writer.finish().unwrap();
     (dir, path, scene)

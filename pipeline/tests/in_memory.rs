@@ -4,7 +4,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use fixtures::{Preset, Renderer, Scene, SceneConfig};
-use ispace_core::{ChromaImage, FrameSet, FrameSource, GroundTruthRow, LumaImage, MemoryFrames, Resolution};
+use ispace_core::{ChromaImage, FrameSet, FrameSource, LumaImage, MemoryFrames, Resolution};
 use pipeline::evaluate::TrajectoryScores;
 use pipeline::live::LiveTracker;
 use pipeline::locate::{Budget, LocateParams, LocatedFrame, Locator, backfill_first_frames};
@@ -41,27 +41,12 @@ fn rendered(preset: Preset, frames: usize) -> (Scene, Vec<Arc<FrameSet>>) {
     (scene, sets)
 }
 
-fn truth(scene: &Scene, frame: usize) -> Vec<GroundTruthRow> {
-    scene
-        .robot_states(frame)
-        .iter()
-        .map(|s| GroundTruthRow {
-            timestamp_ns: scene.timestamp_ns(frame),
-            robot: u32::from(s.id),
-            position_m: s.centre.coords.into(),
-            yaw_rad: s.yaw_rad,
-            velocity_m_s: s.velocity.into(),
-            angular_velocity_rad_s: s.angular_velocity.into(),
-        })
-        .collect()
-}
-
 fn score(scene: &Scene, located: &[LocatedFrame]) -> TrajectoryScores {
     let mut scores = TrajectoryScores::default();
     let frame_s = 1.0 / scene.rate_hz;
     for frame in located {
         let k = (0..scene.frames).find(|&k| scene.timestamp_ns(k) == frame.timestamp_ns).unwrap();
-        scores.add(&frame.robots, &truth(scene, k), frame_s);
+        scores.add(&frame.robots, &scene.ground_truth(k), frame_s);
     }
     scores
 }

@@ -12,7 +12,7 @@
 use fixtures::{RenderedView, Renderer, Scene};
 use formats::sensor_yaml::SensorConfig;
 use formats::truth::{encode_depth, truth_file};
-use formats::{FrameFormat, GroundTruthRow, SequenceError, SequenceWriter, encode_image};
+use formats::{FrameFormat, SequenceError, SequenceWriter, encode_image};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -28,23 +28,6 @@ struct SceneDescription<'a> {
     light_gain_per_frame: Vec<f64>,
     noise_sigma: f64,
     robots: &'a [fixtures::RobotSpec],
-}
-
-/// The ground-truth rows of one frame.
-pub fn ground_truth_rows(scene: &Scene, frame: usize) -> Vec<GroundTruthRow> {
-    let timestamp_ns = scene.timestamp_ns(frame);
-    scene
-        .robot_states(frame)
-        .iter()
-        .map(|s| GroundTruthRow {
-            timestamp_ns,
-            robot: u32::from(s.id),
-            position_m: s.centre.coords.into(),
-            yaw_rad: s.yaw_rad,
-            velocity_m_s: s.velocity.into(),
-            angular_velocity_rad_s: s.angular_velocity.into(),
-        })
-        .collect()
 }
 
 /// Renders every frame of `scene` from every camera and writes the sequence to
@@ -95,7 +78,7 @@ pub fn write_fixture(
         },
     )?;
     for frame in 0..scene.frames {
-        writer.add_ground_truth(&ground_truth_rows(scene, frame));
+        writer.add_ground_truth(&scene.ground_truth(frame));
     }
     let description = SceneDescription {
         preset: scene.preset.name(),

@@ -7,7 +7,7 @@ use fixtures::{EMPTY_FRAMES, Preset, Scene, SceneConfig};
 use formats::json::HullJson;
 use formats::{FrameFormat, Sequence};
 use ispace::fixture::write_fixture;
-use ispace::offline::{Recording, run_hull};
+use ispace::offline::{HullRun, Recording, RunError, run_hull};
 use ispace_core::Resolution;
 use pipeline::hull::TrainingParams;
 use std::path::{Path, PathBuf};
@@ -30,6 +30,13 @@ fn fixture(preset: Preset, frames: usize, format: FrameFormat) -> (tempfile::Tem
     (dir, path)
 }
 
+/// The hull stage over the sequence at `path` with default knobs, trained as `training` says
+/// and, with `clip`, on that empty-room recording.
+fn hull_of(path: &Path, training: &TrainingParams, clip: Option<&Path>) -> Result<HullRun, RunError> {
+    let recording = Recording::with_clip(Sequence::open(path).unwrap(), clip)?;
+    run_hull(&recording, training, &HullParams::default(), None, &|_| {})
+}
+
 fn frame_files(path: &Path, camera: &str) -> Vec<PathBuf> {
     let sequence = Sequence::open(path).unwrap();
     let c = sequence.cameras().index_of(camera).unwrap();
@@ -39,10 +46,7 @@ fn frame_files(path: &Path, camera: &str) -> Vec<PathBuf> {
 #[test]
 fn single_robot_found_where_it_is_and_nothing_in_the_empty_room() {
     let (_dir, path) = fixture(Preset::Single, 30, FrameFormat::Png);
-    let sequence = Sequence::open(&path).unwrap();
-    let run =
-        run_hull(&Recording::new(sequence.clone()), &TrainingParams::default(), &HullParams::default(), None, &|_| {})
-            .unwrap();
+    let run = hull_of(&path, &TrainingParams::default(), None).unwrap();
     assert!(matches!(run.training[0], segmentation::TrainingMode::EmptyFrames(n) if n >= 5));
     for frame in &run.frames[..EMPTY_FRAMES] {
         assert!(frame.candidates.is_empty(), "candidates in the empty room at {}", frame.timestamp_ns);
@@ -66,14 +70,7 @@ fn robots_present_from_the_start_on_jpeg_frames() {
     // The robust training needs a recording long enough for the robot to leave every pixel
     // for more than half of it: the default 70 frames.
     let (_dir, path) = fixture(Preset::NoEmptyStart, 70, FrameFormat::JPEG);
-    let run = run_hull(
-        &Recording::new(Sequence::open(&path).unwrap()),
-        &TrainingParams::default(),
-        &HullParams::default(),
-        None,
-        &|_| {},
-    )
-    .unwrap();
+    let run = hull_of(&path, &TrainingParams::default(), None).unwrap();
     assert!(matches!(run.training[0], segmentation::TrainingMode::Robust(_)));
     let scores = run.scores.unwrap();
     assert!(scores.all_found_fraction() >= 0.9, "{}", scores.summary());
@@ -86,14 +83,7 @@ fn robots_present_from_the_start_on_jpeg_frames() {
 #[test]
 fn an_empty_start_is_found_on_jpeg_frames() {
     let (_dir, path) = fixture(Preset::Single, 20, FrameFormat::JPEG);
-    let run = run_hull(
-        &Recording::new(Sequence::open(&path).unwrap()),
-        &TrainingParams::default(),
-        &HullParams::default(),
-        None,
-        &|_| {},
-    )
-    .unwrap();
+    let run = hull_of(&path, &TrainingParams::default(), None).unwrap();
     assert!(
         run.training.iter().all(|m| *m == segmentation::TrainingMode::EmptyFrames(EMPTY_FRAMES)),
         "{:?}",
@@ -131,14 +121,7 @@ fn a_blinded_and_a_frozen_camera_a_corrupt_and_a_dropped_frame() {
     std::fs::write(&csv, text.lines().filter(|l| !l.ends_with(&name)).map(|l| format!("{l}\n")).collect::<String>())
         .unwrap();
 
-    let run = run_hull(
-        &Recording::new(Sequence::open(&path).unwrap()),
-        &TrainingParams::default(),
-        &HullParams::default(),
-        None,
-        &|_| {},
-    )
-    .unwrap();
+    let run = hull_of(&path, &TrainingParams::default(), None).unwrap();
     assert_eq!(run.frames.len(), 30, "the frame-set without cam3 is still there");
     assert!(run.warnings.iter().any(|w| w.contains("cam1") && w.contains("foreground")), "{:?}", run.warnings);
     assert!(run.warnings.iter().any(|w| w.contains("cam2") && w.contains("frozen")), "{:?}", run.warnings);
@@ -231,7 +214,7 @@ fn mask_frames_are_silhouettes_and_constant_frames_do_not_crash_the_model() {
     let masks = common::masks_sequence(&path, &dir.path().join("masks"));
     let sequence = Sequence::open(&masks).unwrap();
     let training = TrainingParams { masks: true, ..TrainingParams::default() };
-    let run = run_hull(&Recording::new(sequence.clone()), &training, &HullParams::default(), None, &|_| {}).unwrap();
+    let run = hull_of(&masks, &training, None).unwrap();
     assert!(run.training.is_empty(), "no background model is trained on masks");
     for frame in &run.frames[..EMPTY_FRAMES] {
         assert!(frame.candidates.is_empty(), "candidates in the empty room at {}", frame.timestamp_ns);
@@ -249,8 +232,7 @@ fn mask_frames_are_silhouettes_and_constant_frames_do_not_crash_the_model() {
     assert_eq!((scores.id_switches, scores.missed, scores.false_positives), (0, 0, 0), "{scores:?}");
     assert!(scores.rmse_xy_m().unwrap() < 0.02, "{scores:?}");
     // The same frames taken as camera images: trained, run, no panic.
-    let as_images =
-        run_hull(&Recording::new(sequence.clone()), &TrainingParams::default(), &HullParams::default(), None, &|_| {});
+    let as_images = hull_of(&masks, &TrainingParams::default(), None);
     assert!(as_images.is_ok(), "{:?}", as_images.err());
 }
 
@@ -262,7 +244,7 @@ fn the_empty_room_can_be_named_by_time_or_by_a_clip() {
     let sequence = Sequence::open(&path).unwrap();
     let last_empty = sequence.streams()[0].frames[EMPTY_FRAMES - 1].timestamp_ns;
     let training = TrainingParams { empty_until_ns: Some(last_empty), ..TrainingParams::default() };
-    let run = run_hull(&Recording::new(sequence.clone()), &training, &HullParams::default(), None, &|_| {}).unwrap();
+    let run = hull_of(&path, &training, None).unwrap();
     assert!(
         run.training.iter().all(|m| *m == segmentation::TrainingMode::EmptyFrames(EMPTY_FRAMES)),
         "{:?}",
@@ -274,10 +256,7 @@ fn the_empty_room_can_be_named_by_time_or_by_a_clip() {
 
     let first = sequence.streams()[0].frames[0].timestamp_ns;
     let early = TrainingParams { empty_until_ns: Some(first - 1), ..TrainingParams::default() };
-    let error = run_hull(&Recording::new(sequence.clone()), &early, &HullParams::default(), None, &|_| {})
-        .err()
-        .unwrap()
-        .to_string();
+    let error = hull_of(&path, &early, None).err().unwrap().to_string();
     assert!(error.contains("no frame at or before"), "{error}");
 
     // A clip of the empty room: the scene's first frames rendered on their own.
@@ -288,10 +267,7 @@ fn the_empty_room_can_be_named_by_time_or_by_a_clip() {
     };
     let scene = Scene::preset(Preset::Single, &config).unwrap();
     let clip = write_fixture(&scene, &dir.path().join("clip"), FrameFormat::Png, &|_| {}).unwrap();
-    let with_clip = Recording::with_clip(sequence.clone(), Some(&clip));
-    let run = with_clip
-        .and_then(|r| run_hull(&r, &TrainingParams::default(), &HullParams::default(), None, &|_| {}))
-        .unwrap();
+    let run = hull_of(&path, &TrainingParams::default(), Some(&clip)).unwrap();
     assert!(run.training.iter().all(|m| *m == segmentation::TrainingMode::EmptyFrames(EMPTY_FRAMES)));
     let scores = run.scores.as_ref().unwrap();
     assert_eq!(scores.frames_all_found, scores.frames_with_robots, "{}", scores.summary());
@@ -302,10 +278,7 @@ fn the_empty_room_can_be_named_by_time_or_by_a_clip() {
     let mut darker = scene.clone();
     darker.gain = fixtures::LightGain::Pulse { from_s: -1.0, to_s: 1e6, gain: 0.88, ramp_s: 0.01 };
     let clip = write_fixture(&darker, &dir.path().join("darker"), FrameFormat::Png, &|_| {}).unwrap();
-    let with_clip = Recording::with_clip(sequence.clone(), Some(&clip));
-    let run = with_clip
-        .and_then(|r| run_hull(&r, &TrainingParams::default(), &HullParams::default(), None, &|_| {}))
-        .unwrap();
+    let run = hull_of(&path, &TrainingParams::default(), Some(&clip)).unwrap();
     for frame in &run.frames[..EMPTY_FRAMES] {
         assert!(frame.candidates.is_empty(), "candidates in the empty room at {}", frame.timestamp_ns);
     }
@@ -323,12 +296,7 @@ fn the_empty_room_can_be_named_by_time_or_by_a_clip() {
         &|_| {},
     )
     .unwrap();
-    let with_clip = Recording::with_clip(sequence.clone(), Some(&other));
-    let error = with_clip
-        .and_then(|r| run_hull(&r, &TrainingParams::default(), &HullParams::default(), None, &|_| {}))
-        .err()
-        .unwrap()
-        .to_string();
+    let error = hull_of(&path, &TrainingParams::default(), Some(&other)).err().unwrap().to_string();
     assert!(error.contains("160x120 there, 320x240 in the sequence"), "{error}");
     let three = SceneConfig { cameras: 3, ..config };
     let fewer = write_fixture(
@@ -338,11 +306,6 @@ fn the_empty_room_can_be_named_by_time_or_by_a_clip() {
         &|_| {},
     )
     .unwrap();
-    let with_clip = Recording::with_clip(sequence.clone(), Some(&fewer));
-    let error = with_clip
-        .and_then(|r| run_hull(&r, &TrainingParams::default(), &HullParams::default(), None, &|_| {}))
-        .err()
-        .unwrap()
-        .to_string();
+    let error = hull_of(&path, &TrainingParams::default(), Some(&fewer)).err().unwrap().to_string();
     assert!(error.contains("cam3"), "{error}");
 }

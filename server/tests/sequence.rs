@@ -8,7 +8,7 @@ use fixtures::{Preset, Renderer, Scene, SceneConfig};
 use formats::truth::{read_truth_depth, read_truth_mask, truth_depth_path, truth_mask_path};
 use formats::{FrameFormat, GroundTruthRow, Sequence, to_luma};
 use image::DynamicImage;
-use ispace::fixture::{ground_truth_rows, write_fixture};
+use ispace::fixture::write_fixture;
 use ispace_core::FrameSource;
 use ispace_core::Resolution;
 use std::path::{Path, PathBuf};
@@ -55,7 +55,7 @@ mod round_trip {
                 assert!((a.0[0] - b.0[0]).abs() <= 1e-4 + 1e-6, "depth {} vs {}", a.0[0], b.0[0]);
             }
         }
-        let truth: Vec<GroundTruthRow> = (0..scene.frames).flat_map(|k| ground_truth_rows(&scene, k)).collect();
+        let truth: Vec<GroundTruthRow> = (0..scene.frames).flat_map(|k| scene.ground_truth(k)).collect();
         assert_eq!(sequence.ground_truth().unwrap().unwrap(), truth, "ground truth is bit-exact");
         assert!(path.join("truth/scene.json").is_file());
     }
