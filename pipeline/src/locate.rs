@@ -638,7 +638,7 @@ impl Solver {
             .zip(&outcome.regions)
             .map(|(candidate, region)| {
                 let label = region.label;
-                let body = refined_voxels(candidate, label, &states, tables);
+                let body = refined_voxels(candidate, label, &states, &self.geometry, tables);
                 let layers = visualhull::body_layers(tables.spec(), &body);
                 let hull_position = layers
                     .as_ref()
@@ -804,13 +804,22 @@ fn split_fused(
 /// [`HullParams::tolerate_miss_from`] cameras; empty when nothing survives. (Carving a box
 /// grown around the candidate instead, so that the curves could win back what the
 /// silhouettes missed, raised the hull's roof: 22 mm 3D error on `single` against 15.6.)
+///
+/// A camera does not see a voxel whose pixel shows something in front of it: an occluder
+/// (another object, a person, between it and the camera) or another robot's region nearer
+/// than the voxel. Counting those as misses carved the hidden part of the body away: on
+/// `people`, while a person covered half the robot in two cameras, the refined body kept
+/// only its visible half, its footprint sat 16 cm off, and the rays' floor test threw away
+/// the true regions' pixels (15-22 cm errors for five frame-sets).
 fn refined_voxels(
     candidate: &RobotCandidate,
     label: u8,
     states: &[Option<CameraState>],
+    geometry: &[CameraGeometry],
     tables: &VoxelTables,
 ) -> Vec<u32> {
     let params = tables.params();
+    let spec = tables.spec();
     candidate
         .voxels
         .par_iter()
@@ -819,13 +828,30 @@ fn refined_voxels(
             let (mut seen, mut inside) = (0usize, 0usize);
             for (c, state) in states.iter().enumerate() {
                 let (Some(state), Some(pixel)) = (state, tables.voxel_pixel(c, id)) else { continue };
+                let here = state.labels.as_raw()[pixel as usize];
+                if here != label && hidden_at(state, geometry.get(c), pixel, here, &spec.centre(id)) {
+                    continue;
+                }
                 seen += 1;
-                inside += usize::from(state.labels.as_raw()[pixel as usize] == label);
+                inside += usize::from(here == label);
             }
             let allowed_misses = usize::from(seen >= params.tolerate_miss_from);
             seen > 0 && inside + allowed_misses >= seen
         })
         .collect()
+}
+
+/// Whether the point `p` is hidden at `pixel` of a camera whose final label there is
+/// `here` (not the point's region): behind an occluder, or behind another region's surface.
+fn hidden_at(state: &CameraState, geometry: Option<&CameraGeometry>, pixel: u32, here: u8, p: &Point3<f64>) -> bool {
+    if state.occluders.binary_search(&pixel).is_ok() {
+        return true;
+    }
+    if here == 0 {
+        return false;
+    }
+    let surface_m = state.depth.as_raw().get(pixel as usize).copied().unwrap_or(0.0);
+    geometry.is_some_and(|g| surface_m > 0.0 && f64::from(surface_m) < g.to_camera(p).z)
 }
 
 /// Whether `p` lies in the candidate's box grown by `margin_m` (a triangulated centre outside
@@ -844,5 +870,36 @@ pub fn backfill_first_frames(frame: &mut LocatedFrame, next: &LocatedFrame) {
         if confirmed && frame.robots.iter().all(|r| r.id != state.id) {
             frame.robots.push(*state);
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use image::GrayImage;
+    use ispace_core::{Camera, DepthMap, Distortion, Intrinsics, Resolution, look_at};
+
+    /// A point is hidden where an occluder or a nearer region covers its pixel, and seen
+    /// (a miss that carves it) where the pixel is background or a farther region.
+    #[test]
+    fn a_point_behind_an_occluder_or_a_nearer_region_is_hidden() {
+        let pose = look_at(&Point3::new(0.0, -3.0, 2.0), &Point3::new(0.0, 0.0, 0.2), &Vector3::z()).unwrap();
+        let intrinsics = Intrinsics { fu: 300.0, fv: 300.0, cu: 40.0, cv: 30.0 };
+        let camera = Camera::new(intrinsics, Distortion::none(), Resolution { width: 80, height: 60 }, pose).unwrap();
+        let geometry = CameraGeometry::new(&camera, 1);
+        let p = Point3::new(0.0, 0.0, 0.2);
+        let depth_m = geometry.to_camera(&p).z;
+        let (mut labels, mut depth) = (GrayImage::new(80, 60), DepthMap::new(80, 60));
+        // Pixel 0: background; 1: an occluder; 2: region 2 in front; 3: region 2 behind.
+        labels.as_mut()[2] = 2;
+        labels.as_mut()[3] = 2;
+        depth.as_mut()[2] = (depth_m - 0.3) as f32;
+        depth.as_mut()[3] = (depth_m + 0.3) as f32;
+        let state = CameraState::new(labels.clone(), depth, labels).with_occluders(vec![1]);
+        let hidden = |pixel: u32| hidden_at(&state, Some(&geometry), pixel, state.labels.as_raw()[pixel as usize], &p);
+        assert!(!hidden(0));
+        assert!(hidden(1));
+        assert!(hidden(2));
+        assert!(!hidden(3));
     }
 }

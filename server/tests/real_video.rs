@@ -22,9 +22,6 @@ const MAX_RMSE_XY_M: f64 = 0.012;
 /// The real-camera preset's height is off by 2-3 cm at 320x240 (motion blur and vignetting
 /// lift the refined regions' tops); this bounds it until that is found.
 const MAX_RMSE_3D_M: f64 = 0.045;
-/// People hide the robot from some cameras; the greedy loop's start after such a frame
-/// still carries 2-5 cm errors for a second (14.8 mm RMSE at 640x480).
-const MAX_PEOPLE_RMSE_XY_M: f64 = 0.035;
 /// Trained on a clip under another exposure, the real-camera silhouettes are poorer than
 /// from the sequence's own empty start (the greedy loop then ends 2-3 cm off at 320x240):
 /// a gap still open, bounded here.
@@ -106,10 +103,11 @@ fn people_are_other_objects_and_the_robot_among_them_is_kept() {
     let scene = Scene::preset(Preset::People, &config(40)).unwrap();
     let path = write(&scene, dir.path(), "seq", FrameFormat::Png);
     let (run, scores) = locate(&path, TrainingParams::default());
-    assert_eq!((scores.id_switches, scores.false_positives), (0, 0), "{scores:?}");
-    // A robot whose hull merges with a person's for a frame-set is missed then, not more.
-    assert!(scores.missed <= 2, "{scores:?}");
-    assert!(scores.rmse_xy_m().unwrap() <= MAX_PEOPLE_RMSE_XY_M, "{scores:?}");
+    println!("people: {:.1} mm XY", scores.rmse_xy_m().unwrap_or(f64::NAN) * 1e3);
+    assert_every_robot_and_nothing_else(&scores);
+    // As accurate as without the people: the cameras a person hides the robot from do not
+    // carve its hidden part away.
+    assert!(scores.rmse_xy_m().unwrap() <= MAX_RMSE_XY_M, "{scores:?}");
     let with_people = &run.trajectory.frames[EMPTY_FRAMES..];
     let seen = with_people.iter().filter(|f| !f.others.is_empty()).count();
     assert!(seen * 10 >= with_people.len() * 9, "others in {seen} of {} frame-sets", with_people.len());
