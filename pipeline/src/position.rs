@@ -36,6 +36,13 @@ const MIN_REGION_PIXELS: usize = 40;
 /// pixel of the dark floor at its foot, which no brightness or colour test can (a contact
 /// shadow too dark for either) and which would pull the region's centroid down and towards
 /// the camera.
+///
+/// A column belongs to the body when it is filled over at least half the body's layers. A
+/// cast shadow that the silhouettes take in (on compressed video the codec flattens the
+/// floor's texture in it, and the shadow test fails) carves phantom voxels above it up to
+/// its reach times the cameras' elevation, 5-10 cm, above the skirt: counting any voxel,
+/// those columns joined the footprint, the shadow's pixels passed the floor test, and JPEG
+/// at quality 60 placed `single` 9.8 mm off (7.4 with the rule; PNG unchanged).
 #[derive(Debug, Clone, PartialEq)]
 pub struct BodyFootprint {
     origin_m: [f64; 2],
@@ -50,13 +57,16 @@ impl BodyFootprint {
     /// The footprint of a component's voxels, whose body layers are `body`.
     pub fn of(spec: &GridSpec, voxels: &[u32], body: &BodyLayers) -> Self {
         let dims = spec.dims();
-        let mut occupied = vec![false; dims[0] * dims[1]];
+        let mut height = vec![0u16; dims[0] * dims[1]];
         for &id in voxels {
             let c = spec.coords(id);
             if c[2] >= body.skirt_top && c[2] <= body.roof_layer {
-                occupied[c[1] * dims[0] + c[0]] = true;
+                let h = &mut height[c[1] * dims[0] + c[0]];
+                *h = h.saturating_add(1);
             }
         }
+        let layers = body.roof_layer.saturating_sub(body.skirt_top) + 1;
+        let occupied = height.iter().map(|&h| 2 * usize::from(h) >= layers).collect();
         Self {
             origin_m: [spec.origin_m.x, spec.origin_m.y],
             cell_m: spec.cell_m,
@@ -425,6 +435,33 @@ mod tests {
         // the few hundredths are the outline's pixel steps.
         assert!(mapped.0.hypot(mapped.1) < 0.1, "{mapped:?}");
         assert!(weighted.1 > 0.2, "{weighted:?}");
+    }
+
+    /// A box's columns make the footprint; a shadow's low phantom beside it does not.
+    #[test]
+    fn a_low_phantom_beside_the_body_is_not_footprint() {
+        let spec = GridSpec { origin_m: Point3::new(0.0, 0.0, 0.0), cell_m: 0.02, blocks: [6, 6, 6] };
+        let mut voxels = Vec::new();
+        for z in 0..15 {
+            for y in 5..15 {
+                for x in 5..15 {
+                    voxels.push(spec.id([x, y, z]));
+                }
+            }
+        }
+        // The shadow's phantom: columns x 15..20 up to 8 cm (four layers).
+        for z in 0..4 {
+            for y in 5..15 {
+                for x in 15..20 {
+                    voxels.push(spec.id([x, y, z]));
+                }
+            }
+        }
+        let body = visualhull::body_layers(&spec, &voxels).unwrap();
+        let footprint = BodyFootprint::of(&spec, &voxels, &body);
+        assert!(footprint.holds(0.2, 0.2));
+        assert!(!footprint.holds(0.35, 0.2), "the phantom's column");
+        assert!(!footprint.holds(0.05, 0.2));
     }
 
     fn state_of(mask: &GrayImage, depth: &DepthMap) -> CameraState {
