@@ -165,6 +165,12 @@ fn safe_relative(path: &Path) -> Option<PathBuf> {
 /// The sequence folder inside an extracted archive: `dir` itself when it holds camera
 /// folders, or its single sub-folder when the archive wrapped the sequence in one.
 pub fn sequence_root(dir: &Path) -> PathBuf {
+    sequence_root_beside(dir, None)
+}
+
+/// [`sequence_root`] of an archive that may also hold, in the top-level folder `clip`, an
+/// empty-room clip: that folder is not the sequence.
+pub fn sequence_root_beside(dir: &Path, clip: Option<&str>) -> PathBuf {
     let has_camera = |d: &Path| {
         std::fs::read_dir(d).is_ok_and(|entries| entries.flatten().any(|e| e.path().join("sensor.yaml").is_file()))
     };
@@ -172,12 +178,24 @@ pub fn sequence_root(dir: &Path) -> PathBuf {
         return dir.to_owned();
     }
     let folders: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map(|entries| entries.flatten().map(|e| e.path()).filter(|p| p.is_dir()).collect())
+        .map(|entries| {
+            entries
+                .flatten()
+                .map(|e| e.path())
+                .filter(|p| p.is_dir() && clip.is_none_or(|c| p.file_name().is_none_or(|n| n != c)))
+                .collect()
+        })
         .unwrap_or_default();
     match folders.as_slice() {
         [only] if has_camera(only) => only.clone(),
         _ => dir.to_owned(),
     }
+}
+
+/// Whether `name` can be a top-level folder of an archive: one plain path component.
+pub fn is_folder_name(name: &str) -> bool {
+    let mut components = Path::new(name).components();
+    matches!((components.next(), components.next()), (Some(Component::Normal(_)), None))
 }
 
 #[cfg(test)]

@@ -166,13 +166,39 @@ impl Client {
         folder: &std::path::Path,
         sent: &dyn Fn(u64),
     ) -> Result<serde_json::Value, ClientError> {
+        self.post_archive(path, folder, None, sent)
+    }
+
+    /// Posts a sequence folder as a job learning its background from `clip`, a recording of
+    /// the empty room with the same cameras, sent in the same archive.
+    pub fn post_sequence_with_clip(
+        &self,
+        folder: &std::path::Path,
+        clip: &std::path::Path,
+        sent: &dyn Fn(u64),
+    ) -> Result<serde_json::Value, ClientError> {
+        self.post_archive(&format!("/sequences?background={CLIP_FOLDER}"), folder, Some(clip), sent)
+    }
+
+    /// Posts `folder` (and `clip`, as the folder [`CLIP_FOLDER`]) as a tar built on the fly.
+    fn post_archive(
+        &self,
+        path: &str,
+        folder: &std::path::Path,
+        clip: Option<&std::path::Path>,
+        sent: &dyn Fn(u64),
+    ) -> Result<serde_json::Value, ClientError> {
         let (reader, writer) =
             std::io::pipe().map_err(|e| ClientError::Body { url: self.url(path), detail: e.to_string() })?;
         let root = folder.to_owned();
+        let clip = clip.map(std::path::Path::to_owned);
         let builder = std::thread::spawn(move || -> std::io::Result<()> {
             let mut tar = tar::Builder::new(writer);
             tar.follow_symlinks(false);
             tar.append_dir_all("sequence", &root)?;
+            if let Some(clip) = clip {
+                tar.append_dir_all(CLIP_FOLDER, &clip)?;
+            }
             tar.into_inner().map(drop)
         });
         let mut counting = Counting { inner: reader, count: 0, sent };
@@ -189,6 +215,9 @@ impl Client {
         }
     }
 }
+
+/// The archive folder [`Client::post_sequence_with_clip`] puts the empty-room clip in.
+pub const CLIP_FOLDER: &str = "background";
 
 struct Counting<'a, R> {
     inner: R,

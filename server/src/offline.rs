@@ -513,6 +513,8 @@ pub struct LocateRun {
     pub levels: usize,
     /// Problems met (frames left out, cameras excluded).
     pub warnings: Vec<String>,
+    /// How each camera's background was trained (empty with masks).
+    pub training: Vec<segmentation::TrainingMode>,
 }
 
 /// Runs the whole pipeline over a recording. `progress` is called after every frame-set.
@@ -566,6 +568,7 @@ fn locate_recording(
         setup,
         levels: locator.levels(),
         warnings: Vec::new(),
+        training: locator.stage().models().iter().map(BackgroundModel::training).collect(),
     };
     let cameras = sequence.cameras().clone();
     let mut kept: Vec<KeptFrame> = Vec::new();

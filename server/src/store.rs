@@ -85,6 +85,23 @@ pub struct JobRecord {
     pub summary: Option<serde_json::Value>,
 }
 
+/// How a posted recording is run (`POST /sequences`'s query).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct JobOptions {
+    /// What the frames are: `frames` or `masks`.
+    pub input: String,
+    /// The recording shows the empty room up to this time (ns).
+    pub empty_until_ns: Option<u64>,
+    /// The archive's top-level folder holding an empty-room clip to learn the background from.
+    pub background: Option<String>,
+}
+
+impl Default for JobOptions {
+    fn default() -> Self {
+        Self { input: "frames".to_owned(), empty_until_ns: None, background: None }
+    }
+}
+
 /// The database.
 pub struct Store {
     conn: Connection,
@@ -121,6 +138,9 @@ const MIGRATIONS: &[&str] = &[
     "ALTER TABLE jobs ADD COLUMN attempts INTEGER NOT NULL DEFAULT 0;",
     // 2: what the posted frames are (`frames`, or `masks` from another segmenter).
     "ALTER TABLE jobs ADD COLUMN input TEXT NOT NULL DEFAULT 'frames';",
+    // 3: how the background is learnt: the empty room up to a time, or an empty-room clip
+    // posted in the same archive.
+    "ALTER TABLE jobs ADD COLUMN empty_until_ns INTEGER; ALTER TABLE jobs ADD COLUMN background TEXT;",
 ];
 
 /// The schema version this binary writes.
@@ -159,19 +179,37 @@ impl Store {
 
     /// Records a new queued job whose frames are `input` (`frames` or `masks`).
     pub fn insert_job_of(&self, id: &str, created_ns: u64, input: &str) -> Result<(), StoreError> {
+        self.insert_job_with(id, created_ns, &JobOptions { input: input.to_owned(), ..JobOptions::default() })
+    }
+
+    /// Records a new queued job run with `options`.
+    pub fn insert_job_with(&self, id: &str, created_ns: u64, options: &JobOptions) -> Result<(), StoreError> {
+        let empty_until = options.empty_until_ns.map(|t| t as i64);
         self.conn.execute(
-            "INSERT INTO jobs (id, state, created_ns, input) VALUES (?1, ?2, ?3, ?4)",
-            params![id, JobState::Queued.as_str(), created_ns as i64, input],
+            "INSERT INTO jobs (id, state, created_ns, input, empty_until_ns, background) VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
+            params![id, JobState::Queued.as_str(), created_ns as i64, options.input, empty_until, options.background],
         )?;
         Ok(())
     }
 
-    /// What a job's frames are (`frames` or `masks`).
-    pub fn job_input(&self, id: &str) -> Result<String, StoreError> {
+    /// How a job is to be run.
+    pub fn job_options(&self, id: &str) -> Result<JobOptions, StoreError> {
         self.conn
-            .query_row("SELECT input FROM jobs WHERE id = ?1", params![id], |r| r.get(0))
+            .query_row("SELECT input, empty_until_ns, background FROM jobs WHERE id = ?1", params![id], |r| {
+                let empty_until: Option<i64> = r.get(1)?;
+                Ok(JobOptions {
+                    input: r.get(0)?,
+                    empty_until_ns: empty_until.and_then(|t| u64::try_from(t).ok()),
+                    background: r.get(2)?,
+                })
+            })
             .optional()?
             .ok_or_else(|| StoreError::NoSuchJob(id.to_owned()))
+    }
+
+    /// What a job's frames are (`frames` or `masks`).
+    pub fn job_input(&self, id: &str) -> Result<String, StoreError> {
+        self.job_options(id).map(|o| o.input)
     }
 
     /// Marks a job running with its frame count.

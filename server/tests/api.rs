@@ -577,3 +577,56 @@ fn the_post_command_uploads_follows_the_job_and_prints_the_errors() {
     assert!(!output.status.success());
     assert_eq!(server.client(None).get("/sequences").unwrap().as_array().unwrap().len(), 1);
 }
+
+/// A recording whose robot is there from the start, posted with a clip of the empty room in
+/// the same archive, and with the empty start said by time: each job learns from the empty
+/// room; queries that cannot be run are refused before anything is stored.
+#[test]
+fn a_posted_job_learns_the_background_from_a_clip_or_an_empty_start() {
+    let dir = tempfile::tempdir().unwrap();
+    let config =
+        SceneConfig { frames: 24, resolution: Resolution { width: 320, height: 240 }, ..SceneConfig::default() };
+    let scene = Scene::preset(Preset::NoEmptyStart, &config).unwrap();
+    let sequence = write_fixture(&scene, &dir.path().join("seq"), FrameFormat::Png, &|_| {}).unwrap();
+    let mut empty = scene.clone();
+    empty.robots.clear();
+    empty.frames = 12;
+    let clip = write_fixture(&empty, &dir.path().join("clip"), FrameFormat::Png, &|_| {}).unwrap();
+    let server = Server::start(&dir.path().join("data"), &[]);
+    let client = server.client(None);
+    let run = |posted: serde_json::Value| {
+        let id = posted["id"].as_str().unwrap().to_owned();
+        wait_for(&client, &id, &|j| j["state"] == "done" || j["state"] == "failed")
+    };
+    let modes = |job: &serde_json::Value| -> Vec<String> {
+        job["summary"]["training"].as_array().unwrap().iter().map(|t| t["mode"].as_str().unwrap().to_owned()).collect()
+    };
+    let plain = run(client.post_sequence(&sequence, &|_| {}).unwrap());
+    assert_eq!(plain["state"], "done", "{plain}");
+    assert!(modes(&plain).iter().all(|m| m == "robust"), "{plain}");
+    let with_clip = run(client.post_sequence_with_clip(&sequence, &clip, &|_| {}).unwrap());
+    assert_eq!(with_clip["state"], "done", "{with_clip}");
+    assert_eq!(modes(&with_clip), vec!["empty"; 4], "{with_clip}");
+    let truth = &with_clip["summary"]["ground_truth"];
+    assert_eq!((truth["missed"].as_u64(), truth["false_robots"].as_u64()), (Some(0), Some(0)), "{with_clip}");
+    // The clip's empty room, as the start of a recording said to be empty up to its end.
+    let last_empty_ns = formats::Sequence::open(&clip).unwrap().timestamp_ns(0, 11).unwrap();
+    let clip_as_start =
+        run(client.post_sequence_to(&format!("/sequences?empty_until_ns={last_empty_ns}"), &clip, &|_| {}).unwrap());
+    assert_eq!(clip_as_start["state"], "done", "{clip_as_start}");
+    assert_eq!(modes(&clip_as_start), vec!["empty"; 4], "{clip_as_start}");
+    // Refused: masks have no background; both sources at once; a clip folder the archive
+    // does not hold; a name that is not one folder.
+    for query in [
+        "/sequences?input=masks&empty_until_ns=5",
+        "/sequences?empty_until_ns=5&background=background",
+        "/sequences?background=../x",
+    ] {
+        let error = client.post_sequence_to(query, &sequence, &|_| {}).unwrap_err();
+        assert!(matches!(error, ClientError::Status { status: 400, .. }), "{query}: {error:?}");
+    }
+    let error = client.post_sequence_to("/sequences?background=background", &sequence, &|_| {}).unwrap_err();
+    assert!(matches!(error, ClientError::Status { status: 422, .. }), "{error:?}");
+    let listed = client.get("/sequences").unwrap();
+    assert_eq!(listed.as_array().map(Vec::len), Some(3), "{listed}");
+}

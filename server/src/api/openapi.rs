@@ -39,7 +39,9 @@ pub const ENDPOINTS: &[Endpoint] = &[
         method: "post",
         path: "/sequences",
         summary: "Post an ASL sequence as a tar (optionally gzip), streamed; 202 with the job id; \
-                  ?input=masks when the frames are binary silhouettes from another segmenter",
+                  ?input=masks when the frames are binary silhouettes from another segmenter; \
+                  ?empty_until_ns=NS when the recording shows the empty room up to NS; \
+                  ?background=FOLDER when the archive's top-level FOLDER holds an empty-room clip",
         body: Some("application/x-tar"),
         responses: &[202, 400, 401, 413, 422],
     },

@@ -93,6 +93,34 @@ pub(super) struct SequenceQuery {
     /// What the frames are: `frames` (camera images, the default) or `masks` (binary
     /// silhouettes from another segmenter).
     input: Option<String>,
+    /// The recording shows the empty room up to this time (ns): learn the background there.
+    empty_until_ns: Option<u64>,
+    /// The archive's top-level folder that holds an empty-room clip (the same cameras) to
+    /// learn the background from; the sequence is the other folder.
+    background: Option<String>,
+}
+
+impl SequenceQuery {
+    /// The job's options, or why the query cannot be run.
+    fn options(self) -> Result<crate::store::JobOptions, String> {
+        let input = self.input.unwrap_or_else(|| "frames".to_owned());
+        if input != "frames" && input != "masks" {
+            return Err(format!("input {input:?}: frames (camera images) or masks (binary silhouettes)"));
+        }
+        if input == "masks" && (self.empty_until_ns.is_some() || self.background.is_some()) {
+            return Err("masks are silhouettes already: no background is learnt (drop empty_until_ns and background)"
+                .to_owned());
+        }
+        if self.empty_until_ns.is_some() && self.background.is_some() {
+            return Err("the background comes from the empty start or from a clip, not both".to_owned());
+        }
+        if let Some(folder) = &self.background
+            && !crate::archive::is_folder_name(folder)
+        {
+            return Err(format!("background {folder:?}: the name of one top-level folder of the archive"));
+        }
+        Ok(crate::store::JobOptions { input, empty_until_ns: self.empty_until_ns, background: self.background })
+    }
 }
 
 pub(super) async fn post_sequence(
@@ -101,14 +129,13 @@ pub(super) async fn post_sequence(
     headers: HeaderMap,
     body: Body,
 ) -> Result<Response, Problem> {
-    let input = query.input.unwrap_or_else(|| "frames".to_owned());
-    if input != "frames" && input != "masks" {
-        discard_rest(&mut body.into_data_stream()).await;
-        return Ok(closing(Problem::new(
-            StatusCode::BAD_REQUEST,
-            format!("input {input:?}: frames (camera images) or masks (binary silhouettes)"),
-        )));
-    }
+    let options = match query.options() {
+        Ok(options) => options,
+        Err(reason) => {
+            discard_rest(&mut body.into_data_stream()).await;
+            return Ok(closing(Problem::new(StatusCode::BAD_REQUEST, reason)));
+        }
+    };
     let limit = state.config.sequence_limit_bytes;
     if content_length(&headers).is_some_and(|length| length > limit) {
         discard_rest(&mut body.into_data_stream()).await;
@@ -143,11 +170,12 @@ pub(super) async fn post_sequence(
     }
     let jobs_dir = state.config.data_dir.join("jobs");
     let job_id = id.clone();
-    let extracted = tokio::task::spawn_blocking(move || extract_upload(&upload, &jobs_dir, &job_id))
+    let clip = options.background.clone();
+    let extracted = tokio::task::spawn_blocking(move || extract_upload(&upload, &jobs_dir, &job_id, clip.as_deref()))
         .await
         .map_err(Problem::internal)?;
     extracted?;
-    state.lock_store()?.insert_job_of(&id, now_ns(), &input)?;
+    state.lock_store()?.insert_job_with(&id, now_ns(), &options)?;
     state.publish_job(&id);
     state.queue.send(id.clone()).map_err(|_| Problem::internal("the worker has stopped"))?;
     let location = format!("/api/v1/sequences/{id}");
@@ -156,17 +184,29 @@ pub(super) async fn post_sequence(
 }
 
 /// Extracts an uploaded archive into `jobs/<id>/` through a staging folder, and checks it
-/// is a readable sequence; on any error nothing is left behind.
-pub(super) fn extract_upload(upload: &Path, jobs_dir: &Path, id: &str) -> Result<(), Problem> {
+/// is a readable sequence (with, in its folder `clip`, an empty-room clip of the same
+/// cameras); on any error nothing is left behind.
+pub(super) fn extract_upload(upload: &Path, jobs_dir: &Path, id: &str, clip: Option<&str>) -> Result<(), Problem> {
     let staging = jobs_dir.join(format!(".{id}.partial"));
     let result = (|| {
         std::fs::create_dir_all(&staging).map_err(Problem::internal)?;
         let file = std::fs::File::open(upload).map_err(Problem::internal)?;
         crate::archive::extract(file, &staging, &crate::archive::ArchiveLimits::default())
             .map_err(|e| Problem::new(StatusCode::BAD_REQUEST, e.to_string()))?;
-        let root = crate::archive::sequence_root(&staging);
-        Sequence::open(&root)
+        let root = crate::archive::sequence_root_beside(&staging, clip);
+        let sequence = Sequence::open(&root)
             .map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, format!("not a sequence: {e}")))?;
+        if let Some(folder) = clip {
+            let path = staging.join(folder);
+            if !path.is_dir() {
+                return Err(Problem::new(
+                    StatusCode::UNPROCESSABLE_ENTITY,
+                    format!("the archive has no folder {folder:?} for the background clip"),
+                ));
+            }
+            Recording::with_clip(sequence, Some(&path))
+                .map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, e.to_string()))?;
+        }
         std::fs::rename(&staging, jobs_dir.join(id)).map_err(Problem::internal)
     })();
     let _ = std::fs::remove_file(upload);
@@ -218,21 +258,23 @@ pub(super) fn locate_job(
     id: &str,
     dir: &Path,
 ) -> Result<(TrajectoryJson, serde_json::Value), String> {
-    let sequence = Sequence::open(&crate::archive::sequence_root(dir)).map_err(|e| e.to_string())?;
+    let options = state.lock_store().map_err(|e| e.detail)?.job_options(id).map_err(|e| e.to_string())?;
+    let clip = options.background.as_deref();
+    let sequence = Sequence::open(&crate::archive::sequence_root_beside(dir, clip)).map_err(|e| e.to_string())?;
     let total = ispace_core::FrameSource::frame_sets(&sequence).len() as u64;
-    let input = {
-        let store = state.store.lock().map_err(|_| "database lock poisoned")?;
-        store.set_running(id, total).map_err(|e| e.to_string())?;
-        store.job_input(id).map_err(|e| e.to_string())?
-    };
+    state.lock_store().map_err(|e| e.detail)?.set_running(id, total).map_err(|e| e.to_string())?;
     state.publish_job(id);
+    let recording = Recording::with_clip(sequence, clip.map(|c| dir.join(c)).as_deref()).map_err(|e| e.to_string())?;
     let params = LocateParams {
-        training: pipeline::hull::TrainingParams { masks: input == "masks", ..Default::default() },
+        training: pipeline::hull::TrainingParams {
+            masks: options.input == "masks",
+            empty_until_ns: options.empty_until_ns,
+        },
         ..LocateParams::default()
     };
     // A recording's robots are not in the space now: they are served by the job's
     // trajectory, not under /robots (whose ids are the live tracker's).
-    let run = run_locate(&Recording::new(sequence), params, None, &|done| {
+    let run = run_locate(&recording, params, None, &|done| {
         if let Ok(store) = state.store.lock() {
             let _ = store.set_progress(id, done as u64);
         }
@@ -243,6 +285,12 @@ pub(super) fn locate_job(
         "frame_sets": run.trajectory.frames.len(),
         "mean_greedy_iterations": run.iterations.iter().sum::<usize>() as f64 / run.iterations.len().max(1) as f64,
         "warnings": run.warnings,
+        // Per camera: `empty` (learnt from the empty room: its start, up to `empty_until_ns`,
+        // or the clip) or `robust` (robots present from the start), and on how many frames.
+        "training": run.training.iter().map(|mode| match mode {
+            segmentation::TrainingMode::EmptyFrames(n) => serde_json::json!({"mode": "empty", "frames": n}),
+            segmentation::TrainingMode::Robust(n) => serde_json::json!({"mode": "robust", "frames": n}),
+        }).collect::<Vec<_>>(),
     });
     if let Some(scores) = &run.scores {
         summary["ground_truth"] = serde_json::json!({

@@ -71,6 +71,17 @@ pub(crate) struct PostArgs {
     /// The server, e.g. http://127.0.0.1:8080.
     #[arg(long)]
     server: String,
+    /// What the frames are: camera images, or binary masks from another segmenter.
+    #[arg(long, value_enum, default_value = "frames")]
+    input: super::hull::InputArg,
+    /// The frames up to this timestamp (ns) show the empty room: the job learns the
+    /// background from them.
+    #[arg(long, value_name = "TIMESTAMP_NS", conflicts_with = "background")]
+    empty_until: Option<u64>,
+    /// A recording of the empty room (same cameras), sent with the sequence, for the job to
+    /// learn the background from.
+    #[arg(long, value_name = "DIR")]
+    background: Option<PathBuf>,
     /// Bearer token.
     #[arg(long, env = "ISPACE_TOKEN", hide_env_values = true)]
     token: Option<String>,
@@ -174,8 +185,35 @@ pub(crate) fn post(args: PostArgs) -> Result<()> {
         .map(|m| m.len())
         .sum();
     let client = Client::new(&args.server, args.token);
+    let clip_bytes: u64 = match &args.background {
+        Some(clip) => {
+            let clip = Sequence::open(clip).with_context(|| format!("background clip {}", clip.display()))?;
+            clip.streams()
+                .iter()
+                .flat_map(|s| s.frames.iter())
+                .filter_map(|f| std::fs::metadata(&f.file).ok())
+                .map(|m| m.len())
+                .sum()
+        }
+        None => 0,
+    };
+    let total = total + clip_bytes;
     let bar = progress_bar(total, "upload");
-    let posted = client.post_sequence(&args.sequence, &|sent| bar.set_position(sent.min(total)))?;
+    let progress = |sent: u64| bar.set_position(sent.min(total));
+    let masks = matches!(args.input, super::hull::InputArg::Masks);
+    if masks && (args.background.is_some() || args.empty_until.is_some()) {
+        bail!("masks are silhouettes already: no background is learnt (drop --background and --empty-until)");
+    }
+    let posted = match (&args.background, args.empty_until) {
+        (Some(clip), _) => client.post_sequence_with_clip(&args.sequence, clip, &progress)?,
+        (None, Some(until)) => client.post_sequence_to(
+            &format!("/sequences?input={}&empty_until_ns={until}", if masks { "masks" } else { "frames" }),
+            &args.sequence,
+            &progress,
+        )?,
+        (None, None) if masks => client.post_sequence_to("/sequences?input=masks", &args.sequence, &progress)?,
+        (None, None) => client.post_sequence(&args.sequence, &progress)?,
+    };
     bar.finish_and_clear();
     let id = posted["id"].as_str().context("the server's answer has no job id")?.to_owned();
     println!("posted as job {id}");
