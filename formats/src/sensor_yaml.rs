@@ -23,6 +23,9 @@ pub struct SensorConfig {
     pub rate_hz: Option<f64>,
     /// Free text (`comment`).
     pub comment: Option<String>,
+    /// `input: masks` (ispace's key): the camera's frames are binary silhouettes from another
+    /// segmenter, not images; `input: frames` or no key, images.
+    pub masks: bool,
 }
 
 /// Why a `sensor.yaml` could not be used. Every variant names the file.
@@ -73,6 +76,7 @@ struct RawSensor {
     intrinsics: Vec<f64>,
     distortion_model: String,
     distortion_coefficients: Vec<f64>,
+    input: Option<String>,
 }
 
 /// Reads and validates a camera `sensor.yaml`.
@@ -148,7 +152,18 @@ fn from_raw(raw: RawSensor) -> Result<SensorConfig, CameraError> {
         }
     }
     let camera = Camera::new(Intrinsics { fu, fv, cu, cv }, distortion, Resolution { width: w, height: h }, pose)?;
-    Ok(SensorConfig { camera, rate_hz: raw.rate_hz, comment: raw.comment })
+    let masks = match raw.input.as_deref() {
+        None | Some("frames") => false,
+        Some("masks") => true,
+        Some(other) => {
+            return Err(CameraError::Unsupported {
+                field: "input".into(),
+                value: other.to_owned(),
+                supported: "frames, masks".into(),
+            });
+        }
+    };
+    Ok(SensorConfig { camera, rate_hz: raw.rate_hz, comment: raw.comment, masks })
 }
 
 /// Formats a number so that parsing it gives back the same `f64` (Rust's shortest
@@ -196,6 +211,9 @@ pub fn to_string(config: &SensorConfig) -> String {
     let _ = writeln!(out, "intrinsics: [{}] # fu, fv, cu, cv", list(&[i.fu, i.fv, i.cu, i.cv]));
     out.push_str("distortion_model: radial-tangential\n");
     let _ = writeln!(out, "distortion_coefficients: [{}] # k1, k2, p1, p2[, k3]", list(&coefficients));
+    if config.masks {
+        out.push_str("input: masks # the frames are binary silhouettes (ispace)\n");
+    }
     out
 }
 
@@ -275,11 +293,22 @@ distortion_coefficients: [-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05]
             pose,
         )
         .unwrap();
-        let config = SensorConfig { camera, rate_hz: Some(14.999), comment: Some("a \"quoted\" \\ name".into()) };
+        let config =
+            SensorConfig { camera, rate_hz: Some(14.999), comment: Some("a \"quoted\" \\ name".into()), masks: true };
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("sensor.yaml");
         write(&path, &config).unwrap();
         assert_eq!(read(&path).unwrap(), config);
+    }
+
+    /// `input` says what the frames are; anything but `frames` or `masks` is named.
+    #[test]
+    fn the_input_key_says_masks_or_frames() {
+        assert!(!parse_str(EUROC_CAM0).unwrap().masks);
+        assert!(parse_str(&format!("{EUROC_CAM0}\ninput: masks\n")).unwrap().masks);
+        assert!(!parse_str(&format!("{EUROC_CAM0}\ninput: frames\n")).unwrap().masks);
+        let error = parse_str(&format!("{EUROC_CAM0}\ninput: depth\n")).unwrap_err().to_string();
+        assert!(error.contains("input") && error.contains("depth"), "{error}");
     }
 
     #[test]

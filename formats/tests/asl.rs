@@ -21,7 +21,12 @@ fn sensors(scene: &Scene) -> Vec<(String, SensorConfig)> {
     scene
         .cameras
         .iter()
-        .map(|(id, c)| (id.to_owned(), SensorConfig { camera: c.clone(), rate_hz: Some(scene.rate_hz), comment: None }))
+        .map(|(id, c)| {
+            (
+                id.to_owned(),
+                SensorConfig { camera: c.clone(), rate_hz: Some(scene.rate_hz), comment: None, masks: false },
+            )
+        })
         .collect()
 }
 

@@ -51,6 +51,9 @@ pub enum HullError {
     /// No floor area is seen by enough cameras to carve.
     #[error("no floor area is seen by {0} or more cameras: nothing to carve")]
     NoCoverage(usize),
+    /// A camera said to give masks is not in the array.
+    #[error("mask camera {0} is not one of the cameras")]
+    UnknownMaskCamera(String),
 }
 
 /// What one camera contributed to a frame-set.
@@ -106,7 +109,7 @@ pub struct HullFrame {
 
 /// Trained state of the stage: one background model per camera and the voxel tables.
 pub struct HullStage {
-    models: Vec<BackgroundModel>,
+    models: Vec<Option<BackgroundModel>>,
     scratch: Vec<SegmentScratch>,
     /// Shared so that a frame-set's greedy loop can read them while the next one is carved.
     tables: Arc<VoxelTables>,
@@ -116,8 +119,9 @@ pub struct HullStage {
     previous: Vec<Option<Vec<f32>>>,
     /// Problems met while training.
     warnings: Vec<String>,
-    /// The frames are silhouettes: no models (see [`TrainingParams::masks`]).
-    masks: bool,
+    /// Per camera, whether its frames are silhouettes (no model; see
+    /// [`TrainingParams::masks`]).
+    masks: Vec<bool>,
     /// Where robots were last tracked (m): a small component there is the robot, not a piece
     /// of a person beside it.
     tracked_m: Vec<nalgebra::Point3<f64>>,
@@ -129,6 +133,10 @@ pub struct TrainingParams {
     /// The frames are silhouettes already (binary masks from another segmenter, foreground
     /// brighter than half scale): no background model; the pipeline runs on the hull alone.
     pub masks: bool,
+    /// The cameras (by id) whose frames are silhouettes while the others' are images (a
+    /// segmenter that runs on some cameras only): those skip the background model, and the
+    /// greedy loop runs on the image cameras.
+    pub mask_cameras: Vec<String>,
     /// The recording's frames up to this time (ns, inclusive) show the empty room: the models
     /// learn from them, whatever the detection would say.
     pub empty_until_ns: Option<u64>,
@@ -182,15 +190,23 @@ impl HullStage {
         hull: HullParams,
     ) -> Result<(Self, DecodedFrames), HullError> {
         let cameras = source.cameras();
-        if training.masks {
+        let is_mask: Vec<bool> =
+            cameras.ids().iter().map(|id| training.masks || training.mask_cameras.contains(id)).collect();
+        if let Some(unknown) = training.mask_cameras.iter().find(|id| !cameras.ids().contains(id)) {
+            return Err(HullError::UnknownMaskCamera(unknown.clone()));
+        }
+        if is_mask.iter().all(|m| *m) {
             return Ok((Self::for_masks(cameras.clone(), hull)?, DecodedFrames::default()));
         }
-        type Trained = (BackgroundModel, Vec<String>, TrainingFrames);
+        type Trained = (Option<BackgroundModel>, Vec<String>, TrainingFrames);
         let trained = cameras
             .ids()
             .par_iter()
             .enumerate()
             .map(|(c, id)| -> Result<Trained, HullError> {
+                if is_mask[c] {
+                    return Ok((None, Vec::new(), Vec::new()));
+                }
                 let (mut frames, mut warnings) = (Vec::new(), Vec::new());
                 let known_empty = if let Some(clip) = clip {
                     decode_training_frames(clip, c, &spread_indices(clip.frame_count(c)), &mut frames, &mut warnings);
@@ -239,7 +255,7 @@ impl HullStage {
                 } else {
                     frames.into_iter().filter(|(i, _, _)| *i < LEADING_TRAINING_FRAMES).collect()
                 };
-                Ok((model, warnings, kept))
+                Ok((Some(model), warnings, kept))
             })
             .collect::<Result<Vec<_>, _>>()?;
         let mut models = Vec::with_capacity(trained.len());
@@ -251,21 +267,25 @@ impl HullStage {
                 decoded.insert(c, i, Frame { luma: frame, chroma });
             }
         }
-        let mut stage = Self::with_models(cameras.clone(), models, hull)?;
+        let mut stage = Self::with_camera_models(cameras.clone(), models, hull)?;
         stage.warnings.extend(warnings);
         Ok((stage, decoded))
     }
 
     /// A stage whose frames are silhouettes already (see [`TrainingParams::masks`]).
     pub fn for_masks(cameras: CameraArray, hull: HullParams) -> Result<Self, HullError> {
-        let mut stage = Self::with_models(cameras, Vec::new(), hull)?;
-        stage.masks = true;
-        Ok(stage)
+        let models = vec![None; cameras.len()];
+        Self::with_camera_models(cameras, models, hull)
     }
 
-    /// Whether the frames are taken as silhouettes (no background model).
+    /// Whether every camera's frames are taken as silhouettes (no background model).
     pub fn takes_masks(&self) -> bool {
-        self.masks
+        self.masks.iter().all(|m| *m)
+    }
+
+    /// Whether camera `c`'s frames are taken as silhouettes.
+    pub fn takes_masks_from(&self, c: usize) -> bool {
+        self.masks.get(c).copied().unwrap_or(false)
     }
 
     /// Where the tracker last saw its robots (m), for the next frame-sets.
@@ -282,6 +302,16 @@ impl HullStage {
     pub fn with_models(
         cameras: CameraArray,
         models: Vec<BackgroundModel>,
+        hull: HullParams,
+    ) -> Result<Self, HullError> {
+        Self::with_camera_models(cameras, models.into_iter().map(Some).collect(), hull)
+    }
+
+    /// [`Self::with_models`] with, per camera, its model or `None` for a camera whose frames
+    /// are silhouettes.
+    pub fn with_camera_models(
+        cameras: CameraArray,
+        models: Vec<Option<BackgroundModel>>,
         mut hull: HullParams,
     ) -> Result<Self, HullError> {
         let mut warnings = Vec::new();
@@ -301,6 +331,9 @@ impl HullStage {
         let tables = Arc::new(VoxelTables::new(&cameras, spec, hull));
         let previous = vec![None; cameras.len()];
         let scratch = vec![SegmentScratch::default(); cameras.len()];
+        let mut models = models;
+        models.resize_with(cameras.len(), || None);
+        let masks = models.iter().map(Option::is_none).collect();
         Ok(Self {
             models,
             scratch,
@@ -308,13 +341,13 @@ impl HullStage {
             volume: CandidateVolume::default(),
             previous,
             warnings,
-            masks: false,
+            masks,
             tracked_m: Vec::new(),
         })
     }
 
-    /// The background models, per camera.
-    pub fn models(&self) -> &[BackgroundModel] {
+    /// The background models, per camera (`None` for a camera whose frames are silhouettes).
+    pub fn models(&self) -> &[Option<BackgroundModel>] {
         &self.models
     }
 
@@ -331,7 +364,7 @@ impl HullStage {
     /// Processes one frame-set: silhouettes, carving, candidates, initial masks and depth.
     pub fn process(&mut self, set: &FrameSet) -> HullFrame {
         let started = Instant::now();
-        let (models, tables, masks) = (&self.models, &self.tables, self.masks);
+        let (models, tables) = (&self.models, &self.tables);
         let results: Vec<(Option<Silhouette>, CameraStatus)> = set
             .images
             .par_iter()
@@ -340,7 +373,8 @@ impl HullStage {
             .zip(self.scratch.par_iter_mut())
             .map(|(((c, image), previous), scratch)| {
                 let Some(image) = image else { return (None, CameraStatus::Missing) };
-                if masks {
+                let Some(model) = models.get(c) else { return (None, CameraStatus::Missing) };
+                let Some(model) = model else {
                     let size = tables.cameras().cameras().get(c).map(|camera| camera.resolution());
                     if size.is_none_or(|r| image.dimensions() != (r.width, r.height)) {
                         return (None, CameraStatus::Missing);
@@ -348,8 +382,7 @@ impl HullStage {
                     // Another segmenter's verdict is taken as it is: a mask of an empty room is
                     // constant, which is not a frozen camera, and a large object is no fault.
                     return (Some(mask_silhouette(image)), CameraStatus::Used);
-                }
-                let Some(model) = models.get(c) else { return (None, CameraStatus::Missing) };
+                };
                 let chroma = set.chroma.get(c).and_then(Option::as_ref);
                 let Ok(silhouette) = model.segment_colour(image, chroma, scratch) else {
                     return (None, CameraStatus::Missing);
@@ -417,14 +450,15 @@ impl HullStage {
         let depth_done = Instant::now();
 
         // Slow background update on the cameras that were used, and the frames remembered
-        // for the frozen-camera test: part of the background model's cost (none for masks:
-        // no models, so the zip below is empty).
+        // for the frozen-camera test: part of the background model's cost (none for a
+        // camera of masks: no model).
         self.models
             .par_iter_mut()
             .zip(self.previous.par_iter_mut())
             .zip(set.images.par_iter())
             .zip(silhouettes.par_iter().zip(status.par_iter()))
             .for_each(|(((model, previous), image), (silhouette, st))| {
+                let Some(model) = model else { return };
                 if let (Some(image), Some(silhouette), CameraStatus::Used) = (image, silhouette, st) {
                     model.update(image, silhouette);
                 }

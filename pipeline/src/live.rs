@@ -24,7 +24,10 @@ pub enum LiveState {
         need: usize,
     },
     /// Tracking.
-    Tracking,
+    Tracking {
+        /// Cameras whose frames are taken as masks (no background model).
+        mask_cameras: usize,
+    },
 }
 
 /// The live pipeline of one camera array.
@@ -87,8 +90,10 @@ impl LiveTracker {
 
     /// Training or tracking.
     pub fn state(&self) -> LiveState {
-        if self.locator.is_some() {
-            LiveState::Tracking
+        if let Some(locator) = &self.locator {
+            let stage = locator.stage();
+            let mask_cameras = (0..self.cameras.len()).filter(|&c| stage.takes_masks_from(c)).count();
+            LiveState::Tracking { mask_cameras }
         } else {
             LiveState::Training { have: self.training.len(), need: self.need }
         }

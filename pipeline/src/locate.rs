@@ -235,6 +235,8 @@ struct FrontEnd {
     spare: Vec<Option<Pyramid>>,
     /// Per camera, the box of the last frame-set's robot candidates (level-0 pixels).
     last_boxes: Vec<Option<PixelBox>>,
+    /// Per camera, whether its frames are silhouettes (no pyramid: no brightness).
+    masks: Vec<bool>,
 }
 
 /// What solves a pair of frame-sets and tracks the robots.
@@ -296,8 +298,10 @@ impl Locator {
 
     /// From a trained stage, for frames at `rate_hz`; not pipelined.
     pub fn new(stage: HullStage, rate_hz: f64, mut params: LocateParams) -> Self {
-        // Masks carry no brightness for the constraint: positions from the hull alone.
-        params.hull_only |= stage.takes_masks();
+        // Masks carry no brightness for the constraint: the greedy loop runs on the cameras
+        // of images, and with fewer than two of them positions come from the hull alone.
+        let image_cameras = (0..stage.tables().cameras().len()).filter(|&c| !stage.takes_masks_from(c)).count();
+        params.hull_only |= image_cameras < 2;
         let tables = stage.shared_tables();
         let cameras = tables.cameras();
         let levels = if params.pyramid { pyramid_levels(cameras, params.max_speed_m_s, rate_hz) } else { 1 };
@@ -318,8 +322,10 @@ impl Locator {
             resolutions: cameras.cameras().iter().map(|c| (c.resolution().width, c.resolution().height)).collect(),
             spare: vec![None; cameras.len()],
             last_boxes: vec![None; cameras.len()],
+            masks: (0..cameras.len()).map(|c| stage.takes_masks_from(c)).collect(),
         };
-        let noise_sigma = stage.models().iter().map(|m| m.noise_sigma()).collect();
+        let noise_sigma = stage.models().iter().map(|m| m.as_ref().map_or(0.0, |m| m.noise_sigma())).collect();
+
         let period_s = 1.0 / rate_hz.max(1e-3);
         let solver = Solver {
             budget: Budget::Full,
@@ -462,10 +468,13 @@ impl FrontEnd {
         let mut pyramids = std::mem::take(&mut self.spare);
         pyramids.resize_with(set.images.len(), || None);
         let windows = self.pyramid_windows(&frame);
-        pyramids.par_iter_mut().zip(set.images.par_iter()).zip(windows.par_iter()).for_each(
-            |((pyramid, image), window)| match image {
-                Some(image) => pyramid.get_or_insert_with(Pyramid::default).rebuild_within(image, levels, *window),
-                None => *pyramid = None,
+        let masks = &self.masks;
+        pyramids.par_iter_mut().zip(set.images.par_iter()).zip(windows.par_iter()).enumerate().for_each(
+            |(c, ((pyramid, image), window))| match image {
+                Some(image) if !masks.get(c).copied().unwrap_or(false) => {
+                    pyramid.get_or_insert_with(Pyramid::default).rebuild_within(image, levels, *window)
+                }
+                _ => *pyramid = None,
             },
         );
         let times = LocateTimes { hull: hull_time, pyramids: started.elapsed() - hull_time, ..LocateTimes::default() };

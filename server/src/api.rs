@@ -185,10 +185,26 @@ struct CameraView {
     region_ids: Vec<u32>,
 }
 
+/// The live camera array and the cameras of it that send masks, not images.
+#[derive(Debug, Clone)]
+struct LiveCameras {
+    cameras: CameraArray,
+    mask_cameras: Vec<String>,
+}
+
+impl LiveCameras {
+    /// How the live tracker runs on these cameras.
+    fn params(&self) -> LocateParams {
+        let mut params = LocateParams::default();
+        params.training.mask_cameras = self.mask_cameras.clone();
+        params
+    }
+}
+
 /// Work for the live worker, in arrival order.
 enum LiveMessage {
     /// A new camera array: start over.
-    Cameras(CameraArray),
+    Cameras(LiveCameras),
     /// A frame-set in the array's camera order, and when its POST arrived.
     FrameSet(FrameSet, std::time::Instant),
     /// The room is empty now: learn the background from this many frame-sets, then track.
@@ -269,10 +285,11 @@ pub fn app(config: ServerConfig) -> Result<Router, ServeError> {
     }
     let store = Store::open(&config.data_dir.join("ispace.db"))?;
     let pending = store.requeue_interrupted()?;
-    let cameras = store
+    let live_cameras = store
         .cameras()?
         .and_then(|json| serde_json::from_str::<CamerasJson>(&json).ok())
-        .and_then(|parsed| camera_array(&parsed).ok());
+        .and_then(|parsed| cameras::live_cameras(&parsed).ok());
+    let cameras = live_cameras.as_ref().map(|live| live.cameras.clone());
     let arms = manipulators::load(store.manipulators()?);
     let (queue, jobs) = std::sync::mpsc::channel::<String>();
     let (live, live_messages) = std::sync::mpsc::channel::<LiveMessage>();
@@ -294,8 +311,8 @@ pub fn app(config: ServerConfig) -> Result<Router, ServeError> {
     for id in pending {
         let _ = state.queue.send(id);
     }
-    if let Some(cameras) = cameras {
-        let _ = state.live.send(LiveMessage::Cameras(cameras));
+    if let Some(live) = live_cameras {
+        let _ = state.live.send(LiveMessage::Cameras(live));
     }
     let live_state = Arc::clone(&state);
     std::thread::Builder::new()

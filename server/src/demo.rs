@@ -17,6 +17,7 @@ pub fn cameras_json(scene: &Scene) -> serde_json::Value {
                 camera: camera.clone(),
                 rate_hz: Some(scene.rate_hz),
                 comment: None,
+                masks: false,
             };
             serde_json::to_value(crate::api::CameraJson::from_sensor(id, &config)).unwrap_or_default()
         })

@@ -44,7 +44,10 @@ pub fn write_fixture(
         .iter()
         .map(|(id, camera)| {
             let comment = Some(format!("ispace fixture {} camera {id}", scene.preset));
-            (id.to_owned(), SensorConfig { camera: camera.clone(), rate_hz: Some(scene.rate_hz), comment })
+            (
+                id.to_owned(),
+                SensorConfig { camera: camera.clone(), rate_hz: Some(scene.rate_hz), comment, masks: false },
+            )
         })
         .collect();
     let writer = SequenceWriter::create(destination, &sensors, format)?;

@@ -80,6 +80,18 @@ impl Recording {
     fn clip(&self) -> Option<&dyn FrameSource> {
         self.clip.as_ref().map(|c| c as &dyn FrameSource)
     }
+
+    /// `training` with the cameras whose `sensor.yaml` says `input: masks` among the mask
+    /// cameras.
+    fn training(&self, training: &TrainingParams) -> TrainingParams {
+        let mut training = training.clone();
+        for stream in self.sequence.streams().iter().filter(|s| s.sensor.masks) {
+            if !training.mask_cameras.contains(&stream.id) {
+                training.mask_cameras.push(stream.id.clone());
+            }
+        }
+        training
+    }
 }
 
 impl From<Sequence> for Recording {
@@ -317,8 +329,8 @@ pub struct HullRun {
     pub setup: Duration,
     /// Decoding and processing of all frame-sets (no scoring, no debug output).
     pub processing: Duration,
-    /// How each camera's background was trained.
-    pub training: Vec<segmentation::TrainingMode>,
+    /// How each camera's background was trained (`None`: its frames are masks).
+    pub training: Vec<Option<segmentation::TrainingMode>>,
     /// Human-readable warnings (cameras left out and back in).
     pub warnings: Vec<String>,
     /// The voxel grid, for people: bounds, size and table memory.
@@ -357,10 +369,11 @@ fn hull_recording(
 ) -> Result<HullRun, RunError> {
     let sequence = &recording.sequence;
     let setup_started = Instant::now();
+    let training = recording.training(training);
     let (mut stage, mut decoded) = HullStage::train_keeping_frames(
         sequence,
         recording.clip(),
-        training,
+        &training,
         &BackgroundParams::default(),
         hull.clone(),
     )?;
@@ -432,7 +445,7 @@ fn hull_recording(
         times.push((decode, frame.times));
         progress(k + 1);
     }
-    let training = stage.models().iter().map(BackgroundModel::training).collect();
+    let training = stage.models().iter().map(|m| m.as_ref().map(BackgroundModel::training)).collect();
     // Every third frame-set is plenty for a median.
     let depth_floor_errors = if fixture_truth {
         true_mask_hull_depth_errors(sequence, stage.tables(), 3)?
@@ -513,8 +526,8 @@ pub struct LocateRun {
     pub levels: usize,
     /// Problems met (frames left out, cameras excluded).
     pub warnings: Vec<String>,
-    /// How each camera's background was trained (empty with masks).
-    pub training: Vec<segmentation::TrainingMode>,
+    /// How each camera's background was trained (`None`: its frames are masks).
+    pub training: Vec<Option<segmentation::TrainingMode>>,
 }
 
 /// Runs the whole pipeline over a recording. `progress` is called after every frame-set.
@@ -550,6 +563,7 @@ fn locate_recording(
     let setup_started = Instant::now();
     let smooth = params.smooth;
     // The training's decoded leading frames are the run's first frame-sets.
+    let params = LocateParams { training: recording.training(&params.training), ..params };
     let (locator, mut decoded) = Locator::for_source_keeping_frames(sequence, recording.clip(), params)?;
     let mut locator = locator.pipelined(true);
     if smooth {
@@ -568,7 +582,7 @@ fn locate_recording(
         setup,
         levels: locator.levels(),
         warnings: Vec::new(),
-        training: locator.stage().models().iter().map(BackgroundModel::training).collect(),
+        training: locator.stage().models().iter().map(|m| m.as_ref().map(BackgroundModel::training)).collect(),
     };
     let cameras = sequence.cameras().clone();
     let mut kept: Vec<KeptFrame> = Vec::new();

@@ -630,3 +630,72 @@ fn a_posted_job_learns_the_background_from_a_clip_or_an_empty_start() {
     let listed = client.get("/sequences").unwrap();
     assert_eq!(listed.as_array().map(Vec::len), Some(3), "{listed}");
 }
+
+/// Live, two cameras send masks (`"input": "masks"` in their entries) and two send images:
+/// the tracker trains the image cameras' backgrounds only and tracks the robot.
+#[test]
+fn live_cameras_of_masks_beside_cameras_of_images() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = fixture(dir.path(), 30);
+    let mixed = common::mixed_sequence(&seq, &dir.path().join("mixed"), &["cam1", "cam3"], true);
+    let sequence = formats::Sequence::open(&mixed).unwrap();
+    let server = Server::start(&dir.path().join("data"), &[]);
+    let client = server.client(None);
+    let cameras: Vec<serde_json::Value> = sequence
+        .streams()
+        .iter()
+        .map(|s| serde_json::to_value(ispace::api::CameraJson::from_sensor(&s.id, &s.sensor)).unwrap())
+        .collect();
+    client.put_json("/cameras", &serde_json::json!({ "cameras": cameras })).unwrap();
+    let stored = client.get("/cameras").unwrap();
+    let inputs: Vec<&str> =
+        stored["cameras"].as_array().unwrap().iter().map(|c| c["input"].as_str().unwrap_or("frames")).collect();
+    assert_eq!(inputs, ["frames", "masks", "frames", "masks"], "{stored}");
+    let period = Duration::from_nanos(sequence.frame_period_ns().unwrap());
+    for (k, index) in sequence.frame_sets().iter().enumerate() {
+        std::thread::sleep(period);
+        if k == pipeline::live::LIVE_TRAINING_FRAME_SETS {
+            let started = Instant::now();
+            while client.get("/live").unwrap()["state"] != "tracking" {
+                assert!(started.elapsed() < Duration::from_secs(60), "training never finished");
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        }
+        let files: Vec<(String, Vec<u8>)> = index
+            .frames
+            .iter()
+            .enumerate()
+            .filter_map(|(c, f)| {
+                let stream = &sequence.streams()[c];
+                Some((stream.id.clone(), std::fs::read(&stream.frames[(*f)?].file).unwrap()))
+            })
+            .collect();
+        let parts: Vec<(&str, &[u8])> = files.iter().map(|(id, data)| (id.as_str(), data.as_slice())).collect();
+        client.post_frameset(index.timestamp_ns, &parts).unwrap();
+    }
+    let truth = sequence.ground_truth().unwrap().unwrap();
+    let last = sequence.frame_sets().last().unwrap().timestamp_ns;
+    let started = Instant::now();
+    let robots = loop {
+        let robots = client.get("/robots").unwrap();
+        let live: Vec<serde_json::Value> = robots
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|r| r["source"] == "live" && r["timestamp_ns"].as_u64() == Some(last))
+            .cloned()
+            .collect();
+        if !live.is_empty() {
+            break live;
+        }
+        assert!(started.elapsed() < Duration::from_secs(120), "the last frame-set's robot never came: {robots}");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert_eq!(robots.len(), 1, "{robots:?}");
+    // Trained on the two cameras of images only.
+    assert_eq!(client.get("/live").unwrap()["mask_cameras"], 2);
+    let row = truth.iter().find(|r| r.timestamp_ns == last).unwrap();
+    let error = (robots[0]["position"][0].as_f64().unwrap() - row.position_m[0])
+        .hypot(robots[0]["position"][1].as_f64().unwrap() - row.position_m[1]);
+    assert!(error < 0.03, "live position {error} m off");
+}

@@ -47,6 +47,7 @@ fn calibrates_a_fixture_camera_from_a_wrong_starting_file() {
         camera: Camera::new(*truth.intrinsics(), *truth.distortion(), truth.resolution(), wrong).unwrap(),
         rate_hz: Some(15.0),
         comment: Some("cam1".into()),
+        masks: false,
     };
     let yaml = dir.path().join("sensor.yaml");
     sensor_yaml::write(&yaml, &input).unwrap();
@@ -69,7 +70,8 @@ fn bad_landmark_files_are_errors_naming_the_file() {
     let truth = scene.cameras.cameras()[0].clone();
     let dir = tempfile::tempdir().unwrap();
     let yaml = dir.path().join("sensor.yaml");
-    sensor_yaml::write(&yaml, &SensorConfig { camera: truth.clone(), rate_hz: None, comment: None }).unwrap();
+    sensor_yaml::write(&yaml, &SensorConfig { camera: truth.clone(), rate_hz: None, comment: None, masks: false })
+        .unwrap();
     let out = dir.path().join("out.yaml");
     let json = dir.path().join("few.json");
     std::fs::write(&json, landmarks_json(&truth, 5)).unwrap();

@@ -47,7 +47,7 @@ fn frame_files(path: &Path, camera: &str) -> Vec<PathBuf> {
 fn single_robot_found_where_it_is_and_nothing_in_the_empty_room() {
     let (_dir, path) = fixture(Preset::Single, 30, FrameFormat::Png);
     let run = hull_of(&path, &TrainingParams::default(), None).unwrap();
-    assert!(matches!(run.training[0], segmentation::TrainingMode::EmptyFrames(n) if n >= 5));
+    assert!(matches!(run.training[0], Some(segmentation::TrainingMode::EmptyFrames(n)) if n >= 5));
     for frame in &run.frames[..EMPTY_FRAMES] {
         assert!(frame.candidates.is_empty(), "candidates in the empty room at {}", frame.timestamp_ns);
     }
@@ -71,7 +71,7 @@ fn robots_present_from_the_start_on_jpeg_frames() {
     // for more than half of it: the default 70 frames.
     let (_dir, path) = fixture(Preset::NoEmptyStart, 70, FrameFormat::JPEG);
     let run = hull_of(&path, &TrainingParams::default(), None).unwrap();
-    assert!(matches!(run.training[0], segmentation::TrainingMode::Robust(_)));
+    assert!(matches!(run.training[0], Some(segmentation::TrainingMode::Robust(_))));
     let scores = run.scores.unwrap();
     assert!(scores.all_found_fraction() >= 0.9, "{}", scores.summary());
     assert!(scores.median_xy_m().unwrap() <= MAX_MEDIAN_XY_M, "{}", scores.summary());
@@ -85,7 +85,7 @@ fn an_empty_start_is_found_on_jpeg_frames() {
     let (_dir, path) = fixture(Preset::Single, 20, FrameFormat::JPEG);
     let run = hull_of(&path, &TrainingParams::default(), None).unwrap();
     assert!(
-        run.training.iter().all(|m| *m == segmentation::TrainingMode::EmptyFrames(EMPTY_FRAMES)),
+        run.training.iter().all(|m| *m == Some(segmentation::TrainingMode::EmptyFrames(EMPTY_FRAMES))),
         "{:?}",
         run.training
     );
@@ -215,7 +215,7 @@ fn mask_frames_are_silhouettes_and_constant_frames_do_not_crash_the_model() {
     let sequence = Sequence::open(&masks).unwrap();
     let training = TrainingParams { masks: true, ..TrainingParams::default() };
     let run = hull_of(&masks, &training, None).unwrap();
-    assert!(run.training.is_empty(), "no background model is trained on masks");
+    assert!(run.training.iter().all(Option::is_none), "no background model is trained on masks");
     for frame in &run.frames[..EMPTY_FRAMES] {
         assert!(frame.candidates.is_empty(), "candidates in the empty room at {}", frame.timestamp_ns);
         assert!(frame.excluded_cameras.is_empty(), "a constant mask is no frozen camera");
@@ -236,6 +236,42 @@ fn mask_frames_are_silhouettes_and_constant_frames_do_not_crash_the_model() {
     assert!(as_images.is_ok(), "{:?}", as_images.err());
 }
 
+/// A segmenter that runs on two of the four cameras: those give masks, the others images.
+/// The mask cameras skip the background model, the image cameras train theirs, and the
+/// whole pipeline (hull, greedy loop on the image cameras, tracker) finds the robot in
+/// every frame-set and nothing else.
+#[test]
+fn some_cameras_give_masks_and_the_others_images() {
+    let (dir, path) = fixture(Preset::Single, 24, FrameFormat::Png);
+    let mixed = common::mixed_sequence(&path, &dir.path().join("mixed"), &["cam1", "cam3"], false);
+    let training =
+        TrainingParams { mask_cameras: vec!["cam1".to_owned(), "cam3".to_owned()], ..TrainingParams::default() };
+    let run = hull_of(&mixed, &training, None).unwrap();
+    let trained: Vec<bool> = run.training.iter().map(Option::is_some).collect();
+    assert_eq!(trained, [true, false, true, false]);
+    let scores = run.scores.as_ref().unwrap();
+    assert_eq!(scores.frames_all_found, scores.frames_with_robots, "{}", scores.summary());
+    assert_eq!(scores.false_positives, 0, "{}", scores.summary());
+    let params = pipeline::locate::LocateParams { training: training.clone(), ..Default::default() };
+    let sequence = Sequence::open(&mixed).unwrap();
+    let located = ispace::offline::run_locate(&Recording::new(sequence), params, None, &|_| {}).unwrap();
+    let scores = located.scores.unwrap();
+    println!("mixed masks and images: {:.1} mm XY", scores.rmse_xy_m().unwrap_or(f64::NAN) * 1e3);
+    assert_eq!((scores.id_switches, scores.missed, scores.false_positives), (0, 0, 0), "{scores:?}");
+    assert!(scores.rmse_xy_m().unwrap() < 0.02, "{scores:?}");
+    assert!(located.iterations.iter().any(|&n| n > 0), "the greedy loop ran on the image cameras");
+    // The same said by the cameras' sensor.yaml (`input: masks`), as a recording carries it.
+    let mixed = common::mixed_sequence(&path, &dir.path().join("marked"), &["cam1", "cam3"], true);
+    let run = hull_of(&mixed, &TrainingParams::default(), None).unwrap();
+    let trained: Vec<bool> = run.training.iter().map(Option::is_some).collect();
+    assert_eq!(trained, [true, false, true, false]);
+    assert_eq!(run.scores.as_ref().unwrap().false_positives, 0);
+    // A mask camera that is not in the array is named.
+    let wrong = TrainingParams { mask_cameras: vec!["cam9".to_owned()], ..TrainingParams::default() };
+    let error = hull_of(&mixed, &wrong, None).err().expect("an unknown camera is refused");
+    assert!(error.to_string().contains("cam9"), "{error}");
+}
+
 /// `--empty-until` trains on the frames the user names as the empty room; `--background`
 /// on a separate clip of it; both say what is wrong with a bad one.
 #[test]
@@ -246,7 +282,7 @@ fn the_empty_room_can_be_named_by_time_or_by_a_clip() {
     let training = TrainingParams { empty_until_ns: Some(last_empty), ..TrainingParams::default() };
     let run = hull_of(&path, &training, None).unwrap();
     assert!(
-        run.training.iter().all(|m| *m == segmentation::TrainingMode::EmptyFrames(EMPTY_FRAMES)),
+        run.training.iter().all(|m| *m == Some(segmentation::TrainingMode::EmptyFrames(EMPTY_FRAMES))),
         "{:?}",
         run.training
     );
@@ -268,7 +304,7 @@ fn the_empty_room_can_be_named_by_time_or_by_a_clip() {
     let scene = Scene::preset(Preset::Single, &config).unwrap();
     let clip = write_fixture(&scene, &dir.path().join("clip"), FrameFormat::Png, &|_| {}).unwrap();
     let run = hull_of(&path, &TrainingParams::default(), Some(&clip)).unwrap();
-    assert!(run.training.iter().all(|m| *m == segmentation::TrainingMode::EmptyFrames(EMPTY_FRAMES)));
+    assert!(run.training.iter().all(|m| *m == Some(segmentation::TrainingMode::EmptyFrames(EMPTY_FRAMES))));
     let scores = run.scores.as_ref().unwrap();
     assert_eq!(scores.frames_all_found, scores.frames_with_robots, "{}", scores.summary());
     assert_eq!(scores.false_positives, 0, "{}", scores.summary());

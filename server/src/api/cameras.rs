@@ -113,13 +113,13 @@ pub(super) async fn put_cameras(
 ) -> Result<Response, Problem> {
     let parsed: CamerasJson = serde_json::from_slice(&body)
         .map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("not a camera array: {e}")))?;
-    let array = camera_array(&parsed).map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, e))?;
+    let live = live_cameras(&parsed).map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, e))?;
     let json = serde_json::to_string(&parsed).map_err(Problem::internal)?;
     state.lock_store()?.put_cameras(&json)?;
     if let Ok(mut cameras) = state.cameras.write() {
-        *cameras = Some(array.clone());
+        *cameras = Some(live.cameras.clone());
     }
-    let _ = state.live.send(LiveMessage::Cameras(array));
+    let _ = state.live.send(LiveMessage::Cameras(live));
     Ok((StatusCode::OK, [(header::CONTENT_TYPE, "application/json")], json).into_response())
 }
 
@@ -153,6 +153,9 @@ impl CameraJson {
         if let Some(rate) = config.rate_hz {
             sensor["rate_hz"] = serde_json::json!(rate);
         }
+        if config.masks {
+            sensor["input"] = serde_json::json!("masks");
+        }
         let sensor = match sensor {
             serde_json::Value::Object(map) => map,
             _ => serde_json::Map::new(),
@@ -180,11 +183,11 @@ pub(super) async fn calibrate_camera(
         .map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, format!("camera {id}: {e}")))?;
     let t_bs = t_bs_json(&camera);
     parsed.cameras[index].sensor.insert("T_BS".into(), t_bs.clone());
-    let updated = camera_array(&parsed).map_err(Problem::internal)?;
+    let updated = live_cameras(&parsed).map_err(Problem::internal)?;
     store.put_cameras(&serde_json::to_string(&parsed).map_err(Problem::internal)?)?;
     drop(store);
     if let Ok(mut cameras) = state.cameras.write() {
-        *cameras = Some(updated.clone());
+        *cameras = Some(updated.cameras.clone());
     }
     let _ = state.live.send(LiveMessage::Cameras(updated));
     let mut answer = crate::calibrate::summary(&estimate, input.landmarks.len());
@@ -195,16 +198,25 @@ pub(super) async fn calibrate_camera(
 
 /// Validates a camera array: every camera through the `sensor.yaml` reader.
 pub(super) fn camera_array(parsed: &CamerasJson) -> Result<CameraArray, String> {
+    live_cameras(parsed).map(|live| live.cameras)
+}
+
+/// The camera array and which of its cameras send masks (`"input": "masks"`).
+pub(super) fn live_cameras(parsed: &CamerasJson) -> Result<LiveCameras, String> {
     if parsed.cameras.is_empty() {
         return Err("the camera array is empty".into());
     }
-    let mut cameras = Vec::new();
+    let (mut cameras, mut mask_cameras) = (Vec::new(), Vec::new());
     for camera in &parsed.cameras {
         // JSON is YAML: the sensor.yaml reader validates every key (NaN, focal, T_BS, ...).
         let text = serde_json::Value::Object(camera.sensor.clone()).to_string();
         let config = formats::sensor_yaml::parse(&text, Path::new(&camera.id))
             .map_err(|e| format!("camera {}: {e}", camera.id))?;
+        if config.masks {
+            mask_cameras.push(camera.id.clone());
+        }
         cameras.push((camera.id.clone(), config.camera));
     }
-    CameraArray::new(cameras).map_err(|e| e.to_string())
+    let cameras = CameraArray::new(cameras).map_err(|e| e.to_string())?;
+    Ok(LiveCameras { cameras, mask_cameras })
 }

@@ -122,6 +122,8 @@ impl LiveStats {
 /// refinement, not the frame-sets reported or the tracks.
 pub(super) fn run_live(state: &AppState, messages: &std::sync::mpsc::Receiver<LiveMessage>) {
     let mut tracker: Option<LiveTracker> = None;
+    // How the tracker runs on the current cameras (which of them send masks).
+    let mut params = LocateParams::default();
     let mut waiting: std::collections::VecDeque<LiveMessage> = std::collections::VecDeque::new();
     // When each waiting or unanswered frame-set's POST arrived, by timestamp.
     let mut arrived_at: BTreeMap<u64, std::time::Instant> = BTreeMap::new();
@@ -148,18 +150,16 @@ pub(super) fn run_live(state: &AppState, messages: &std::sync::mpsc::Receiver<Li
         let Some(message) = waiting.pop_front() else { continue };
         match message {
             LiveMessage::Cameras(cameras) => {
-                tracker = Some(LiveTracker::new(cameras, LocateParams::default()));
+                params = cameras.params();
+                tracker = Some(LiveTracker::new(cameras.cameras, params.clone()));
                 if let Ok(mut stats) = state.live_stats.write() {
                     *stats = LiveStats::default();
                 }
             }
             LiveMessage::Background(frame_sets) => {
                 if let Some(live) = &tracker {
-                    tracker = Some(LiveTracker::learning_empty_room(
-                        live.cameras().clone(),
-                        LocateParams::default(),
-                        frame_sets,
-                    ));
+                    tracker =
+                        Some(LiveTracker::learning_empty_room(live.cameras().clone(), params.clone(), frame_sets));
                 }
             }
             LiveMessage::FrameSet(set, received) => {
@@ -179,7 +179,7 @@ pub(super) fn run_live(state: &AppState, messages: &std::sync::mpsc::Receiver<Li
                         // A frame-set that crashes the pipeline costs the tracks, not the
                         // server: start over with the same cameras.
                         eprintln!("error: live tracking crashed, starting over: {}", panic_message(&*panic));
-                        tracker = Some(LiveTracker::new(live.cameras().clone(), LocateParams::default()));
+                        tracker = Some(LiveTracker::new(live.cameras().clone(), params.clone()));
                     }
                     Ok(Ok(results)) => {
                         let count = results.len();
@@ -208,7 +208,7 @@ pub(super) fn run_live(state: &AppState, messages: &std::sync::mpsc::Receiver<Li
                     Ok(Err(e)) => {
                         // Training failed (for instance a camera never sent a frame): start over.
                         eprintln!("warning: live tracking: {e}");
-                        tracker = Some(LiveTracker::new(live.cameras().clone(), LocateParams::default()));
+                        tracker = Some(LiveTracker::new(live.cameras().clone(), params.clone()));
                     }
                 }
             }

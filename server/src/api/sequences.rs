@@ -268,6 +268,7 @@ pub(super) fn locate_job(
     let params = LocateParams {
         training: pipeline::hull::TrainingParams {
             masks: options.input == "masks",
+            mask_cameras: Vec::new(),
             empty_until_ns: options.empty_until_ns,
         },
         ..LocateParams::default()
@@ -288,8 +289,9 @@ pub(super) fn locate_job(
         // Per camera: `empty` (learnt from the empty room: its start, up to `empty_until_ns`,
         // or the clip) or `robust` (robots present from the start), and on how many frames.
         "training": run.training.iter().map(|mode| match mode {
-            segmentation::TrainingMode::EmptyFrames(n) => serde_json::json!({"mode": "empty", "frames": n}),
-            segmentation::TrainingMode::Robust(n) => serde_json::json!({"mode": "robust", "frames": n}),
+            None => serde_json::json!({"mode": "masks"}),
+            Some(segmentation::TrainingMode::EmptyFrames(n)) => serde_json::json!({"mode": "empty", "frames": n}),
+            Some(segmentation::TrainingMode::Robust(n)) => serde_json::json!({"mode": "robust", "frames": n}),
         }).collect::<Vec<_>>(),
     });
     if let Some(scores) = &run.scores {

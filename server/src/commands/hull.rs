@@ -24,6 +24,10 @@ pub(crate) struct TrainingArgs {
     /// (foreground bright), which skip the background model.
     #[arg(long, value_enum, default_value = "frames")]
     pub(crate) input: InputArg,
+    /// These cameras' frames are binary masks while the others' are images (a segmenter
+    /// that runs on some cameras only), comma-separated ids.
+    #[arg(long, value_name = "IDS", value_delimiter = ',')]
+    pub(crate) mask_cameras: Vec<String>,
     /// The frames up to this timestamp (ns) show the empty room: learn the background from
     /// them instead of detecting an empty start.
     #[arg(long, value_name = "TIMESTAMP_NS", conflicts_with = "background")]
@@ -52,6 +56,7 @@ impl TrainingArgs {
     pub(crate) fn params(&self) -> pipeline::hull::TrainingParams {
         pipeline::hull::TrainingParams {
             masks: matches!(self.input, InputArg::Masks),
+            mask_cameras: self.mask_cameras.clone(),
             empty_until_ns: self.empty_until,
         }
     }
@@ -89,13 +94,16 @@ pub(crate) fn hull_run(
 }
 
 pub(crate) fn print_training(sequence: &Sequence, run: &HullRun) {
-    if run.training.is_empty() {
-        println!("  silhouettes: the mask frames themselves (no background model)");
-    }
     for (id, mode) in sequence.cameras().ids().iter().zip(&run.training) {
         let how = match mode {
-            segmentation::TrainingMode::EmptyFrames(n) => format!("{n} frames of the empty space"),
-            segmentation::TrainingMode::Robust(n) => format!("{n} frames, robust (robots present from the start)"),
+            None => {
+                println!("  {id}: silhouettes are the mask frames themselves (no background model)");
+                continue;
+            }
+            Some(segmentation::TrainingMode::EmptyFrames(n)) => format!("{n} frames of the empty space"),
+            Some(segmentation::TrainingMode::Robust(n)) => {
+                format!("{n} frames, robust (robots present from the start)")
+            }
         };
         println!("  {id}: background trained on {how}");
     }

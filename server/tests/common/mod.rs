@@ -71,3 +71,40 @@ pub fn masks_sequence(fixture: &Path, out: &Path) -> PathBuf {
     writer.add_ground_truth(&sequence.ground_truth().unwrap().unwrap());
     writer.finish().unwrap()
 }
+
+/// A copy of the PNG fixture at `fixture` in which the cameras `masks` send their true
+/// silhouettes instead of images (said so in their `sensor.yaml` when `marked`).
+pub fn mixed_sequence(fixture: &Path, out: &Path, masks: &[&str], marked: bool) -> PathBuf {
+    let silhouettes = masks_sequence(fixture, &out.with_extension("masks"));
+    copy_tree(fixture, out);
+    let frame_files = |path: &Path, camera: &str| -> Vec<PathBuf> {
+        let sequence = formats::Sequence::open(path).unwrap();
+        let c = sequence.cameras().index_of(camera).unwrap();
+        sequence.streams()[c].frames.iter().map(|f| f.file.clone()).collect()
+    };
+    for camera in masks {
+        for (from, to) in frame_files(&silhouettes, camera).iter().zip(frame_files(out, camera)) {
+            std::fs::copy(from, to).unwrap();
+        }
+        if marked {
+            let yaml = out.join(camera).join("sensor.yaml");
+            let mut config = formats::sensor_yaml::read(&yaml).unwrap();
+            config.masks = true;
+            formats::sensor_yaml::write(&yaml, &config).unwrap();
+        }
+    }
+    out.to_owned()
+}
+
+fn copy_tree(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let target = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_tree(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), target).unwrap();
+        }
+    }
+}
