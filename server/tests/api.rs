@@ -36,6 +36,34 @@ fn wait_for(client: &Client, id: &str, until: &dyn Fn(&serde_json::Value) -> boo
     }
 }
 
+/// Posts every frame-set of `sequence`, in order and at the recording's rate, as a live feed
+/// would send them, waiting after the training frame-sets until the training is done (as a
+/// live feed's first second would; a loaded test machine is slower than 15 Hz).
+fn feed_live(client: &Client, sequence: &formats::Sequence) {
+    let period = Duration::from_nanos(sequence.frame_period_ns().unwrap());
+    for (k, index) in sequence.frame_sets().iter().enumerate() {
+        std::thread::sleep(period);
+        if k == pipeline::live::LIVE_TRAINING_FRAME_SETS {
+            let started = Instant::now();
+            while client.get("/live").unwrap()["state"] != "tracking" {
+                assert!(started.elapsed() < Duration::from_secs(60), "training never finished");
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        }
+        let files: Vec<(String, Vec<u8>)> = index
+            .frames
+            .iter()
+            .enumerate()
+            .filter_map(|(c, f)| {
+                let stream = &sequence.streams()[c];
+                Some((stream.id.clone(), std::fs::read(&stream.frames[(*f)?].file).unwrap()))
+            })
+            .collect();
+        let parts: Vec<(&str, &[u8])> = files.iter().map(|(id, data)| (id.as_str(), data.as_slice())).collect();
+        client.post_frameset(index.timestamp_ns, &parts).unwrap();
+    }
+}
+
 fn status_of(result: Result<serde_json::Value, ClientError>) -> u16 {
     match result {
         Err(ClientError::Status { status, .. }) => status,
@@ -321,31 +349,7 @@ fn live_frame_sets_are_tracked_and_bad_ones_refused() {
     };
     assert_eq!(status_of(client.post_frameset(1, &[("cam0", &small)])), 422);
     assert_eq!(status_of(client.post_frameset(1, &[("cam0", b"not an image")])), 422);
-    // Every frame-set, in order and at the recording's rate, as a live feed would send them.
-    let period = Duration::from_nanos(sequence.frame_period_ns().unwrap());
-    for (k, index) in sequence.frame_sets().iter().enumerate() {
-        std::thread::sleep(period);
-        if k == pipeline::live::LIVE_TRAINING_FRAME_SETS {
-            // Let the background training finish, as it would during a live feed's first
-            // second, before the rest arrives (a loaded test machine is slower than 15 Hz).
-            let started = Instant::now();
-            while client.get("/live").unwrap()["state"] != "tracking" {
-                assert!(started.elapsed() < Duration::from_secs(60), "training never finished");
-                std::thread::sleep(Duration::from_millis(50));
-            }
-        }
-        let files: Vec<(String, Vec<u8>)> = index
-            .frames
-            .iter()
-            .enumerate()
-            .filter_map(|(c, f)| {
-                let stream = &sequence.streams()[c];
-                Some((stream.id.clone(), std::fs::read(&stream.frames[(*f)?].file).unwrap()))
-            })
-            .collect();
-        let parts: Vec<(&str, &[u8])> = files.iter().map(|(id, data)| (id.as_str(), data.as_slice())).collect();
-        client.post_frameset(index.timestamp_ns, &parts).unwrap();
-    }
+    feed_live(&client, &sequence);
     let truth = sequence.ground_truth().unwrap().unwrap();
     let started = Instant::now();
     // Frame-sets posted faster than they are processed are skipped (real time), so wait for
@@ -651,28 +655,7 @@ fn live_cameras_of_masks_beside_cameras_of_images() {
     let inputs: Vec<&str> =
         stored["cameras"].as_array().unwrap().iter().map(|c| c["input"].as_str().unwrap_or("frames")).collect();
     assert_eq!(inputs, ["frames", "masks", "frames", "masks"], "{stored}");
-    let period = Duration::from_nanos(sequence.frame_period_ns().unwrap());
-    for (k, index) in sequence.frame_sets().iter().enumerate() {
-        std::thread::sleep(period);
-        if k == pipeline::live::LIVE_TRAINING_FRAME_SETS {
-            let started = Instant::now();
-            while client.get("/live").unwrap()["state"] != "tracking" {
-                assert!(started.elapsed() < Duration::from_secs(60), "training never finished");
-                std::thread::sleep(Duration::from_millis(50));
-            }
-        }
-        let files: Vec<(String, Vec<u8>)> = index
-            .frames
-            .iter()
-            .enumerate()
-            .filter_map(|(c, f)| {
-                let stream = &sequence.streams()[c];
-                Some((stream.id.clone(), std::fs::read(&stream.frames[(*f)?].file).unwrap()))
-            })
-            .collect();
-        let parts: Vec<(&str, &[u8])> = files.iter().map(|(id, data)| (id.as_str(), data.as_slice())).collect();
-        client.post_frameset(index.timestamp_ns, &parts).unwrap();
-    }
+    feed_live(&client, &sequence);
     let truth = sequence.ground_truth().unwrap().unwrap();
     let last = sequence.frame_sets().last().unwrap().timestamp_ns;
     let started = Instant::now();
