@@ -119,9 +119,6 @@ pub struct HullStage {
     previous: Vec<Option<Vec<f32>>>,
     /// Problems met while training.
     warnings: Vec<String>,
-    /// Per camera, whether its frames are silhouettes (no model; see
-    /// [`TrainingParams::masks`]).
-    masks: Vec<bool>,
     /// Where robots were last tracked (m): a small component there is the robot, not a piece
     /// of a person beside it.
     tracked_m: Vec<nalgebra::Point3<f64>>,
@@ -280,12 +277,12 @@ impl HullStage {
 
     /// Whether every camera's frames are taken as silhouettes (no background model).
     pub fn takes_masks(&self) -> bool {
-        self.masks.iter().all(|m| *m)
+        self.models.iter().all(Option::is_none)
     }
 
-    /// Whether camera `c`'s frames are taken as silhouettes.
+    /// Whether camera `c`'s frames are taken as silhouettes (it has no background model).
     pub fn takes_masks_from(&self, c: usize) -> bool {
-        self.masks.get(c).copied().unwrap_or(false)
+        self.models.get(c).is_some_and(Option::is_none)
     }
 
     /// Where the tracker last saw its robots (m), for the next frame-sets.
@@ -333,7 +330,6 @@ impl HullStage {
         let scratch = vec![SegmentScratch::default(); cameras.len()];
         let mut models = models;
         models.resize_with(cameras.len(), || None);
-        let masks = models.iter().map(Option::is_none).collect();
         Ok(Self {
             models,
             scratch,
@@ -341,7 +337,6 @@ impl HullStage {
             volume: CandidateVolume::default(),
             previous,
             warnings,
-            masks,
             tracked_m: Vec::new(),
         })
     }

@@ -235,8 +235,6 @@ struct FrontEnd {
     spare: Vec<Option<Pyramid>>,
     /// Per camera, the box of the last frame-set's robot candidates (level-0 pixels).
     last_boxes: Vec<Option<PixelBox>>,
-    /// Per camera, whether its frames are silhouettes (no pyramid: no brightness).
-    masks: Vec<bool>,
 }
 
 /// What solves a pair of frame-sets and tracks the robots.
@@ -322,10 +320,8 @@ impl Locator {
             resolutions: cameras.cameras().iter().map(|c| (c.resolution().width, c.resolution().height)).collect(),
             spare: vec![None; cameras.len()],
             last_boxes: vec![None; cameras.len()],
-            masks: (0..cameras.len()).map(|c| stage.takes_masks_from(c)).collect(),
         };
         let noise_sigma = stage.models().iter().map(|m| m.as_ref().map_or(0.0, |m| m.noise_sigma())).collect();
-
         let period_s = 1.0 / rate_hz.max(1e-3);
         let solver = Solver {
             budget: Budget::Full,
@@ -468,10 +464,11 @@ impl FrontEnd {
         let mut pyramids = std::mem::take(&mut self.spare);
         pyramids.resize_with(set.images.len(), || None);
         let windows = self.pyramid_windows(&frame);
-        let masks = &self.masks;
+        // A camera of masks has no brightness for the constraint: no pyramid.
+        let stage = &*stage;
         pyramids.par_iter_mut().zip(set.images.par_iter()).zip(windows.par_iter()).enumerate().for_each(
             |(c, ((pyramid, image), window))| match image {
-                Some(image) if !masks.get(c).copied().unwrap_or(false) => {
+                Some(image) if !stage.takes_masks_from(c) => {
                     pyramid.get_or_insert_with(Pyramid::default).rebuild_within(image, levels, *window)
                 }
                 _ => *pyramid = None,
@@ -853,7 +850,7 @@ fn refined_voxels(
 /// Whether the point `p` is hidden at `pixel` of a camera whose final label there is
 /// `here` (not the point's region): behind an occluder, or behind another region's surface.
 fn hidden_at(state: &CameraState, geometry: Option<&CameraGeometry>, pixel: u32, here: u8, p: &Point3<f64>) -> bool {
-    if state.occluders.binary_search(&pixel).is_ok() {
+    if state.is_occluder(pixel) {
         return true;
     }
     if here == 0 {

@@ -167,8 +167,7 @@ impl RegionPixels {
                 region.pixels += 1;
                 region.touches_border |= x == 0 || y == 0 || x + 1 == w || y + 1 == h;
                 // Another robot's region, or another object's pixel (a person in front).
-                let neighbour =
-                    |j: usize| (raw[j] != 0 && raw[j] != label) || state.occluders.binary_search(&(j as u32)).is_ok();
+                let neighbour = |j: usize| (raw[j] != 0 && raw[j] != label) || state.is_occluder(j as u32);
                 region.touches_other |= (x > 0 && neighbour(i - 1))
                     || (x + 1 < w && neighbour(i + 1))
                     || (y > 0 && neighbour(i - w as usize))

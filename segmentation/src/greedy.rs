@@ -139,6 +139,11 @@ impl CameraState {
         self.occluders = occluders;
         self
     }
+
+    /// Whether pixel `i` (row-major) is another object's.
+    pub fn is_occluder(&self, i: u32) -> bool {
+        self.occluders.binary_search(&i).is_ok()
+    }
 }
 
 /// A region to follow: its label in the camera states, its centre and the motion expected.

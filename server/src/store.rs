@@ -174,17 +174,13 @@ impl Store {
 
     /// Records a new queued job of camera frames.
     pub fn insert_job(&self, id: &str, created_ns: u64) -> Result<(), StoreError> {
-        self.insert_job_of(id, created_ns, "frames")
-    }
-
-    /// Records a new queued job whose frames are `input` (`frames` or `masks`).
-    pub fn insert_job_of(&self, id: &str, created_ns: u64, input: &str) -> Result<(), StoreError> {
-        self.insert_job_with(id, created_ns, &JobOptions { input: input.to_owned(), ..JobOptions::default() })
+        self.insert_job_with(id, created_ns, &JobOptions::default())
     }
 
     /// Records a new queued job run with `options`.
     pub fn insert_job_with(&self, id: &str, created_ns: u64, options: &JobOptions) -> Result<(), StoreError> {
-        let empty_until = options.empty_until_ns.map(|t| t as i64);
+        // SQLite integers are signed: a time past 2262 is as good as "for ever".
+        let empty_until = options.empty_until_ns.map(|t| i64::try_from(t).unwrap_or(i64::MAX));
         self.conn.execute(
             "INSERT INTO jobs (id, state, created_ns, input, empty_until_ns, background) VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
             params![id, JobState::Queued.as_str(), created_ns as i64, options.input, empty_until, options.background],
@@ -205,11 +201,6 @@ impl Store {
             })
             .optional()?
             .ok_or_else(|| StoreError::NoSuchJob(id.to_owned()))
-    }
-
-    /// What a job's frames are (`frames` or `masks`).
-    pub fn job_input(&self, id: &str) -> Result<String, StoreError> {
-        self.job_options(id).map(|o| o.input)
     }
 
     /// Marks a job running with its frame count.

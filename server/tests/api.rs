@@ -64,6 +64,27 @@ fn feed_live(client: &Client, sequence: &formats::Sequence) {
     }
 }
 
+/// The live robots under `/robots` whose timestamp passes `wanted`, once there are some
+/// (within two minutes, else the test fails with `missing`).
+fn wait_for_live_robots(client: &Client, wanted: &dyn Fn(u64) -> bool, missing: &str) -> Vec<serde_json::Value> {
+    let started = Instant::now();
+    loop {
+        let robots = client.get("/robots").unwrap();
+        let live: Vec<serde_json::Value> = robots
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|r| r["source"] == "live" && r["timestamp_ns"].as_u64().is_some_and(wanted))
+            .cloned()
+            .collect();
+        if !live.is_empty() {
+            return live;
+        }
+        assert!(started.elapsed() < Duration::from_secs(120), "{missing}: {robots}");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
 fn status_of(result: Result<serde_json::Value, ClientError>) -> u16 {
     match result {
         Err(ClientError::Status { status, .. }) => status,
@@ -351,25 +372,10 @@ fn live_frame_sets_are_tracked_and_bad_ones_refused() {
     assert_eq!(status_of(client.post_frameset(1, &[("cam0", b"not an image")])), 422);
     feed_live(&client, &sequence);
     let truth = sequence.ground_truth().unwrap().unwrap();
-    let started = Instant::now();
     // Frame-sets posted faster than they are processed are skipped (real time), so wait for
     // a recent one rather than a particular one.
     let recent = sequence.frame_sets()[18].timestamp_ns;
-    let robots = loop {
-        let robots = client.get("/robots").unwrap();
-        let live: Vec<serde_json::Value> = robots
-            .as_array()
-            .unwrap()
-            .iter()
-            .filter(|r| r["source"] == "live" && r["timestamp_ns"].as_u64().unwrap() >= recent)
-            .cloned()
-            .collect();
-        if !live.is_empty() {
-            break live;
-        }
-        assert!(started.elapsed() < Duration::from_secs(120), "no recent live robots: {robots}");
-        std::thread::sleep(Duration::from_millis(100));
-    };
+    let robots = wait_for_live_robots(&client, &|t| t >= recent, "no recent live robots");
     let robot = &robots[0];
     let row = truth.iter().find(|r| Some(r.timestamp_ns) == robot["timestamp_ns"].as_u64()).unwrap();
     let error = ((robot["position"][0].as_f64().unwrap() - row.position_m[0]).powi(2)
@@ -658,22 +664,7 @@ fn live_cameras_of_masks_beside_cameras_of_images() {
     feed_live(&client, &sequence);
     let truth = sequence.ground_truth().unwrap().unwrap();
     let last = sequence.frame_sets().last().unwrap().timestamp_ns;
-    let started = Instant::now();
-    let robots = loop {
-        let robots = client.get("/robots").unwrap();
-        let live: Vec<serde_json::Value> = robots
-            .as_array()
-            .unwrap()
-            .iter()
-            .filter(|r| r["source"] == "live" && r["timestamp_ns"].as_u64() == Some(last))
-            .cloned()
-            .collect();
-        if !live.is_empty() {
-            break live;
-        }
-        assert!(started.elapsed() < Duration::from_secs(120), "the last frame-set's robot never came: {robots}");
-        std::thread::sleep(Duration::from_millis(100));
-    };
+    let robots = wait_for_live_robots(&client, &|t| t == last, "the last frame-set's robot never came");
     assert_eq!(robots.len(), 1, "{robots:?}");
     // Trained on the two cameras of images only.
     assert_eq!(client.get("/live").unwrap()["mask_cameras"], 2);
