@@ -18,13 +18,30 @@ pub struct ChromaImage {
     width: u32,
     height: u32,
     rgb: Vec<u8>,
+    /// The colour-difference signals were coded more coarsely than brightness (see
+    /// [`Self::with_coarse_colour`]).
+    coarse_colour: bool,
 }
 
 impl ChromaImage {
     /// From interleaved 8-bit RGB (taken over, not copied); `None` when the buffer does not
     /// hold `width x height` pixels.
     pub fn from_rgb8(width: u32, height: u32, rgb: Vec<u8>) -> Option<Self> {
-        (rgb.len() == width as usize * height as usize * 3).then_some(Self { width, height, rgb })
+        (rgb.len() == width as usize * height as usize * 3).then_some(Self { width, height, rgb, coarse_colour: false })
+    }
+
+    /// Marks the frame as coded with its colour differences (Cb, Cr) at a coarser
+    /// quantisation or resolution than its brightness, as JPEG and video codecs do: a region
+    /// whose brightness changes (a shadow) may then keep its old colour differences, so its
+    /// chromaticity moves away from grey along its own hue instead of staying put.
+    pub fn with_coarse_colour(mut self) -> Self {
+        self.coarse_colour = true;
+        self
+    }
+
+    /// Whether the colour differences were coded coarsely (see [`Self::with_coarse_colour`]).
+    pub fn coarse_colour(&self) -> bool {
+        self.coarse_colour
     }
 
     /// `(width, height)`.

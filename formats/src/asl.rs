@@ -127,11 +127,11 @@ fn read_stream(dir: &Path, id: String) -> Result<CameraStream, SequenceError> {
 /// Decodes an image file to luminance in [0, 1] and, for a colour image, its RGB for the
 /// shadow test's chromaticity.
 pub fn decode_frame(bytes: &[u8]) -> Result<(LumaImage, Option<ChromaImage>), String> {
-    let image = image::ImageReader::new(std::io::Cursor::new(bytes))
-        .with_guessed_format()
-        .map_err(|e| e.to_string())?
-        .decode()
-        .map_err(|e| e.to_string())?;
+    let reader =
+        image::ImageReader::new(std::io::Cursor::new(bytes)).with_guessed_format().map_err(|e| e.to_string())?;
+    // JPEG codes Cb and Cr with coarser tables (and mostly at half resolution) than luma.
+    let coarse_colour = reader.format() == Some(image::ImageFormat::Jpeg);
+    let image = reader.decode().map_err(|e| e.to_string())?;
     let luma = to_luma(&image);
     let (w, h) = (image.width(), image.height());
     let chroma = match image {
@@ -142,6 +142,7 @@ pub fn decode_frame(bytes: &[u8]) -> Result<(LumaImage, Option<ChromaImage>), St
         DynamicImage::ImageRgb8(rgb) => ChromaImage::from_rgb8(w, h, rgb.into_raw()),
         other => ChromaImage::from_rgb8(w, h, other.to_rgb8().into_raw()),
     };
+    let chroma = if coarse_colour { chroma.map(ChromaImage::with_coarse_colour) } else { chroma };
     Ok((luma, chroma))
 }
 

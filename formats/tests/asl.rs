@@ -84,6 +84,14 @@ mod round_trip {
         assert!(sequence.streams()[0].frames[0].file.extension().is_some_and(|e| e == "jpg"));
         let set = sequence.load_frame_set(&sequence.frame_sets()[5]).unwrap();
         assert!(set.images.iter().all(Option::is_some));
+        // JPEG's colour differences are coded coarsely, PNG's are not (the shadow test
+        // allows for the former).
+        let bytes = std::fs::read(&sequence.streams()[0].frames[5].file).unwrap();
+        assert!(formats::decode_frame(&bytes).unwrap().1.unwrap().coarse_colour());
+        let (_png_dir, png, _) = written(FrameFormat::Png);
+        let png = Sequence::open(&png).unwrap();
+        let bytes = std::fs::read(&png.streams()[0].frames[5].file).unwrap();
+        assert!(!formats::decode_frame(&bytes).unwrap().1.unwrap().coarse_colour());
 
         let dir = tempfile::tempdir().unwrap();
         let scene = small_scene(Preset::Single, 1, 1);

@@ -19,8 +19,10 @@
 //! **Silhouettes.** Foreground where `|A - Â|` exceeds `k` times the per-pixel residual level
 //! learnt in training (never below the sensor noise measured from the data); candidates that
 //! are a darker copy of the background (ratio in a shadow band, and a high normalised
-//! cross-correlation with its texture or, for colour frames, its chromaticity) are shadows,
-//! not robots; then opening, closing, hole filling and removal
+//! cross-correlation with its texture or, for colour frames, its chromaticity; for frames
+//! whose codec keeps colour differences coarsely, also the chromaticity of the lit colour
+//! differences over the darker luma) are shadows, not robots; then opening, closing, hole
+//! filling and removal
 //! of components too small to be a robot. Every size is relative to the image size, every
 //! level to the measured noise.
 
@@ -448,6 +450,43 @@ fn quantised_noise_sigma(histogram: &[u64; 256]) -> f32 {
     sum as f32 / kept as f32 / 0.657
 }
 
+/// The chromaticity (0..=255 units) of a pixel of chromaticity `rg` and luma `lit` whose
+/// luma drops to `dark` while its colour differences stay: BT.601 Cb and Cr of the lit colour,
+/// recombined with the darker luma and clipped to the displayable range, as a decoder does.
+fn kept_colour_differences(rg: [u8; 2], lit: f32, dark: f32) -> [f32; 2] {
+    let (r, g) = (f32::from(rg[0]) / 255.0, f32::from(rg[1]) / 255.0);
+    let b = (1.0 - r - g).max(0.0);
+    let luma_per_sum = 0.299 * r + 0.587 * g + 0.114 * b;
+    if luma_per_sum <= 0.0 {
+        return [f32::from(rg[0]), f32::from(rg[1])];
+    }
+    let scale = lit / luma_per_sum;
+    let (red, blue) = (r * scale, b * scale);
+    let (cb, cr) = (0.564 * (blue - lit), 0.713 * (red - lit));
+    let red = (dark + 1.403 * cr).max(0.0);
+    let green = (dark - 0.344 * cb - 0.714 * cr).max(0.0);
+    let blue = (dark + 1.773 * cb).max(0.0);
+    let sum = red + green + blue;
+    if sum <= 0.0 {
+        return [85.0, 85.0];
+    }
+    [255.0 * red / sum, 255.0 * green / sum]
+}
+
+/// Distance from `p` to the segment from the origin to `q`, in the shadow test's metric (the
+/// sum of absolute differences): the minimum of a convex piecewise-linear function of the
+/// position on the segment, found at an end or where one coordinate's difference vanishes.
+fn distance_to_segment(p: [f32; 2], q: [f32; 2]) -> f32 {
+    let at = |t: f32| (p[0] - t * q[0]).abs() + (p[1] - t * q[1]).abs();
+    let mut best = at(0.0).min(at(1.0));
+    for k in 0..2 {
+        if q[k] != 0.0 {
+            best = best.min(at((p[k] / q[k]).clamp(0.0, 1.0)));
+        }
+    }
+    best
+}
+
 /// Pixels per block of the silhouette's search for marked pixels (see
 /// [`BackgroundModel::segment_colour`]): a vector register's worth of bytes.
 const SCAN_BLOCK: usize = 32;
@@ -869,11 +908,27 @@ impl BackgroundModel {
                                 n += 1.0;
                             }
                         }
-                        let distance = (dr.abs() + dg.abs()) / n;
+                        let (dr, dg) = (dr / n, dg / n);
+                        let distance = dr.abs() + dg.abs();
                         // Where the chromaticity noise itself reaches the colour differences
                         // that tell a robot from the floor, the test abstains.
                         let tolerance = CHROMA_SIGMAS * model.noise / (n.sqrt() * ratio.max(lo));
-                        tolerance <= CHROMA_MAX_TOLERANCE && distance <= tolerance
+                        if tolerance > CHROMA_MAX_TOLERANCE {
+                            return false;
+                        }
+                        if distance <= tolerance {
+                            return true;
+                        }
+                        // A codec that keeps colour differences coarsely may leave a shadow
+                        // with the lit floor's: its chromaticity then lies between the
+                        // floor's and that of the floor's Cb and Cr over the shadow's luma.
+                        if !frame.coarse_colour() {
+                            return false;
+                        }
+                        let m = model.median[i];
+                        let kept = kept_colour_differences(m, expected[i], a[i]);
+                        let far = [kept[0] - f32::from(m[0]), kept[1] - f32::from(m[1])];
+                        distance_to_segment([dr, dg], far) <= tolerance
                     })
             };
             if residual < 0.0
@@ -1252,6 +1307,39 @@ mod tests {
         0.4 + 0.2 * ((x as f32 * 0.37).sin() * (y as f32 * 0.23).cos())
     }
 
+    /// A colour frame of `f`'s RGB (0..1) with a little uniform noise (sigma 0.004), as luma
+    /// and 8-bit RGB.
+    fn colour_frame(w: u32, h: u32, f: &dyn Fn(u32, u32) -> [f32; 3], seed: u32) -> (LumaImage, ChromaImage) {
+        let mut bytes = Vec::with_capacity((w * h * 3) as usize);
+        let mut luma = Vec::with_capacity((w * h) as usize);
+        for y in 0..h {
+            for x in 0..w {
+                let n = |c: u32| {
+                    let k = (x.wrapping_mul(73_856_093)
+                        ^ y.wrapping_mul(19_349_663)
+                        ^ (seed * 3 + c).wrapping_mul(83_492_791))
+                        % 10_007;
+                    0.004 * ((k as f32 / 10_007.0) - 0.5) * 3.46
+                };
+                let p = f(x, y);
+                let v = [p[0] + n(0), p[1] + n(1), p[2] + n(2)].map(|c| (c.clamp(0.0, 1.0) * 255.0).round() as u8);
+                luma.push((0.299 * f32::from(v[0]) + 0.587 * f32::from(v[1]) + 0.114 * f32::from(v[2])) / 255.0);
+                bytes.extend_from_slice(&v);
+            }
+        }
+        (LumaImage::from_raw(w, h, luma).unwrap(), ChromaImage::from_rgb8(w, h, bytes).unwrap())
+    }
+
+    /// The share of foreground in the silhouette's 20x25 patch at columns `x0..x0 + 20`, rows
+    /// 20..45 (where the colour tests put their objects).
+    fn patch_fraction(s: &Silhouette, x0: u32) -> f32 {
+        let n = (20..45)
+            .flat_map(|y| (x0..x0 + 20).map(move |x| (x, y)))
+            .filter(|&(x, y)| s.mask.get_pixel(x, y).0[0] != 0)
+            .count();
+        n as f32 / 500.0
+    }
+
     fn noisy(base: &LumaImage, seed: u32, sigma: f32) -> LumaImage {
         image(base.width(), base.height(), |x, y| {
             let h = (x.wrapping_mul(73_856_093) ^ y.wrapping_mul(19_349_663) ^ seed.wrapping_mul(83_492_791)) % 10_007;
@@ -1425,26 +1513,7 @@ mod tests {
     #[test]
     fn the_background_colour_decides_where_the_texture_cannot() {
         let (w, h) = (96u32, 72u32);
-        let rgb_of = |f: &dyn Fn(u32, u32) -> [f32; 3], seed: u32| -> (LumaImage, ChromaImage) {
-            let mut bytes = Vec::with_capacity((w * h * 3) as usize);
-            let mut luma = Vec::with_capacity((w * h) as usize);
-            for y in 0..h {
-                for x in 0..w {
-                    let n = |c: u32| {
-                        let k = (x.wrapping_mul(73_856_093)
-                            ^ y.wrapping_mul(19_349_663)
-                            ^ (seed * 3 + c).wrapping_mul(83_492_791))
-                            % 10_007;
-                        0.004 * ((k as f32 / 10_007.0) - 0.5) * 3.46
-                    };
-                    let p = f(x, y);
-                    let v = [p[0] + n(0), p[1] + n(1), p[2] + n(2)].map(|c| (c.clamp(0.0, 1.0) * 255.0).round() as u8);
-                    luma.push((0.299 * f32::from(v[0]) + 0.587 * f32::from(v[1]) + 0.114 * f32::from(v[2])) / 255.0);
-                    bytes.extend_from_slice(&v);
-                }
-            }
-            (LumaImage::from_raw(w, h, luma).unwrap(), ChromaImage::from_rgb8(w, h, bytes).unwrap())
-        };
+        let rgb_of = |f: &dyn Fn(u32, u32) -> [f32; 3], seed: u32| colour_frame(w, h, f, seed);
         let floor = |_: u32, _: u32| [0.55, 0.45, 0.30];
         let training: Vec<(LumaImage, ChromaImage)> = (0..8).map(|i| rgb_of(&floor, i)).collect();
         let mut model =
@@ -1467,18 +1536,11 @@ mod tests {
         model.learn_chroma(&training.iter().map(|t| &t.1).collect::<Vec<_>>());
         let mut scratch = SegmentScratch::default();
         let coloured = model.segment_colour(&frame, Some(&chroma), &mut scratch).unwrap();
-        let fraction = |s: &Silhouette, x0: u32| {
-            let n = (20..45)
-                .flat_map(|y| (x0..x0 + 20).map(move |x| (x, y)))
-                .filter(|&(x, y)| s.mask.get_pixel(x, y).0[0] != 0)
-                .count();
-            n as f32 / 500.0
-        };
         // Without colour the flat shadow cannot be told from a robot.
-        assert!(fraction(&grey_only, 8) > 0.5, "{}", fraction(&grey_only, 8));
-        assert!(fraction(&coloured, 8) < 0.05, "shadow kept as foreground: {}", fraction(&coloured, 8));
-        assert!(fraction(&coloured, 38) > 0.9, "robot lost: {}", fraction(&coloured, 38));
-        assert!(fraction(&coloured, 68) > 0.9, "black robot lost: {}", fraction(&coloured, 68));
+        assert!(patch_fraction(&grey_only, 8) > 0.5, "{}", patch_fraction(&grey_only, 8));
+        assert!(patch_fraction(&coloured, 8) < 0.05, "shadow kept as foreground: {}", patch_fraction(&coloured, 8));
+        assert!(patch_fraction(&coloured, 38) > 0.9, "robot lost: {}", patch_fraction(&coloured, 38));
+        assert!(patch_fraction(&coloured, 68) > 0.9, "black robot lost: {}", patch_fraction(&coloured, 68));
 
         // A robot whose top face has the floor's luminance in another colour, above a darker
         // face: brightness finds only the dark face, colour grows into the top.
@@ -1511,6 +1573,94 @@ mod tests {
             .filter(|(x, y, v)| v.0[0] != 0 && !((29..61).contains(x) && (9..51).contains(y)))
             .count();
         assert!(outside == 0, "{outside} floor pixels taken");
+    }
+
+    /// Cb and Cr kept over a darker luma: the lit colour at the same luma, grey at any luma,
+    /// and a darker pixel further from grey along the colour's own hue (BT.601 round trip).
+    #[test]
+    fn kept_colour_differences_move_a_darkened_colour_away_from_grey() {
+        for rg in [[108u8, 88u8], [60, 100], [85, 85], [140, 60]] {
+            let same = kept_colour_differences(rg, 0.5, 0.5);
+            assert!(
+                (same[0] - f32::from(rg[0])).abs() < 0.01 && (same[1] - f32::from(rg[1])).abs() < 0.01,
+                "{rg:?} {same:?}"
+            );
+        }
+        let grey = kept_colour_differences([85, 85], 0.6, 0.2);
+        assert!((grey[0] - 85.0).abs() < 0.5 && (grey[1] - 85.0).abs() < 0.5, "{grey:?}");
+        // An orange floor (0.55, 0.45, 0.30) at 45 %: decoded by hand from its Y, Cb, Cr.
+        let (r, g, b) = (0.55f32, 0.45f32, 0.30f32);
+        let y = 0.299 * r + 0.587 * g + 0.114 * b;
+        let (cb, cr) = (0.564 * (b - y), 0.713 * (r - y));
+        let dark = 0.45 * y;
+        let rgb = [dark + 1.403 * cr, dark - 0.344 * cb - 0.714 * cr, dark + 1.773 * cb];
+        let sum: f32 = rgb.iter().sum();
+        let lit_rg = ispace_core::chromaticity(140, 115, 77);
+        let kept = kept_colour_differences(lit_rg, y, dark);
+        // The lit chromaticity is in whole units; darkening to 45 % magnifies that rounding
+        // about 2.4 times.
+        assert!(
+            (kept[0] - 255.0 * rgb[0] / sum).abs() < 3.0 && (kept[1] - 255.0 * rgb[1] / sum).abs() < 3.0,
+            "{kept:?}"
+        );
+        let off = |p: [f32; 2]| (p[0] - 85.0).hypot(p[1] - 85.0);
+        let lit = [f32::from(lit_rg[0]), f32::from(lit_rg[1])];
+        assert!(off(kept) > 2.0 * off(lit), "{kept:?} against {lit:?}");
+        assert!(distance_to_segment([3.0, -4.0], [0.0, 0.0]) == 7.0);
+        assert!((distance_to_segment([5.0, 1.0], [10.0, 0.0]) - 1.0).abs() < 1e-6);
+        assert!((distance_to_segment([12.0, 0.0], [10.0, 0.0]) - 2.0).abs() < 1e-6);
+        assert!((distance_to_segment([4.0, 1.0], [8.0, 8.0]) - 3.0).abs() < 1e-6);
+        // Against a fine search along the segment.
+        for (p, q) in [([3.0f32, -2.0f32], [5.0f32, 1.0f32]), ([-1.0, 7.0], [2.0, 9.0]), ([0.5, 0.5], [-3.0, 4.0])] {
+            let search = (0..=10_000)
+                .map(|k| k as f32 / 10_000.0)
+                .map(|t| (p[0] - t * q[0]).abs() + (p[1] - t * q[1]).abs())
+                .fold(f32::INFINITY, f32::min);
+            assert!((distance_to_segment(p, q) - search).abs() < 1e-3, "{p:?} {q:?}");
+        }
+    }
+
+    /// A flat floor as a JPEG decoder returns it under a shadow: darker luma, the lit floor's
+    /// Cb and Cr. A frame marked as coded that way explains it as a shadow; the same pixels
+    /// from a lossless frame stay foreground (there a shadow keeps its chromaticity); a dark
+    /// robot of another hue is foreground either way.
+    #[test]
+    fn a_coarse_colour_shadow_keeps_the_floors_colour_differences() {
+        let (w, h) = (96u32, 72u32);
+        let floor = |_: u32, _: u32| [0.55, 0.45, 0.30];
+        let (r, g, b) = (0.55f32, 0.45f32, 0.30f32);
+        let y = 0.299 * r + 0.587 * g + 0.114 * b;
+        let (cb, cr) = (0.564 * (b - y), 0.713 * (r - y));
+        let dark = 0.5 * y;
+        let shadow = [dark + 1.403 * cr, dark - 0.344 * cb - 0.714 * cr, dark + 1.773 * cb];
+        let inside = |x: u32, y: u32, x0: u32| (x0..x0 + 20).contains(&x) && (20..45).contains(&y);
+        let scene = |x: u32, y: u32| {
+            if inside(x, y, 8) {
+                shadow
+            } else if inside(x, y, 50) {
+                [0.10, 0.24, 0.34] // a bluish robot, as dark
+            } else {
+                floor(x, y)
+            }
+        };
+        let training: Vec<(LumaImage, ChromaImage)> = (0..8).map(|i| colour_frame(w, h, &floor, i)).collect();
+        let mut model =
+            BackgroundModel::train(&training.iter().map(|t| &t.0).collect::<Vec<_>>(), BackgroundParams::default())
+                .unwrap();
+        model.learn_chroma(&training.iter().map(|t| &t.1).collect::<Vec<_>>());
+        let (frame, lossless) = colour_frame(w, h, &scene, 99);
+        let coded = lossless.clone().with_coarse_colour();
+        let mut scratch = SegmentScratch::default();
+        let plain = model.segment_colour(&frame, Some(&lossless), &mut scratch).unwrap();
+        assert!(
+            patch_fraction(&plain, 8) > 0.5,
+            "lossless: the hue shift explained as a shadow: {}",
+            patch_fraction(&plain, 8)
+        );
+        let jpeg = model.segment_colour(&frame, Some(&coded), &mut scratch).unwrap();
+        assert!(patch_fraction(&jpeg, 8) < 0.05, "coded shadow kept as foreground: {}", patch_fraction(&jpeg, 8));
+        assert!(patch_fraction(&jpeg, 50) > 0.9, "robot lost: {}", patch_fraction(&jpeg, 50));
+        assert!(patch_fraction(&plain, 50) > 0.9, "robot lost: {}", patch_fraction(&plain, 50));
     }
 
     /// The expected background from the folded coefficients equals the direct formula

@@ -1,9 +1,9 @@
 //! The pipeline on what real cameras deliver: the `real-camera` preset as JPEG at quality 60
 //! (exposure steps, white balance drift, vignetting, flicker, correlated noise, motion blur,
 //! codec artefacts), learnt from the sequence's empty start or from an empty-room clip taken
-//! under another exposure; a robot that stops for ten seconds; people walking among the
-//! robot. Thresholds are at 320x240 (half the pixels' reach of the 640x480 figures in the
-//! README).
+//! under another exposure, at the README's 640x480 and held to the figure (1.5 times
+//! `single`'s); a robot that stops for ten seconds; people walking among the robot. The
+//! lossless presets run at 320x240 (half the pixels' reach of the 640x480 figures).
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly by design
 
@@ -19,13 +19,9 @@ use std::path::{Path, PathBuf};
 
 /// `single` at 320x240 reaches 8.1 mm XY; the real-video presets may be 1.5 times that.
 const MAX_RMSE_XY_M: f64 = 0.012;
-/// The real-camera preset's height is off by 2-3 cm at 320x240 (motion blur and vignetting
-/// lift the refined regions' tops); this bounds it until that is found.
-const MAX_RMSE_3D_M: f64 = 0.045;
-/// Trained on a clip under another exposure, the real-camera silhouettes are poorer than
-/// from the sequence's own empty start (the greedy loop then ends 2-3 cm off at 320x240):
-/// a gap still open, bounded here.
-const MAX_CLIP_RMSE_XY_M: f64 = 0.03;
+/// `single` at 640x480 over 70 frames (the README's figures: 3.9 mm XY, 4.7 mm 3D) times 1.5.
+const MAX_JPEG_RMSE_XY_M: f64 = 1.5 * 0.0039;
+const MAX_JPEG_RMSE_3D_M: f64 = 1.5 * 0.0047;
 
 fn config(frames: usize) -> SceneConfig {
     SceneConfig { frames, resolution: Resolution { width: 320, height: 240 }, ..SceneConfig::default() }
@@ -54,16 +50,17 @@ fn assert_every_robot_and_nothing_else(scores: &TrajectoryScores) {
 #[test]
 fn real_camera_jpeg_from_its_empty_start_and_from_a_darker_clip() {
     let dir = tempfile::tempdir().unwrap();
-    let scene = Scene::preset(Preset::RealCamera, &config(40)).unwrap();
+    let scene = Scene::preset(Preset::RealCamera, &SceneConfig::default()).unwrap();
     let jpeg = FrameFormat::Jpeg { quality: 60 };
     let path = write(&scene, dir.path(), "seq", jpeg);
     let (run, scores) = locate(&path, TrainingParams::default());
+    println!("real-camera q60: {:.1} mm XY", scores.rmse_xy_m().unwrap_or(f64::NAN) * 1e3);
     assert_every_robot_and_nothing_else(&scores);
     for frame in &run.trajectory.frames[..EMPTY_FRAMES] {
         assert!(frame.robots.is_empty(), "a robot in the empty room at {}", frame.timestamp_ns);
     }
-    assert!(scores.rmse_xy_m().unwrap() <= MAX_RMSE_XY_M, "{scores:?}");
-    assert!(scores.rmse_xyz_m().unwrap() <= MAX_RMSE_3D_M, "{scores:?}");
+    assert!(scores.rmse_xy_m().unwrap() <= MAX_JPEG_RMSE_XY_M, "{scores:?}");
+    assert!(scores.rmse_xyz_m().unwrap() <= MAX_JPEG_RMSE_3D_M, "{scores:?}");
 
     // The room recorded empty before the run, 10 % darker (auto exposure).
     let mut empty = scene.clone();
@@ -72,8 +69,10 @@ fn real_camera_jpeg_from_its_empty_start_and_from_a_darker_clip() {
     empty.gain = LightGain::Pulse { from_s: -1.0, to_s: 1e6, gain: 0.9, ramp_s: 0.01 };
     let clip = write(&empty, dir.path(), "empty", jpeg);
     let (_, scores) = locate_with_clip(&path, Some(&clip), TrainingParams::default());
+    println!("real-camera q60 from a darker clip: {:.1} mm XY", scores.rmse_xy_m().unwrap_or(f64::NAN) * 1e3);
     assert_every_robot_and_nothing_else(&scores);
-    assert!(scores.rmse_xy_m().unwrap() <= MAX_CLIP_RMSE_XY_M, "{scores:?}");
+    assert!(scores.rmse_xy_m().unwrap() <= MAX_JPEG_RMSE_XY_M, "{scores:?}");
+    assert!(scores.rmse_xyz_m().unwrap() <= MAX_JPEG_RMSE_3D_M, "{scores:?}");
 }
 
 /// Ten seconds standing still: three time constants of the background's slow update, which
