@@ -114,6 +114,26 @@ impl Problem {
     }
 }
 
+/// A JSON body read as exchange formats are read (see [`crate::lenient`]): fields its type
+/// does not have are ignored, and named in the answer's `warnings` (one per field name); a
+/// body that is not JSON of the type is a 400 whose detail starts with `what`.
+fn lenient_body<T: serde::de::DeserializeOwned + serde::Serialize>(
+    body: &[u8],
+    what: &str,
+) -> Result<(T, Vec<String>), Problem> {
+    let (value, ignored) = crate::lenient::from_json(body, false)
+        .map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("{what}: {e}")))?;
+    Ok((value, ignored.warnings()))
+}
+
+/// `answer` with the `warnings` of [`lenient_body`] when there are any.
+fn with_warnings(mut answer: serde_json::Value, warnings: Vec<String>) -> serde_json::Value {
+    if !warnings.is_empty() {
+        answer["warnings"] = serde_json::json!(warnings);
+    }
+    answer
+}
+
 impl IntoResponse for Problem {
     fn into_response(self) -> Response {
         let body = serde_json::json!({

@@ -18,6 +18,8 @@
 //! - [`calibrate`]: landmark calibration of a fixed camera (CLI and API);
 //! - [`onboard`]: the JSON formats of onboard-camera tracking (`ispace onboard`);
 //! - [`manipulator`]: the arm sessions, fixture writer and bench of seed 002;
+//! - [`lenient`]: JSON written by others, read with its unknown fields ignored and named
+//!   (refused in strict mode);
 //! - the command line (`src/main.rs`).
 
 pub mod api;
@@ -26,6 +28,7 @@ pub mod calibrate;
 pub mod client;
 pub mod demo;
 pub mod fixture;
+pub mod lenient;
 pub mod manipulator;
 pub mod offline;
 pub mod onboard;

@@ -22,6 +22,10 @@ use commands::{bench::*, calibrate::*, fixture::*, hull::*, locate::*, manipulat
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// Refuse JSON inputs (manipulator, onboard and landmark files) with fields their format
+    /// does not have, instead of ignoring them with one warning per field name.
+    #[arg(long, global = true)]
+    strict: bool,
 }
 
 #[derive(Subcommand)]
@@ -81,9 +85,19 @@ fn write_atomically(path: &Path, bytes: &[u8]) -> Result<()> {
     std::fs::rename(&temporary, path).with_context(|| format!("writing {}", path.display()))
 }
 
-fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{}", path.display()))
+/// Reads a JSON input written by others: unknown fields are ignored with one warning per
+/// field name, or refused with `--strict`.
+fn read_json<T: serde::de::DeserializeOwned + serde::Serialize>(path: &Path, strict: bool) -> Result<T> {
+    let text = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let (value, ignored) = ispace::lenient::from_json(&text, strict).with_context(|| format!("{}", path.display()))?;
+    warn_ignored(path, &ignored);
+    Ok(value)
+}
+
+fn warn_ignored(path: &Path, ignored: &ispace::lenient::IgnoredFields) {
+    for warning in ignored.warnings() {
+        eprintln!("warning: {}: {warning}", path.display());
+    }
 }
 
 fn main() -> std::process::ExitCode {
@@ -98,10 +112,10 @@ fn main() -> std::process::ExitCode {
         Command::Load(args) => load(args),
         Command::Replay(args) => replay(args),
         Command::Bench(args) => bench(args),
-        Command::Calibrate(args) => calibrate(args),
-        Command::Onboard(args) => onboard(args),
+        Command::Calibrate(args) => calibrate(args, cli.strict),
+        Command::Onboard(args) => onboard(args, cli.strict),
         Command::OnboardBench(args) => onboard_bench(args),
-        Command::Manipulator(command) => manipulator(command),
+        Command::Manipulator(command) => manipulator(command, cli.strict),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

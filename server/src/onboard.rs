@@ -1,6 +1,7 @@
 //! `ispace onboard`: the JSON formats of onboard-camera tracking (design README) around
 //! `pose::onboard`, and the seed-000 experiments written in that format.
 
+use crate::lenient::IgnoredFields;
 use fixtures::onboard::OnboardScenario;
 use ispace_core::Intrinsics;
 use nalgebra::{IsometryMatrix3, Point2, Point3, Rotation3, Translation3, Vector3};
@@ -14,7 +15,7 @@ use thiserror::Error;
 pub enum OnboardInputError {
     /// Not JSON of the expected shape.
     #[error("not an onboard input file: {0}")]
-    Syntax(#[from] serde_json::Error),
+    Syntax(#[from] crate::lenient::LenientError),
     /// An observation names a landmark the file does not define.
     #[error("step {step} (t={timestamp_ns} ns): unknown landmark {name:?}")]
     UnknownLandmark {
@@ -102,9 +103,10 @@ pub struct PosesJson {
     pub poses: Vec<PoseJson>,
 }
 
-/// Parses an input file into the tracker's types.
-pub fn parse_input(text: &str) -> Result<(Intrinsics, Vec<Step>), OnboardInputError> {
-    let input: OnboardInputJson = serde_json::from_str(text)?;
+/// Parses an input file into the tracker's types, with the fields it ignored (refused when
+/// `strict`).
+pub fn parse_input(text: &str, strict: bool) -> Result<(Intrinsics, Vec<Step>, IgnoredFields), OnboardInputError> {
+    let (input, ignored): (OnboardInputJson, _) = crate::lenient::from_json(text.as_bytes(), strict)?;
     let c = input.camera;
     let camera = Intrinsics { fu: c.fx, fv: c.fy, cu: c.cx, cv: c.cy };
     let steps = input
@@ -133,7 +135,7 @@ pub fn parse_input(text: &str) -> Result<(Intrinsics, Vec<Step>), OnboardInputEr
             Ok(Step { timestamp_ns: s.timestamp_ns, odometry, observations })
         })
         .collect::<Result<Vec<_>, OnboardInputError>>()?;
-    Ok((camera, steps))
+    Ok((camera, steps, ignored))
 }
 
 /// The output JSON of tracked poses.

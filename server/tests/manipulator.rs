@@ -153,6 +153,41 @@ fn bad_inputs_get_clear_errors() {
     );
 }
 
+/// Fields the format does not have (a tool's `frame_index` on every frame): ignored with one
+/// warning per field name, refused with `--strict`; the project's own files raise none.
+#[test]
+fn unknown_fields_are_ignored_with_one_warning_each_or_refused_when_strict() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    ok(&["fixture", path(&d.join("ex")), "--scene", "manipulator-ex1"]);
+    let clean = ispace(&["manipulator", "solve", path(&d.join("ex/input.json")), "--out", path(&d.join("a.json"))]);
+    assert!(clean.status.success());
+    assert!(!String::from_utf8_lossy(&clean.stderr).contains("warning"), "{}", String::from_utf8_lossy(&clean.stderr));
+    let mut input: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(d.join("ex/input.json")).unwrap()).unwrap();
+    for (k, frame) in input["frames"].as_array_mut().unwrap().iter_mut().enumerate() {
+        frame["frame_index"] = serde_json::json!(k);
+    }
+    input["robot"]["dh"][0]["note"] = serde_json::json!("base joint");
+    let extra = d.join("extra.json");
+    std::fs::write(&extra, input.to_string()).unwrap();
+    let out = ispace(&["manipulator", "solve", path(&extra), "--out", path(&d.join("b.json"))]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let warnings: Vec<&str> = stderr.lines().filter(|l| l.starts_with("warning")).collect();
+    assert_eq!(warnings.len(), 2, "{stderr}");
+    assert!(
+        warnings.iter().any(|w| w.contains("`frame_index`") && w.contains("frames.0.frame_index and 150 more")),
+        "{stderr}"
+    );
+    assert!(warnings.iter().any(|w| w.contains("`note`") && w.contains("robot.dh.0.note")), "{stderr}");
+    // The same joints as without the extra fields.
+    assert_eq!(std::fs::read(d.join("a.json")).unwrap(), std::fs::read(d.join("b.json")).unwrap());
+    let refused = fails(&["manipulator", "solve", path(&extra), "--strict", "--out", path(&d.join("c.json"))]);
+    assert!(refused.contains("frames.0.frame_index") && refused.contains("strict"), "{refused}");
+    assert!(!d.join("c.json").exists(), "nothing written when refused");
+}
+
 fn status(result: Result<serde_json::Value, ClientError>) -> u16 {
     match result {
         Err(ClientError::Status { status, .. }) => status,
@@ -177,9 +212,20 @@ fn the_server_registers_arms_and_serves_their_joints() {
         assert_eq!(status(client.put_json("/manipulators/arm1", &broken)), 422);
         let answer = client.put_json("/manipulators/arm1", &setup).unwrap();
         assert_eq!(answer["joints"], 5);
-        for f in input.frames.iter().take(20) {
-            let body = serde_json::json!({"timestamp_ns": f.timestamp_ns, "markers": f.markers});
+        assert!(answer.get("warnings").is_none(), "{answer}");
+        // Fields the format does not have are ignored and named in the answer.
+        let mut annotated = setup.clone();
+        annotated["operator"] = serde_json::json!("lab A");
+        let answer = client.put_json("/manipulators/arm1", &annotated).unwrap();
+        assert_eq!(
+            answer["warnings"],
+            serde_json::json!(["unknown field `operator` ignored (at operator)"]),
+            "{answer}"
+        );
+        for (k, f) in input.frames.iter().take(20).enumerate() {
+            let body = serde_json::json!({"timestamp_ns": f.timestamp_ns, "markers": f.markers, "frame_index": k});
             let joints = client.post_json("/manipulators/arm1/observations", &body).unwrap();
+            assert!(joints["warnings"][0].as_str().unwrap().contains("`frame_index`"), "{joints}");
             let k = truth.frames.iter().position(|t| t.timestamp_ns == f.timestamp_ns).unwrap();
             let e = (joints["theta"][1].as_f64().unwrap() - truth.frames[k].theta[1]).abs().to_degrees();
             assert!(e < 1.0, "theta2 off by {e} deg: {joints}");

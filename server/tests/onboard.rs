@@ -88,6 +88,24 @@ fn bad_inputs_say_what_is_wrong() {
     std::fs::write(&bad, "{\"camera\": 3}").unwrap();
     let out = ispace(&["onboard".as_ref(), bad.as_os_str()]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("not an onboard input file"));
+
+    // An exporter's extra field on every step: one warning, or refused with --strict.
+    let mut input: serde_json::Value = read(&exp.join("input.json"));
+    for step in input["steps"].as_array_mut().unwrap() {
+        step["exposure_us"] = serde_json::json!(800);
+    }
+    std::fs::write(&bad, input.to_string()).unwrap();
+    let poses = dir.path().join("lenient.json");
+    let out = ispace(&["onboard".as_ref(), bad.as_os_str(), "--out".as_ref(), poses.as_os_str()]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success() && poses.exists(), "{stderr}");
+    assert_eq!(
+        stderr.matches("unknown field `exposure_us` ignored (at steps.0.exposure_us and").count(),
+        1,
+        "{stderr}"
+    );
+    let out = ispace(&["onboard".as_ref(), "--strict".as_ref(), bad.as_os_str()]);
+    assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("steps.0.exposure_us"));
 }
 
 #[test]

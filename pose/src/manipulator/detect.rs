@@ -19,7 +19,6 @@ use super::ManipulatorError;
 
 /// An RGB box `[min, max]` per channel, inclusive.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct RgbRange {
     /// Red range.
     pub r: [u8; 2],

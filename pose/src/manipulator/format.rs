@@ -20,7 +20,6 @@ use super::detect::{RgbRange, default_thresholds};
 
 /// One D-H row as written in JSON.
 #[derive(Debug, Clone, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct DhRowJson {
     /// Twist (rad).
     pub alpha: f64,
@@ -38,7 +37,6 @@ pub struct DhRowJson {
 
 /// One marker as written in JSON.
 #[derive(Debug, Clone, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct MarkerJson {
     /// Name used by the observations.
     pub name: String,
@@ -56,7 +54,6 @@ pub struct MarkerJson {
 
 /// The arm description.
 #[derive(Debug, Clone, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct RobotJson {
     /// D-H rows, joint 1 first.
     pub dh: Vec<DhRowJson>,
@@ -115,7 +112,6 @@ pub enum MarkersJson {
 
 /// One observation frame.
 #[derive(Debug, Clone, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct FrameJson {
     /// Time stamp (ns).
     pub timestamp_ns: i64,
@@ -154,8 +150,8 @@ pub struct SetupJson {
 }
 
 /// The self-contained manipulator file of `ispace manipulator solve`: the setup and the
-/// observation frames. (Keys beside the known ones are ignored at this level, as serde's
-/// flattening cannot refuse them; every nested object refuses unknown keys.)
+/// observation frames. (Keys the format does not have are ignored here; the readers name them
+/// or refuse them, see the server's `lenient` module.)
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ManipulatorJson {
     /// Arm, base, cameras.
@@ -473,8 +469,9 @@ mod tests {
         input.camera = None;
         input.cameras = Some(vec![]);
         assert!(matches!(input.setup(), Err(ManipulatorError::NoCamera)));
+        // Unknown keys are the reader's to name or refuse (the server's `lenient` module).
         let text = r#"{"robot": {"dh": [{"alpha": 0, "a": 1, "d": 0, "bogus": 1}], "markers": []}, "frames": []}"#;
-        assert!(serde_json::from_str::<ManipulatorJson>(text).is_err());
+        assert!(serde_json::from_str::<ManipulatorJson>(text).is_ok());
     }
 
     #[test]

@@ -28,7 +28,6 @@ use super::solve::{MarkerObservation, whitened_reprojection};
 
 /// A named parameter and the description fields it sets.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct ParameterJson {
     /// Name in reports ("a2").
     pub name: String,
@@ -39,7 +38,6 @@ pub struct ParameterJson {
 
 /// One static pose: the joint readings and the marker pixels.
 #[derive(Debug, Clone, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct StaticPoseJson {
     /// Joint readings (rad).
     pub theta: Vec<f64>,

@@ -9,7 +9,6 @@ use super::ManipulatorError;
 
 /// One test-point position.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct ScalePoint {
     /// Position across the optical axis (m).
     pub x: f64,
@@ -19,7 +18,6 @@ pub struct ScalePoint {
 
 /// The `ispace manipulator scale` input: `{"L": m, "points": [{"x": m, "h_x": px}]}`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct ScaleInput {
     /// Distance from the camera to the plane of the test point (m).
     #[serde(rename = "L")]

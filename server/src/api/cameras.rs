@@ -170,8 +170,7 @@ pub(super) async fn calibrate_camera(
     UrlPath(id): UrlPath<String>,
     body: axum::body::Bytes,
 ) -> Result<Json<serde_json::Value>, Problem> {
-    let input: crate::calibrate::LandmarksJson = serde_json::from_slice(&body)
-        .map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("not a landmarks document: {e}")))?;
+    let (input, warnings): (crate::calibrate::LandmarksJson, _) = lenient_body(&body, "not a landmarks document")?;
     let store = state.lock_store()?;
     let json = store
         .cameras()?
@@ -193,7 +192,7 @@ pub(super) async fn calibrate_camera(
     let mut answer = crate::calibrate::summary(&estimate, input.landmarks.len());
     answer["camera"] = serde_json::json!(id);
     answer["T_BS"] = t_bs["data"].clone();
-    Ok(Json(answer))
+    Ok(Json(with_warnings(answer, warnings)))
 }
 
 /// Validates a camera array: every camera through the `sensor.yaml` reader.

@@ -3,7 +3,7 @@
 //! the joint history. Each arm keeps its own [`ManipulatorSession`], so every observation
 //! starts from the previous estimate.
 
-use super::{AppState, Problem, ServerEvent, Since};
+use super::{AppState, Problem, ServerEvent, Since, lenient_body, with_warnings};
 use crate::manipulator::{ManipulatorSession, variable_names};
 use axum::Json;
 use axum::extract::{Path as UrlPath, Query, State};
@@ -102,10 +102,9 @@ pub(super) async fn put_manipulator(
     State(state): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
     body: axum::body::Bytes,
-) -> Result<Json<ManipulatorSummary>, Problem> {
+) -> Result<Json<serde_json::Value>, Problem> {
     valid_id(&id)?;
-    let setup: SetupJson = serde_json::from_slice(&body)
-        .map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("not a manipulator setup: {e}")))?;
+    let (setup, warnings): (SetupJson, _) = lenient_body(&body, "not a manipulator setup")?;
     let arm = build(setup).map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, e))?;
     let json = serde_json::to_string(&arm.setup).map_err(Problem::internal)?;
     state.lock_store()?.put_manipulator(&id, &json)?;
@@ -115,7 +114,7 @@ pub(super) async fn put_manipulator(
         .write()
         .map_err(|_| Problem::internal("manipulator table poisoned"))?
         .insert(id, Arc::new(Mutex::new(arm)));
-    Ok(Json(answer))
+    Ok(Json(with_warnings(serde_json::to_value(answer).map_err(Problem::internal)?, warnings)))
 }
 
 pub(super) async fn list_manipulators(
@@ -153,8 +152,7 @@ pub(super) async fn get_joints(
 }
 
 /// A marker observation posted as JSON.
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[derive(Debug, Deserialize, Serialize)]
 struct ObservationJson {
     timestamp_ns: i64,
     markers: MarkersJson,
@@ -182,13 +180,11 @@ pub(super) async fn post_observation(
     let arm = arm(&state, &id)?;
     let content_type =
         headers.get(header::CONTENT_TYPE).and_then(|v| v.to_str().ok()).unwrap_or("").to_ascii_lowercase();
+    let mut warnings = Vec::new();
     let observation = if content_type.starts_with("application/json") {
-        Observation::Markers(serde_json::from_slice(&body).map_err(|e| {
-            Problem::new(
-                StatusCode::BAD_REQUEST,
-                format!("not an observation ({{\"timestamp_ns\", \"markers\"}}): {e}"),
-            )
-        })?)
+        let (observation, ignored) = lenient_body(&body, "not an observation ({\"timestamp_ns\", \"markers\"})")?;
+        warnings = ignored;
+        Observation::Markers(observation)
     } else if content_type.starts_with("image/") {
         let timestamp_ns = query
             .timestamp_ns
@@ -234,7 +230,8 @@ pub(super) async fn post_observation(
         return Err(Problem::new(StatusCode::UNPROCESSABLE_ENTITY, frame.error.unwrap_or_else(|| "no pose".into())));
     }
     let _ = state.events.send(ServerEvent::Manipulator { id, frame: frame.clone() });
-    Ok((StatusCode::OK, Json(frame)).into_response())
+    let answer = with_warnings(serde_json::to_value(&frame).map_err(Problem::internal)?, warnings);
+    Ok((StatusCode::OK, Json(answer)).into_response())
 }
 
 /// The `/robots` entries of the arms that have an estimate.

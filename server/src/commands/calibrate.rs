@@ -14,12 +14,10 @@ pub(crate) struct CalibrateArgs {
     out: PathBuf,
 }
 
-pub(crate) fn calibrate(args: CalibrateArgs) -> Result<()> {
+pub(crate) fn calibrate(args: CalibrateArgs, strict: bool) -> Result<()> {
     use ispace::calibrate::{LandmarksJson, calibrate, summary};
-    let text =
-        std::fs::read_to_string(&args.landmarks).with_context(|| format!("reading {}", args.landmarks.display()))?;
-    let input: LandmarksJson =
-        serde_json::from_str(&text).with_context(|| format!("{}: not a landmarks file", args.landmarks.display()))?;
+    let input: LandmarksJson = read_json(&args.landmarks, strict)
+        .with_context(|| format!("{}: not a landmarks file", args.landmarks.display()))?;
     let mut sensor = formats::sensor_yaml::read(&args.camera)?;
     let (camera, estimate) =
         calibrate(&sensor.camera, &input).map_err(|e| anyhow::anyhow!("{}: {e}", args.landmarks.display()))?;

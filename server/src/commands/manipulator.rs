@@ -62,11 +62,11 @@ pub(crate) struct ManipulatorBenchArgs {
     cameras: usize,
 }
 
-pub(crate) fn manipulator(command: ManipulatorCommand) -> Result<()> {
+pub(crate) fn manipulator(command: ManipulatorCommand, strict: bool) -> Result<()> {
     use ispace::manipulator as m;
     match command {
         ManipulatorCommand::Solve(args) => {
-            let input: pose::manipulator::format::ManipulatorJson = read_json(&args.input)?;
+            let input: pose::manipulator::format::ManipulatorJson = read_json(&args.input, strict)?;
             let base = args.input.parent().unwrap_or(Path::new("."));
             let bar = progress_bar(input.frames.len() as u64, "solving");
             let joints = m::solve_file(&input, base, &|done| bar.set_position(done as u64))
@@ -85,7 +85,7 @@ pub(crate) fn manipulator(command: ManipulatorCommand) -> Result<()> {
             Ok(())
         }
         ManipulatorCommand::Identify(args) => {
-            let input: pose::manipulator::identify::IdentifyJson = read_json(&args.input)?;
+            let input: pose::manipulator::identify::IdentifyJson = read_json(&args.input, strict)?;
             let problem = input.problem().with_context(|| format!("{}", args.input.display()))?;
             let report = match args.method {
                 IdentifyMethod::LeastSquares => pose::manipulator::identify::identify(&problem)?,
@@ -119,7 +119,7 @@ pub(crate) fn manipulator(command: ManipulatorCommand) -> Result<()> {
             Ok(())
         }
         ManipulatorCommand::Scale(args) => {
-            let input: pose::manipulator::scale::ScaleInput = read_json(&args.input)?;
+            let input: pose::manipulator::scale::ScaleInput = read_json(&args.input, strict)?;
             let fit = pose::manipulator::scale::fit_scale(&input)?;
             println!(
                 "f = {:.2} px (std {:.2}), R² = {:.6}, e_rms = {:.3} px over {} points",
@@ -128,7 +128,7 @@ pub(crate) fn manipulator(command: ManipulatorCommand) -> Result<()> {
             Ok(())
         }
         ManipulatorCommand::Detect(args) => {
-            let input: pose::manipulator::format::ManipulatorJson = read_json(&args.input)?;
+            let input: pose::manipulator::format::ManipulatorJson = read_json(&args.input, strict)?;
             let base = args.input.parent().unwrap_or(Path::new("."));
             let frames = m::detect_file(&input, base).with_context(|| format!("{}", args.input.display()))?;
             println!("{}", serde_json::to_string_pretty(&frames)?);

@@ -34,9 +34,11 @@ pub(crate) struct OnboardArgs {
     causal: bool,
 }
 
-pub(crate) fn onboard(args: OnboardArgs) -> Result<()> {
+pub(crate) fn onboard(args: OnboardArgs, strict: bool) -> Result<()> {
     let text = std::fs::read_to_string(&args.input).with_context(|| format!("reading {}", args.input.display()))?;
-    let (camera, steps) = ispace::onboard::parse_input(&text).with_context(|| format!("{}", args.input.display()))?;
+    let (camera, steps, ignored) =
+        ispace::onboard::parse_input(&text, strict).with_context(|| format!("{}", args.input.display()))?;
+    warn_ignored(&args.input, &ignored);
     let poses = match args.method {
         OnboardMethod::Ekf => {
             let params = pose::onboard::EkfParams::default();
