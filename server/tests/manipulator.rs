@@ -153,6 +153,39 @@ fn bad_inputs_get_clear_errors() {
     );
 }
 
+/// Two cameras' images per frame (`images` keyed by camera index) through detection and the
+/// joint fit; theta5 reported undetermined while the gripper is closed and solved once open.
+#[test]
+fn images_of_two_cameras_are_solved() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let printed =
+        ok(&["fixture", path(&d.join("im")), "--scene", "manipulator-ex1-images", "--frames", "6", "--cameras", "2"]);
+    assert!(printed.contains("2 camera(s)"), "{printed}");
+    let input: serde_json::Value = serde_json::from_slice(&std::fs::read(d.join("im/input.json")).unwrap()).unwrap();
+    assert_eq!(input["frames"][0]["images"].as_object().unwrap().len(), 2);
+    ok(&["manipulator", "solve", path(&d.join("im/input.json")), "--out", path(&d.join("im/joints.json"))]);
+    let joints: JointsJson = serde_json::from_slice(&std::fs::read(d.join("im/joints.json")).unwrap()).unwrap();
+    let truth: TruthJson = serde_json::from_slice(&std::fs::read(d.join("im/truth.json")).unwrap()).unwrap();
+    assert_eq!(joints.frames.len(), truth.frames.len());
+    let mut open = 0;
+    for (j, t) in joints.frames.iter().zip(&truth.frames) {
+        let (theta, std) = (j.theta.as_ref().unwrap(), j.std.as_ref().unwrap());
+        for (v, (estimate, truth)) in theta.iter().zip(&t.theta).take(4).enumerate() {
+            let e = (estimate - truth).abs().to_degrees();
+            assert!(e < 0.5, "theta{} off by {e:.3} deg at {}", v + 1, j.timestamp_ns);
+        }
+        if t.gap >= 0.02 {
+            open += 1;
+            let e = (theta[4] - t.theta[4]).abs().to_degrees();
+            assert!(std[4].is_some() && e < 1.0, "theta5 off by {e:.3} deg at {} (std {:?})", j.timestamp_ns, std[4]);
+        } else if t.gap < 0.002 {
+            assert_eq!(std[4], None, "theta5 claimed while the gripper is closed: {j:?}");
+        }
+    }
+    assert!(open >= 2, "{open} open-gripper frames");
+}
+
 /// Fields the format does not have (a tool's `frame_index` on every frame): ignored with one
 /// warning per field name, refused with `--strict`; the project's own files raise none.
 #[test]

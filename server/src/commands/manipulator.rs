@@ -60,6 +60,10 @@ pub(crate) struct ManipulatorBenchArgs {
     /// Camera count for the examples (1: the paper's camera; 2: plus a side camera).
     #[arg(long, default_value_t = 1)]
     cameras: usize,
+    /// Instead: both examples rendered as images (every frame, every 10th and 17th; one
+    /// camera and two), the image path against marker pixels with the detector's scatter.
+    #[arg(long)]
+    images: bool,
 }
 
 pub(crate) fn manipulator(command: ManipulatorCommand, strict: bool) -> Result<()> {
@@ -135,7 +139,11 @@ pub(crate) fn manipulator(command: ManipulatorCommand, strict: bool) -> Result<(
             Ok(())
         }
         ManipulatorCommand::Bench(args) => {
-            print!("{}", ispace::manipulator::bench::run_report(args.seed, args.cameras)?);
+            if args.images {
+                print!("{}", ispace::manipulator::bench::image_report(args.seed)?);
+            } else {
+                print!("{}", ispace::manipulator::bench::run_report(args.seed, args.cameras)?);
+            }
             Ok(())
         }
     }

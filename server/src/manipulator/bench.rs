@@ -209,3 +209,170 @@ pub fn run_report(seed: u64, cameras: usize) -> Result<String, ManipulatorError>
     }
     Ok(out)
 }
+
+/// One rendered image sequence through the image path, and the same frames through the
+/// marker-pixel path with the detector's own scatter: per variable the two RMSEs, the largest
+/// error in reported standard deviations, the ambiguous frames.
+struct ImageRun {
+    frames: usize,
+    solved: usize,
+    /// Per variable (theta1..theta5, gap): RMSE from images, from marker pixels (rad, m).
+    rmse: Vec<(f64, f64)>,
+    /// The largest |error| / reported std (rescaled to the measured scatter) over the
+    /// determined variables of the image frames.
+    worst_z: f64,
+    ambiguous: usize,
+    /// Detected centroids against the rendered ones, per axis (px).
+    scatter_px: f64,
+}
+
+/// The pixel noise the image runs are solved with (the image fixture's).
+const IMAGE_PIXEL_SIGMA: f64 = 0.3;
+
+/// Runs example `which` rendered in `cameras`, every `step`-th frame.
+fn image_run(
+    which: Example,
+    cameras: &[ispace_core::Camera],
+    step: usize,
+    seed: u64,
+) -> Result<ImageRun, ManipulatorError> {
+    let g = fx::ScorbotGeometry::paper_estimate();
+    let arm = scorbot();
+    let mut setup = SetupJson::new(
+        RobotJson::from_arm(&arm),
+        cameras.iter().enumerate().map(|(k, c)| camera_json(c, k == 0)).collect(),
+    );
+    // As the image fixture states it; the reported deviations are rescaled to the measured
+    // scatter below (they are proportional to the pixel noise).
+    setup.pixel_sigma = Some(IMAGE_PIXEL_SIGMA);
+    let mut images = ManipulatorSession::new(setup.setup()?);
+    let count = (fx::duration_s(which) * fx::FRAME_RATE_HZ + 1e-9).floor() as usize + 1;
+    let mut truth = Vec::new();
+    let mut from_images = Vec::new();
+    let mut centres = Vec::new();
+    let (mut scatter_sq, mut scatter_n) = (0.0, 0usize);
+    for k in (0..count).step_by(step.max(1)) {
+        let t = k as f64 / fx::FRAME_RATE_HZ;
+        let Some((theta, gap)) = fx::commanded_joints(&g, which, t) else { continue };
+        let views: Vec<fx::RenderedArm> = cameras
+            .iter()
+            .enumerate()
+            .map(|(c, camera)| fx::render(camera, &g, &theta, gap, seed + c as u64, k as u64))
+            .collect();
+        let timestamp_ns = (t * 1e9).round() as i64;
+        let pairs: Vec<(usize, RgbImage)> = views.iter().enumerate().map(|(c, v)| (c, v.image.clone())).collect();
+        let (observations, notes) = images.detect(&pairs)?;
+        for o in &observations {
+            if let Some(Some(centre)) = views.get(o.camera).map(|v| v.centres[o.marker]) {
+                let (du, dv) = (o.pixel[0] - centre.x, o.pixel[1] - centre.y);
+                // A centroid taken from a distractor is the detector's failure, not scatter.
+                if du.hypot(dv) < 3.0 {
+                    scatter_sq += du * du + dv * dv;
+                    scatter_n += 2;
+                }
+            }
+        }
+        from_images.push(images.observations(timestamp_ns, &observations, notes));
+        centres.push(views.iter().map(|v| v.centres).collect::<Vec<_>>());
+        truth.push((theta, gap));
+    }
+    let scatter_px = (scatter_sq / scatter_n.max(1) as f64).sqrt();
+    // The marker-pixel path on the same frames: the rendered centres with Gaussian noise of
+    // the detector's measured scatter.
+    let mut markers = ManipulatorSession::new(setup.setup()?);
+    let mut from_markers = Vec::new();
+    for (k, (frame, per_camera)) in from_images.iter().zip(&centres).enumerate() {
+        let mut observations = Vec::new();
+        for (camera, seen) in per_camera.iter().enumerate() {
+            for (marker, centre) in seen.iter().enumerate() {
+                let Some(centre) = centre else { continue };
+                let (nu, nv) = fixtures::noise::gaussian_pair(seed ^ 0x5eed, k as u64, camera as u64, marker as u64, 2);
+                let pixel = [centre.x + scatter_px * f64::from(nu), centre.y + scatter_px * f64::from(nv)];
+                observations.push(MarkerObservation { camera, marker, pixel });
+            }
+        }
+        from_markers.push(markers.observations(frame.timestamp_ns, &observations, Vec::new()));
+    }
+    let variables = arm.joint_count() + 1;
+    let mut sums = vec![(0.0, 0.0, 0usize); variables];
+    let mut worst_z = 0.0f64;
+    for ((image, marker), (theta, gap)) in from_images.iter().zip(&from_markers).zip(&truth) {
+        let truth: Vec<f64> = theta.iter().copied().chain(std::iter::once(*gap)).collect();
+        let value = |f: &JointsFrameJson, v: usize| -> Option<f64> {
+            let std = f.std.as_ref()?.get(v).copied().flatten()?;
+            let x = if v + 1 == variables { f.gap? } else { *f.theta.as_ref()?.get(v)? };
+            Some(x).filter(|_| std.is_finite())
+        };
+        for v in 0..variables {
+            // theta5 and the gap only where the gripper is open enough to show them (the
+            // report's rule for every other table).
+            if v + 2 >= variables && *gap < 0.02 {
+                continue;
+            }
+            if let (Some(a), Some(b)) = (value(image, v), value(marker, v)) {
+                sums[v].0 += (a - truth[v]).powi(2);
+                sums[v].1 += (b - truth[v]).powi(2);
+                sums[v].2 += 1;
+            }
+            if let (Some(a), Some(Some(std))) = (value(image, v), image.std.as_ref().map(|s| s[v])) {
+                let std = std * scatter_px / IMAGE_PIXEL_SIGMA;
+                worst_z = worst_z.max((a - truth[v]).abs() / std.max(1e-12));
+            }
+        }
+    }
+    Ok(ImageRun {
+        frames: truth.len(),
+        solved: from_images.iter().filter(|f| f.theta.is_some()).count(),
+        rmse: sums.iter().map(|&(a, b, n)| ((a / n.max(1) as f64).sqrt(), (b / n.max(1) as f64).sqrt())).collect(),
+        worst_z,
+        ambiguous: from_images.iter().filter(|f| f.ambiguous == Some(true)).count(),
+        scatter_px,
+    })
+}
+
+/// `ispace manipulator bench --images`: both examples rendered, sampled densely and sparsely, in
+/// one camera and in two; the image path against the marker-pixel path at the detector's
+/// scatter.
+pub fn image_report(seed: u64) -> Result<String, ManipulatorError> {
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "images -> joints against marker pixels with the detector's scatter (RMSE deg, gap mm; ratio images / markers); theta5 and the gap scored while the gap >= 20 mm"
+    );
+    let _ = writeln!(
+        out,
+        "example cams step frames solved scatter |  theta1        theta2        theta3        theta4        theta5        gap          | worst z  ambiguous"
+    );
+    let one = [fx::paper_camera(0.25)];
+    let two = [fx::paper_camera(0.25), fx::side_camera()];
+    for (k, which) in [Example::One, Example::Two].into_iter().enumerate() {
+        for (cameras, step) in [(&one[..], 1usize), (&one[..], 10), (&one[..], 17), (&two[..], 10)] {
+            let started = Instant::now();
+            let run = image_run(which, cameras, step, seed)?;
+            let cells: Vec<String> = run
+                .rmse
+                .iter()
+                .enumerate()
+                .map(|(v, &(a, b))| {
+                    let scale = if v + 1 == run.rmse.len() { 1e3 } else { 180.0 / std::f64::consts::PI };
+                    format!("{:.3}/{:.3} {:.2}", a * scale, b * scale, a / b.max(1e-15))
+                })
+                .collect();
+            let _ = writeln!(
+                out,
+                "{:>7} {:>4} {:>4} {:>6} {:>6} {:>5.3}px | {} | {:>7.1}  {:>9}   ({:.1} s)",
+                k + 1,
+                cameras.len(),
+                step,
+                run.frames,
+                run.solved,
+                run.scatter_px,
+                cells.join("  "),
+                run.worst_z,
+                run.ambiguous,
+                started.elapsed().as_secs_f64()
+            );
+        }
+    }
+    Ok(out)
+}

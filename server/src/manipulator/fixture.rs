@@ -103,7 +103,11 @@ pub fn write_fixture(
             )
         }
         ManipulatorScene::Images(which) => {
-            let camera = fx::paper_camera(0.25);
+            let mut list = vec![fx::paper_camera(0.25)];
+            if cameras >= 2 {
+                list.push(fx::side_camera());
+            }
+            let camera = &list[0];
             let g = fx::ScorbotGeometry::paper_estimate();
             let count = (fx::duration_s(which) * fx::FRAME_RATE_HZ + 1e-9).floor() as usize + 1;
             let step = count.div_ceil(frames.max(1));
@@ -113,22 +117,37 @@ pub fn write_fixture(
             for k in (0..count).step_by(step) {
                 let t = k as f64 / fx::FRAME_RATE_HZ;
                 let Some((theta, gap)) = fx::commanded_joints(&g, which, t) else { continue };
-                let view = fx::render(&camera, &g, &theta, gap, seed, k as u64);
                 let timestamp_ns = (t * 1e9).round() as i64;
-                let name = format!("images/{timestamp_ns}.png");
-                view.image.save(staging.join(&name)).map_err(std::io::Error::other)?;
-                input_frames.push(FrameJson { timestamp_ns, markers: None, image: Some(name), images: None });
+                let mut names = BTreeMap::new();
+                for (c, camera) in list.iter().enumerate() {
+                    let view = fx::render(camera, &g, &theta, gap, seed + c as u64, k as u64);
+                    let name = if c == 0 {
+                        format!("images/{timestamp_ns}.png")
+                    } else {
+                        format!("images/{timestamp_ns}_{c}.png")
+                    };
+                    view.image.save(staging.join(&name)).map_err(std::io::Error::other)?;
+                    names.insert(c.to_string(), name);
+                }
+                let frame = if list.len() == 1 {
+                    FrameJson { timestamp_ns, markers: None, image: names.remove("0"), images: None }
+                } else {
+                    FrameJson { timestamp_ns, markers: None, image: None, images: Some(names) }
+                };
+                input_frames.push(frame);
                 truth.push(TruthFrameJson { timestamp_ns, theta: theta.to_vec(), gap });
             }
-            let mut setup = SetupJson::new(RobotJson::from_arm(&scorbot()), vec![camera_json(&camera, true)]);
+            let cameras_json = list.iter().enumerate().map(|(c, camera)| camera_json(camera, c == 0)).collect();
+            let mut setup = SetupJson::new(RobotJson::from_arm(&scorbot()), cameras_json);
             // The detector's centroids scatter by about 0.15-0.2 px on these images (the bench).
             setup.pixel_sigma = Some(0.3);
             let input = ManipulatorJson { setup, frames: input_frames };
             std::fs::write(staging.join("input.json"), pretty(&input)?)?;
             std::fs::write(staging.join("truth.json"), pretty(&TruthJson { frames: truth })?)?;
             format!(
-                "{} images of {}x{} with stickers and distractors",
+                "{} frames of {} camera(s) ({}x{} first) with stickers and distractors",
                 input.frames.len(),
+                list.len(),
                 camera.resolution().width,
                 camera.resolution().height
             )
