@@ -186,6 +186,38 @@ fn images_of_two_cameras_are_solved() {
     assert!(open >= 2, "{open} open-gripper frames");
 }
 
+/// Sparse image observations posted to the server while the gripper closes over theta5 and
+/// then opens: theta5 is reported undetermined while closed, and on the first open frame it
+/// is solved afresh (re-acquired), not carried over from the held value.
+#[test]
+fn the_server_reacquires_theta5_from_images() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    ok(&["fixture", path(&d.join("im")), "--scene", "manipulator-ex1-images", "--frames", "8"]);
+    let input: serde_json::Value = serde_json::from_slice(&std::fs::read(d.join("im/input.json")).unwrap()).unwrap();
+    let truth: TruthJson = serde_json::from_slice(&std::fs::read(d.join("im/truth.json")).unwrap()).unwrap();
+    let mut setup = input.clone();
+    setup.as_object_mut().unwrap().remove("frames");
+    let server = Server::start(&d.join("data"), &[]);
+    let client = Client::new(&server.url, None);
+    client.put_json("/manipulators/arm", &setup).unwrap();
+    let mut first_open = None;
+    for (frame, t) in input["frames"].as_array().unwrap().iter().zip(&truth.frames) {
+        let png = std::fs::read(d.join("im").join(frame["image"].as_str().unwrap())).unwrap();
+        let url = format!("/manipulators/arm/observations?timestamp_ns={}", t.timestamp_ns);
+        let joints = client.post_bytes(&url, "image/png", &png).unwrap();
+        let theta5 = joints["theta"][4].as_f64().unwrap();
+        if t.gap < 0.002 {
+            assert!(joints["std"][4].is_null(), "theta5 claimed with the gripper closed: {joints}");
+        } else if t.gap >= 0.02 {
+            let e = (theta5 - t.theta[4]).abs().to_degrees();
+            assert!(!joints["std"][4].is_null() && e < 1.0, "theta5 off by {e:.2} deg at {}: {joints}", t.timestamp_ns);
+            first_open.get_or_insert(t.timestamp_ns);
+        }
+    }
+    assert!(first_open.is_some(), "no open-gripper frame");
+}
+
 /// Fields the format does not have (a tool's `frame_index` on every frame): ignored with one
 /// warning per field name, refused with `--strict`; the project's own files raise none.
 #[test]
