@@ -1330,6 +1330,17 @@ mod tests {
         (LumaImage::from_raw(w, h, luma).unwrap(), ChromaImage::from_rgb8(w, h, bytes).unwrap())
     }
 
+    /// `rgb` with its BT.601 luma scaled by `ratio` and its Cb and Cr kept: a shadow as a
+    /// decoder that kept the lit colour differences returns it (worked out by hand, apart from
+    /// the code under test).
+    fn luma_scaled_keeping_cb_cr(rgb: [f32; 3], ratio: f32) -> [f32; 3] {
+        let [r, g, b] = rgb;
+        let y = 0.299 * r + 0.587 * g + 0.114 * b;
+        let (cb, cr) = (0.564 * (b - y), 0.713 * (r - y));
+        let dark = ratio * y;
+        [dark + 1.403 * cr, dark - 0.344 * cb - 0.714 * cr, dark + 1.773 * cb]
+    }
+
     /// The share of foreground in the silhouette's 20x25 patch at columns `x0..x0 + 20`, rows
     /// 20..45 (where the colour tests put their objects).
     fn patch_fraction(s: &Silhouette, x0: u32) -> f32 {
@@ -1589,14 +1600,12 @@ mod tests {
         let grey = kept_colour_differences([85, 85], 0.6, 0.2);
         assert!((grey[0] - 85.0).abs() < 0.5 && (grey[1] - 85.0).abs() < 0.5, "{grey:?}");
         // An orange floor (0.55, 0.45, 0.30) at 45 %: decoded by hand from its Y, Cb, Cr.
-        let (r, g, b) = (0.55f32, 0.45f32, 0.30f32);
-        let y = 0.299 * r + 0.587 * g + 0.114 * b;
-        let (cb, cr) = (0.564 * (b - y), 0.713 * (r - y));
-        let dark = 0.45 * y;
-        let rgb = [dark + 1.403 * cr, dark - 0.344 * cb - 0.714 * cr, dark + 1.773 * cb];
+        let floor = [0.55f32, 0.45, 0.30];
+        let y = 0.299 * floor[0] + 0.587 * floor[1] + 0.114 * floor[2];
+        let rgb = luma_scaled_keeping_cb_cr(floor, 0.45);
         let sum: f32 = rgb.iter().sum();
         let lit_rg = ispace_core::chromaticity(140, 115, 77);
-        let kept = kept_colour_differences(lit_rg, y, dark);
+        let kept = kept_colour_differences(lit_rg, y, 0.45 * y);
         // The lit chromaticity is in whole units; darkening to 45 % magnifies that rounding
         // about 2.4 times.
         assert!(
@@ -1628,11 +1637,7 @@ mod tests {
     fn a_coarse_colour_shadow_keeps_the_floors_colour_differences() {
         let (w, h) = (96u32, 72u32);
         let floor = |_: u32, _: u32| [0.55, 0.45, 0.30];
-        let (r, g, b) = (0.55f32, 0.45f32, 0.30f32);
-        let y = 0.299 * r + 0.587 * g + 0.114 * b;
-        let (cb, cr) = (0.564 * (b - y), 0.713 * (r - y));
-        let dark = 0.5 * y;
-        let shadow = [dark + 1.403 * cr, dark - 0.344 * cb - 0.714 * cr, dark + 1.773 * cb];
+        let shadow = luma_scaled_keeping_cb_cr([0.55, 0.45, 0.30], 0.5);
         let inside = |x: u32, y: u32, x0: u32| (x0..x0 + 20).contains(&x) && (20..45).contains(&y);
         let scene = |x: u32, y: u32| {
             if inside(x, y, 8) {

@@ -343,12 +343,7 @@ fn live_frame_sets_are_tracked_and_bad_ones_refused() {
     // No camera array yet.
     assert_eq!(status_of(client.post_frameset(1, &[("cam0", &one_frame)])), 409);
     assert_eq!(status_of(client.post_bytes("/background", "application/json", b"")), 409);
-    let cameras: Vec<serde_json::Value> = sequence
-        .streams()
-        .iter()
-        .map(|s| serde_json::to_value(ispace::api::CameraJson::from_sensor(&s.id, &s.sensor)).unwrap())
-        .collect();
-    client.put_json("/cameras", &serde_json::json!({ "cameras": cameras })).unwrap();
+    client.put_json("/cameras", &ispace::replay::cameras_json(&sequence)).unwrap();
     // The user says the room is empty now: the first ten frame-sets (the fixture's empty
     // room) are the background, trained on as such. Bad requests first.
     for bad in [&b"{\"frame_sets\": 1}"[..], b"{\"frame_sets\": 100000}", b"{\"frames\": 10}", b"[1"] {
@@ -446,15 +441,11 @@ fn a_camera_is_calibrated_from_landmarks_over_http() {
     let client = server.client(None);
     let sequence = formats::Sequence::open(&seq).unwrap();
     let truth = sequence.cameras().cameras()[1].clone();
-    let mut cameras: Vec<serde_json::Value> = sequence
-        .streams()
-        .iter()
-        .map(|s| serde_json::to_value(ispace::api::CameraJson::from_sensor(&s.id, &s.sensor)).unwrap())
-        .collect();
+    let mut cameras = ispace::replay::cameras_json(&sequence);
     // cam1 starts 20 cm off.
-    let data = cameras[1]["T_BS"]["data"].as_array_mut().unwrap();
+    let data = cameras["cameras"][1]["T_BS"]["data"].as_array_mut().unwrap();
     data[3] = serde_json::json!(data[3].as_f64().unwrap() + 0.2);
-    client.put_json("/cameras", &serde_json::json!({ "cameras": cameras })).unwrap();
+    client.put_json("/cameras", &cameras).unwrap();
     // Landmarks on the floor and on two walls' heights, seen by the true camera.
     let landmarks: Vec<serde_json::Value> = (0..10)
         .filter_map(|i| {
@@ -651,12 +642,7 @@ fn live_cameras_of_masks_beside_cameras_of_images() {
     let sequence = formats::Sequence::open(&mixed).unwrap();
     let server = Server::start(&dir.path().join("data"), &[]);
     let client = server.client(None);
-    let cameras: Vec<serde_json::Value> = sequence
-        .streams()
-        .iter()
-        .map(|s| serde_json::to_value(ispace::api::CameraJson::from_sensor(&s.id, &s.sensor)).unwrap())
-        .collect();
-    client.put_json("/cameras", &serde_json::json!({ "cameras": cameras })).unwrap();
+    client.put_json("/cameras", &ispace::replay::cameras_json(&sequence)).unwrap();
     let stored = client.get("/cameras").unwrap();
     let inputs: Vec<&str> =
         stored["cameras"].as_array().unwrap().iter().map(|c| c["input"].as_str().unwrap_or("frames")).collect();

@@ -260,10 +260,11 @@ fn image_run(
             .map(|(c, camera)| fx::render(camera, &g, &theta, gap, seed + c as u64, k as u64))
             .collect();
         let timestamp_ns = (t * 1e9).round() as i64;
-        let pairs: Vec<(usize, RgbImage)> = views.iter().enumerate().map(|(c, v)| (c, v.image.clone())).collect();
+        let seen: Vec<_> = views.iter().map(|v| v.centres).collect();
+        let pairs: Vec<(usize, RgbImage)> = views.into_iter().map(|v| v.image).enumerate().collect();
         let (observations, notes) = images.detect(&pairs)?;
         for o in &observations {
-            if let Some(Some(centre)) = views.get(o.camera).map(|v| v.centres[o.marker]) {
+            if let Some(Some(centre)) = seen.get(o.camera).map(|v| v[o.marker]) {
                 let (du, dv) = (o.pixel[0] - centre.x, o.pixel[1] - centre.y);
                 // A centroid taken from a distractor is the detector's failure, not scatter.
                 if du.hypot(dv) < 3.0 {
@@ -273,7 +274,7 @@ fn image_run(
             }
         }
         from_images.push(images.observations(timestamp_ns, &observations, notes));
-        centres.push(views.iter().map(|v| v.centres).collect::<Vec<_>>());
+        centres.push(seen);
         truth.push((theta, gap));
     }
     let scatter_px = (scatter_sq / scatter_n.max(1) as f64).sqrt();
