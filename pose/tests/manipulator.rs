@@ -293,7 +293,7 @@ mod never_panics {
             let arm = scorbot();
             let cameras = [fx::paper_camera(0.25)];
             let observations: Vec<MarkerObservation> =
-                pixels.iter().map(|(m, u, v)| MarkerObservation { camera: 0, marker: *m, pixel: [*u, *v] }).collect();
+                pixels.iter().map(|(m, u, v)| MarkerObservation { camera: 0, marker: *m, pixel: [*u, *v], sigma_px: None }).collect();
             let start = start.map(|s| Joints { theta_rad: s[..5].to_vec(), gap_m: s[5] });
             if let Ok(sol) = pose::manipulator::solve(&arm, &cameras, &observations, start.as_ref(), &SolveParams::default()) {
                 let (lo, hi) = arm.bounds();

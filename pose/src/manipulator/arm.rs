@@ -40,6 +40,10 @@ pub struct Marker {
     pub gap_axis: Option<Vector3<f64>>,
     /// Sticker radius (m), used to size the detector's expected blob; 0 when unknown.
     pub radius_m: f64,
+    /// Unit normal of the sticker's disc in the link frame (towards the side it is seen
+    /// from), when known: with the radius it gives the centroid of the projected disc, which
+    /// a blob detector measures, rather than the projection of its centre.
+    pub normal: Option<Vector3<f64>>,
 }
 
 /// A serial arm of revolute joints plus a gripper gap.
@@ -121,6 +125,11 @@ impl Arm {
                 && (!axis.iter().all(|v| v.is_finite()) || (axis.norm() - 1.0).abs() > 1e-6)
             {
                 return bad(format!("marker {:?}: gap_axis must be a unit vector", m.name));
+            }
+            if let Some(normal) = m.normal
+                && (!normal.iter().all(|v| v.is_finite()) || (normal.norm() - 1.0).abs() > 1e-6)
+            {
+                return bad(format!("marker {:?}: normal must be a unit vector", m.name));
             }
         }
         let [lo, hi] = self.gap_range_m;
@@ -233,12 +242,13 @@ pub fn scorbot() -> Arm {
         theta_offset_rad: 0.0,
         limits_rad: [deg(limits_deg[0]), deg(limits_deg[1])],
     };
-    let marker = |name: &str, link, offset: [f64; 3], gap_axis: Option<Vector3<f64>>| Marker {
+    let marker = |name: &str, link, offset: [f64; 3], gap_axis: Option<Vector3<f64>>, normal: Vector3<f64>| Marker {
         name: name.into(),
         link,
         offset_m: Vector3::from(offset),
         gap_axis,
         radius_m: 0.01,
+        normal: Some(normal),
     };
     Arm {
         dh: vec![
@@ -250,11 +260,13 @@ pub fn scorbot() -> Arm {
         ],
         markers: vec![
             // The joint axes z_1..z_3 are parallel; stickers sit `d` out from them along -z.
-            marker("B", 2, [0.0, 0.0, -db], None),
-            marker("P", 3, [0.0, 0.0, -dp], None),
+            // The stickers face outwards, along -z of frames 2 and 3 (the arm plane's normal).
+            marker("B", 2, [0.0, 0.0, -db], None, -Vector3::z()),
+            marker("P", 3, [0.0, 0.0, -dp], None, -Vector3::z()),
             // On the housing of joint 5, which turns with joint 4: -z_3 is +y in frame 4.
-            marker("R", 4, [0.0, dr, d5], None),
-            marker("S", 5, [0.0, 0.0, d6], Some(-Vector3::x())),
+            marker("R", 4, [0.0, dr, d5], None, Vector3::y()),
+            // On the finger's side, which turns with the roll: +y of frame 5.
+            marker("S", 5, [0.0, 0.0, d6], Some(-Vector3::x()), Vector3::y()),
         ],
         gap_range_m: [0.0, 0.07],
         world_from_base: Isometry3::identity(),

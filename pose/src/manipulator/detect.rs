@@ -1,6 +1,8 @@
 //! Sticker detection in colour images (seed 002, "Marker detection"): per-marker RGB
 //! thresholds (the paper's Table 3 by default), binarisation, noise elimination (a
-//! morphological opening), hole filling, dilation, then the centroid of the sticker's region.
+//! morphological opening), hole filling, dilation, then the centroid of the sticker's region,
+//! here weighted by each rim pixel's coverage against its own background (a binary centroid
+//! moves by a tenth of a pixel on a shaded link) and given with its standard deviation.
 //!
 //! Beyond the paper, which takes "the" region: every connected region is a candidate, and a
 //! candidate must look like a sticker (its area near the expected one when the sticker size is
@@ -92,6 +94,9 @@ pub struct Blob {
     pub fill: f64,
     /// Ratio of the moment ellipse's axes.
     pub aspect: f64,
+    /// Standard deviation of the centroid per axis (px) from the pixel noise and the rim
+    /// pixels whose coverage is unknown: large for a thin (edge-on) or cluttered sticker.
+    pub centroid_sigma_px: f64,
 }
 
 /// What was found for one marker.
@@ -128,7 +133,7 @@ impl MarkerDetection {
 
     /// Settles an ambiguity with a predicted centre: the candidate nearest to it, when it is
     /// within `gate_px` and clearly nearer than the next one (half the distance or less).
-    pub fn resolve(&self, predicted: [f64; 2], gate_px: f64) -> Option<[f64; 2]> {
+    pub fn resolve(&self, predicted: [f64; 2], gate_px: f64) -> Option<Blob> {
         let candidates = match self {
             MarkerDetection::Found { blob } => std::slice::from_ref(blob),
             MarkerDetection::Ambiguous { candidates } => candidates.as_slice(),
@@ -139,7 +144,7 @@ impl MarkerDetection {
         sorted.sort_by(|a, b| a.0.total_cmp(&b.0));
         let (d0, best) = *sorted.first()?;
         let clear = sorted.get(1).is_none_or(|(d1, _)| d0 <= 0.5 * d1);
-        (d0 <= gate_px && clear).then_some(best.centroid)
+        (d0 <= gate_px && clear).then_some(*best)
     }
 }
 
@@ -179,6 +184,164 @@ pub fn fill_holes(mask: &mut GrayImage) {
 
 /// The connected regions of a binary mask with their moments.
 pub fn blobs(mask: &GrayImage) -> Vec<Blob> {
+    labelled_blobs(mask).1.into_iter().map(|(_, blob)| blob).collect()
+}
+
+/// Connected-component labels of a mask (0 = background).
+type Labels = image::ImageBuffer<Luma<u32>, Vec<u32>>;
+
+/// How deep (px) the rim band reaches into a region from its edge: the region (thresholded,
+/// then dilated by 1 px) holds every mixed pixel of an anti-aliased edge in its outer ring or
+/// two; deeper pixels are the sticker's own colour.
+const RIM_PX: i64 = 2;
+
+/// The centroid of a sticker region weighted by each rim pixel's coverage, in image
+/// coordinates; `None` when the region has too little interior to know its colour.
+///
+/// A binary region's centroid moves wherever the background behind the rim differs around it
+/// (a shaded link, a dark backdrop on one side): a mixed pixel passes the threshold at a
+/// coverage that depends on what it is mixed with. Here each rim pixel's coverage is read off
+/// the line from its own local background (the first pixel outward beyond the region, along
+/// the ray from the centroid) to the sticker's colour (the interior's mean):
+/// `a = (p - bg)·(c - bg) / |c - bg|²`, clamped to [0, 1]. Where that model does not hold the
+/// pixel counts as the colour threshold says, with the variance of a coverage known only to
+/// lie in [0, 1]. Also returns the centroid's standard deviation per axis: each rim pixel's
+/// coverage variance times its squared distance from the centroid, over the squared area.
+fn coverage_centroid(
+    image: &RgbImage,
+    range: &RgbRange,
+    labels: &Labels,
+    label: u32,
+    origin: (u32, u32),
+    centroid: [f64; 2],
+) -> Option<([f64; 2], f64)> {
+    let (w, h) = (i64::from(labels.width()), i64::from(labels.height()));
+    let inside =
+        |x: i64, y: i64| x >= 0 && y >= 0 && x < w && y < h && labels.get_pixel(x as u32, y as u32).0[0] == label;
+    let index = |x: i64, y: i64| (y * w + x) as usize;
+    // near: the region; interior: the region eroded by RIM_PX (L-infinity).
+    let mut near = vec![false; (w * h) as usize];
+    let mut interior = vec![true; (w * h) as usize];
+    for y in 0..h {
+        for x in 0..w {
+            if inside(x, y) {
+                near[index(x, y)] = true;
+            } else {
+                for dy in -RIM_PX..=RIM_PX {
+                    for dx in -RIM_PX..=RIM_PX {
+                        let (u, v) = (x + dx, y + dy);
+                        if u >= 0 && v >= 0 && u < w && v < h {
+                            interior[index(u, v)] = false;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    let (ox, oy) = (i64::from(origin.0), i64::from(origin.1));
+    let colour = |x: i64, y: i64| -> Option<[f64; 3]> {
+        let (u, v) = (x + ox, y + oy);
+        (u >= 0 && v >= 0 && u < i64::from(image.width()) && v < i64::from(image.height()))
+            .then(|| image.get_pixel(u as u32, v as u32).0.map(f64::from))
+    };
+    let (mut sticker, mut count) = ([0.0; 3], 0usize);
+    for y in 0..h {
+        for x in 0..w {
+            if interior[index(x, y)] && inside(x, y) {
+                let c = colour(x, y)?;
+                for k in 0..3 {
+                    sticker[k] += c[k];
+                }
+                count += 1;
+            }
+        }
+    }
+    if count < 4 {
+        return None;
+    }
+    let sticker = sticker.map(|v| v / count as f64);
+    // The interior's colour scatter: the pixel noise, which says when a rim pixel is not a
+    // mix of the sticker and its background (a neighbouring sticker or edge in the rim).
+    let mut scatter = 0.0;
+    for y in 0..h {
+        for x in 0..w {
+            if interior[index(x, y)] && inside(x, y) {
+                let c = colour(x, y)?;
+                scatter += (0..3).map(|k| (c[k] - sticker[k]).powi(2)).sum::<f64>();
+            }
+        }
+    }
+    let noise = (scatter / (3 * count) as f64).sqrt();
+    let off_line = (4.0 * std::f64::consts::SQRT_2 * noise + 2.0).powi(2);
+    let (mx, my) = (centroid[0], centroid[1]);
+    // A rim pixel's coverage against its own background: the first pixel outward beyond the
+    // region along the ray from the centroid, with the coverage's variance. `None` where the mixing model does not hold (no
+    // background in reach, too little contrast, a colour off the line between the two: a
+    // neighbouring sticker or an edge of the scene in the rim).
+    let rim_coverage = |p: [f64; 3], x: i64, y: i64| -> Option<(f64, f64)> {
+        let (dx, dy) = (x as f64 - mx, y as f64 - my);
+        let len = dx.hypot(dy);
+        if len <= 0.5 {
+            return None;
+        }
+        let (ux, uy) = (dx / len, dy / len);
+        let mut t = 0.5;
+        let background = loop {
+            let (u, v) = ((x as f64 + ux * t).round() as i64, (y as f64 + uy * t).round() as i64);
+            if u < 0 || v < 0 || u >= w || v >= h || !near[index(u, v)] {
+                break colour(u, v)?;
+            }
+            t += 0.5;
+            if t >= 4.0 * RIM_PX as f64 {
+                return None;
+            }
+        };
+        let d: [f64; 3] = std::array::from_fn(|k| sticker[k] - background[k]);
+        let contrast = d.iter().map(|v| v * v).sum::<f64>();
+        if contrast < 100.0 {
+            return None;
+        }
+        let a = (0..3).map(|k| (p[k] - background[k]) * d[k]).sum::<f64>() / contrast;
+        let residual = (0..3).map(|k| (p[k] - background[k] - a * d[k]).powi(2)).sum::<f64>();
+        // The coverage's variance: the pixel's and the background's noise along the line.
+        (residual <= off_line).then_some((a.clamp(0.0, 1.0), 2.0 * noise * noise / contrast))
+    };
+    let (mut sa, mut sx, mut sy) = (0.0, 0.0, 0.0);
+    // Per rim pixel: position and coverage variance, for the centroid's own.
+    let mut rim = Vec::new();
+    for y in 0..h {
+        for x in 0..w {
+            let i = index(x, y);
+            if !near[i] {
+                continue;
+            }
+            let a = if interior[i] && inside(x, y) {
+                1.0
+            } else {
+                let Some(p) = colour(x, y) else { continue };
+                let (a, variance) = match rim_coverage(p, x, y) {
+                    Some((a, variance)) => (a, variance),
+                    None => (if inside(x, y) && range.contains(p.map(|v| v as u8)) { 1.0 } else { 0.0 }, 1.0 / 12.0),
+                };
+                rim.push((x as f64, y as f64, variance));
+                a
+            };
+            sa += a;
+            sx += a * x as f64;
+            sy += a * y as f64;
+        }
+    }
+    if sa <= 0.0 {
+        return None;
+    }
+    let (cx, cy) = (sx / sa, sy / sa);
+    let variance: f64 =
+        rim.iter().map(|&(x, y, v)| v * 0.5 * ((x - cx).powi(2) + (y - cy).powi(2))).sum::<f64>() / (sa * sa);
+    Some(([cx + ox as f64, cy + oy as f64], variance.sqrt()))
+}
+
+/// The connected regions of a binary mask with their labels and moments.
+fn labelled_blobs(mask: &GrayImage) -> (Labels, Vec<(u32, Blob)>) {
     let labels = connected_components(mask, Connectivity::Eight, Luma([0u8]));
     let count = labels.pixels().map(|p| p.0[0] as usize).max().unwrap_or(0);
     // Per label: n, Σx, Σy, Σxx, Σxy, Σyy (about the first pixel, for precision).
@@ -197,10 +360,12 @@ pub fn blobs(mask: &GrayImage) -> Vec<Blob> {
         s[4] += x * y;
         s[5] += y * y;
     }
-    sums.iter()
+    let blobs = sums
+        .iter()
+        .enumerate()
         .skip(1)
-        .filter(|s| s[0] > 0.0)
-        .map(|s| {
+        .filter(|(_, s)| s[0] > 0.0)
+        .map(|(label, s)| {
             let n = s[0];
             let (mx, my) = (s[1] / n, s[2] / n);
             // Second moments of the pixels as unit squares (+1/12 per axis).
@@ -211,14 +376,22 @@ pub fn blobs(mask: &GrayImage) -> Vec<Blob> {
             let trace = sxx + syy;
             let disc = (0.25 * trace * trace - det).max(0.0).sqrt();
             let (l1, l2) = (0.5 * trace + disc, (0.5 * trace - disc).max(1e-12));
-            Blob {
+            // The rim pixels of a binary region (its perimeter, Ramanujan's for the moment
+            // ellipse of semi-axes 2 sqrt(l)), each of a coverage known only to lie in [0, 1]
+            // (variance 1/12), at a mean squared distance of 2 trace from the centroid.
+            let (a, b) = (2.0 * l1.sqrt(), 2.0 * l2.sqrt());
+            let perimeter = std::f64::consts::PI * (3.0 * (a + b) - ((3.0 * a + b) * (a + 3.0 * b)).sqrt());
+            let blob = Blob {
                 centroid: [mx, my],
                 area: n as usize,
                 fill: n / (4.0 * std::f64::consts::PI * det.sqrt()),
                 aspect: (l1 / l2).sqrt(),
-            }
+                centroid_sigma_px: (perimeter * trace / 12.0).sqrt() / n,
+            };
+            (label as u32, blob)
         })
-        .collect()
+        .collect();
+    (labels, blobs)
 }
 
 /// Detects one marker: threshold, opening, hole filling, dilation, regions, sticker test.
@@ -263,9 +436,14 @@ pub fn detect_marker(image: &RgbImage, range: &RgbRange, params: &DetectParams) 
         // The paper's dilation: restores the rim the thresholds and the opening nibbled,
         // without moving a symmetric region's centroid.
         crop = imageproc::morphology::dilate(&crop, Norm::LInf, 1);
-        for mut blob in blobs(&crop) {
-            blob.centroid[0] += f64::from(cx0);
-            blob.centroid[1] += f64::from(cy0);
+        let (labels, parts) = labelled_blobs(&crop);
+        for (label, mut blob) in parts {
+            if let Some((centroid, sigma)) = coverage_centroid(image, range, &labels, label, (cx0, cy0), blob.centroid)
+            {
+                (blob.centroid, blob.centroid_sigma_px) = (centroid, sigma);
+            } else {
+                blob.centroid = [blob.centroid[0] + f64::from(cx0), blob.centroid[1] + f64::from(cy0)];
+            }
             found.push(blob);
         }
     }
@@ -386,8 +564,61 @@ mod tests {
         // Without the size, the big blob is sticker-like too: reported, not picked.
         let unsure = detect_marker(&image, &range, &DetectParams::default());
         assert!(matches!(&unsure, MarkerDetection::Ambiguous { candidates } if candidates.len() == 2), "{unsure:?}");
-        assert!(unsure.resolve([62.0, 69.0], 30.0).is_some_and(|c| (c[0] - 60.3).abs() < 0.5));
+        assert!(unsure.resolve([62.0, 69.0], 30.0).is_some_and(|b| (b.centroid[0] - 60.3).abs() < 0.5));
         assert!(unsure.resolve([105.0, 55.0], 100.0).is_none(), "half way between: not clear");
+    }
+
+    /// A sticker on a shaded surface (the background 50 levels brighter on one side than on
+    /// the other, as across a lit cylinder), anti-aliased and noisy: the threshold's mixed
+    /// pixels pass on the bright side sooner, which pulls a binary centroid; the coverage
+    /// centroid stays on the disc's centre, and its stated deviation is the size of its scatter.
+    #[test]
+    fn a_sticker_on_a_shaded_surface_keeps_its_centre() {
+        let colour = [40.0, 97.0, 130.0];
+        let r = 9.0;
+        let (mut sq, mut mean, mut stated, mut binary_sq) = (0.0, [0.0; 2], 0.0, 0.0);
+        let runs = 24u32;
+        for seed in 0..runs {
+            let (cx, cy) = (40.0 + 0.37 * f64::from(seed % 5), 35.0 + 0.23 * f64::from(seed % 7));
+            let image = RgbImage::from_fn(80, 70, |x, y| {
+                let (fx, fy) = (f64::from(x), f64::from(y));
+                let shade = 75.0 + 50.0 * ((fx - 25.0) / 30.0).clamp(0.0, 1.0);
+                let mut hits = 0.0;
+                for sy in 0..4 {
+                    for sx in 0..4 {
+                        let (u, v) = (fx + (f64::from(sx) + 0.5) / 4.0 - 0.5, fy + (f64::from(sy) + 0.5) / 4.0 - 0.5);
+                        if (u - cx).hypot(v - cy) <= r {
+                            hits += 1.0 / 16.0;
+                        }
+                    }
+                }
+                let h = (u64::from(x) * 7919 + u64::from(y) * 104729 + u64::from(seed) * 1299709)
+                    .wrapping_mul(0x9E37_79B9_7F4A_7C15);
+                Rgb(std::array::from_fn(|k| {
+                    let noise = 2.5 * 3.0f64.sqrt() * (((h >> (8 * k)) & 0xff) as f64 / 255.0 * 2.0 - 1.0);
+                    ((1.0 - hits) * shade + hits * colour[k] + noise).round().clamp(0.0, 255.0) as u8
+                }))
+            });
+            let range = default_thresholds()["R"];
+            let params = DetectParams { expected_radius_px: Some(r), ..DetectParams::default() };
+            let MarkerDetection::Found { blob } = detect_marker(&image, &range, &params) else {
+                panic!("seed {seed}: not found");
+            };
+            let e = [blob.centroid[0] - cx, blob.centroid[1] - cy];
+            sq += e[0] * e[0] + e[1] * e[1];
+            mean[0] += e[0] / f64::from(runs);
+            mean[1] += e[1] / f64::from(runs);
+            stated += blob.centroid_sigma_px / f64::from(runs);
+            // The plain binary centroid of the thresholded region, for comparison.
+            let mask = binarise(&image, &range);
+            let b = blobs(&mask).into_iter().max_by_key(|b| b.area).unwrap_or_else(|| panic!("seed {seed}"));
+            binary_sq += (b.centroid[0] - cx).powi(2) + (b.centroid[1] - cy).powi(2);
+        }
+        let rms = (sq / f64::from(2 * runs)).sqrt();
+        let binary_rms = (binary_sq / f64::from(2 * runs)).sqrt();
+        assert!(mean[0].hypot(mean[1]) < 0.03, "bias {mean:?}");
+        assert!(rms < 0.04 && rms < 0.5 * binary_rms, "rms {rms:.3} px, binary {binary_rms:.3} px");
+        assert!(stated > 0.3 * rms && stated < 3.0 * rms.max(0.005), "stated {stated:.4} px, measured {rms:.4} px");
     }
 
     proptest::proptest! {

@@ -50,6 +50,9 @@ pub struct MarkerJson {
     /// Sticker radius (m).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub radius: Option<f64>,
+    /// Unit normal of the sticker's disc in the link frame (the side it is seen from).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub normal: Option<[f64; 3]>,
 }
 
 /// The arm description.
@@ -278,6 +281,7 @@ impl RobotJson {
                     offset_m: m.offset.into(),
                     gap_axis: m.gap_axis.map(Into::into),
                     radius_m: m.radius.unwrap_or(0.0),
+                    normal: m.normal.map(Into::into),
                 })
                 .collect(),
             gap_range_m: self.gap_range.unwrap_or([0.0, 0.1]),
@@ -310,6 +314,7 @@ impl RobotJson {
                     offset: m.offset_m.into(),
                     gap_axis: m.gap_axis.map(Into::into),
                     radius: (m.radius_m > 0.0).then_some(m.radius_m),
+                    normal: m.normal.map(Into::into),
                 })
                 .collect(),
             gap_range: Some(arm.gap_range_m),

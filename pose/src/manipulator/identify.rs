@@ -221,7 +221,7 @@ impl IdentifyJson {
                 let observations = setup
                     .marker_pixels(&p.markers)?
                     .into_iter()
-                    .map(|(camera, marker, pixel)| MarkerObservation { camera, marker, pixel })
+                    .map(|(camera, marker, pixel)| MarkerObservation { camera, marker, pixel, sigma_px: None })
                     .collect();
                 let mut reading = p.theta.clone();
                 reading.push(p.gap);

@@ -15,7 +15,7 @@
 //!   wins, and when both fit the frame is flagged ambiguous.
 
 use ispace_core::Camera;
-use nalgebra::{DMatrix, DVector, Vector3};
+use nalgebra::{DMatrix, DVector, Point2, Point3, Vector3};
 
 use super::ManipulatorError;
 use super::arm::{Arm, Joints};
@@ -33,11 +33,24 @@ pub struct SolveParams {
     pub max_std_gap_m: f64,
     /// Two solutions closer than this in every joint (rad) are the same pose.
     pub same_pose_rad: f64,
+    /// The pixels are centroids of the stickers' image regions (a blob detector's output):
+    /// a marker with a radius and a normal is then predicted at the centroid of its
+    /// projected disc, which perspective moves off the projection of its centre (by
+    /// `f (r/Z)² tan(tilt)`: 0.05-0.1 px for a 1 cm sticker at 1.3 m and f = 1270 px, the
+    /// size of a good detector's whole error).
+    pub disc_centroids: bool,
 }
 
 impl Default for SolveParams {
     fn default() -> Self {
-        Self { pixel_sigma: 1.0, max_iterations: 50, max_std_rad: 0.1, max_std_gap_m: 0.01, same_pose_rad: 0.02 }
+        Self {
+            pixel_sigma: 1.0,
+            max_iterations: 50,
+            max_std_rad: 0.1,
+            max_std_gap_m: 0.01,
+            same_pose_rad: 0.02,
+            disc_centroids: false,
+        }
     }
 }
 
@@ -50,6 +63,10 @@ pub struct MarkerObservation {
     pub marker: usize,
     /// Pixel `[u, v]`.
     pub pixel: [f64; 2],
+    /// The detector's own standard deviation of this pixel per axis (px), when it knows it
+    /// (a thin or cluttered sticker's centroid is less certain): the residual is then
+    /// weighted by `hypot(pixel_sigma, sigma_px)`.
+    pub sigma_px: Option<f64>,
 }
 
 impl MarkerObservation {
@@ -60,11 +77,9 @@ impl MarkerObservation {
             .iter()
             .enumerate()
             .flat_map(|(camera, pixels)| {
-                pixels
-                    .as_ref()
-                    .iter()
-                    .enumerate()
-                    .filter_map(move |(marker, p)| p.map(|pixel| Self { camera, marker, pixel: pixel.into() }))
+                pixels.as_ref().iter().enumerate().filter_map(move |(marker, p)| {
+                    p.map(|pixel| Self { camera, marker, pixel: pixel.into(), sigma_px: None })
+                })
             })
             .collect()
     }
@@ -130,6 +145,10 @@ struct Problem<'a> {
     arm: &'a Arm,
     cameras: &'a [Camera],
     observations: &'a [MarkerObservation],
+    /// Per observation, what the predicted pixel adds to the projection of the marker's
+    /// point (the projected disc's centroid offset, held fixed during a refinement: it
+    /// changes with the pose only at second order).
+    offsets: Vec<[f64; 2]>,
     sigma: f64,
     lo: Vec<f64>,
     hi: Vec<f64>,
@@ -152,12 +171,14 @@ impl Problem<'_> {
                 return false;
             };
             let Some((uv, d_uv)) = camera.project_with_jacobian(&p) else { return false };
-            r[2 * k] = (uv.x - obs.pixel[0]) / self.sigma;
-            r[2 * k + 1] = (uv.y - obs.pixel[1]) / self.sigma;
+            let offset = self.offsets.get(k).copied().unwrap_or([0.0; 2]);
+            let sigma = obs.sigma_px.filter(|s| s.is_finite() && *s > 0.0).map_or(self.sigma, |s| self.sigma.hypot(s));
+            r[2 * k] = (uv.x + offset[0] - obs.pixel[0]) / sigma;
+            r[2 * k + 1] = (uv.y + offset[1] - obs.pixel[1]) / sigma;
             for (v, column) in columns.iter().enumerate() {
                 let d = d_uv * column;
-                j[(2 * k, v)] = d.x / self.sigma;
-                j[(2 * k + 1, v)] = d.y / self.sigma;
+                j[(2 * k, v)] = d.x / sigma;
+                j[(2 * k + 1, v)] = d.y / sigma;
             }
         }
         true
@@ -379,7 +400,25 @@ pub fn solve_reacquiring(
         return Err(ManipulatorError::TooFewMarkers { equations, needed, missing });
     }
     let (lo, hi) = arm.bounds();
-    let problem = Problem { arm, cameras, observations, sigma: params.pixel_sigma, lo, hi };
+    let start_x: Option<Vec<f64>> = start.map(|joints| {
+        let mut x = joints.theta_rad.clone();
+        x.resize(n, 0.0);
+        x.push(joints.gap_m);
+        x
+    });
+    let offsets_at = |x: Option<&Vec<f64>>| match x {
+        Some(x) if params.disc_centroids => disc_offsets(arm, cameras, observations, x),
+        _ => vec![[0.0; 2]; observations.len()],
+    };
+    let mut problem = Problem {
+        arm,
+        cameras,
+        observations,
+        offsets: offsets_at(start_x.as_ref()),
+        sigma: params.pixel_sigma,
+        lo,
+        hi,
+    };
     let mut scratch =
         Scratch { r: DVector::zeros(equations), j: DMatrix::zeros(equations, nv), columns: vec![Vector3::zeros(); nv] };
     let mut iterations = 0;
@@ -413,12 +452,6 @@ pub fn solve_reacquiring(
         };
     let threshold = chi2_quantile_999(equations.saturating_sub(needed));
     let fits = |best: &Option<(Vec<f64>, f64, bool)>| best.as_ref().is_some_and(|b| b.1 <= threshold);
-    let start_x: Option<Vec<f64>> = start.map(|joints| {
-        let mut x = joints.theta_rad.clone();
-        x.resize(n, 0.0);
-        x.push(joints.gap_m);
-        x
-    });
     let grids: &[(usize, usize)] = if let Some(base) = &start_x {
         consider(base, &mut best, &mut scratch, &mut iterations);
         // Variables held while undetermined and determined again: afresh from spread starts.
@@ -476,6 +509,14 @@ pub fn solve_reacquiring(
     let Some((mut x, mut cost, mut converged)) = best else {
         return Err(ManipulatorError::NoPose("every start put a marker behind a camera".into()));
     };
+    // The disc centroids at the pose found (the start's were a guess): refine once more.
+    if params.disc_centroids {
+        problem.offsets = offsets_at(Some(&x));
+        if let Some((y, c, it, conv)) = problem.refine(&x, params.max_iterations, &mut scratch) {
+            iterations += it;
+            (x, cost, converged) = (y, c, conv);
+        }
+    }
     // The mirror: solve from the elbow-flipped pose, keep the better, flag a tie; the other
     // starts' solutions compete for the alternative too.
     let structural_std: Vec<Option<f64>> = structural.iter().map(|s| s.then_some(0.0)).collect();
@@ -587,7 +628,7 @@ pub fn whitened_reprojection(
 ) -> Option<(DVector<f64>, DMatrix<f64>)> {
     let (lo, hi) = arm.bounds();
     let nv = arm.variable_count();
-    let problem = Problem { arm, cameras, observations, sigma, lo, hi };
+    let problem = Problem { arm, cameras, observations, offsets: Vec::new(), sigma, lo, hi };
     let mut scratch = Scratch {
         r: DVector::zeros(2 * observations.len()),
         j: DMatrix::zeros(2 * observations.len(), nv),
@@ -595,6 +636,64 @@ pub fn whitened_reprojection(
     };
     problem.cost(x, &mut scratch)?;
     Some((scratch.r, scratch.j))
+}
+
+/// Vertices of the polygon standing in for a projected sticker's outline: its centroid is
+/// then within 1e-4 px of the projected disc's for stickers of a few to tens of pixels.
+const DISC_VERTICES: usize = 48;
+
+/// The centroid (px) of the image of a disc (centre, unit normal, radius in m): the polygon
+/// of its projected rim, by the shoelace formula; `None` when part of the rim is behind the
+/// camera or the disc is seen edge-on.
+pub fn projected_disc_centroid(
+    camera: &Camera,
+    centre: &Point3<f64>,
+    normal: &Vector3<f64>,
+    radius_m: f64,
+) -> Option<Point2<f64>> {
+    // Two unit vectors spanning the disc's plane.
+    let helper = if normal.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+    let e1 = normal.cross(&helper).try_normalize(1e-12)?;
+    let e2 = normal.cross(&e1);
+    let mut rim = [Point2::origin(); DISC_VERTICES];
+    for (k, vertex) in rim.iter_mut().enumerate() {
+        let (s, c) = (std::f64::consts::TAU * k as f64 / DISC_VERTICES as f64).sin_cos();
+        *vertex = camera.project(&(centre + radius_m * (c * e1 + s * e2)))?;
+    }
+    let (mut area2, mut cx, mut cy) = (0.0, 0.0, 0.0);
+    for k in 0..DISC_VERTICES {
+        let (a, b) = (rim[k], rim[(k + 1) % DISC_VERTICES]);
+        let cross = a.x * b.y - b.x * a.y;
+        area2 += cross;
+        cx += (a.x + b.x) * cross;
+        cy += (a.y + b.y) * cross;
+    }
+    (area2.abs() > 1e-9).then(|| Point2::new(cx / (3.0 * area2), cy / (3.0 * area2)))
+}
+
+/// Per observation at pose `x`: the projected disc's centroid minus the projection of its
+/// centre, for markers with a radius and a normal (zero for the others).
+fn disc_offsets(arm: &Arm, cameras: &[Camera], observations: &[MarkerObservation], x: &[f64]) -> Vec<[f64; 2]> {
+    let n = arm.joint_count();
+    let frames = arm.link_frames(&x[..n]);
+    observations
+        .iter()
+        .map(|o| {
+            let offset = || {
+                let marker = arm.markers.get(o.marker)?;
+                let normal = frames.frames.get(marker.link)?.rotation * marker.normal?;
+                let camera = cameras.get(o.camera)?;
+                let centre = arm.marker_position(&frames, o.marker, x[n])?;
+                if marker.radius_m <= 0.0 {
+                    return None;
+                }
+                let centroid = projected_disc_centroid(camera, &centre, &normal, marker.radius_m)?;
+                let projected = camera.project(&centre)?;
+                Some([centroid.x - projected.x, centroid.y - projected.y])
+            };
+            offset().unwrap_or([0.0; 2])
+        })
+        .collect()
 }
 
 /// The pixels of every marker at `joints`, per camera (`None` behind a camera or off the
@@ -639,7 +738,12 @@ mod tests {
             for (m, p) in per.iter().enumerate() {
                 if let Some(p) = p {
                     let e = noise.get(out.len()).copied().unwrap_or([0.0, 0.0]);
-                    out.push(MarkerObservation { camera: c, marker: m, pixel: [p[0] + e[0], p[1] + e[1]] });
+                    out.push(MarkerObservation {
+                        camera: c,
+                        marker: m,
+                        pixel: [p[0] + e[0], p[1] + e[1]],
+                        sigma_px: None,
+                    });
                 }
             }
         }
@@ -788,5 +892,82 @@ mod tests {
         for (dof, q) in [(2, 13.816), (4, 18.467), (10, 29.588)] {
             assert!((chi2_quantile_999(dof) - q).abs() / q < 0.02, "{dof}: {}", chi2_quantile_999(dof));
         }
+    }
+
+    /// The polygon centroid against the centroid of the disc's image integrated by brute
+    /// force (ray-plane intersections on a 1/8 px grid), for a tilted sticker close enough
+    /// for perspective to move the centroid a visible fraction of a pixel.
+    #[test]
+    fn projected_disc_centroid_matches_integration() {
+        let camera = paper_camera();
+        let axis = camera.world_from_camera().rotation * Vector3::z();
+        let centre = camera.centre_in_world() + 0.4 * axis + Vector3::new(0.03, -0.02, 0.0);
+        // Tilted 60 degrees away from the line of sight.
+        let across = axis.cross(&Vector3::x()).normalize();
+        let normal = (-axis * 0.5 + across * 0.75f64.sqrt()).normalize();
+        let radius = 0.01;
+        let polygon = projected_disc_centroid(&camera, &centre, &normal, radius).unwrap();
+        let projected = camera.project(&centre).unwrap();
+        let (mut n, mut sx, mut sy) = (0.0, 0.0, 0.0);
+        let span = 140.0;
+        let steps = (2.0 * span * 8.0) as i32;
+        for i in 0..steps {
+            for j in 0..steps {
+                let q = Point2::new(
+                    projected.x - span + (f64::from(i) + 0.5) / 8.0,
+                    projected.y - span + (f64::from(j) + 0.5) / 8.0,
+                );
+                let Some((origin, dir)) = camera.ray_in_world(&q) else { continue };
+                let t = (centre - origin).dot(&normal) / dir.dot(&normal);
+                if t > 0.0 && (origin + dir.into_inner() * t - centre).norm() <= radius {
+                    n += 1.0;
+                    sx += q.x;
+                    sy += q.y;
+                }
+            }
+        }
+        let brute = Point2::new(sx / n, sy / n);
+        let offset = (polygon - projected).norm();
+        assert!(offset > 0.5, "perspective moves the centroid: {offset} px");
+        assert!((polygon - brute).norm() < 0.02, "polygon {polygon:?}, integrated {brute:?}, centre {projected:?}");
+    }
+
+    /// Blob centroids of the stickers (not projections of their centres) with the camera
+    /// close: modelled, the pose comes back exactly; ignored, it does not.
+    #[test]
+    fn disc_centroids_are_modelled() {
+        let arm = scorbot();
+        let truth = truth();
+        let camera = {
+            let c = paper_camera();
+            let frames = arm.link_frames(&truth.theta_rad);
+            let target = arm.marker_position(&frames, 1, truth.gap_m).unwrap();
+            // Half the paper's distance: the offsets grow with (r/Z)^2.
+            let shift = (target - c.centre_in_world()) * 0.5;
+            let pose = nalgebra::IsometryMatrix3::from_parts(
+                nalgebra::Translation3::from(c.centre_in_world().coords + shift),
+                c.world_from_camera().rotation,
+            );
+            Camera::new(*c.intrinsics(), Distortion::none(), c.resolution(), pose).unwrap()
+        };
+        let cameras = [camera];
+        let x: Vec<f64> = truth.theta_rad.iter().copied().chain([truth.gap_m]).collect();
+        let mut obs = observe(&arm, &cameras, &truth, &[]);
+        let offsets = disc_offsets(&arm, &cameras, &obs, &x);
+        let largest = offsets.iter().map(|o| o[0].hypot(o[1])).fold(0.0, f64::max);
+        assert!(largest > 0.3, "the discs' centroids sit off their centres: {offsets:?}");
+        for (o, d) in obs.iter_mut().zip(&offsets) {
+            o.pixel = [o.pixel[0] + d[0], o.pixel[1] + d[1]];
+        }
+        let params = SolveParams { pixel_sigma: 0.1, ..SolveParams::default() };
+        let error = |sol: &Solution| {
+            sol.joints.theta_rad.iter().zip(&truth.theta_rad).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max)
+        };
+        let modelled =
+            solve(&arm, &cameras, &obs, Some(&truth), &SolveParams { disc_centroids: true, ..params }).unwrap();
+        assert!(error(&modelled) < 1e-6, "{:?}", modelled.joints);
+        assert!(modelled.chi2 < 1e-6, "{}", modelled.chi2);
+        let ignored = solve(&arm, &cameras, &obs, Some(&truth), &params).unwrap();
+        assert!(error(&ignored) > 100.0 * error(&modelled).max(1e-9), "{:?}", ignored.joints);
     }
 }

@@ -211,25 +211,47 @@ pub fn run_report(seed: u64, cameras: usize) -> Result<String, ManipulatorError>
 }
 
 /// One rendered image sequence through the image path, and the same frames through the
-/// marker-pixel path with the detector's own scatter: per variable the two RMSEs, the largest
-/// error in reported standard deviations, the ambiguous frames.
+/// marker-pixel path with the detector's own scatter (per camera and marker): per variable
+/// the two RMSEs, the largest error in reported standard deviations, the ambiguous frames.
 struct ImageRun {
     frames: usize,
     solved: usize,
-    /// Per variable (theta1..theta5, gap): RMSE from images, from marker pixels (rad, m).
+    /// Per variable (theta1..theta5, gap): RMSE from images, from marker pixels over
+    /// [`MARKER_DRAWS`] noise draws (rad, m).
     rmse: Vec<(f64, f64)>,
-    /// The largest |error| / reported std (rescaled to the measured scatter) over the
-    /// determined variables of the image frames.
+    /// The largest |error| / reported std (rescaled to the noisiest sticker's measured
+    /// scatter) over the determined variables of the image frames.
     worst_z: f64,
     ambiguous: usize,
-    /// Detected centroids against the rendered ones, per axis (px).
+    /// Detected centroids against the rendered stickers' centroids, per axis, pooled over
+    /// the markers (px).
     scatter_px: f64,
 }
 
 /// The pixel noise the image runs are solved with (the image fixture's).
 const IMAGE_PIXEL_SIGMA: f64 = 0.3;
 
-/// Runs example `which` rendered in `cameras`, every `step`-th frame.
+/// Noise draws of the marker-pixel path per frame: its RMSE is then the expected one on those
+/// frames, not one draw's.
+const MARKER_DRAWS: u64 = 8;
+
+/// Phases of a sparse run (starting frames): beyond a few, they add run time, not
+/// information (a warm-started solve lands on the same optimum).
+const MAX_PHASES: usize = 3;
+
+/// One frame of an image run: its time, the truth, the rendered centres per camera and the
+/// image path's answer.
+struct ImageFrame {
+    timestamp_ns: i64,
+    theta: [f64; 5],
+    gap: f64,
+    centres: Vec<[Option<nalgebra::Point2<f64>>; 4]>,
+    answer: JointsFrameJson,
+}
+
+/// Runs example `which` rendered in `cameras`, every `step`-th frame, from the first
+/// [`MAX_PHASES`] phases in turn (a fresh session each, as a camera that starts at another
+/// frame): each frame solved `step` frames after the one before it.
 fn image_run(
     which: Example,
     cameras: &[ispace_core::Camera],
@@ -238,6 +260,7 @@ fn image_run(
 ) -> Result<ImageRun, ManipulatorError> {
     let g = fx::ScorbotGeometry::paper_estimate();
     let arm = scorbot();
+    let step = step.max(1);
     let mut setup = SetupJson::new(
         RobotJson::from_arm(&arm),
         cameras.iter().enumerate().map(|(k, c)| camera_json(c, k == 0)).collect(),
@@ -245,88 +268,123 @@ fn image_run(
     // As the image fixture states it; the reported deviations are rescaled to the measured
     // scatter below (they are proportional to the pixel noise).
     setup.pixel_sigma = Some(IMAGE_PIXEL_SIGMA);
-    let mut images = ManipulatorSession::new(setup.setup()?);
     let count = (fx::duration_s(which) * fx::FRAME_RATE_HZ + 1e-9).floor() as usize + 1;
-    let mut truth = Vec::new();
-    let mut from_images = Vec::new();
-    let mut centres = Vec::new();
-    let (mut scatter_sq, mut scatter_n) = (0.0, 0usize);
-    for k in (0..count).step_by(step.max(1)) {
-        let t = k as f64 / fx::FRAME_RATE_HZ;
-        let Some((theta, gap)) = fx::commanded_joints(&g, which, t) else { continue };
-        let views: Vec<fx::RenderedArm> = cameras
-            .iter()
-            .enumerate()
-            .map(|(c, camera)| fx::render(camera, &g, &theta, gap, seed + c as u64, k as u64))
-            .collect();
-        let timestamp_ns = (t * 1e9).round() as i64;
-        let seen: Vec<_> = views.iter().map(|v| v.centres).collect();
-        let pairs: Vec<(usize, RgbImage)> = views.into_iter().map(|v| v.image).enumerate().collect();
-        let (observations, notes) = images.detect(&pairs)?;
-        for o in &observations {
-            if let Some(Some(centre)) = seen.get(o.camera).map(|v| v[o.marker]) {
-                let (du, dv) = (o.pixel[0] - centre.x, o.pixel[1] - centre.y);
-                // A centroid taken from a distractor is the detector's failure, not scatter.
-                if du.hypot(dv) < 3.0 {
-                    scatter_sq += du * du + dv * dv;
-                    scatter_n += 2;
+    // Per (camera, marker, axis): the detector's squared error against the rendered
+    // sticker's centroid, and the count.
+    let markers_per_camera = arm.markers.len();
+    let mut scatter = vec![[(0.0, 0usize); 2]; cameras.len() * markers_per_camera];
+    let mut phases: Vec<Vec<ImageFrame>> = Vec::with_capacity(step);
+    for phase in 0..step.min(MAX_PHASES) {
+        let mut images = ManipulatorSession::new(setup.setup()?);
+        let mut frames = Vec::new();
+        for k in (phase..count).step_by(step) {
+            let t = k as f64 / fx::FRAME_RATE_HZ;
+            let Some((theta, gap)) = fx::commanded_joints(&g, which, t) else { continue };
+            let views: Vec<fx::RenderedArm> = cameras
+                .iter()
+                .enumerate()
+                .map(|(c, camera)| fx::render(camera, &g, &theta, gap, seed + c as u64, k as u64))
+                .collect();
+            let timestamp_ns = (t * 1e9).round() as i64;
+            let centres: Vec<_> = views.iter().map(|v| v.centres).collect();
+            let measurable: Vec<_> = views.iter().map(|v| v.centroids).collect();
+            let pairs: Vec<(usize, RgbImage)> = views.into_iter().map(|v| v.image).enumerate().collect();
+            let (observations, notes) = images.detect(&pairs)?;
+            for o in &observations {
+                if let Some(Some(centroid)) = measurable.get(o.camera).map(|v| v[o.marker]) {
+                    let error = [o.pixel[0] - centroid.x, o.pixel[1] - centroid.y];
+                    // A centroid taken from a distractor is the detector's failure, not scatter.
+                    if error[0].hypot(error[1]) < 3.0
+                        && let Some(cell) = scatter.get_mut(o.camera * markers_per_camera + o.marker)
+                    {
+                        for (axis, e) in cell.iter_mut().zip(error) {
+                            axis.0 += e * e;
+                            axis.1 += 1;
+                        }
+                    }
+                }
+            }
+            let answer = images.centroids(timestamp_ns, &observations, notes);
+            frames.push(ImageFrame { timestamp_ns, theta, gap, centres, answer });
+        }
+        phases.push(frames);
+    }
+    let (total_sq, total_n) = scatter.iter().flatten().fold((0.0, 0), |(s, n), c| (s + c.0, n + c.1));
+    let scatter_px = (total_sq / total_n.max(1) as f64).sqrt();
+    // A marker the detector never measured gets the pooled figure.
+    let marker_scatter: Vec<[f64; 2]> = scatter
+        .iter()
+        .map(|cell| cell.map(|(sq, n)| if n > 0 { (sq / n as f64).sqrt() } else { scatter_px }))
+        .collect();
+    // The reported deviations are for the stated pixel noise; the z-scores rescale them to
+    // the noisiest sticker's measured scatter (the pooled figure would hold every sticker to
+    // the best-measured ones).
+    let noisiest_px = marker_scatter.iter().flatten().copied().fold(scatter_px, f64::max);
+    let variables = arm.joint_count() + 1;
+    let value = |f: &JointsFrameJson, v: usize| -> Option<f64> {
+        let std = f.std.as_ref()?.get(v).copied().flatten()?;
+        let x = if v + 1 == variables { f.gap? } else { *f.theta.as_ref()?.get(v)? };
+        Some(x).filter(|_| std.is_finite())
+    };
+    // theta5 and the gap only where the gripper is open enough to show them (the report's
+    // rule for every other table).
+    let scored = |v: usize, gap: f64| v + 2 < variables || gap >= 0.02;
+    let truth_of = |f: &ImageFrame, v: usize| if v + 1 == variables { f.gap } else { f.theta[v] };
+    // The marker-pixel path on the same frames: the rendered centres with Gaussian noise of
+    // the detector's measured scatter on that marker in that camera along that axis (a
+    // sticker on clutter is measured less well than one on a plain face, and pooling would
+    // credit the marker path with the better one).
+    let mut marker_sums = vec![(0.0, 0usize); variables];
+    for draw in 0..MARKER_DRAWS {
+        for frames in &phases {
+            let mut markers = ManipulatorSession::new(setup.setup()?);
+            for f in frames {
+                let mut observations = Vec::new();
+                let frame_key = (f.timestamp_ns as u64) ^ (draw << 48);
+                for (camera, seen) in f.centres.iter().enumerate() {
+                    for (marker, centre) in seen.iter().enumerate() {
+                        let Some(centre) = centre else { continue };
+                        let (nu, nv) =
+                            fixtures::noise::gaussian_pair(seed ^ 0x5eed, frame_key, camera as u64, marker as u64, 2);
+                        let sigma = marker_scatter
+                            .get(camera * markers_per_camera + marker)
+                            .copied()
+                            .unwrap_or([scatter_px; 2]);
+                        let pixel = [centre.x + sigma[0] * f64::from(nu), centre.y + sigma[1] * f64::from(nv)];
+                        observations.push(MarkerObservation { camera, marker, pixel, sigma_px: None });
+                    }
+                }
+                let answer = markers.observations(f.timestamp_ns, &observations, Vec::new());
+                for (v, sum) in marker_sums.iter_mut().enumerate() {
+                    if let Some(b) = value(&answer, v).filter(|_| scored(v, f.gap)) {
+                        sum.0 += (b - truth_of(f, v)).powi(2);
+                        sum.1 += 1;
+                    }
                 }
             }
         }
-        from_images.push(images.observations(timestamp_ns, &observations, notes));
-        centres.push(seen);
-        truth.push((theta, gap));
     }
-    let scatter_px = (scatter_sq / scatter_n.max(1) as f64).sqrt();
-    // The marker-pixel path on the same frames: the rendered centres with Gaussian noise of
-    // the detector's measured scatter.
-    let mut markers = ManipulatorSession::new(setup.setup()?);
-    let mut from_markers = Vec::new();
-    for (k, (frame, per_camera)) in from_images.iter().zip(&centres).enumerate() {
-        let mut observations = Vec::new();
-        for (camera, seen) in per_camera.iter().enumerate() {
-            for (marker, centre) in seen.iter().enumerate() {
-                let Some(centre) = centre else { continue };
-                let (nu, nv) = fixtures::noise::gaussian_pair(seed ^ 0x5eed, k as u64, camera as u64, marker as u64, 2);
-                let pixel = [centre.x + scatter_px * f64::from(nu), centre.y + scatter_px * f64::from(nv)];
-                observations.push(MarkerObservation { camera, marker, pixel });
-            }
-        }
-        from_markers.push(markers.observations(frame.timestamp_ns, &observations, Vec::new()));
-    }
-    let variables = arm.joint_count() + 1;
-    let mut sums = vec![(0.0, 0.0, 0usize); variables];
+    let mut image_sums = vec![(0.0, 0usize); variables];
     let mut worst_z = 0.0f64;
-    for ((image, marker), (theta, gap)) in from_images.iter().zip(&from_markers).zip(&truth) {
-        let truth: Vec<f64> = theta.iter().copied().chain(std::iter::once(*gap)).collect();
-        let value = |f: &JointsFrameJson, v: usize| -> Option<f64> {
-            let std = f.std.as_ref()?.get(v).copied().flatten()?;
-            let x = if v + 1 == variables { f.gap? } else { *f.theta.as_ref()?.get(v)? };
-            Some(x).filter(|_| std.is_finite())
-        };
-        for v in 0..variables {
-            // theta5 and the gap only where the gripper is open enough to show them (the
-            // report's rule for every other table).
-            if v + 2 >= variables && *gap < 0.02 {
-                continue;
-            }
-            if let (Some(a), Some(b)) = (value(image, v), value(marker, v)) {
-                sums[v].0 += (a - truth[v]).powi(2);
-                sums[v].1 += (b - truth[v]).powi(2);
-                sums[v].2 += 1;
-            }
-            if let (Some(a), Some(Some(std))) = (value(image, v), image.std.as_ref().map(|s| s[v])) {
-                let std = std * scatter_px / IMAGE_PIXEL_SIGMA;
-                worst_z = worst_z.max((a - truth[v]).abs() / std.max(1e-12));
+    for f in phases.iter().flatten() {
+        for v in (0..variables).filter(|&v| scored(v, f.gap)) {
+            let Some(a) = value(&f.answer, v) else { continue };
+            let error = a - truth_of(f, v);
+            image_sums[v].0 += error * error;
+            image_sums[v].1 += 1;
+            if let Some(Some(std)) = f.answer.std.as_ref().map(|s| s[v]) {
+                let std = std * noisiest_px / IMAGE_PIXEL_SIGMA;
+                worst_z = worst_z.max(error.abs() / std.max(1e-12));
             }
         }
     }
+    let rms = |(sq, n): (f64, usize)| (sq / n.max(1) as f64).sqrt();
     Ok(ImageRun {
-        frames: truth.len(),
-        solved: from_images.iter().filter(|f| f.theta.is_some()).count(),
-        rmse: sums.iter().map(|&(a, b, n)| ((a / n.max(1) as f64).sqrt(), (b / n.max(1) as f64).sqrt())).collect(),
+        frames: phases.iter().map(Vec::len).sum(),
+        solved: phases.iter().flatten().filter(|f| f.answer.theta.is_some()).count(),
+        rmse: image_sums.iter().zip(&marker_sums).map(|(&a, &b)| (rms(a), rms(b))).collect(),
         worst_z,
-        ambiguous: from_images.iter().filter(|f| f.ambiguous == Some(true)).count(),
+        ambiguous: phases.iter().flatten().filter(|f| f.answer.ambiguous == Some(true)).count(),
         scatter_px,
     })
 }
@@ -338,7 +396,7 @@ pub fn image_report(seed: u64) -> Result<String, ManipulatorError> {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "images -> joints against marker pixels with the detector's scatter (RMSE deg, gap mm; ratio images / markers); theta5 and the gap scored while the gap >= 20 mm"
+        "images -> joints against marker pixels with the detector's scatter per camera, marker and axis (RMSE deg, gap mm; ratio images / markers, the markers' RMSE over {MARKER_DRAWS} noise draws); every frame scored once, solved `step` frames after the one before; theta5 and the gap scored while the gap >= 20 mm; scatter: the detector against the rendered stickers' centroids"
     );
     let _ = writeln!(
         out,

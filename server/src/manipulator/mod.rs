@@ -91,8 +91,10 @@ impl ManipulatorSession {
     /// Solves one frame of marker pixels.
     pub fn markers(&mut self, timestamp_ns: i64, markers: &MarkersJson) -> Result<JointsFrameJson, ManipulatorError> {
         let pixels = self.setup.marker_pixels(markers)?;
-        let observations: Vec<MarkerObservation> =
-            pixels.into_iter().map(|(camera, marker, pixel)| MarkerObservation { camera, marker, pixel }).collect();
+        let observations: Vec<MarkerObservation> = pixels
+            .into_iter()
+            .map(|(camera, marker, pixel)| MarkerObservation { camera, marker, pixel, sigma_px: None })
+            .collect();
         Ok(self.observations(timestamp_ns, &observations, Vec::new()))
     }
 
@@ -103,7 +105,22 @@ impl ManipulatorSession {
         images: &[(usize, RgbImage)],
     ) -> Result<JointsFrameJson, ManipulatorError> {
         let (observations, notes) = self.detect(images)?;
-        Ok(self.observations(timestamp_ns, &observations, notes))
+        Ok(self.centroids(timestamp_ns, &observations, notes))
+    }
+
+    /// Solves one frame of sticker centroids as [`detect`](Self::detect) measures them: the
+    /// markers are predicted at their projected discs' centroids.
+    pub fn centroids(
+        &mut self,
+        timestamp_ns: i64,
+        observations: &[MarkerObservation],
+        notes: Vec<String>,
+    ) -> JointsFrameJson {
+        let params = self.params;
+        self.params.disc_centroids = true;
+        let frame = self.observations(timestamp_ns, observations, notes);
+        self.params = params;
+        frame
     }
 
     /// Sticker detection in each camera's image: the expected sticker size from the marker's
@@ -156,15 +173,18 @@ impl ManipulatorSession {
                 let guess =
                     predicted.as_ref().and_then(|p| p.get(*camera_index)).and_then(|p| p.get(m)).copied().flatten();
                 let gate = radii[m].map_or(40.0, |r| 4.0 * r + 10.0);
-                let centre = match (detection, guess) {
-                    (MarkerDetection::Found { blob }, _) => Some(blob.centroid),
+                let blob = match (detection, guess) {
+                    (MarkerDetection::Found { blob }, _) => Some(*blob),
                     (MarkerDetection::Ambiguous { .. }, Some(g)) => detection.resolve(g, gate),
                     _ => None,
                 };
-                match (centre, detection) {
-                    (Some(pixel), _) => {
-                        observations.push(MarkerObservation { camera: *camera_index, marker: m, pixel })
-                    }
+                match (blob, detection) {
+                    (Some(blob), _) => observations.push(MarkerObservation {
+                        camera: *camera_index,
+                        marker: m,
+                        pixel: blob.centroid,
+                        sigma_px: Some(blob.centroid_sigma_px),
+                    }),
                     (None, MarkerDetection::Ambiguous { candidates }) => {
                         notes.push(format!(
                             "camera {camera_index}: {name} ambiguous ({} sticker-like regions)",
