@@ -209,6 +209,18 @@ impl Sequence {
         Ok(Self { root: self.root.clone(), streams, cameras })
     }
 
+    /// The `sensor.yaml` keys the format does not have (ignored), each with the cameras whose
+    /// file has it: one entry per key name, for one warning each.
+    pub fn ignored_sensor_keys(&self) -> std::collections::BTreeMap<String, Vec<String>> {
+        let mut out: std::collections::BTreeMap<String, Vec<String>> = std::collections::BTreeMap::new();
+        for stream in &self.streams {
+            for key in &stream.sensor.ignored_keys {
+                out.entry(key.clone()).or_default().push(stream.id.clone());
+            }
+        }
+        out
+    }
+
     /// The cameras, in sequence order.
     pub fn cameras(&self) -> &CameraArray {
         &self.cameras

@@ -3,9 +3,10 @@
 //! Keys follow EuRoC: `T_BS` (4x4 row-major; in this project the camera pose in the world,
 //! `X_world = T_BS X_cam`), `resolution [w, h]`, `camera_model: pinhole`,
 //! `intrinsics [fu, fv, cu, cv]`, `distortion_model: radial-tangential` (Kalibr's `radtan`
-//! is accepted too), `distortion_coefficients [k1, k2, p1, p2(, k3)]`, `rate_hz`. Unknown
-//! keys are ignored, so Kalibr and OpenCV exports load. Writing then reading gives back the
-//! same camera bit for bit.
+//! is accepted too), `distortion_coefficients [k1, k2, p1, p2(, k3)]`, `rate_hz`. Keys the
+//! format does not have are ignored and listed in [`SensorConfig::ignored_keys`], for the
+//! caller to warn about (once per key name) or to refuse in strict mode. Writing then
+//! reading gives back the same camera bit for bit.
 
 use ispace_core::{Camera, CameraError, Distortion, Intrinsics, Resolution, pose_from_matrix};
 use nalgebra::Matrix4;
@@ -26,6 +27,46 @@ pub struct SensorConfig {
     /// `input: masks` (ispace's key): the camera's frames are binary silhouettes from another
     /// segmenter, not images; `input: frames` or no key, images.
     pub masks: bool,
+    /// Keys of the file the format does not have (`T_BS.` before those inside `T_BS`),
+    /// sorted: ignored, not read.
+    pub ignored_keys: Vec<String>,
+}
+
+/// The keys `sensor.yaml` has, at the top level and inside `T_BS`.
+const KNOWN_KEYS: [&str; 10] = [
+    "sensor_type",
+    "comment",
+    "T_BS",
+    "rate_hz",
+    "resolution",
+    "camera_model",
+    "intrinsics",
+    "distortion_model",
+    "distortion_coefficients",
+    "input",
+];
+const KNOWN_MATRIX_KEYS: [&str; 3] = ["rows", "cols", "data"];
+
+/// The keys of a parsed `sensor.yaml` that the format does not have.
+fn unknown_keys(value: &yaml_serde::Value) -> Vec<String> {
+    let mut out = Vec::new();
+    let Some(map) = value.as_mapping() else { return out };
+    for (key, inner) in map {
+        let Some(key) = key.as_str() else { continue };
+        if !KNOWN_KEYS.contains(&key) {
+            out.push(key.to_owned());
+        } else if key == "T_BS"
+            && let Some(matrix) = inner.as_mapping()
+        {
+            for name in matrix.keys().filter_map(|k| k.as_str()) {
+                if !KNOWN_MATRIX_KEYS.contains(&name) {
+                    out.push(format!("T_BS.{name}"));
+                }
+            }
+        }
+    }
+    out.sort();
+    out
 }
 
 /// Why a `sensor.yaml` could not be used. Every variant names the file.
@@ -92,9 +133,12 @@ pub fn parse(text: &str, path: &Path) -> Result<SensorConfig, SensorYamlError> {
         Some(rest) => rest,
         None => text,
     };
-    let raw: RawSensor = yaml_serde::from_str(text)
-        .map_err(|e| SensorYamlError::Syntax { path: path.to_owned(), message: e.to_string() })?;
-    from_raw(raw).map_err(|source| SensorYamlError::Invalid { path: path.to_owned(), source })
+    let syntax = |e: yaml_serde::Error| SensorYamlError::Syntax { path: path.to_owned(), message: e.to_string() };
+    let value: yaml_serde::Value = yaml_serde::from_str(text).map_err(syntax)?;
+    let raw: RawSensor = yaml_serde::from_value(value.clone()).map_err(syntax)?;
+    let mut config = from_raw(raw).map_err(|source| SensorYamlError::Invalid { path: path.to_owned(), source })?;
+    config.ignored_keys = unknown_keys(&value);
+    Ok(config)
 }
 
 fn wrong_length(field: &str, expected: &str, found: usize) -> CameraError {
@@ -163,7 +207,7 @@ fn from_raw(raw: RawSensor) -> Result<SensorConfig, CameraError> {
             });
         }
     };
-    Ok(SensorConfig { camera, rate_hz: raw.rate_hz, comment: raw.comment, masks })
+    Ok(SensorConfig { camera, rate_hz: raw.rate_hz, comment: raw.comment, masks, ignored_keys: Vec::new() })
 }
 
 /// Formats a number so that parsing it gives back the same `f64` (Rust's shortest
@@ -293,8 +337,13 @@ distortion_coefficients: [-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05]
             pose,
         )
         .unwrap();
-        let config =
-            SensorConfig { camera, rate_hz: Some(14.999), comment: Some("a \"quoted\" \\ name".into()), masks: true };
+        let config = SensorConfig {
+            camera,
+            rate_hz: Some(14.999),
+            comment: Some("a \"quoted\" \\ name".into()),
+            masks: true,
+            ignored_keys: Vec::new(),
+        };
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("sensor.yaml");
         write(&path, &config).unwrap();
@@ -309,6 +358,17 @@ distortion_coefficients: [-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05]
         assert!(!parse_str(&format!("{EUROC_CAM0}\ninput: frames\n")).unwrap().masks);
         let error = parse_str(&format!("{EUROC_CAM0}\ninput: depth\n")).unwrap_err().to_string();
         assert!(error.contains("input") && error.contains("depth"), "{error}");
+    }
+
+    /// Keys written by other tools are read past and named, at the top level and in `T_BS`;
+    /// the EuRoC file itself has none.
+    #[test]
+    fn unknown_keys_are_ignored_and_named() {
+        assert!(parse_str(EUROC_CAM0).unwrap().ignored_keys.is_empty());
+        let text = EUROC_CAM0.replace("  cols: 4\n", "  cols: 4\n  dt: d\n");
+        let config = parse_str(&format!("{text}\ncamera_name: left\ntimeshift_cam_imu: 0.01\n")).unwrap();
+        assert_eq!(config.ignored_keys, ["T_BS.dt", "camera_name", "timeshift_cam_imu"]);
+        assert_eq!(config.camera, parse_str(EUROC_CAM0).unwrap().camera);
     }
 
     #[test]

@@ -24,7 +24,13 @@ fn sensors(scene: &Scene) -> Vec<(String, SensorConfig)> {
         .map(|(id, c)| {
             (
                 id.to_owned(),
-                SensorConfig { camera: c.clone(), rate_hz: Some(scene.rate_hz), comment: None, masks: false },
+                SensorConfig {
+                    camera: c.clone(),
+                    rate_hz: Some(scene.rate_hz),
+                    comment: None,
+                    masks: false,
+                    ignored_keys: Vec::new(),
+                },
             )
         })
         .collect()

@@ -210,6 +210,9 @@ struct CameraView {
 struct LiveCameras {
     cameras: CameraArray,
     mask_cameras: Vec<String>,
+    /// Keys of the cameras' objects the `sensor.yaml` format does not have (ignored), each
+    /// with the cameras that have it.
+    ignored_keys: std::collections::BTreeMap<String, Vec<String>>,
 }
 
 impl LiveCameras {

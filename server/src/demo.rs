@@ -18,6 +18,7 @@ pub fn cameras_json(scene: &Scene) -> serde_json::Value {
                 rate_hz: Some(scene.rate_hz),
                 comment: None,
                 masks: false,
+                ignored_keys: Vec::new(),
             };
             serde_json::to_value(crate::api::CameraJson::from_sensor(id, &config)).unwrap_or_default()
         })

@@ -46,7 +46,13 @@ pub fn write_fixture(
             let comment = Some(format!("ispace fixture {} camera {id}", scene.preset));
             (
                 id.to_owned(),
-                SensorConfig { camera: camera.clone(), rate_hz: Some(scene.rate_hz), comment, masks: false },
+                SensorConfig {
+                    camera: camera.clone(),
+                    rate_hz: Some(scene.rate_hz),
+                    comment,
+                    masks: false,
+                    ignored_keys: Vec::new(),
+                },
             )
         })
         .collect();

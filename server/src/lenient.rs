@@ -99,6 +99,20 @@ fn unknown_keys(input: &Value, known: &Value, path: &str, ignored: &mut IgnoredF
     }
 }
 
+/// One warning per `sensor.yaml` key the format does not have, naming the cameras whose file
+/// has it (`keys`: key name to camera ids); in strict mode, a refusal naming them all.
+pub fn sensor_key_warnings(keys: &BTreeMap<String, Vec<String>>, strict: bool) -> Result<Vec<String>, LenientError> {
+    if strict && !keys.is_empty() {
+        return Err(LenientError::Unknown(
+            keys.iter().map(|(key, cameras)| format!("{key} (sensor.yaml of {})", cameras.join(", "))).collect(),
+        ));
+    }
+    Ok(keys
+        .iter()
+        .map(|(key, cameras)| format!("unknown key `{key}` ignored (sensor.yaml of {})", cameras.join(", ")))
+        .collect())
+}
+
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used)]

@@ -22,8 +22,9 @@ use commands::{bench::*, calibrate::*, fixture::*, hull::*, locate::*, manipulat
 struct Cli {
     #[command(subcommand)]
     command: Command,
-    /// Refuse JSON inputs (manipulator, onboard and landmark files) with fields their format
-    /// does not have, instead of ignoring them with one warning per field name.
+    /// Refuse inputs written by others (manipulator, onboard and landmark JSON; camera
+    /// sensor.yaml files) with fields their format does not have, instead of ignoring them
+    /// with one warning per field name.
     #[arg(long, global = true)]
     strict: bool,
 }
@@ -94,6 +95,18 @@ fn read_json<T: serde::de::DeserializeOwned + serde::Serialize>(path: &Path, str
     Ok(value)
 }
 
+/// Opens a sequence folder; `sensor.yaml` keys the format does not have are ignored with one
+/// warning per key name, or refused with `--strict`.
+pub(crate) fn open_sequence(path: &Path, strict: bool) -> Result<Sequence> {
+    let sequence = Sequence::open(path)?;
+    let warnings = ispace::lenient::sensor_key_warnings(&sequence.ignored_sensor_keys(), strict)
+        .with_context(|| format!("{}", path.display()))?;
+    for warning in warnings {
+        eprintln!("warning: {}: {warning}", path.display());
+    }
+    Ok(sequence)
+}
+
 fn warn_ignored(path: &Path, ignored: &ispace::lenient::IgnoredFields) {
     for warning in ignored.warnings() {
         eprintln!("warning: {}: {warning}", path.display());
@@ -104,14 +117,14 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Fixture(args) => fixture(args),
-        Command::Hull(args) => hull(args),
-        Command::Locate(args) => locate(args),
+        Command::Hull(args) => hull(args, cli.strict),
+        Command::Locate(args) => locate(args, cli.strict),
         Command::Serve(args) => serve(args),
         Command::Demo(args) => demo(args),
-        Command::Post(args) => post(args),
+        Command::Post(args) => post(args, cli.strict),
         Command::Load(args) => load(args),
-        Command::Replay(args) => replay(args),
-        Command::Bench(args) => bench(args),
+        Command::Replay(args) => replay(args, cli.strict),
+        Command::Bench(args) => bench(args, cli.strict),
         Command::Calibrate(args) => calibrate(args, cli.strict),
         Command::Onboard(args) => onboard(args, cli.strict),
         Command::OnboardBench(args) => onboard_bench(args),

@@ -161,6 +161,20 @@ fn bad_requests_get_problems_and_the_server_keeps_serving() {
     assert_eq!(put(&camera("-5", "1")), 422);
     assert_eq!(put(&camera("500", "1")), 200);
     assert_eq!(client.get("/cameras").unwrap()["cameras"][0]["id"], "cam0");
+    // Keys another tool wrote are kept, ignored, and named once each in the answer.
+    let extra =
+        camera("500", "1").replace(r#""id": "cam0","#, r#""id": "cam0", "camera_name": "left", "rostopic": "/cam0","#);
+    let answer: serde_json::Value = ureq::put(&format!("{}/api/v1/cameras", server.url))
+        .header("Content-Type", "application/json")
+        .send(extra.as_str())
+        .unwrap()
+        .body_mut()
+        .read_json()
+        .unwrap();
+    let warnings: Vec<&str> = answer["warnings"].as_array().unwrap().iter().filter_map(|w| w.as_str()).collect();
+    assert_eq!(warnings.len(), 2, "{answer}");
+    assert!(warnings.iter().any(|w| w.contains("`camera_name`") && w.contains("cam0")), "{answer}");
+    assert_eq!(answer["cameras"][0]["id"], "cam0");
 
     // Hostile and broken archives.
     let raw_tar = |name: &str, kind: tar::EntryType, data: &[u8]| -> Vec<u8> {
@@ -576,6 +590,17 @@ fn the_post_command_uploads_follows_the_job_and_prints_the_errors() {
         .output()
         .unwrap();
     assert!(!output.status.success());
+    // A sensor.yaml key another tool wrote: `--strict` refuses the folder before sending,
+    // naming the key and the camera.
+    let yaml = seq.join("cam0").join("sensor.yaml");
+    let text = std::fs::read_to_string(&yaml).unwrap();
+    std::fs::write(&yaml, format!("{text}camera_name: left\n")).unwrap();
+    let output = Command::new(env!("CARGO_BIN_EXE_ispace"))
+        .args(["--strict", "post", seq.to_str().unwrap(), "--server", &server.url, "--token", "t0k"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success() && stderr.contains("camera_name") && stderr.contains("cam0"), "{stderr}");
     assert_eq!(server.client(None).get("/sequences").unwrap().as_array().unwrap().len(), 1);
 }
 

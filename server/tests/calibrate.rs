@@ -48,6 +48,7 @@ fn calibrates_a_fixture_camera_from_a_wrong_starting_file() {
         rate_hz: Some(15.0),
         comment: Some("cam1".into()),
         masks: false,
+        ignored_keys: Vec::new(),
     };
     let yaml = dir.path().join("sensor.yaml");
     sensor_yaml::write(&yaml, &input).unwrap();
@@ -64,14 +65,49 @@ fn calibrates_a_fixture_camera_from_a_wrong_starting_file() {
     assert_eq!(calibrated.rate_hz, Some(15.0));
 }
 
+/// A sensor.yaml written by another tool (Kalibr's `camera_name`, a `timeshift_cam_imu`)
+/// loads with one warning per key it does not know; `--strict` refuses it, naming them.
+#[test]
+fn unknown_sensor_keys_are_warned_about_or_refused() {
+    let scene = Scene::preset(Preset::Single, &SceneConfig::default()).unwrap();
+    let truth = scene.cameras.cameras()[0].clone();
+    let dir = tempfile::tempdir().unwrap();
+    let yaml = dir.path().join("sensor.yaml");
+    let config =
+        SensorConfig { camera: truth.clone(), rate_hz: None, comment: None, masks: false, ignored_keys: Vec::new() };
+    let text = format!("{}camera_name: left\ntimeshift_cam_imu: 0.002\n", sensor_yaml::to_string(&config));
+    std::fs::write(&yaml, text).unwrap();
+    let json = dir.path().join("landmarks.json");
+    std::fs::write(&json, landmarks_json(&truth, 12)).unwrap();
+    let out = dir.path().join("calibrated.yaml");
+    let args = [json.as_os_str(), "--camera".as_ref(), yaml.as_os_str(), "--out".as_ref(), out.as_os_str()];
+    let output = run(&args);
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "{stderr}");
+    for key in ["camera_name", "timeshift_cam_imu"] {
+        assert_eq!(stderr.matches(&format!("unknown key `{key}` ignored")).count(), 1, "{stderr}");
+    }
+    // What is written is the format's own keys only.
+    assert!(sensor_yaml::read(&out).unwrap().ignored_keys.is_empty());
+    std::fs::remove_file(&out).unwrap();
+    let strict =
+        Command::new(env!("CARGO_BIN_EXE_ispace")).args(["--strict", "calibrate"]).args(args).output().unwrap();
+    let stderr = String::from_utf8_lossy(&strict.stderr);
+    assert!(!strict.status.success() && stderr.contains("camera_name") && stderr.contains("strict"), "{stderr}");
+    assert!(!out.exists(), "nothing written when refused");
+}
+
 #[test]
 fn bad_landmark_files_are_errors_naming_the_file() {
     let scene = Scene::preset(Preset::Single, &SceneConfig::default()).unwrap();
     let truth = scene.cameras.cameras()[0].clone();
     let dir = tempfile::tempdir().unwrap();
     let yaml = dir.path().join("sensor.yaml");
-    sensor_yaml::write(&yaml, &SensorConfig { camera: truth.clone(), rate_hz: None, comment: None, masks: false })
-        .unwrap();
+    sensor_yaml::write(
+        &yaml,
+        &SensorConfig { camera: truth.clone(), rate_hz: None, comment: None, masks: false, ignored_keys: Vec::new() },
+    )
+    .unwrap();
     let out = dir.path().join("out.yaml");
     let json = dir.path().join("few.json");
     std::fs::write(&json, landmarks_json(&truth, 5)).unwrap();

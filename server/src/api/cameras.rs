@@ -114,13 +114,22 @@ pub(super) async fn put_cameras(
     let parsed: CamerasJson = serde_json::from_slice(&body)
         .map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("not a camera array: {e}")))?;
     let live = live_cameras(&parsed).map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, e))?;
+    let warnings = crate::lenient::sensor_key_warnings(&live.ignored_keys, false)
+        .map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, e.to_string()))?;
     let json = serde_json::to_string(&parsed).map_err(Problem::internal)?;
     state.lock_store()?.put_cameras(&json)?;
     if let Ok(mut cameras) = state.cameras.write() {
         *cameras = Some(live.cameras.clone());
     }
     let _ = state.live.send(LiveMessage::Cameras(live));
-    Ok((StatusCode::OK, [(header::CONTENT_TYPE, "application/json")], json).into_response())
+    // The array as stored, with one warning per ignored key name when there are any.
+    let answer = if warnings.is_empty() {
+        json
+    } else {
+        let value = serde_json::to_value(&parsed).map_err(Problem::internal)?;
+        super::with_warnings(value, warnings).to_string()
+    };
+    Ok((StatusCode::OK, [(header::CONTENT_TYPE, "application/json")], answer).into_response())
 }
 
 /// A camera pose as the `T_BS` key of `sensor.yaml` (4x4 row-major, camera to world).
@@ -206,6 +215,7 @@ pub(super) fn live_cameras(parsed: &CamerasJson) -> Result<LiveCameras, String> 
         return Err("the camera array is empty".into());
     }
     let (mut cameras, mut mask_cameras) = (Vec::new(), Vec::new());
+    let mut ignored_keys: std::collections::BTreeMap<String, Vec<String>> = std::collections::BTreeMap::new();
     for camera in &parsed.cameras {
         // JSON is YAML: the sensor.yaml reader validates every key (NaN, focal, T_BS, ...).
         let text = serde_json::Value::Object(camera.sensor.clone()).to_string();
@@ -214,8 +224,11 @@ pub(super) fn live_cameras(parsed: &CamerasJson) -> Result<LiveCameras, String> 
         if config.masks {
             mask_cameras.push(camera.id.clone());
         }
+        for key in config.ignored_keys {
+            ignored_keys.entry(key).or_default().push(camera.id.clone());
+        }
         cameras.push((camera.id.clone(), config.camera));
     }
     let cameras = CameraArray::new(cameras).map_err(|e| e.to_string())?;
-    Ok(LiveCameras { cameras, mask_cameras })
+    Ok(LiveCameras { cameras, mask_cameras, ignored_keys })
 }

@@ -10,8 +10,8 @@ pub(crate) struct BenchArgs {
     training: TrainingArgs,
 }
 
-pub(crate) fn bench(args: BenchArgs) -> Result<()> {
-    let (sequence, run) = hull_run(&args.sequence, &args.training, None)?;
+pub(crate) fn bench(args: BenchArgs, strict: bool) -> Result<()> {
+    let (sequence, run) = hull_run(&args.sequence, &args.training, None, strict)?;
     // Pipeline work only: set-up, decoding and processing, not the scoring against truth.
     let wall = run.setup + run.processing;
     let n = run.times.len().max(1) as f64;

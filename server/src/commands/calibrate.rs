@@ -19,6 +19,10 @@ pub(crate) fn calibrate(args: CalibrateArgs, strict: bool) -> Result<()> {
     let input: LandmarksJson = read_json(&args.landmarks, strict)
         .with_context(|| format!("{}: not a landmarks file", args.landmarks.display()))?;
     let mut sensor = formats::sensor_yaml::read(&args.camera)?;
+    let keys = sensor.ignored_keys.iter().map(|k| (k.clone(), vec![args.camera.display().to_string()])).collect();
+    for warning in ispace::lenient::sensor_key_warnings(&keys, strict)? {
+        eprintln!("warning: {warning}");
+    }
     let (camera, estimate) =
         calibrate(&sensor.camera, &input).map_err(|e| anyhow::anyhow!("{}: {e}", args.landmarks.display()))?;
     sensor.camera = camera;

@@ -80,8 +80,9 @@ pub(crate) fn hull_run(
     sequence_dir: &Path,
     training: &TrainingArgs,
     debug_dir: Option<&Path>,
+    strict: bool,
 ) -> Result<(Sequence, HullRun)> {
-    let recording = Recording::with_clip(Sequence::open(sequence_dir)?, training.background.as_deref())?;
+    let recording = Recording::with_clip(crate::open_sequence(sequence_dir, strict)?, training.background.as_deref())?;
     let total = recording.sequence.frame_sets().len();
     let bar = progress_bar(total as u64, "hull");
     let run =
@@ -126,8 +127,8 @@ pub(crate) fn print_scores(run: &HullRun) {
     }
 }
 
-pub(crate) fn hull(args: HullArgs) -> Result<()> {
-    let (sequence, run) = hull_run(&args.sequence, &args.training, args.debug_dir.as_deref())?;
+pub(crate) fn hull(args: HullArgs, strict: bool) -> Result<()> {
+    let (sequence, run) = hull_run(&args.sequence, &args.training, args.debug_dir.as_deref(), strict)?;
     let json = serde_json::to_vec_pretty(&HullJson { frames: run.frames.clone() })?;
     write_atomically(&args.out, &json)?;
     let found: usize = run.frames.iter().map(|f| f.candidates.len()).sum();

@@ -30,11 +30,11 @@ pub(crate) struct LocateArgs {
     causal: bool,
 }
 
-pub(crate) fn locate(args: LocateArgs) -> Result<()> {
+pub(crate) fn locate(args: LocateArgs, strict: bool) -> Result<()> {
     use ispace::offline::{Recording, run_locate};
     use pipeline::locate::LocateParams;
     let started = Instant::now();
-    let mut sequence = Sequence::open(&args.sequence)?;
+    let mut sequence = crate::open_sequence(&args.sequence, strict)?;
     if let Some(ids) = &args.cameras {
         sequence = sequence.with_cameras(ids)?;
     }

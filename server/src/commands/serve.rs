@@ -173,10 +173,10 @@ pub(crate) fn load(args: LoadArgs) -> Result<()> {
     Ok(())
 }
 
-pub(crate) fn post(args: PostArgs) -> Result<()> {
+pub(crate) fn post(args: PostArgs, strict: bool) -> Result<()> {
     use ispace::client::Client;
     // Refuse a folder that is not a sequence before sending anything.
-    let sequence = Sequence::open(&args.sequence)?;
+    let sequence = crate::open_sequence(&args.sequence, strict)?;
     let total: u64 = sequence
         .streams()
         .iter()
@@ -187,7 +187,8 @@ pub(crate) fn post(args: PostArgs) -> Result<()> {
     let client = Client::new(&args.server, args.token);
     let clip_bytes: u64 = match &args.background {
         Some(clip) => {
-            let clip = Sequence::open(clip).with_context(|| format!("background clip {}", clip.display()))?;
+            let clip =
+                crate::open_sequence(clip, strict).with_context(|| format!("background clip {}", clip.display()))?;
             clip.streams()
                 .iter()
                 .flat_map(|s| s.frames.iter())
@@ -268,9 +269,9 @@ pub(crate) struct ReplayArgs {
     token: Option<String>,
 }
 
-pub(crate) fn replay(args: ReplayArgs) -> Result<()> {
+pub(crate) fn replay(args: ReplayArgs, strict: bool) -> Result<()> {
     use ispace::client::Client;
-    let sequence = Sequence::open(&args.sequence)?;
+    let sequence = crate::open_sequence(&args.sequence, strict)?;
     let total = sequence.frame_sets().len();
     let client = Client::new(&args.server, args.token.clone());
     let bar = progress_bar(total as u64, "replay");
