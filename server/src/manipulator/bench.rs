@@ -226,6 +226,8 @@ struct ImageRun {
     /// Detected centroids against the rendered stickers' centroids, per axis, pooled over
     /// the markers (px).
     scatter_px: f64,
+    /// Stickers in view that the detector did not find (or took from a distractor).
+    missed: usize,
 }
 
 /// The pixel noise the image runs are solved with (the image fixture's).
@@ -239,13 +241,13 @@ const MARKER_DRAWS: u64 = 8;
 /// information (a warm-started solve lands on the same optimum).
 const MAX_PHASES: usize = 3;
 
-/// One frame of an image run: its time, the truth, the rendered centres per camera and the
-/// image path's answer.
+/// One frame of an image run: its time, the truth, the rendered centres of the stickers the
+/// detector found (per camera; the others `None`) and the image path's answer.
 struct ImageFrame {
     timestamp_ns: i64,
     theta: [f64; 5],
     gap: f64,
-    centres: Vec<[Option<nalgebra::Point2<f64>>; 4]>,
+    found: Vec<[Option<nalgebra::Point2<f64>>; 4]>,
     answer: JointsFrameJson,
 }
 
@@ -274,6 +276,7 @@ fn image_run(
     let markers_per_camera = arm.markers.len();
     let mut scatter = vec![[(0.0, 0usize); 2]; cameras.len() * markers_per_camera];
     let mut phases: Vec<Vec<ImageFrame>> = Vec::with_capacity(step);
+    let mut missed = 0;
     for phase in 0..step.min(MAX_PHASES) {
         let mut images = ManipulatorSession::new(setup.setup()?);
         let mut frames = Vec::new();
@@ -290,6 +293,7 @@ fn image_run(
             let measurable: Vec<_> = views.iter().map(|v| v.centroids).collect();
             let pairs: Vec<(usize, RgbImage)> = views.into_iter().map(|v| v.image).enumerate().collect();
             let (observations, notes) = images.detect(&pairs)?;
+            let mut found = vec![[None; 4]; cameras.len()];
             for o in &observations {
                 if let Some(Some(centroid)) = measurable.get(o.camera).map(|v| v[o.marker]) {
                     let error = [o.pixel[0] - centroid.x, o.pixel[1] - centroid.y];
@@ -301,11 +305,13 @@ fn image_run(
                             axis.0 += e * e;
                             axis.1 += 1;
                         }
+                        found[o.camera][o.marker] = centres[o.camera][o.marker];
                     }
                 }
             }
+            missed += centres.iter().flatten().flatten().count() - found.iter().flatten().flatten().count();
             let answer = images.centroids(timestamp_ns, &observations, notes);
-            frames.push(ImageFrame { timestamp_ns, theta, gap, centres, answer });
+            frames.push(ImageFrame { timestamp_ns, theta, gap, found, answer });
         }
         phases.push(frames);
     }
@@ -330,10 +336,11 @@ fn image_run(
     // rule for every other table).
     let scored = |v: usize, gap: f64| v + 2 < variables || gap >= 0.02;
     let truth_of = |f: &ImageFrame, v: usize| if v + 1 == variables { f.gap } else { f.theta[v] };
-    // The marker-pixel path on the same frames: the rendered centres with Gaussian noise of
-    // the detector's measured scatter on that marker in that camera along that axis (a
-    // sticker on clutter is measured less well than one on a plain face, and pooling would
-    // credit the marker path with the better one).
+    // The marker-pixel path on the same frames and stickers (those the detector found: one
+    // lying on a poster of its own colour is not there to be measured): the rendered centres
+    // with Gaussian noise of the detector's measured scatter on that marker in that camera
+    // along that axis (a sticker on clutter is measured less well than one on a plain face,
+    // and pooling would credit the marker path with the better one).
     let mut marker_sums = vec![(0.0, 0usize); variables];
     for draw in 0..MARKER_DRAWS {
         for frames in &phases {
@@ -341,7 +348,7 @@ fn image_run(
             for f in frames {
                 let mut observations = Vec::new();
                 let frame_key = (f.timestamp_ns as u64) ^ (draw << 48);
-                for (camera, seen) in f.centres.iter().enumerate() {
+                for (camera, seen) in f.found.iter().enumerate() {
                     for (marker, centre) in seen.iter().enumerate() {
                         let Some(centre) = centre else { continue };
                         let (nu, nv) =
@@ -386,6 +393,7 @@ fn image_run(
         worst_z,
         ambiguous: phases.iter().flatten().filter(|f| f.answer.ambiguous == Some(true)).count(),
         scatter_px,
+        missed,
     })
 }
 
@@ -396,11 +404,11 @@ pub fn image_report(seed: u64) -> Result<String, ManipulatorError> {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "images -> joints against marker pixels with the detector's scatter per camera, marker and axis (RMSE deg, gap mm; ratio images / markers, the markers' RMSE over {MARKER_DRAWS} noise draws); every frame scored once, solved `step` frames after the one before; theta5 and the gap scored while the gap >= 20 mm; scatter: the detector against the rendered stickers' centroids"
+        "images -> joints against marker pixels with the detector's scatter per camera, marker and axis (RMSE deg, gap mm; ratio images / markers, the markers' RMSE over {MARKER_DRAWS} noise draws); the marker path gets the stickers the detector found (missed: in view, not found); every frame scored once, solved `step` frames after the one before; theta5 and the gap scored while the gap >= 20 mm; scatter: the detector against the rendered stickers' centroids"
     );
     let _ = writeln!(
         out,
-        "example cams step frames solved scatter |  theta1        theta2        theta3        theta4        theta5        gap          | worst z  ambiguous"
+        "example cams step frames solved scatter missed |  theta1        theta2        theta3        theta4        theta5        gap          | worst z  ambiguous"
     );
     let one = [fx::paper_camera(0.25)];
     let two = [fx::paper_camera(0.25), fx::side_camera()];
@@ -419,13 +427,14 @@ pub fn image_report(seed: u64) -> Result<String, ManipulatorError> {
                 .collect();
             let _ = writeln!(
                 out,
-                "{:>7} {:>4} {:>4} {:>6} {:>6} {:>5.3}px | {} | {:>7.1}  {:>9}   ({:.1} s)",
+                "{:>7} {:>4} {:>4} {:>6} {:>6} {:>5.3}px {:>6} | {} | {:>7.1}  {:>9}   ({:.1} s)",
                 k + 1,
                 cameras.len(),
                 step,
                 run.frames,
                 run.solved,
                 run.scatter_px,
+                run.missed,
                 cells.join("  "),
                 run.worst_z,
                 run.ambiguous,
