@@ -204,7 +204,8 @@ const RIM_PX: i64 = 2;
 /// the line from its own local background (the first pixel outward beyond the region, along
 /// the ray from the centroid) to the sticker's colour (the interior's mean):
 /// `a = (p - bg)·(c - bg) / |c - bg|²`, clamped to [0, 1]. Where that model does not hold the
-/// pixel counts as the colour threshold says, with the variance of a coverage known only to
+/// pixel is read against the rim's mean background instead, and where that fails too it
+/// counts as the colour threshold says; both with the variance of a coverage known only to
 /// lie in [0, 1]. Also returns the centroid's standard deviation per axis: each rim pixel's
 /// coverage variance times its squared distance from the centroid, over the squared area.
 fn coverage_centroid(
@@ -274,11 +275,12 @@ fn coverage_centroid(
     let noise = (scatter / (3 * count) as f64).sqrt();
     let off_line = (4.0 * std::f64::consts::SQRT_2 * noise + 2.0).powi(2);
     let (mx, my) = (centroid[0], centroid[1]);
-    // A rim pixel's coverage against its own background: the first pixel outward beyond the
-    // region along the ray from the centroid, with the coverage's variance. `None` where the mixing model does not hold (no
-    // background in reach, too little contrast, a colour off the line between the two: a
-    // neighbouring sticker or an edge of the scene in the rim).
-    let rim_coverage = |p: [f64; 3], x: i64, y: i64| -> Option<(f64, f64)> {
+    // A rim pixel's coverage against its own background (the first pixel outward beyond the
+    // region along the ray from the centroid), the coverage's variance and that background.
+    // `None` where the mixing model does not hold (no background in reach, too little
+    // contrast, a colour off the line between the two: a neighbouring sticker or an edge of
+    // the scene in the rim).
+    let rim_coverage = |p: [f64; 3], x: i64, y: i64| -> Option<(f64, f64, [f64; 3])> {
         let (dx, dy) = (x as f64 - mx, y as f64 - my);
         let len = dx.hypot(dy);
         if len <= 0.5 {
@@ -304,32 +306,56 @@ fn coverage_centroid(
         let a = (0..3).map(|k| (p[k] - background[k]) * d[k]).sum::<f64>() / contrast;
         let residual = (0..3).map(|k| (p[k] - background[k] - a * d[k]).powi(2)).sum::<f64>();
         // The coverage's variance: the pixel's and the background's noise along the line.
-        (residual <= off_line).then_some((a.clamp(0.0, 1.0), 2.0 * noise * noise / contrast))
+        (residual <= off_line).then_some((a.clamp(0.0, 1.0), 2.0 * noise * noise / contrast, background))
     };
+    // The rim's pixels with their coverage where their own background explains them; the
+    // others are tried against the rim's mean background, and last counted as the threshold
+    // says (a coverage known only to lie in [0, 1]).
+    let mut pixels = Vec::new();
+    let (mut mean_bg, mut backgrounds) = ([0.0; 3], 0usize);
     let (mut sa, mut sx, mut sy) = (0.0, 0.0, 0.0);
-    // Per rim pixel: position and coverage variance, for the centroid's own.
-    let mut rim = Vec::new();
     for y in 0..h {
         for x in 0..w {
             let i = index(x, y);
             if !near[i] {
                 continue;
             }
-            let a = if interior[i] && inside(x, y) {
-                1.0
-            } else {
-                let Some(p) = colour(x, y) else { continue };
-                let (a, variance) = match rim_coverage(p, x, y) {
-                    Some((a, variance)) => (a, variance),
-                    None => (if inside(x, y) && range.contains(p.map(|v| v as u8)) { 1.0 } else { 0.0 }, 1.0 / 12.0),
-                };
-                rim.push((x as f64, y as f64, variance));
-                a
-            };
-            sa += a;
-            sx += a * x as f64;
-            sy += a * y as f64;
+            if interior[i] && inside(x, y) {
+                sa += 1.0;
+                sx += x as f64;
+                sy += y as f64;
+                continue;
+            }
+            let Some(p) = colour(x, y) else { continue };
+            let found = rim_coverage(p, x, y);
+            if let Some((_, _, bg)) = found {
+                for k in 0..3 {
+                    mean_bg[k] += bg[k];
+                }
+                backgrounds += 1;
+            }
+            pixels.push((x, y, p, found.map(|(a, v, _)| (a, v))));
         }
+    }
+    let mean_bg = mean_bg.map(|v| v / backgrounds.max(1) as f64);
+    let d: [f64; 3] = std::array::from_fn(|k| sticker[k] - mean_bg[k]);
+    let contrast = d.iter().map(|v| v * v).sum::<f64>();
+    let mut rim = Vec::with_capacity(pixels.len());
+    for (x, y, p, found) in pixels {
+        let (a, variance) = found
+            .or_else(|| {
+                if backgrounds == 0 || contrast < 100.0 {
+                    return None;
+                }
+                let a = (0..3).map(|k| (p[k] - mean_bg[k]) * d[k]).sum::<f64>() / contrast;
+                let residual = (0..3).map(|k| (p[k] - mean_bg[k] - a * d[k]).powi(2)).sum::<f64>();
+                (residual <= off_line).then_some((a.clamp(0.0, 1.0), 1.0 / 12.0))
+            })
+            .unwrap_or((if inside(x, y) && range.contains(p.map(|v| v as u8)) { 1.0 } else { 0.0 }, 1.0 / 12.0));
+        rim.push((x as f64, y as f64, variance));
+        sa += a;
+        sx += a * x as f64;
+        sy += a * y as f64;
     }
     if sa <= 0.0 {
         return None;
