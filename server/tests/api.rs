@@ -99,7 +99,16 @@ fn a_posted_sequence_is_processed_and_matches_its_ground_truth() {
     let server = Server::start(&dir.path().join("data"), &[]);
     let client = server.client(None);
     assert_eq!(client.get("/health").unwrap()["status"], "ok");
+    // A key another tool wrote into one camera's sensor.yaml: named in the answer, ignored.
+    let yaml = seq.join("cam1").join("sensor.yaml");
+    let text = std::fs::read_to_string(&yaml).unwrap();
+    std::fs::write(&yaml, format!("{text}timeshift_cam_imu: 0.002\n")).unwrap();
     let posted = client.post_sequence(&seq, &|_| {}).unwrap();
+    let warnings = posted["warnings"].as_array().unwrap();
+    assert_eq!(warnings.len(), 1, "{posted}");
+    assert!(
+        warnings[0].as_str().unwrap().contains("`timeshift_cam_imu`") && warnings[0].as_str().unwrap().contains("cam1")
+    );
     let id = posted["id"].as_str().unwrap().to_owned();
     let job = wait_for(&client, &id, &|j| j["state"] == "done" || j["state"] == "failed");
     assert_eq!(job["state"], "done", "{job}");

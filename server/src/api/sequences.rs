@@ -174,19 +174,25 @@ pub(super) async fn post_sequence(
     let extracted = tokio::task::spawn_blocking(move || extract_upload(&upload, &jobs_dir, &job_id, clip.as_deref()))
         .await
         .map_err(Problem::internal)?;
-    extracted?;
+    let warnings = extracted?;
     state.lock_store()?.insert_job_with(&id, now_ns(), &options)?;
     state.publish_job(&id);
     state.queue.send(id.clone()).map_err(|_| Problem::internal("the worker has stopped"))?;
     let location = format!("/api/v1/sequences/{id}");
-    let body = serde_json::json!({"id": id, "state": "queued", "location": location});
+    let body = super::with_warnings(serde_json::json!({"id": id, "state": "queued", "location": location}), warnings);
     Ok((StatusCode::ACCEPTED, [(header::LOCATION, location)], Json(body)).into_response())
 }
 
 /// Extracts an uploaded archive into `jobs/<id>/` through a staging folder, and checks it
 /// is a readable sequence (with, in its folder `clip`, an empty-room clip of the same
-/// cameras); on any error nothing is left behind.
-pub(super) fn extract_upload(upload: &Path, jobs_dir: &Path, id: &str, clip: Option<&str>) -> Result<(), Problem> {
+/// cameras); on any error nothing is left behind. Returns one warning per `sensor.yaml` key
+/// the format does not have (ignored).
+pub(super) fn extract_upload(
+    upload: &Path,
+    jobs_dir: &Path,
+    id: &str,
+    clip: Option<&str>,
+) -> Result<Vec<String>, Problem> {
     let staging = jobs_dir.join(format!(".{id}.partial"));
     let result = (|| {
         std::fs::create_dir_all(&staging).map_err(Problem::internal)?;
@@ -196,6 +202,8 @@ pub(super) fn extract_upload(upload: &Path, jobs_dir: &Path, id: &str, clip: Opt
         let root = crate::archive::sequence_root_beside(&staging, clip);
         let sequence = Sequence::open(&root)
             .map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, format!("not a sequence: {e}")))?;
+        let warnings = crate::lenient::sensor_key_warnings(&sequence.ignored_sensor_keys(), false)
+            .map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, e.to_string()))?;
         if let Some(folder) = clip {
             let path = staging.join(folder);
             if !path.is_dir() {
@@ -207,7 +215,8 @@ pub(super) fn extract_upload(upload: &Path, jobs_dir: &Path, id: &str, clip: Opt
             Recording::with_clip(sequence, Some(&path))
                 .map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, e.to_string()))?;
         }
-        std::fs::rename(&staging, jobs_dir.join(id)).map_err(Problem::internal)
+        std::fs::rename(&staging, jobs_dir.join(id)).map_err(Problem::internal)?;
+        Ok(warnings)
     })();
     let _ = std::fs::remove_file(upload);
     if result.is_err() {
