@@ -220,14 +220,11 @@ fn coverage_centroid(
     let inside =
         |x: i64, y: i64| x >= 0 && y >= 0 && x < w && y < h && labels.get_pixel(x as u32, y as u32).0[0] == label;
     let index = |x: i64, y: i64| (y * w + x) as usize;
-    // near: the region; interior: the region eroded by RIM_PX (L-infinity).
-    let mut near = vec![false; (w * h) as usize];
+    // The region eroded by RIM_PX (L-infinity).
     let mut interior = vec![true; (w * h) as usize];
     for y in 0..h {
         for x in 0..w {
-            if inside(x, y) {
-                near[index(x, y)] = true;
-            } else {
+            if !inside(x, y) {
                 for dy in -RIM_PX..=RIM_PX {
                     for dx in -RIM_PX..=RIM_PX {
                         let (u, v) = (x + dx, y + dy);
@@ -290,7 +287,7 @@ fn coverage_centroid(
         let mut t = 0.5;
         let background = loop {
             let (u, v) = ((x as f64 + ux * t).round() as i64, (y as f64 + uy * t).round() as i64);
-            if u < 0 || v < 0 || u >= w || v >= h || !near[index(u, v)] {
+            if !inside(u, v) {
                 break colour(u, v)?;
             }
             t += 0.5;
@@ -298,15 +295,9 @@ fn coverage_centroid(
                 return None;
             }
         };
-        let d: [f64; 3] = std::array::from_fn(|k| sticker[k] - background[k]);
-        let contrast = d.iter().map(|v| v * v).sum::<f64>();
-        if contrast < 100.0 {
-            return None;
-        }
-        let a = (0..3).map(|k| (p[k] - background[k]) * d[k]).sum::<f64>() / contrast;
-        let residual = (0..3).map(|k| (p[k] - background[k] - a * d[k]).powi(2)).sum::<f64>();
+        let (a, contrast) = mix_coverage(p, background, sticker, off_line)?;
         // The coverage's variance: the pixel's and the background's noise along the line.
-        (residual <= off_line).then_some((a.clamp(0.0, 1.0), 2.0 * noise * noise / contrast, background))
+        Some((a, 2.0 * noise * noise / contrast, background))
     };
     // The rim's pixels with their coverage where their own background explains them; the
     // others are tried against the rim's mean background, and last counted as the threshold
@@ -316,11 +307,10 @@ fn coverage_centroid(
     let (mut sa, mut sx, mut sy) = (0.0, 0.0, 0.0);
     for y in 0..h {
         for x in 0..w {
-            let i = index(x, y);
-            if !near[i] {
+            if !inside(x, y) {
                 continue;
             }
-            if interior[i] && inside(x, y) {
+            if interior[index(x, y)] {
                 sa += 1.0;
                 sx += x as f64;
                 sy += y as f64;
@@ -338,20 +328,14 @@ fn coverage_centroid(
         }
     }
     let mean_bg = mean_bg.map(|v| v / backgrounds.max(1) as f64);
-    let d: [f64; 3] = std::array::from_fn(|k| sticker[k] - mean_bg[k]);
-    let contrast = d.iter().map(|v| v * v).sum::<f64>();
     let mut rim = Vec::with_capacity(pixels.len());
     for (x, y, p, found) in pixels {
         let (a, variance) = found
             .or_else(|| {
-                if backgrounds == 0 || contrast < 100.0 {
-                    return None;
-                }
-                let a = (0..3).map(|k| (p[k] - mean_bg[k]) * d[k]).sum::<f64>() / contrast;
-                let residual = (0..3).map(|k| (p[k] - mean_bg[k] - a * d[k]).powi(2)).sum::<f64>();
-                (residual <= off_line).then_some((a.clamp(0.0, 1.0), 1.0 / 12.0))
+                let (a, _) = mix_coverage(p, mean_bg, sticker, off_line).filter(|_| backgrounds > 0)?;
+                Some((a, 1.0 / 12.0))
             })
-            .unwrap_or((if inside(x, y) && range.contains(p.map(|v| v as u8)) { 1.0 } else { 0.0 }, 1.0 / 12.0));
+            .unwrap_or((if range.contains(p.map(|v| v as u8)) { 1.0 } else { 0.0 }, 1.0 / 12.0));
         rim.push((x as f64, y as f64, variance));
         sa += a;
         sx += a * x as f64;
@@ -364,6 +348,21 @@ fn coverage_centroid(
     let variance: f64 =
         rim.iter().map(|&(x, y, v)| v * 0.5 * ((x - cx).powi(2) + (y - cy).powi(2))).sum::<f64>() / (sa * sa);
     Some(([cx + ox as f64, cy + oy as f64], variance.sqrt()))
+}
+
+/// A pixel `p` as a mix of a sticker's colour and a background: its coverage (the position
+/// along the line from `background` to `sticker`, clamped to [0, 1]) and the squared
+/// contrast; `None` with too little contrast (10 levels) or a colour farther than
+/// `off_line` (squared) from the line.
+fn mix_coverage(p: [f64; 3], background: [f64; 3], sticker: [f64; 3], off_line: f64) -> Option<(f64, f64)> {
+    let d: [f64; 3] = std::array::from_fn(|k| sticker[k] - background[k]);
+    let contrast = d.iter().map(|v| v * v).sum::<f64>();
+    if contrast < 100.0 {
+        return None;
+    }
+    let a = (0..3).map(|k| (p[k] - background[k]) * d[k]).sum::<f64>() / contrast;
+    let residual = (0..3).map(|k| (p[k] - background[k] - a * d[k]).powi(2)).sum::<f64>();
+    (residual <= off_line).then_some((a.clamp(0.0, 1.0), contrast))
 }
 
 /// The connected regions of a binary mask with their labels and moments.

@@ -361,7 +361,7 @@ fn image_run(
                         observations.push(MarkerObservation { camera, marker, pixel, sigma_px: None });
                     }
                 }
-                let answer = markers.observations(f.timestamp_ns, &observations, Vec::new());
+                let answer = markers.observations(f.timestamp_ns, &observations, Vec::new(), false);
                 for (v, sum) in marker_sums.iter_mut().enumerate() {
                     if let Some(b) = value(&answer, v).filter(|_| scored(v, f.gap)) {
                         sum.0 += (b - truth_of(f, v)).powi(2);

@@ -95,7 +95,7 @@ impl ManipulatorSession {
             .into_iter()
             .map(|(camera, marker, pixel)| MarkerObservation { camera, marker, pixel, sigma_px: None })
             .collect();
-        Ok(self.observations(timestamp_ns, &observations, Vec::new()))
+        Ok(self.observations(timestamp_ns, &observations, Vec::new(), false))
     }
 
     /// Detects the stickers in one image per camera (`(camera index, image)`), then solves.
@@ -116,11 +116,7 @@ impl ManipulatorSession {
         observations: &[MarkerObservation],
         notes: Vec<String>,
     ) -> JointsFrameJson {
-        let params = self.params;
-        self.params.disc_centroids = true;
-        let frame = self.observations(timestamp_ns, observations, notes);
-        self.params = params;
-        frame
+        self.observations(timestamp_ns, observations, notes, true)
     }
 
     /// Sticker detection in each camera's image: the expected sticker size from the marker's
@@ -201,12 +197,16 @@ impl ManipulatorSession {
         Ok((observations, notes))
     }
 
+    /// Solves one frame; `disc_centroids`: the pixels are blob centroids (see
+    /// [`SolveParams::disc_centroids`]).
     fn observations(
         &mut self,
         timestamp_ns: i64,
         observations: &[MarkerObservation],
         notes: Vec<String>,
+        disc_centroids: bool,
     ) -> JointsFrameJson {
+        let params = SolveParams { disc_centroids, ..self.params };
         let arm = &self.setup.arm;
         // Each marker once, in the description's order, however many cameras saw it.
         let used: Vec<String> = arm
@@ -217,14 +217,7 @@ impl ManipulatorSession {
             .map(|(_, marker)| marker.name.clone())
             .collect();
         let names = variable_names(arm.joint_count());
-        match solve_reacquiring(
-            arm,
-            &self.setup.cameras,
-            observations,
-            self.previous.as_ref(),
-            &self.held,
-            &self.params,
-        ) {
+        match solve_reacquiring(arm, &self.setup.cameras, observations, self.previous.as_ref(), &self.held, &params) {
             Ok(sol) => {
                 let unobservable =
                     sol.std.iter().zip(&names).filter(|(s, _)| s.is_none()).map(|(_, n)| n.clone()).collect();
