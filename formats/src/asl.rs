@@ -7,8 +7,11 @@
 //! <seq>/camN/data/<ts>.png     8-bit RGB or grey (PNG or JPEG)
 //! <seq>/groundtruth/data.csv   optional, see GroundTruthRow
 //! ```
-//! A camera is any sub-folder holding a `sensor.yaml`; cameras are ordered by name with
-//! numbers compared as numbers (`cam2` before `cam10`). Opening a sequence reads the YAML
+//! A camera is any sub-folder holding a `sensor.yaml` whose `sensor_type` is `camera` (or
+//! that has none); the folders of other sensors (EuRoC's `imu0`, `leica0`,
+//! `state_groundtruth_estimate0`) are skipped and listed in [`Sequence::skipped_sensors`].
+//! A EuRoC download's root, holding `mav0/`, opens as `mav0/`. Cameras are ordered by name
+//! with numbers compared as numbers (`cam2` before `cam10`). Opening a sequence reads the YAML
 //! and CSV files and checks that every frame file exists; frames are decoded only when
 //! asked for.
 
@@ -53,12 +56,28 @@ impl CameraStream {
     }
 }
 
+/// A sensor folder of a sequence that is not a camera, skipped when the sequence is opened.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SkippedSensor {
+    /// The folder name (`imu0`).
+    pub id: String,
+    /// Its `sensor_type` (`imu`).
+    pub sensor_type: String,
+}
+
+impl std::fmt::Display for SkippedSensor {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} ({})", self.id, self.sensor_type)
+    }
+}
+
 /// An opened sequence.
 #[derive(Debug, Clone)]
 pub struct Sequence {
     root: PathBuf,
     streams: Vec<CameraStream>,
     cameras: CameraArray,
+    skipped: Vec<SkippedSensor>,
 }
 
 /// Orders `cam2` before `cam10`: digit runs compare as numbers.
@@ -170,22 +189,40 @@ impl Sequence {
     pub fn open(root: &Path) -> Result<Self, SequenceError> {
         let entries = std::fs::read_dir(root)
             .map_err(|e| SequenceError::NotAFolder { path: root.to_owned(), reason: e.to_string() })?;
-        let mut dirs = Vec::new();
+        let (mut dirs, mut skipped) = (Vec::new(), Vec::new());
         for entry in entries {
             let entry = entry.map_err(SequenceError::io(root))?;
             let path = entry.path();
-            if path.join("sensor.yaml").is_file() {
-                dirs.push((entry.file_name().to_string_lossy().into_owned(), path));
+            let yaml = path.join("sensor.yaml");
+            if !yaml.is_file() {
+                continue;
+            }
+            let id = entry.file_name().to_string_lossy().into_owned();
+            let text = std::fs::read_to_string(&yaml).map_err(SequenceError::io(&yaml))?;
+            match sensor_yaml::sensor_type(&text) {
+                Some(sensor_type) if sensor_type != "camera" => skipped.push(SkippedSensor { id, sensor_type }),
+                _ => dirs.push((id, path)),
             }
         }
+        skipped.sort_by_cached_key(|s| natural_key(&s.id));
         if dirs.is_empty() {
-            return Err(SequenceError::NoCameras { path: root.to_owned() });
+            let euroc = root.join("mav0");
+            if skipped.is_empty() && euroc.is_dir() {
+                return Self::open(&euroc);
+            }
+            let skipped = skipped.iter().map(SkippedSensor::to_string).collect::<Vec<_>>().join(", ");
+            return Err(SequenceError::NoCameras { path: root.to_owned(), skipped });
         }
         dirs.sort_by_cached_key(|(name, _)| natural_key(name));
         let streams = dirs.into_iter().map(|(id, dir)| read_stream(&dir, id)).collect::<Result<Vec<_>, _>>()?;
         let cameras = CameraArray::new(streams.iter().map(|s| (s.id.clone(), s.sensor.camera.clone())))
             .map_err(|source| SequenceError::Cameras { path: root.to_owned(), source })?;
-        Ok(Self { root: root.to_owned(), streams, cameras })
+        Ok(Self { root: root.to_owned(), streams, cameras, skipped })
+    }
+
+    /// The sensor folders that are not cameras (skipped), in name order.
+    pub fn skipped_sensors(&self) -> &[SkippedSensor] {
+        &self.skipped
     }
 
     /// The sequence folder.
@@ -206,7 +243,7 @@ impl Sequence {
         }
         let cameras = CameraArray::new(ids.iter().filter_map(|id| Some((id.clone(), self.cameras.get(id)?.clone()))))
             .map_err(|e| SequenceError::Cameras { path: self.root.clone(), source: e })?;
-        Ok(Self { root: self.root.clone(), streams, cameras })
+        Ok(Self { root: self.root.clone(), streams, cameras, skipped: self.skipped.clone() })
     }
 
     /// The `sensor.yaml` keys the format does not have (ignored), each with the cameras whose

@@ -16,11 +16,14 @@ pub enum SequenceError {
         /// What the file system said.
         reason: String,
     },
-    /// No sub-folder holds a `sensor.yaml`.
-    #[error("{}: no camera folders (a folder holding sensor.yaml, such as cam0/)", path.display())]
+    /// No sub-folder holds a camera's `sensor.yaml`.
+    #[error("{}: no camera folders (a folder holding sensor.yaml, such as cam0/){}", path.display(),
+        if skipped.is_empty() { String::new() } else { format!("; skipped, not cameras: {skipped}") })]
     NoCameras {
         /// The sequence folder.
         path: PathBuf,
+        /// The sensor folders that are not cameras (`imu0 (imu), leica0 (position)`), or empty.
+        skipped: String,
     },
     /// The camera folders do not form a valid camera array (duplicate or unusable ids).
     #[error("{}: {source}", path.display())]

@@ -21,7 +21,7 @@ pub mod sensor_yaml;
 pub mod truth;
 mod writer;
 
-pub use asl::{CameraStream, FrameRef, Sequence, decode_frame, to_luma};
+pub use asl::{CameraStream, FrameRef, Sequence, SkippedSensor, decode_frame, to_luma};
 pub use error::SequenceError;
 pub use groundtruth::{
     GROUND_TRUTH_HEADER, GroundTruthRow, format_ground_truth, parse_ground_truth, read_ground_truth, write_ground_truth,

@@ -120,6 +120,15 @@ struct RawSensor {
     input: Option<String>,
 }
 
+/// The `sensor_type` of a `sensor.yaml` of any EuRoC sensor (`camera`, `imu`, `position`,
+/// `visual-inertial`, ...), read without looking at any other key; `None` when the file has
+/// no such key or is not YAML (then it is read as a camera, and its errors say why not).
+pub fn sensor_type(text: &str) -> Option<String> {
+    let text = text.strip_prefix("%YAML:1.0").unwrap_or(text);
+    let value: yaml_serde::Value = yaml_serde::from_str(text).ok()?;
+    Some(value.as_mapping()?.get("sensor_type")?.as_str()?.to_owned())
+}
+
 /// Reads and validates a camera `sensor.yaml`.
 pub fn read(path: &Path) -> Result<SensorConfig, SensorYamlError> {
     let text = std::fs::read_to_string(path).map_err(|source| SensorYamlError::Io { path: path.to_owned(), source })?;
@@ -129,10 +138,7 @@ pub fn read(path: &Path) -> Result<SensorConfig, SensorYamlError> {
 /// Parses the text of a `sensor.yaml`; `path` only names the file in errors.
 pub fn parse(text: &str, path: &Path) -> Result<SensorConfig, SensorYamlError> {
     // OpenCV's FileStorage writes a `%YAML:1.0` directive that YAML 1.2 parsers refuse.
-    let text = match text.strip_prefix("%YAML:1.0") {
-        Some(rest) => rest,
-        None => text,
-    };
+    let text = text.strip_prefix("%YAML:1.0").unwrap_or(text);
     let syntax = |e: yaml_serde::Error| SensorYamlError::Syntax { path: path.to_owned(), message: e.to_string() };
     let value: yaml_serde::Value = yaml_serde::from_str(text).map_err(syntax)?;
     let raw: RawSensor = yaml_serde::from_value(value.clone()).map_err(syntax)?;
@@ -369,6 +375,16 @@ distortion_coefficients: [-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05]
         let config = parse_str(&format!("{text}\ncamera_name: left\ntimeshift_cam_imu: 0.01\n")).unwrap();
         assert_eq!(config.ignored_keys, ["T_BS.dt", "camera_name", "timeshift_cam_imu"]);
         assert_eq!(config.camera, parse_str(EUROC_CAM0).unwrap().camera);
+    }
+
+    /// The sensor type is read from any sensor's file, whatever its other keys.
+    #[test]
+    fn sensor_type_of_any_sensor() {
+        assert_eq!(sensor_type(EUROC_CAM0).as_deref(), Some("camera"));
+        let imu = "sensor_type: imu\nrate_hz: 200\ngyroscope_noise_density: 1.6968e-04\n";
+        assert_eq!(sensor_type(imu).as_deref(), Some("imu"));
+        assert_eq!(sensor_type("comment: no type\n"), None);
+        assert_eq!(sensor_type("T_BS: [unclosed"), None);
     }
 
     #[test]

@@ -262,6 +262,61 @@ mod bad_input {
         assert!(matches!(err, SequenceError::Cameras { .. }), "{err}");
     }
 
+    /// EuRoC's other sensors, as the dataset ships them (keys, comments and CSV headers).
+    const EUROC_IMU: &str = "#Default imu sensor yaml file\nsensor_type: imu\ncomment: VI-Sensor IMU (ADIS16448)\n\n# Sensor extrinsics wrt. the body-frame.\nT_BS:\n  cols: 4\n  rows: 4\n  data: [1.0, 0.0, 0.0, 0.0,\n         0.0, 1.0, 0.0, 0.0,\n         0.0, 0.0, 1.0, 0.0,\n         0.0, 0.0, 0.0, 1.0]\nrate_hz: 200\n\n# inertial sensor noise model parameters (static)\ngyroscope_noise_density: 1.6968e-04     # [ rad / s / sqrt(Hz) ]   ( gyro \"white noise\" )\ngyroscope_random_walk: 1.9393e-05       # [ rad / s^2 / sqrt(Hz) ] ( gyro bias diffusion )\naccelerometer_noise_density: 2.0000e-3  # [ m / s^2 / sqrt(Hz) ]   ( accel \"white noise\" )\naccelerometer_random_walk: 3.0000e-3    # [ m / s^3 / sqrt(Hz) ].  ( accel bias diffusion )\n";
+    const EUROC_LEICA: &str = "sensor_type: position\ncomment: Leica Nova MS50\n\n# Sensor extrinsics wrt. the body-frame.\nT_BS:\n  cols: 4\n  rows: 4\n  data: [1.0, 0.0, 0.0,  7.48903e-02,\n         0.0, 1.0, 0.0, -1.84772e-02,\n         0.0, 0.0, 1.0, -1.20209e-01,\n         0.0, 0.0, 0.0,  1.0]\n";
+    const EUROC_STATE: &str = "# Sensor extrinsics wrt. the body-frame.\nsensor_type: visual-inertial\ncomment: The nonlinear least-squares batch solution over the Vicon pose and IMU measurements including time offset estimation. The orientation is only partly observable.\n\n# Sensor extrinsics wrt. the body-frame.\nT_BS:\n  cols: 4\n  rows: 4\n  data: [1.0, 0.0, 0.0, 0.0,\n         0.0, 1.0, 0.0, 0.0,\n         0.0, 0.0, 1.0, 0.0,\n         0.0, 0.0, 0.0, 1.0]\n";
+
+    /// A EuRoC `mav0/`: the cameras beside `imu0`, `leica0` and
+    /// `state_groundtruth_estimate0` (each with its own `sensor.yaml` and `data.csv`), and
+    /// the download's root holding `mav0/` opens too.
+    #[test]
+    fn a_euroc_folder_with_other_sensors() {
+        let (dir, path, scene) = written(FrameFormat::Png);
+        let mav0 = dir.path().join("MH_01_easy").join("mav0");
+        std::fs::create_dir_all(mav0.parent().unwrap()).unwrap();
+        std::fs::rename(&path, &mav0).unwrap();
+        let other = [
+            (
+                "imu0",
+                EUROC_IMU,
+                "#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],a_RS_S_x [m s^-2],a_RS_S_y [m s^-2],a_RS_S_z [m s^-2]\n1403636579758555392,-0.099134701513277898,0.14032447186034408,0.02792526803190927,8.1476917083333333,-0.37592158333333331,-2.4026292499999999\n",
+            ),
+            (
+                "leica0",
+                EUROC_LEICA,
+                "#timestamp [ns], p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m]\n1403636580013555456,4.6882,-1.7869,0.78382\n",
+            ),
+            (
+                "state_groundtruth_estimate0",
+                EUROC_STATE,
+                "#timestamp, p_RS_R_x [m], p_RS_R_y [m], p_RS_R_z [m], q_RS_w [], q_RS_x [], q_RS_y [], q_RS_z []\n1403636580838555648,4.688319,-1.786938,0.783338,0.534108,-0.153029,-0.827383,-0.082152\n",
+            ),
+        ];
+        for (name, yaml, csv) in other {
+            std::fs::create_dir(mav0.join(name)).unwrap();
+            std::fs::write(mav0.join(name).join("sensor.yaml"), yaml).unwrap();
+            std::fs::write(mav0.join(name).join("data.csv"), csv).unwrap();
+        }
+        std::fs::write(mav0.join("body.yaml"), "comment: 'Body frame of the MAV'\n").unwrap();
+        for root in [mav0.clone(), mav0.parent().unwrap().to_owned()] {
+            let sequence = Sequence::open(&root).unwrap();
+            assert_eq!(sequence.root(), mav0);
+            assert_eq!(sequence.cameras().ids(), scene.cameras.ids());
+            let skipped: Vec<String> = sequence.skipped_sensors().iter().map(ToString::to_string).collect();
+            assert_eq!(skipped, ["imu0 (imu)", "leica0 (position)", "state_groundtruth_estimate0 (visual-inertial)"]);
+            assert!(sequence.ignored_sensor_keys().is_empty(), "the other sensors' keys are not looked at");
+            assert_eq!(sequence.frame_count(0), scene.frames);
+        }
+        // Only other sensors: the error names them.
+        for camera in scene.cameras.iter().map(|(id, _)| id) {
+            std::fs::remove_dir_all(mav0.join(camera)).unwrap();
+        }
+        let err = open_err(&mav0);
+        assert!(matches!(err, SequenceError::NoCameras { .. }), "{err}");
+        assert!(err.to_string().contains("imu0 (imu), leica0 (position)"), "{err}");
+    }
+
     #[test]
     fn no_cameras_or_no_folder() {
         let dir = tempfile::tempdir().unwrap();

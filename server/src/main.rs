@@ -104,6 +104,10 @@ pub(crate) fn open_sequence(path: &Path, strict: bool) -> Result<Sequence> {
     for warning in warnings {
         eprintln!("warning: {}: {warning}", path.display());
     }
+    if !sequence.skipped_sensors().is_empty() {
+        let skipped: Vec<String> = sequence.skipped_sensors().iter().map(ToString::to_string).collect();
+        eprintln!("note: {}: skipped sensor folders that are not cameras: {}", path.display(), skipped.join(", "));
+    }
     Ok(sequence)
 }
 

@@ -103,12 +103,16 @@ fn a_posted_sequence_is_processed_and_matches_its_ground_truth() {
     let yaml = seq.join("cam1").join("sensor.yaml");
     let text = std::fs::read_to_string(&yaml).unwrap();
     std::fs::write(&yaml, format!("{text}timeshift_cam_imu: 0.002\n")).unwrap();
+    // A EuRoC IMU folder beside the cameras: skipped, and said so.
+    std::fs::create_dir(seq.join("imu0")).unwrap();
+    std::fs::write(seq.join("imu0/sensor.yaml"), "sensor_type: imu\nrate_hz: 200\ngyroscope_noise_density: 1.7e-4\n")
+        .unwrap();
+    std::fs::write(seq.join("imu0/data.csv"), "#timestamp [ns],w_RS_S_x [rad s^-1]\n1,0.1\n").unwrap();
     let posted = client.post_sequence(&seq, &|_| {}).unwrap();
-    let warnings = posted["warnings"].as_array().unwrap();
-    assert_eq!(warnings.len(), 1, "{posted}");
-    assert!(
-        warnings[0].as_str().unwrap().contains("`timeshift_cam_imu`") && warnings[0].as_str().unwrap().contains("cam1")
-    );
+    let warnings: Vec<&str> = posted["warnings"].as_array().unwrap().iter().filter_map(|w| w.as_str()).collect();
+    assert_eq!(warnings.len(), 2, "{posted}");
+    assert!(warnings[0].contains("`timeshift_cam_imu`") && warnings[0].contains("cam1"), "{posted}");
+    assert!(warnings[1].contains("imu0 (imu)") && warnings[1].contains("not a camera"), "{posted}");
     let id = posted["id"].as_str().unwrap().to_owned();
     let job = wait_for(&client, &id, &|j| j["state"] == "done" || j["state"] == "failed");
     assert_eq!(job["state"], "done", "{job}");

@@ -186,7 +186,7 @@ pub(super) async fn post_sequence(
 /// Extracts an uploaded archive into `jobs/<id>/` through a staging folder, and checks it
 /// is a readable sequence (with, in its folder `clip`, an empty-room clip of the same
 /// cameras); on any error nothing is left behind. Returns one warning per `sensor.yaml` key
-/// the format does not have (ignored).
+/// the format does not have (ignored) and per sensor folder that is not a camera (skipped).
 pub(super) fn extract_upload(
     upload: &Path,
     jobs_dir: &Path,
@@ -202,8 +202,9 @@ pub(super) fn extract_upload(
         let root = crate::archive::sequence_root_beside(&staging, clip);
         let sequence = Sequence::open(&root)
             .map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, format!("not a sequence: {e}")))?;
-        let warnings = crate::lenient::sensor_key_warnings(&sequence.ignored_sensor_keys(), false)
+        let mut warnings = crate::lenient::sensor_key_warnings(&sequence.ignored_sensor_keys(), false)
             .map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, e.to_string()))?;
+        warnings.extend(sequence.skipped_sensors().iter().map(|s| format!("sensor folder {s} skipped: not a camera")));
         if let Some(folder) = clip {
             let path = staging.join(folder);
             if !path.is_dir() {
