@@ -86,6 +86,14 @@ pub enum CalibrationError {
     /// The linear system has no unique solution.
     #[error("the linear system is singular for these landmarks")]
     Singular,
+    /// An observation names a camera the rig does not have.
+    #[error("observation {index} is of camera {camera}, which the rig does not have")]
+    NoSuchCamera {
+        /// The observation's index.
+        index: usize,
+        /// The camera index it gives.
+        camera: usize,
+    },
 }
 
 /// A refined pose with its quality.
@@ -243,10 +251,47 @@ pub fn linear_pose(camera: &Camera, landmarks: &[Landmark]) -> Result<IsometryMa
     Ok(IsometryMatrix3::from_parts(Translation3::from(centre_world), camera_from_world.inverse()))
 }
 
-/// Reprojection residuals of a pose (camera_from_world rotation, centre) over landmarks.
+/// One camera of a rig: its lens (intrinsics and distortion; its own pose is not used) and
+/// where it sits on the rig.
+#[derive(Debug, Clone, Copy)]
+pub struct RigCamera<'a> {
+    /// The camera's lens model.
+    pub camera: &'a Camera,
+    /// The rig frame in the camera's frame: `X_camera = camera_from_rig X_rig`.
+    pub camera_from_rig: IsometryMatrix3<f64>,
+}
+
+/// A landmark seen by one camera of a rig.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RigObservation {
+    /// Index of the camera in the rig.
+    pub camera: usize,
+    /// The landmark and its pixel in that camera.
+    pub landmark: Landmark,
+}
+
+/// A rig's pose from landmarks seen by any of its cameras.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RigEstimate {
+    /// The rig pose (rig to world).
+    pub world_from_rig: IsometryMatrix3<f64>,
+    /// RMS reprojection error over all observations after refinement (px).
+    pub rms_px: f64,
+    /// Covariance of (rotation vector, rig origin) in (rad, m), the rotation perturbation
+    /// applied on the left of rig_from_world.
+    pub covariance: Matrix6<f64>,
+    /// The camera whose linear solution started the refinement.
+    pub start_camera: usize,
+    /// What the refinement did.
+    pub report: LmReport,
+}
+
+/// Reprojection residuals of a rig pose (rig_from_world rotation, rig origin in the world)
+/// over landmarks seen by its cameras; one camera at the rig origin is the single-camera
+/// problem.
 struct Reprojection<'a> {
-    camera: &'a Camera,
-    landmarks: &'a [Landmark],
+    cameras: &'a [RigCamera<'a>],
+    observations: &'a [RigObservation],
 }
 
 type PoseState = (Rotation3<f64>, Point3<f64>);
@@ -256,17 +301,26 @@ const UNPROJECTED_RESIDUAL_PX: f64 = 1e4;
 
 impl LeastSquares<PoseState> for Reprojection<'_> {
     fn evaluate(&self, (rotation, centre): &PoseState) -> (DVector<f64>, DMatrix<f64>) {
-        let mut r = DVector::zeros(2 * self.landmarks.len());
-        let mut j = DMatrix::zeros(2 * self.landmarks.len(), 6);
-        for (k, l) in self.landmarks.iter().enumerate() {
-            let p_camera = Point3::from(rotation * (l.world - centre));
-            match self.camera.project_from_camera_with_jacobian(&p_camera) {
+        let mut r = DVector::zeros(2 * self.observations.len());
+        let mut j = DMatrix::zeros(2 * self.observations.len(), 6);
+        for (k, o) in self.observations.iter().enumerate() {
+            let Some(rig) = self.cameras.get(o.camera) else {
+                r[2 * k] = UNPROJECTED_RESIDUAL_PX;
+                r[2 * k + 1] = UNPROJECTED_RESIDUAL_PX;
+                continue;
+            };
+            let l = &o.landmark;
+            let p_rig = Point3::from(rotation * (l.world - centre));
+            let p_camera = rig.camera_from_rig * p_rig;
+            match rig.camera.project_from_camera_with_jacobian(&p_camera) {
                 Some((pixel, d_pixel)) => {
                     r[2 * k] = pixel.x - l.pixel.x;
                     r[2 * k + 1] = pixel.y - l.pixel.y;
-                    // d p_c / d omega = -[p_c]x (left perturbation), d p_c / d c = -R.
-                    let d_omega = -p_camera.coords.cross_matrix();
-                    let d_centre = -rotation.matrix();
+                    // d p_rig / d omega = -[p_rig]x (left perturbation), d p_rig / d c = -R,
+                    // then through the fixed camera_from_rig rotation.
+                    let r_cr = rig.camera_from_rig.rotation.matrix();
+                    let d_omega = r_cr * -p_rig.coords.cross_matrix();
+                    let d_centre = r_cr * -rotation.matrix();
                     j.view_mut((2 * k, 0), (2, 3)).copy_from(&(d_pixel * d_omega));
                     j.view_mut((2 * k, 3), (2, 3)).copy_from(&(d_pixel * d_centre));
                 }
@@ -285,13 +339,17 @@ impl LeastSquares<PoseState> for Reprojection<'_> {
     }
 }
 
-/// The linear solution refined by LM on the reprojection error, with its covariance.
-pub fn estimate_pose(camera: &Camera, landmarks: &[Landmark]) -> Result<PoseEstimate, CalibrationError> {
-    let linear = linear_pose(camera, landmarks)?;
-    let problem = Reprojection { camera, landmarks };
-    let start = (linear.rotation.inverse(), Point3::from(linear.translation.vector));
+/// LM from `start` (rig to world) over the observations: the refined pose, the RMS error
+/// and the covariance `σ² (JᵀJ)⁻¹` with `σ²` from the residuals.
+fn refine(
+    cameras: &[RigCamera<'_>],
+    observations: &[RigObservation],
+    start: &IsometryMatrix3<f64>,
+) -> (IsometryMatrix3<f64>, f64, Matrix6<f64>, LmReport) {
+    let problem = Reprojection { cameras, observations };
+    let start = (start.rotation.inverse(), Point3::from(start.translation.vector));
     let ((rotation, centre), report) = minimise(&problem, start, &LmParams::default());
-    let n = landmarks.len() as f64;
+    let n = observations.len() as f64;
     let dof = (2.0 * n - 6.0).max(1.0);
     let sigma2 = 2.0 * report.final_cost / dof;
     let covariance = report
@@ -300,13 +358,58 @@ pub fn estimate_pose(camera: &Camera, landmarks: &[Landmark]) -> Result<PoseEsti
         .try_inverse()
         .map(|inv| Matrix6::from_iterator(inv.iter().copied()) * sigma2)
         .unwrap_or_else(|| Matrix6::from_element(f64::INFINITY));
-    Ok(PoseEstimate {
-        world_from_camera: IsometryMatrix3::from_parts(Translation3::from(centre.coords), rotation.inverse()),
-        linear_world_from_camera: linear,
-        rms_px: (2.0 * report.final_cost / n).sqrt(),
-        covariance,
-        report,
-    })
+    let pose = IsometryMatrix3::from_parts(Translation3::from(centre.coords), rotation.inverse());
+    (pose, (2.0 * report.final_cost / n.max(1.0)).sqrt(), covariance, report)
+}
+
+/// The linear solution refined by LM on the reprojection error, with its covariance.
+pub fn estimate_pose(camera: &Camera, landmarks: &[Landmark]) -> Result<PoseEstimate, CalibrationError> {
+    let linear = linear_pose(camera, landmarks)?;
+    let cameras = [RigCamera { camera, camera_from_rig: IsometryMatrix3::identity() }];
+    let observations: Vec<RigObservation> =
+        landmarks.iter().map(|&landmark| RigObservation { camera: 0, landmark }).collect();
+    let (world_from_camera, rms_px, covariance, report) = refine(&cameras, &observations, &linear);
+    Ok(PoseEstimate { world_from_camera, linear_world_from_camera: linear, rms_px, covariance, report })
+}
+
+/// A rig's pose from landmarks seen by its cameras, the relative poses of the cameras held
+/// fixed: the linear solution of the camera that sees the most landmarks (it needs
+/// [`MIN_LANDMARKS`] of them, spread in depth), then LM over every observation of every
+/// camera. Errors name the observations by their index in `observations`.
+pub fn estimate_rig_pose(
+    cameras: &[RigCamera<'_>],
+    observations: &[RigObservation],
+) -> Result<RigEstimate, CalibrationError> {
+    if let Some(index) = observations.iter().position(|o| o.camera >= cameras.len()) {
+        return Err(CalibrationError::NoSuchCamera { index, camera: observations[index].camera });
+    }
+    let count = |c: usize| observations.iter().filter(|o| o.camera == c).count();
+    let start_camera = (0..cameras.len()).max_by_key(|&c| (count(c), std::cmp::Reverse(c))).unwrap_or(0);
+    let indices: Vec<usize> = (0..observations.len()).filter(|&k| observations[k].camera == start_camera).collect();
+    let seen: Vec<Landmark> = indices.iter().map(|&k| observations[k].landmark).collect();
+    let rig = cameras.get(start_camera).ok_or(CalibrationError::TooFewLandmarks { found: 0 })?;
+    // Errors of the linear solution index the starting camera's landmarks: map them back.
+    let linear = linear_pose(rig.camera, &seen).map_err(|e| e.reindexed(&indices))?;
+    let start = linear * rig.camera_from_rig;
+    let (world_from_rig, rms_px, covariance, report) = refine(cameras, observations, &start);
+    Ok(RigEstimate { world_from_rig, rms_px, covariance, start_camera, report })
+}
+
+impl CalibrationError {
+    /// The error with landmark indices mapped through `indices` (a subset's index to the
+    /// full list's).
+    fn reindexed(self, indices: &[usize]) -> Self {
+        let map = |i: usize| indices.get(i).copied().unwrap_or(i);
+        match self {
+            Self::NonFinite { index } => Self::NonFinite { index: map(index) },
+            Self::Duplicate { first, second } => Self::Duplicate { first: map(first), second: map(second) },
+            Self::Unprojectable { index } => Self::Unprojectable { index: map(index) },
+            Self::BehindCamera { indices: behind } => {
+                Self::BehindCamera { indices: behind.into_iter().map(map).collect() }
+            }
+            other => other,
+        }
+    }
 }
 
 #[cfg(test)]
@@ -438,7 +541,10 @@ mod tests {
     fn the_reprojection_jacobian_matches_central_differences() {
         let cam = camera(Distortion { k1: -0.2, k2: 0.05, p1: 1e-4, p2: -2e-4, k3: 0.0 });
         let points = landmarks(&cam, 6, 0.3, 5);
-        let problem = Reprojection { camera: &cam, landmarks: &points };
+        let cameras = [RigCamera { camera: &cam, camera_from_rig: IsometryMatrix3::identity() }];
+        let observations: Vec<RigObservation> =
+            points.iter().map(|&landmark| RigObservation { camera: 0, landmark }).collect();
+        let problem = Reprojection { cameras: &cameras, observations: &observations };
         let state = (
             cam.camera_from_world().rotation * Rotation3::new(Vector3::new(0.01, -0.02, 0.015)),
             cam.centre_in_world() + Vector3::new(0.03, -0.02, 0.01),
@@ -446,6 +552,93 @@ mod tests {
         let (_, analytic) = problem.evaluate(&state);
         let numeric = numeric_jacobian(|d| problem.evaluate(&problem.step(&state, d)).0, &DVector::zeros(6), 1e-7);
         assert!((analytic - numeric).abs().max() < 1e-3, "max difference in px per unit");
+    }
+
+    /// Three cameras on a rig looking at one volume from different sides; the rig's origin
+    /// is not at any camera.
+    fn rig() -> (IsometryMatrix3<f64>, Vec<Camera>) {
+        let world_from_rig = IsometryMatrix3::from_parts(
+            Translation3::new(0.3, -0.2, 2.5),
+            Rotation3::from_euler_angles(0.1, -0.2, 0.7),
+        );
+        let target = Point3::new(0.0, 0.0, 0.8);
+        let cameras = [Point3::new(2.2, -1.9, 1.6), Point3::new(-2.4, -1.5, 2.0), Point3::new(0.3, 2.6, 2.2)]
+            .iter()
+            .enumerate()
+            .map(|(i, eye)| {
+                let pose = look_at(eye, &target, &nalgebra::Vector3::z()).unwrap();
+                let distortion = Distortion { k1: -0.1 * i as f64, k2: 0.01, p1: 1e-4, p2: 0.0, k3: 0.0 };
+                Camera::new(
+                    Intrinsics { fu: 1000.0, fv: 990.0, cu: 600.0, cv: 610.0 },
+                    distortion,
+                    Resolution { width: 1200, height: 1200 },
+                    pose,
+                )
+                .unwrap()
+            })
+            .collect();
+        (world_from_rig, cameras)
+    }
+
+    fn rig_observations(cameras: &[Camera], counts: &[usize], noise_px: f64, seed: u64) -> Vec<RigObservation> {
+        cameras
+            .iter()
+            .zip(counts)
+            .enumerate()
+            .flat_map(|(c, (cam, &n))| {
+                landmarks(cam, n, noise_px, seed + c as u64)
+                    .into_iter()
+                    .map(move |landmark| RigObservation { camera: c, landmark })
+            })
+            .collect()
+    }
+
+    /// A rig's pose is recovered exactly from noiseless landmarks, also when only one of its
+    /// cameras sees enough of them for a linear solution, and the joint Jacobian matches
+    /// central differences with cameras off the rig origin.
+    #[test]
+    fn a_rig_pose_from_landmarks_of_several_cameras() {
+        let (world_from_rig, cameras) = rig();
+        let rig_cameras: Vec<RigCamera> = cameras
+            .iter()
+            .map(|c| RigCamera { camera: c, camera_from_rig: c.camera_from_world() * world_from_rig })
+            .collect();
+        let observations = rig_observations(&cameras, &[3, 8, 2], 0.0, 11);
+        let estimate = estimate_rig_pose(&rig_cameras, &observations).unwrap();
+        assert_eq!(estimate.start_camera, 1);
+        let (dc, dr) = pose_error(&estimate.world_from_rig, &world_from_rig);
+        assert!(dc < 1e-9 && dr < 1e-9, "origin {dc} m, rotation {dr} rad");
+        assert!(estimate.rms_px < 1e-9);
+
+        let problem = Reprojection { cameras: &rig_cameras, observations: &observations };
+        let state = (
+            world_from_rig.rotation.inverse() * Rotation3::new(Vector3::new(0.01, -0.02, 0.015)),
+            Point3::from(world_from_rig.translation.vector + Vector3::new(0.03, -0.02, 0.01)),
+        );
+        let (_, analytic) = problem.evaluate(&state);
+        let numeric = numeric_jacobian(|d| problem.evaluate(&problem.step(&state, d)).0, &DVector::zeros(6), 1e-7);
+        assert!((analytic - numeric).abs().max() < 1e-3, "max difference in px per unit");
+
+        // With noise, all cameras together beat the best one alone.
+        let (mut joint, mut single) = (0.0, 0.0);
+        for seed in 0..20 {
+            let noisy = rig_observations(&cameras, &[8, 8, 8], 0.5, 100 + 3 * seed);
+            let all = estimate_rig_pose(&rig_cameras, &noisy).unwrap();
+            let one: Vec<RigObservation> = noisy.iter().filter(|o| o.camera == 0).copied().collect();
+            let alone = estimate_rig_pose(&rig_cameras, &one).unwrap();
+            joint += pose_error(&all.world_from_rig, &world_from_rig).0 / 20.0;
+            single += pose_error(&alone.world_from_rig, &world_from_rig).0 / 20.0;
+        }
+        assert!(joint < 0.7 * single, "mean origin error: joint {joint} m, camera 0 alone {single} m");
+
+        let bad = [RigObservation { camera: 3, ..observations[0] }];
+        assert_eq!(
+            estimate_rig_pose(&rig_cameras, &bad).unwrap_err(),
+            CalibrationError::NoSuchCamera { index: 0, camera: 3 }
+        );
+        let mut nan = observations.clone();
+        nan[5].landmark.pixel.y = f64::NAN;
+        assert_eq!(estimate_rig_pose(&rig_cameras, &nan).unwrap_err(), CalibrationError::NonFinite { index: 5 });
     }
 
     #[test]
