@@ -9,11 +9,14 @@
 //!   stages a sequence into a hidden folder and renames it on success;
 //! - [`sensor_yaml`]: reading and writing a camera's `sensor.yaml`, with errors that name the
 //!   file and the field;
+//! - [`calibrations`]: calibrations written by other tools (Kalibr, OpenCV, ROS, EuRoC) read
+//!   into cameras and rigs;
 //! - `groundtruth/data.csv` ([`read_ground_truth`], [`write_ground_truth`]);
 //! - [`truth`]: the side folder of a rendered fixture (true masks and depth maps);
 //! - [`json`]: the trajectory and hull JSON.
 
 mod asl;
+pub mod calibrations;
 mod error;
 mod groundtruth;
 pub mod json;
