@@ -13,6 +13,10 @@ pub struct LandmarkJson {
     pub world: [f64; 3],
     /// Pixel (distorted, as in the image).
     pub pixel: [f64; 2],
+    /// The camera that sees it there, when landmarks of several cameras share one file
+    /// (`ispace cameras import`); a single camera's calibration does not look at it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera: Option<String>,
 }
 
 /// `{"landmarks": [...]}`.

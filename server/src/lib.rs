@@ -16,6 +16,7 @@
 //! - [`replay`]: a recording posted to the live path at its rate, the answers scored
 //!   (`ispace replay`, the live benchmark);
 //! - [`calibrate`]: landmark calibration of a fixed camera (CLI and API);
+//! - [`import`]: calibrations from other tools placed in the world (`ispace cameras import`);
 //! - [`onboard`]: the JSON formats of onboard-camera tracking (`ispace onboard`);
 //! - [`manipulator`]: the arm sessions, fixture writer and bench of seed 002;
 //! - [`lenient`]: JSON written by others, read with its unknown fields ignored and named
@@ -28,6 +29,7 @@ pub mod calibrate;
 pub mod client;
 pub mod demo;
 pub mod fixture;
+pub mod import;
 pub mod lenient;
 pub mod manipulator;
 pub mod offline;

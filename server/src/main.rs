@@ -15,7 +15,9 @@ use std::time::{Duration, Instant};
 
 mod commands;
 
-use commands::{bench::*, calibrate::*, fixture::*, hull::*, locate::*, manipulator::*, onboard::*, serve::*};
+use commands::{
+    bench::*, calibrate::*, cameras::*, fixture::*, hull::*, locate::*, manipulator::*, onboard::*, serve::*,
+};
 
 #[derive(Parser)]
 #[command(name = "ispace", version, about = "Localise robots in a space watched by fixed calibrated cameras")]
@@ -53,6 +55,9 @@ enum Command {
     Bench(BenchArgs),
     /// Compute a fixed camera's pose from landmarks with known world positions.
     Calibrate(CalibrateArgs),
+    /// Camera arrays from other tools' calibrations (Kalibr, OpenCV, ROS, EuRoC).
+    #[command(subcommand)]
+    Cameras(CamerasCommand),
     /// Track a robot's own camera from landmark sightings and odometry.
     Onboard(OnboardArgs),
     /// Seed 000's three experiments: errors of each method against the batch optimum.
@@ -130,6 +135,7 @@ fn main() -> std::process::ExitCode {
         Command::Replay(args) => replay(args, cli.strict),
         Command::Bench(args) => bench(args, cli.strict),
         Command::Calibrate(args) => calibrate(args, cli.strict),
+        Command::Cameras(command) => cameras(command, cli.strict),
         Command::Onboard(args) => onboard(args, cli.strict),
         Command::OnboardBench(args) => onboard_bench(args),
         Command::Manipulator(command) => manipulator(command, cli.strict),

@@ -2,6 +2,7 @@
 
 pub(crate) mod bench;
 pub(crate) mod calibrate;
+pub(crate) mod cameras;
 pub(crate) mod fixture;
 pub(crate) mod hull;
 pub(crate) mod locate;
