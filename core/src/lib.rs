@@ -14,7 +14,8 @@
 //!   identical rotations (nalgebra's are NaN there);
 //! - the image types [`LumaImage`], [`ChromaImage`], [`DepthMap`];
 //! - [`FrameSet`] and the grouping of per-camera timestamps into frame-sets
-//!   ([`group_frame_sets`]); [`GroundTruthRow`];
+//!   ([`group_frame_sets`]); [`sync`]: the same grouping live, for cameras that send their
+//!   frames one by one (deadlines, late frames, per-camera figures); [`GroundTruthRow`];
 //! - [`FrameSource`]: frames by camera and index, decoded, whoever holds them (an ASL
 //!   recording in `formats`, frame-sets in memory: [`MemoryFrames`]).
 //!
@@ -47,6 +48,7 @@ mod images;
 pub mod lm;
 pub mod rotation;
 mod source;
+pub mod sync;
 mod truth;
 
 pub use array::{ArrayError, CameraArray};
