@@ -333,6 +333,16 @@ async function refreshLive() {
       text += ` · ${s.arrival_hz.toFixed(1)} Hz in${refined}${latency}`;
       if (s.skipped > 1) text += ` · ${s.skipped} unanswered`;
     }
+    // Cameras posting their own frames: each one's rate, and its late and missing frames.
+    if (live.sync && live.sync.cameras) {
+      const cams = Object.entries(live.sync.cameras).map(([id, c]) => {
+        const rate = c.arrival_hz == null ? "–" : c.arrival_hz.toFixed(1);
+        const trouble = (c.late || c.missing) ? ` (${c.late} late, ${c.missing} missing)` : "";
+        return `${id} ${rate} Hz${trouble}`;
+      });
+      const spread = live.sync.spread_ms ? ` · spread ≤ ${live.sync.spread_ms.max.toFixed(1)} ms` : "";
+      text += ` · ${cams.join(", ")}${spread}`;
+    }
     document.getElementById("live").textContent = text;
   } catch (e) { /* shown by the connection state */ }
 }

@@ -22,6 +22,7 @@ use formats::Sequence;
 use formats::json::{RobotJson, TrajectoryFrameJson, TrajectoryJson};
 use futures_util::StreamExt;
 use ispace_core::CameraArray;
+use ispace_core::sync::{FrameSynchroniser, SyncParams};
 use ispace_core::{FrameSet, LumaImage};
 use pipeline::live::{LiveState, LiveTracker};
 use pipeline::locate::LocateParams;
@@ -193,7 +194,12 @@ pub struct AppState {
     views: RwLock<Vec<Option<CameraView>>>,
     occupancy: RwLock<Option<(u64, pipeline::locate::FloorOccupancy)>>,
     manipulators: RwLock<manipulators::Manipulators>,
+    /// Frames posted camera by camera, grouped into frame-sets (`POST /cameras/{id}/frames`).
+    sync: Mutex<Option<FrameSynchroniser<DecodedFrame>>>,
 }
+
+/// A decoded frame: luminance, and the chromaticity of a colour frame.
+type DecodedFrame = (LumaImage, Option<ispace_core::ChromaImage>);
 
 /// A camera's latest live frame with its final regions, drawn on request.
 #[derive(Clone)]
@@ -210,6 +216,8 @@ struct CameraView {
 struct LiveCameras {
     cameras: CameraArray,
     mask_cameras: Vec<String>,
+    /// The fastest camera's frame period (ns), when the array gives rates.
+    period_ns: Option<u64>,
     /// Keys of the cameras' objects the `sensor.yaml` format does not have (ignored), each
     /// with the cameras that have it.
     ignored_keys: std::collections::BTreeMap<String, Vec<String>>,
@@ -247,6 +255,21 @@ pub(crate) const HISTORY_NS: u64 = 600_000_000_000;
 const MAX_ROBOTS_KEPT: usize = 256;
 
 impl AppState {
+    /// Makes `live` the camera array: the table, a fresh synchroniser, and the live worker
+    /// told to start over.
+    fn set_cameras(&self, live: LiveCameras) {
+        if let Ok(mut cameras) = self.cameras.write() {
+            *cameras = Some(live.cameras.clone());
+        }
+        if let Ok(mut sync) = self.sync.lock() {
+            *sync = Some(FrameSynchroniser::new(
+                live.cameras.len(),
+                SyncParams { period_ns: live.period_ns, deadline: None },
+            ));
+        }
+        let _ = self.live.send(LiveMessage::Cameras(live));
+    }
+
     fn lock_store(&self) -> Result<std::sync::MutexGuard<'_, Store>, Problem> {
         self.store.lock().map_err(|_| Problem::internal("the database lock is poisoned"))
     }
@@ -312,7 +335,6 @@ pub fn app(config: ServerConfig) -> Result<Router, ServeError> {
         .cameras()?
         .and_then(|json| serde_json::from_str::<CamerasJson>(&json).ok())
         .and_then(|parsed| cameras::live_cameras(&parsed).ok());
-    let cameras = live_cameras.as_ref().map(|live| live.cameras.clone());
     let arms = manipulators::load(store.manipulators()?);
     let (queue, jobs) = std::sync::mpsc::channel::<String>();
     let (live, live_messages) = std::sync::mpsc::channel::<LiveMessage>();
@@ -324,19 +346,25 @@ pub fn app(config: ServerConfig) -> Result<Router, ServeError> {
         live,
         live_state: RwLock::new(None),
         live_stats: RwLock::new(LiveStats::default()),
-        cameras: RwLock::new(cameras.clone()),
+        cameras: RwLock::new(None),
         events,
         robots: RwLock::new(BTreeMap::new()),
         views: RwLock::new(Vec::new()),
         occupancy: RwLock::new(None),
         manipulators: RwLock::new(arms),
+        sync: Mutex::new(None),
     });
     for id in pending {
         let _ = state.queue.send(id);
     }
     if let Some(live) = live_cameras {
-        let _ = state.live.send(LiveMessage::Cameras(live));
+        state.set_cameras(live);
     }
+    let sync_state = Arc::clone(&state);
+    std::thread::Builder::new()
+        .name("ispace-sync".into())
+        .spawn(move || run_sync_deadlines(&sync_state))
+        .map_err(|source| ServeError::Io { path: PathBuf::from("sync thread"), source })?;
     let live_state = Arc::clone(&state);
     std::thread::Builder::new()
         .name("ispace-live".into())
@@ -361,6 +389,7 @@ fn router(state: Arc<AppState>) -> Router {
         .route("/cameras", get(get_cameras).put(put_cameras))
         .route("/cameras/{id}/calibrate", axum::routing::post(calibrate_camera))
         .route("/cameras/{id}/latest.jpg", get(latest_jpeg))
+        .route("/cameras/{id}/frames", axum::routing::post(post_camera_frame))
         .route("/sequences", get(list_sequences).post(post_sequence).layer(DefaultBodyLimit::disable()))
         .route("/sequences/{id}", get(get_sequence).delete(delete_sequence))
         .route("/sequences/{id}/trajectory", get(get_trajectory))

@@ -129,6 +129,18 @@ impl Client {
         serde_json::from_str(&text).map_err(|e| ClientError::Body { url, detail: e.to_string() })
     }
 
+    /// Posts one camera's live frame (PNG or JPEG bytes) taken at `timestamp_ns`; the server
+    /// groups the cameras' frames into frame-sets.
+    pub fn post_camera_frame(
+        &self,
+        camera: &str,
+        timestamp_ns: u64,
+        image: &[u8],
+    ) -> Result<serde_json::Value, ClientError> {
+        let content_type = if image.starts_with(&[0xff, 0xd8]) { "image/jpeg" } else { "image/png" };
+        self.post_bytes(&format!("/cameras/{camera}/frames?timestamp_ns={timestamp_ns}"), content_type, image)
+    }
+
     /// Posts a live frame-set: one image (PNG or JPEG bytes) per camera id, as multipart.
     pub fn post_frameset(&self, timestamp_ns: u64, images: &[(&str, &[u8])]) -> Result<serde_json::Value, ClientError> {
         const BOUNDARY: &str = "ispace-frameset-boundary-7d1f";

@@ -61,7 +61,7 @@ pub const FIRST_TIMESTAMP_NS: u64 = 1_000_000_000;
 /// The time between two laps of the demo (ns): its robots restart, with new ids.
 pub const LAP_GAP_NS: u64 = 2_000_000_000;
 
-/// Configures the cameras and posts the scene's frames at their real rate, rendering the
+/// Configures the cameras and posts the scene's frames camera by camera at their real rate, rendering the
 /// first loop as it goes (rendering keeps up with 15 Hz on two cores) and replaying it
 /// afterwards, until `stop` or `loops` loops. Timestamps keep increasing across loops, with
 /// a gap of [`LAP_GAP_NS`] between them.
@@ -93,12 +93,15 @@ pub fn run_feed(client: &Client, scene: &Scene, loops: Option<usize>, stop: &Ato
             if let Some(wait) = due.checked_sub(started.elapsed()) {
                 std::thread::sleep(wait);
             }
-            let parts: Vec<(&str, &[u8])> = frames[k].iter().map(|(id, data)| (id.as_str(), data.as_slice())).collect();
             // Each lap starts LAP_GAP_NS after the last one ended, longer than the tracker
             // keeps an unseen track: the robots jump back to their starts, and a continuous
             // clock would let a track carry its id over to whichever robot restarts nearby.
             let timestamp_ns = FIRST_TIMESTAMP_NS + sent as u64 * period_ns + lap as u64 * LAP_GAP_NS;
-            client.post_frameset(timestamp_ns, &parts)?;
+            // Camera by camera, as cameras on their own machines send them: the server groups
+            // the frames into frame-sets.
+            for (id, data) in &frames[k] {
+                client.post_camera_frame(id, timestamp_ns, data)?;
+            }
             if sent.is_multiple_of(2)
                 && let Some(markers) =
                     arm.frames.get((sent / 2) % arm.frames.len().max(1)).and_then(|f| f.markers.as_ref())

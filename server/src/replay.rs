@@ -6,7 +6,9 @@
 //!
 //! The frames are posted as their files' bytes (no re-encoding), one multipart request per
 //! frame-set, each at `start + (t - t0) / speed`; a POST that is late does not delay the
-//! schedule of the next.
+//! schedule of the next. [`Feed::PerCamera`] posts each camera's frames from a thread of its
+//! own instead (`POST /cameras/{id}/frames`), as cameras on their own machines do, and the
+//! server synchronises them.
 
 use crate::api::{Estimate, RobotStatus};
 use crate::client::{Client, ClientError};
@@ -38,6 +40,16 @@ pub enum ReplayError {
     /// The speed is not a positive number.
     #[error("speed {0}: must be a positive number")]
     Speed(f64),
+}
+
+/// How the frames are sent.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Feed {
+    /// One multipart POST per frame-set (`POST /framesets`).
+    #[default]
+    FrameSets,
+    /// Each camera's frames on their own, one thread per camera (`POST /cameras/{id}/frames`).
+    PerCamera,
 }
 
 /// What a replay measured.
@@ -214,6 +226,7 @@ pub fn replay(
     base: &str,
     sequence: &Sequence,
     speed: f64,
+    feed: Feed,
     settle: Duration,
     progress: &dyn Fn(usize),
 ) -> Result<ReplayReport, ReplayError> {
@@ -247,9 +260,52 @@ pub fn replay(
     };
     let first_ns = sets.first().map_or(0, |s| s.timestamp_ns);
     let started = Instant::now();
-    for (k, set) in sets.iter().enumerate() {
-        let due = Duration::from_secs_f64((set.timestamp_ns - first_ns) as f64 * 1e-9 / speed);
-        if let Some(wait) = due.checked_sub(started.elapsed()) {
+    let due = |timestamp_ns: u64| Duration::from_secs_f64(timestamp_ns.saturating_sub(first_ns) as f64 * 1e-9 / speed);
+    if feed == Feed::PerCamera {
+        // The cameras post on their own; a frame-set's latency counts from its schedule.
+        for set in &sets {
+            posted_at.insert(set.timestamp_ns, started + due(set.timestamp_ns));
+        }
+        let refusals: std::sync::Mutex<(usize, Option<String>)> = std::sync::Mutex::new((0, None));
+        std::thread::scope(|scope| {
+            let cameras: Vec<_> = sequence
+                .streams()
+                .iter()
+                .map(|stream| {
+                    let (client, refusals) = (client.clone(), &refusals);
+                    scope.spawn(move || {
+                        for frame in &stream.frames {
+                            if let Some(wait) = due(frame.timestamp_ns).checked_sub(started.elapsed()) {
+                                std::thread::sleep(wait);
+                            }
+                            let result = std::fs::read(&frame.file)
+                                .map_err(|e| format!("{}: {e}", frame.file.display()))
+                                .and_then(|bytes| {
+                                    client
+                                        .post_camera_frame(&stream.id, frame.timestamp_ns, &bytes)
+                                        .map_err(|e| e.to_string())
+                                });
+                            if let (Err(e), Ok(mut r)) = (result, refusals.lock()) {
+                                r.0 += 1;
+                                r.1.get_or_insert(e);
+                            }
+                        }
+                    })
+                })
+                .collect();
+            while !cameras.iter().all(std::thread::ScopedJoinHandle::is_finished) {
+                std::thread::sleep(Duration::from_millis(50));
+                drain(&mut robots, &mut located);
+                progress(sets.iter().filter(|s| due(s.timestamp_ns) <= started.elapsed()).count());
+            }
+        });
+        let (refused, first) = refusals.into_inner().unwrap_or_default();
+        report.refused = refused;
+        report.first_refusal = first;
+        report.posted = sets.len();
+    }
+    for (k, set) in sets.iter().enumerate().filter(|_| feed == Feed::FrameSets) {
+        if let Some(wait) = due(set.timestamp_ns).checked_sub(started.elapsed()) {
             std::thread::sleep(wait);
         }
         let mut images: Vec<(String, Vec<u8>)> = Vec::new();

@@ -429,6 +429,84 @@ fn live_frame_sets_are_tracked_and_bad_ones_refused() {
     assert!(got.iter().all(|t| *t > since));
 }
 
+/// Frames posted camera by camera, as cameras on their own machines would send them: in a
+/// different camera order every frame-set, cam2 dropping a frame, cam1 late past the
+/// deadline once. The server groups them into the recording's frame-sets, tracks the robot
+/// as from whole frame-sets, and `GET /live` counts the late and missing frames.
+#[test]
+fn live_frames_posted_camera_by_camera_are_synchronised() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = fixture(dir.path(), 30);
+    let server = Server::start(&dir.path().join("data"), &[]);
+    let client = server.client(None);
+    let sequence = formats::Sequence::open(&seq).unwrap();
+    let frame = |c: usize, k: usize| std::fs::read(&sequence.streams()[c].frames[k].file).unwrap();
+    let t = |k: usize| sequence.streams()[0].frames[k].timestamp_ns;
+    assert_eq!(status_of(client.post_camera_frame("cam0", t(0), &frame(0, 0))), 409, "no cameras yet");
+    client.put_json("/cameras", &ispace::replay::cameras_json(&sequence)).unwrap();
+    client.post_json("/background", &serde_json::json!({"frame_sets": EMPTY_FRAMES})).unwrap();
+    assert_eq!(status_of(client.post_camera_frame("cam9", t(0), &frame(0, 0))), 404);
+    assert_eq!(status_of(client.post_camera_frame("cam0", t(0), b"not an image")), 422);
+    assert_eq!(status_of(client.post_bytes("/cameras/cam0/frames", "image/png", &frame(0, 0))), 400, "no timestamp");
+    let small = {
+        let mut bytes = Vec::new();
+        image::GrayImage::new(16, 16).write_to(&mut std::io::Cursor::new(&mut bytes), image::ImageFormat::Png).unwrap();
+        bytes
+    };
+    assert_eq!(status_of(client.post_camera_frame("cam0", t(0), &small)), 422);
+    let cameras = sequence.streams().len();
+    let period = Duration::from_nanos(sequence.frame_period_ns().unwrap());
+    let (dropped, late) = ((2, 15), (1, 20));
+    for k in 0..sequence.frame_count(0) {
+        std::thread::sleep(period);
+        if k == EMPTY_FRAMES {
+            let started = Instant::now();
+            while client.get("/live").unwrap()["state"] != "tracking" {
+                assert!(started.elapsed() < Duration::from_secs(60), "training never finished");
+                std::thread::sleep(Duration::from_millis(50));
+            }
+        }
+        for step in 0..cameras {
+            let c = (step + k) % cameras;
+            if (c, k) == dropped || (c, k) == late {
+                continue;
+            }
+            let answer = client.post_camera_frame(&sequence.streams()[c].id, t(k), &frame(c, k)).unwrap();
+            assert_eq!(answer["late"], false, "{answer}");
+        }
+        if k == late.1 {
+            // Past the deadline (1.5 periods): its frame-set has gone without it.
+            std::thread::sleep(period * 2);
+            let answer = client.post_camera_frame(&sequence.streams()[late.0].id, t(k), &frame(late.0, k)).unwrap();
+            assert_eq!(answer["late"], true, "{answer}");
+        }
+    }
+    // A camera's timestamps must increase.
+    assert_eq!(status_of(client.post_camera_frame("cam0", t(3), &frame(0, 3))), 409);
+    let truth = sequence.ground_truth().unwrap().unwrap();
+    let last = t(sequence.frame_count(0) - 1);
+    let robots = wait_for_live_robots(&client, &|ts| ts >= last, "the last frame-set was never located");
+    let robot = &robots[0];
+    let row = truth
+        .iter()
+        .find(|r| Some(r.timestamp_ns) == robot["timestamp_ns"].as_u64())
+        .expect("a recorded frame-set's time");
+    let error = ((robot["position"][0].as_f64().unwrap() - row.position_m[0]).powi(2)
+        + (robot["position"][1].as_f64().unwrap() - row.position_m[1]).powi(2))
+    .sqrt();
+    assert!(error < 0.05, "live position {error} m off");
+    let live = client.get("/live").unwrap();
+    let sync = &live["sync"];
+    assert_eq!(sync["cameras"]["cam1"]["late"], 1, "{live}");
+    assert!(sync["cameras"]["cam1"]["missing"].as_u64().unwrap() >= 1, "{live}");
+    assert!(sync["cameras"]["cam2"]["missing"].as_u64().unwrap() >= 1, "{live}");
+    assert_eq!(sync["cameras"]["cam0"]["missing"], 0, "{live}");
+    assert_eq!(sync["cameras"]["cam0"]["received"], sequence.frame_count(0), "{live}");
+    assert!((sync["period_ms"].as_f64().unwrap() - 66.667).abs() < 0.01, "{live}");
+    assert_eq!(sync["spread_ms"]["max"], 0.0, "the fixture's cameras are synchronised: {live}");
+    assert_eq!(live["stats"]["received"], sequence.frame_count(0), "one frame-set per recorded instant: {live}");
+}
+
 #[test]
 fn every_documented_endpoint_is_routed() {
     let dir = tempfile::tempdir().unwrap();

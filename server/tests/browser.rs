@@ -124,8 +124,8 @@ async fn the_page_shows_robots_tiles_and_jobs_while_the_demo_feed_runs() {
     .await;
     wait_for(
         &page,
-        "the live figures (arrival rate, refined share, latency)",
-        "/Hz in .* refined .* latency p50 \\d+ ms/.test(document.getElementById('live').textContent)",
+        "the live figures (arrival rate, refined share, latency, each camera's rate)",
+        "/Hz in .* refined .* latency p50 \\d+ ms.* cam0 \\d+\\.\\d Hz/.test(document.getElementById('live').textContent)",
         Duration::from_secs(30),
     )
     .await;

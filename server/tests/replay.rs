@@ -9,6 +9,7 @@ use common::Server;
 use fixtures::{Preset, Scene, SceneConfig};
 use formats::{FrameFormat, Sequence};
 use ispace::fixture::write_fixture;
+use ispace::replay::Feed;
 use ispace_core::Resolution;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -20,25 +21,26 @@ fn fixture(dir: &Path, frames: usize) -> PathBuf {
 }
 
 /// Replays `frames` rendered frame-sets at `speed` times their rate into a fresh server.
-fn replayed(frames: usize, speed: f64) -> ispace::replay::ReplayReport {
+fn replayed(frames: usize, speed: f64, feed: Feed) -> ispace::replay::ReplayReport {
     let dir = tempfile::tempdir().unwrap();
     let seq = fixture(dir.path(), frames);
     let server = Server::start(&dir.path().join("data"), &[]);
     let sequence = Sequence::open(&seq).unwrap();
+    let client = server.client(None);
     let report =
-        ispace::replay::replay(&server.client(None), &server.url, &sequence, speed, Duration::from_secs(3), &|_| {})
-            .unwrap();
-    eprintln!("at {speed}x:\n{}", report.summary());
+        ispace::replay::replay(&client, &server.url, &sequence, speed, feed, Duration::from_secs(3), &|_| {}).unwrap();
+    eprintln!("at {speed}x, {feed:?}:\n{}", report.summary());
     report
 }
 
 /// The server answers every frame-set but the last (whose motion waits for the next one),
 /// at the recorded rate and when frame-sets come four times faster than that (a consumer
-/// that cannot keep up refines fewer of them, it does not drop them), with the same ids.
+/// that cannot keep up refines fewer of them, it does not drop them), with the same ids;
+/// and the same when each camera posts its own frames and the server synchronises them.
 #[test]
 fn every_frame_set_is_answered_at_any_speed() {
-    for speed in [1.0, 4.0] {
-        let report = replayed(40, speed);
+    for (speed, feed) in [(1.0, Feed::FrameSets), (4.0, Feed::FrameSets), (1.0, Feed::PerCamera)] {
+        let report = replayed(40, speed, feed);
         assert_eq!((report.posted, report.refused), (40, 0), "{}", report.summary());
         assert_eq!(report.located, 39, "{}", report.summary());
         let scores = report.scores.as_ref().unwrap();

@@ -118,10 +118,7 @@ pub(super) async fn put_cameras(
         .map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, e.to_string()))?;
     let json = serde_json::to_string(&parsed).map_err(Problem::internal)?;
     state.lock_store()?.put_cameras(&json)?;
-    if let Ok(mut cameras) = state.cameras.write() {
-        *cameras = Some(live.cameras.clone());
-    }
-    let _ = state.live.send(LiveMessage::Cameras(live));
+    state.set_cameras(live);
     // The array as stored, with one warning per ignored key name when there are any.
     let answer = if warnings.is_empty() {
         json
@@ -194,10 +191,7 @@ pub(super) async fn calibrate_camera(
     let updated = live_cameras(&parsed).map_err(Problem::internal)?;
     store.put_cameras(&serde_json::to_string(&parsed).map_err(Problem::internal)?)?;
     drop(store);
-    if let Ok(mut cameras) = state.cameras.write() {
-        *cameras = Some(updated.cameras.clone());
-    }
-    let _ = state.live.send(LiveMessage::Cameras(updated));
+    state.set_cameras(updated);
     let mut answer = crate::calibrate::summary(&estimate, input.landmarks.len());
     answer["camera"] = serde_json::json!(id);
     answer["T_BS"] = t_bs["data"].clone();
@@ -215,6 +209,7 @@ pub(super) fn live_cameras(parsed: &CamerasJson) -> Result<LiveCameras, String> 
         return Err("the camera array is empty".into());
     }
     let (mut cameras, mut mask_cameras) = (Vec::new(), Vec::new());
+    let mut fastest_hz: Option<f64> = None;
     let mut ignored_keys: std::collections::BTreeMap<String, Vec<String>> = std::collections::BTreeMap::new();
     for camera in &parsed.cameras {
         // JSON is YAML: the sensor.yaml reader validates every key (NaN, focal, T_BS, ...).
@@ -224,11 +219,15 @@ pub(super) fn live_cameras(parsed: &CamerasJson) -> Result<LiveCameras, String> 
         if config.masks {
             mask_cameras.push(camera.id.clone());
         }
+        if let Some(rate) = config.rate_hz {
+            fastest_hz = Some(fastest_hz.map_or(rate, |f| f.max(rate)));
+        }
         for key in config.ignored_keys {
             ignored_keys.entry(key).or_default().push(camera.id.clone());
         }
         cameras.push((camera.id.clone(), config.camera));
     }
     let cameras = CameraArray::new(cameras).map_err(|e| e.to_string())?;
-    Ok(LiveCameras { cameras, mask_cameras, ignored_keys })
+    let period_ns = fastest_hz.map(|hz| (1e9 / hz).round() as u64);
+    Ok(LiveCameras { cameras, mask_cameras, period_ns, ignored_keys })
 }

@@ -273,6 +273,9 @@ pub(super) async fn get_live(State(state): State<Arc<AppState>>) -> Result<Json<
         None => serde_json::json!({"state": "no cameras"}),
     };
     body["stats"] = state.live_stats.read().map_err(|_| Problem::internal("live stats poisoned"))?.to_json();
+    if let Some(sync) = sync_json(&state) {
+        body["sync"] = sync;
+    }
     Ok(Json(body))
 }
 
@@ -328,22 +331,7 @@ pub(super) async fn post_frameset(
         let mut images: Vec<Option<LumaImage>> = vec![None; decoding_cameras.len()];
         let mut chroma = vec![None; decoding_cameras.len()];
         for (index, data) in parts {
-            let id = &decoding_cameras.ids()[index];
-            let (image, colour) = formats::decode_frame(&data)
-                .map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, format!("camera {id}: {e}")))?;
-            let r = decoding_cameras.cameras()[index].resolution();
-            if image.dimensions() != (r.width, r.height) {
-                return Err(Problem::new(
-                    StatusCode::UNPROCESSABLE_ENTITY,
-                    format!(
-                        "camera {id}: image is {}x{}, the camera is {}x{}",
-                        image.width(),
-                        image.height(),
-                        r.width,
-                        r.height
-                    ),
-                ));
-            }
+            let (image, colour) = decode_camera_frame(&decoding_cameras, index, &data)?;
             images[index] = Some(image);
             chroma[index] = colour;
         }
@@ -359,6 +347,210 @@ pub(super) async fn post_frameset(
         .send(LiveMessage::FrameSet(FrameSet { timestamp_ns, images, chroma }, received_at))
         .map_err(|_| Problem::internal("the live worker has stopped"))?;
     Ok((StatusCode::ACCEPTED, Json(body)).into_response())
+}
+
+/// Decodes camera `index`'s image, refusing a corrupt one or one whose size is not the
+/// camera's.
+fn decode_camera_frame(cameras: &CameraArray, index: usize, data: &[u8]) -> Result<DecodedFrame, Problem> {
+    let id = &cameras.ids()[index];
+    let (image, colour) = formats::decode_frame(data)
+        .map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, format!("camera {id}: {e}")))?;
+    let r = cameras.cameras()[index].resolution();
+    if image.dimensions() != (r.width, r.height) {
+        return Err(Problem::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            format!(
+                "camera {id}: image is {}x{}, the camera is {}x{}",
+                image.width(),
+                image.height(),
+                r.width,
+                r.height
+            ),
+        ));
+    }
+    Ok((image, colour))
+}
+
+/// `POST /cameras/{id}/frames`' query.
+#[derive(Debug, Default, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct FrameQuery {
+    /// The frame's capture time (ns); or the `X-Timestamp-Ns` header, or a multipart field.
+    timestamp_ns: Option<u64>,
+}
+
+/// One camera's frame: the image as the body (`image/jpeg`, `image/png`) with its capture
+/// time in `?timestamp_ns=` or the `X-Timestamp-Ns` header, or a multipart body with an
+/// `image` part and a `timestamp_ns` field. The server groups the cameras' frames into
+/// frame-sets ([`FrameSynchroniser`]) and hands each to the live path when no more frames
+/// can join it.
+pub(super) async fn post_camera_frame(
+    State(state): State<Arc<AppState>>,
+    UrlPath(id): UrlPath<String>,
+    Query(query): Query<FrameQuery>,
+    request: Request,
+) -> Result<Response, Problem> {
+    use axum::extract::FromRequest;
+    let arrived = std::time::Instant::now();
+    let wall_ns = now_ns();
+    let header_time = request.headers().get("x-timestamp-ns").and_then(|v| v.to_str().ok()).map(str::to_owned);
+    let multipart = request
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|t| t.starts_with("multipart/form-data"));
+    let parse_time = |text: &str| {
+        text.trim()
+            .parse::<u64>()
+            .map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("timestamp_ns {text:?}: {e}")))
+    };
+    let mut timestamp_ns = query.timestamp_ns;
+    if let Some(text) = &header_time {
+        timestamp_ns = Some(parse_time(text)?);
+    }
+    // The whole body is read before anything is refused (see `post_frameset`).
+    let data = if multipart {
+        let mut form = axum::extract::Multipart::from_request(request, &())
+            .await
+            .map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("multipart: {e}")))?;
+        let mut image = None;
+        while let Some(field) =
+            form.next_field().await.map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("multipart: {e}")))?
+        {
+            let name = field.name().unwrap_or_default().to_owned();
+            let bytes = field
+                .bytes()
+                .await
+                .map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("part {name:?}: {e}")))?;
+            match name.as_str() {
+                "timestamp_ns" => timestamp_ns = Some(parse_time(std::str::from_utf8(&bytes).unwrap_or_default())?),
+                "image" => image = Some(bytes),
+                other => {
+                    return Err(Problem::new(
+                        StatusCode::BAD_REQUEST,
+                        format!("unknown part {other:?}: a frame has an `image` part and a `timestamp_ns` field"),
+                    ));
+                }
+            }
+        }
+        image.ok_or_else(|| Problem::new(StatusCode::BAD_REQUEST, "the multipart body has no `image` part"))?
+    } else {
+        axum::body::Bytes::from_request(request, &())
+            .await
+            .map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("body: {e}")))?
+    };
+    let timestamp_ns = timestamp_ns.ok_or_else(|| {
+        Problem::new(StatusCode::BAD_REQUEST, "the frame has no timestamp_ns (query, X-Timestamp-Ns header or field)")
+    })?;
+    if data.is_empty() {
+        return Err(Problem::new(StatusCode::BAD_REQUEST, "the frame has no image"));
+    }
+    let cameras =
+        state.cameras.read().map_err(|_| Problem::internal("camera table poisoned"))?.clone().ok_or_else(|| {
+            Problem::new(StatusCode::CONFLICT, "no camera array configured: PUT /api/v1/cameras first")
+        })?;
+    let index = cameras
+        .index_of(&id)
+        .ok_or_else(|| Problem::not_found(format!("no camera {id:?} in the array ({})", cameras.ids().join(", "))))?;
+    let decoding = cameras.clone();
+    let frame = tokio::task::spawn_blocking(move || decode_camera_frame(&decoding, index, &data))
+        .await
+        .map_err(Problem::internal)??;
+    let (pushed, released) = {
+        let mut sync = state.sync.lock().map_err(|_| Problem::internal("synchroniser poisoned"))?;
+        let sync = sync.as_mut().ok_or_else(|| Problem::internal("no synchroniser for the camera array"))?;
+        sync.push(index, timestamp_ns, frame, arrived, wall_ns)
+            .map_err(|e| Problem::new(StatusCode::CONFLICT, format!("camera {id}: {e}")))?
+    };
+    let released_ns = send_synced(&state, released);
+    let body = serde_json::json!({
+        "camera": id,
+        "timestamp_ns": timestamp_ns,
+        "late": pushed == ispace_core::sync::Pushed::Late,
+        "released": released_ns,
+    });
+    Ok((StatusCode::ACCEPTED, Json(body)).into_response())
+}
+
+/// Hands released frame-sets to the live worker; returns their timestamps.
+fn send_synced(state: &AppState, released: Vec<ispace_core::sync::SyncedFrameSet<DecodedFrame>>) -> Vec<u64> {
+    let mut out = Vec::with_capacity(released.len());
+    for set in released {
+        out.push(set.timestamp_ns);
+        let (mut images, mut chroma) = (Vec::with_capacity(set.frames.len()), Vec::with_capacity(set.frames.len()));
+        for frame in set.frames {
+            let (luma, colour) = frame.map_or((None, None), |(_, (luma, colour))| (Some(luma), colour));
+            images.push(luma);
+            chroma.push(colour);
+        }
+        let frame_set = FrameSet { timestamp_ns: set.timestamp_ns, images, chroma };
+        let _ = state.live.send(LiveMessage::FrameSet(frame_set, std::time::Instant::now()));
+    }
+    out
+}
+
+/// The synchroniser's deadlines: frame-sets whose missing cameras are past waiting for go to
+/// the live worker without them. Runs for the server's life.
+pub(super) fn run_sync_deadlines(state: &AppState) {
+    loop {
+        let (released, next) = match state.sync.lock() {
+            Ok(mut guard) => match guard.as_mut() {
+                Some(sync) => {
+                    let now = std::time::Instant::now();
+                    (sync.poll(now), sync.next_deadline())
+                }
+                None => (Vec::new(), None),
+            },
+            Err(_) => return,
+        };
+        send_synced(state, released);
+        let now = std::time::Instant::now();
+        let wait = next.map_or(Duration::from_millis(20), |at| at.saturating_duration_since(now));
+        std::thread::sleep(wait.clamp(Duration::from_millis(1), Duration::from_millis(20)));
+    }
+}
+
+/// The synchroniser's figures for `GET /live`: its period, tolerance and deadline, the
+/// timestamp spread within frame-sets and per camera its arrival rate, clock offset, late
+/// and missing frames; `None` before any camera posted a frame of its own.
+fn sync_json(state: &AppState) -> Option<serde_json::Value> {
+    let guard = state.sync.lock().ok()?;
+    let sync = guard.as_ref()?;
+    let stats = sync.camera_stats();
+    if stats.iter().all(|s| s.received == 0) {
+        return None;
+    }
+    let ids: Vec<String> =
+        state.cameras.read().ok().and_then(|c| c.as_ref().map(|c| c.ids().to_vec())).unwrap_or_default();
+    let cameras: serde_json::Map<String, serde_json::Value> = stats
+        .iter()
+        .zip(&ids)
+        .map(|(s, id)| {
+            (
+                id.clone(),
+                serde_json::json!({
+                    "received": s.received,
+                    "late": s.late,
+                    "missing": s.missing,
+                    "arrival_hz": s.arrival_hz,
+                    "clock_offset_ms": s.clock_offset_ms,
+                    "period_ms": s.period_ms,
+                }),
+            )
+        })
+        .collect();
+    let ms = |d: Duration| d.as_secs_f64() * 1e3;
+    let spread =
+        sync.spread_ns().map(|(p50, max)| serde_json::json!({"p50": p50 as f64 / 1e6, "max": max as f64 / 1e6}));
+    Some(serde_json::json!({
+        "timestamps": "sender",
+        "period_ms": sync.period_ns() as f64 / 1e6,
+        "tolerance_ms": sync.tolerance_ns() as f64 / 1e6,
+        "deadline_ms": ms(sync.deadline()),
+        "pending": sync.pending(),
+        "spread_ms": spread,
+        "cameras": cameras,
+    }))
 }
 
 pub(super) async fn get_occupancy(State(state): State<Arc<AppState>>) -> Result<Json<serde_json::Value>, Problem> {

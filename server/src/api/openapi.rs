@@ -75,6 +75,16 @@ pub const ENDPOINTS: &[Endpoint] = &[
     },
     Endpoint {
         method: "post",
+        path: "/cameras/{id}/frames",
+        summary: "One camera's live frame: the image as the body with ?timestamp_ns= (or the X-Timestamp-Ns \
+                  header), or multipart with an image part and a timestamp_ns field; grouped into frame-sets \
+                  within half a frame period, a camera late past the deadline missing from its frame-set \
+                  (answer: late, and the frame-sets released)",
+        body: Some("image/jpeg"),
+        responses: &[202, 400, 401, 404, 409, 422],
+    },
+    Endpoint {
+        method: "post",
         path: "/background",
         summary: "The room is empty now: relearn the live background from the next frame-sets \
                   (optional JSON {\"frame_sets\": N}, default 15), then track anew",

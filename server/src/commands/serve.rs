@@ -264,6 +264,11 @@ pub(crate) struct ReplayArgs {
     /// Seconds without an event after the last frame-set before the figures are taken.
     #[arg(long, default_value_t = 3.0)]
     settle: f64,
+    /// Post each camera's frames on their own, one thread per camera (POST
+    /// /cameras/{id}/frames), as cameras on their own machines do; the server synchronises
+    /// them. Default: one multipart POST per frame-set.
+    #[arg(long)]
+    per_camera: bool,
     /// Bearer token.
     #[arg(long, env = "ISPACE_TOKEN", hide_env_values = true)]
     token: Option<String>,
@@ -280,6 +285,7 @@ pub(crate) fn replay(args: ReplayArgs, strict: bool) -> Result<()> {
         &args.server,
         &sequence,
         args.speed,
+        if args.per_camera { ispace::replay::Feed::PerCamera } else { ispace::replay::Feed::FrameSets },
         Duration::from_secs_f64(args.settle.max(0.0)),
         &|done| bar.set_position(done as u64),
     )?;
