@@ -11,6 +11,7 @@
 //!   file and the field;
 //! - [`calibrations`]: calibrations written by other tools (Kalibr, OpenCV, ROS, EuRoC) read
 //!   into cameras and rigs;
+//! - [`mcap_input`]: ROS 2 recordings (MCAP, CDR `sensor_msgs` images) read into a sequence;
 //! - `groundtruth/data.csv` ([`read_ground_truth`], [`write_ground_truth`]);
 //! - [`truth`]: the side folder of a rendered fixture (true masks and depth maps);
 //! - [`json`]: the trajectory and hull JSON.
@@ -20,6 +21,7 @@ pub mod calibrations;
 mod error;
 mod groundtruth;
 pub mod json;
+pub mod mcap_input;
 pub mod sensor_yaml;
 pub mod truth;
 mod writer;

@@ -151,6 +151,25 @@ impl SequenceWriter {
         Ok(())
     }
 
+    /// Writes one frame of camera `camera` that is already encoded (a camera's JPEG, say) as
+    /// `data/<timestamp>.<extension>`, byte for byte.
+    pub fn write_encoded(
+        &self,
+        camera: usize,
+        timestamp_ns: u64,
+        bytes: &[u8],
+        extension: &str,
+    ) -> Result<(), SequenceError> {
+        let (Some(id), Some(rows)) = (self.ids.get(camera), self.rows.get(camera)) else {
+            return Err(SequenceError::NoSuchCamera { index: camera, count: self.ids.len() });
+        };
+        let name = format!("{timestamp_ns}.{extension}");
+        let path = self.staging.join(id).join("data").join(&name);
+        std::fs::write(&path, bytes).map_err(SequenceError::io(&path))?;
+        rows.lock().unwrap_or_else(std::sync::PoisonError::into_inner).push((timestamp_ns, name));
+        Ok(())
+    }
+
     /// Adds ground-truth rows (written, sorted by time and robot, by [`Self::finish`]).
     pub fn add_ground_truth(&self, rows: &[GroundTruthRow]) {
         self.ground_truth.lock().unwrap_or_else(std::sync::PoisonError::into_inner).extend_from_slice(rows);

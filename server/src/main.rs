@@ -116,6 +116,77 @@ pub(crate) fn open_sequence(path: &Path, strict: bool) -> Result<Sequence> {
     Ok(sequence)
 }
 
+/// A ROS 2 recording's camera array and topics.
+#[derive(clap::Args, Default)]
+pub(crate) struct McapArgs {
+    /// For an MCAP recording: the camera array (the JSON `PUT /api/v1/cameras` takes, as
+    /// `ispace cameras import --out` writes it).
+    #[arg(long)]
+    calibration: Option<PathBuf>,
+    /// For an MCAP recording: a camera's image topic, CAMERA=/TOPIC (default: the topic
+    /// whose first namespace is the camera id, /cam0/image_raw/compressed for cam0).
+    #[arg(long = "topic", value_name = "CAMERA=/TOPIC")]
+    topics: Vec<String>,
+}
+
+/// An opened recording; an MCAP one lives in a temporary sequence removed with this.
+pub(crate) struct Input {
+    pub(crate) sequence: Sequence,
+    _temporary: Option<tempfile::TempDir>,
+}
+
+/// Opens a sequence folder, or reads a ROS 2 MCAP recording (`--calibration`, `--topic`)
+/// into a temporary sequence.
+pub(crate) fn open_input(path: &Path, mcap: &McapArgs, strict: bool) -> Result<Input> {
+    let is_mcap = path.is_file() && path.extension().is_some_and(|e| e.eq_ignore_ascii_case("mcap"));
+    if !is_mcap {
+        if mcap.calibration.is_some() || !mcap.topics.is_empty() {
+            bail!("--calibration and --topic are for MCAP recordings; {} is a sequence folder", path.display());
+        }
+        return Ok(Input { sequence: open_sequence(path, strict)?, _temporary: None });
+    }
+    let Some(calibration) = &mcap.calibration else {
+        bail!(
+            "{}: an MCAP recording needs the cameras: --calibration cameras.json (see `ispace cameras import`)",
+            path.display()
+        );
+    };
+    let cameras: ispace::api::CamerasJson =
+        read_json(calibration, strict).with_context(|| format!("{}: not a camera array", calibration.display()))?;
+    let configs = cameras.sensor_configs().map_err(|e| anyhow::anyhow!("{}: {e}", calibration.display()))?;
+    let topics = mcap
+        .topics
+        .iter()
+        .map(|t| match t.split_once('=') {
+            Some((camera, topic)) if !camera.is_empty() && topic.starts_with('/') => {
+                Ok((camera.to_owned(), topic.to_owned()))
+            }
+            _ => Err(anyhow::anyhow!("--topic {t:?}: expected CAMERA=/TOPIC, e.g. cam0=/left/image_raw")),
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let temporary = tempfile::Builder::new().prefix("ispace-mcap-").tempdir().context("creating a temporary folder")?;
+    let folder = temporary.path().join("sequence");
+    let report = formats::mcap_input::mcap_to_sequence(path, &configs, &topics, &folder)?;
+    for (camera, topic, frames) in &report.cameras {
+        eprintln!("note: {}: camera {camera} from {topic} ({frames} frames)", path.display());
+    }
+    if !report.skipped_topics.is_empty() {
+        eprintln!(
+            "note: {}: image topics of no calibrated camera, not read: {}",
+            path.display(),
+            report.skipped_topics.join(", ")
+        );
+    }
+    if report.duplicate_stamps > 0 {
+        eprintln!(
+            "warning: {}: {} frames repeat a stamp of their camera and were dropped",
+            path.display(),
+            report.duplicate_stamps
+        );
+    }
+    Ok(Input { sequence: Sequence::open(&folder)?, _temporary: Some(temporary) })
+}
+
 fn warn_ignored(path: &Path, ignored: &ispace::lenient::IgnoredFields) {
     for warning in ignored.warnings() {
         eprintln!("warning: {}: {warning}", path.display());

@@ -507,6 +507,34 @@ fn live_frames_posted_camera_by_camera_are_synchronised() {
     assert_eq!(live["stats"]["received"], sequence.frame_count(0), "one frame-set per recorded instant: {live}");
 }
 
+/// A ROS 2 MCAP recording posted as a job takes the server's cameras; without them it is
+/// a 409, and a truncated one a 422 that names no server path.
+#[test]
+fn a_posted_mcap_recording_is_processed_with_the_servers_cameras() {
+    let dir = tempfile::tempdir().unwrap();
+    let seq = fixture(dir.path(), 24);
+    let sequence = formats::Sequence::open(&seq).unwrap();
+    let mcap = dir.path().join("run.mcap");
+    formats::mcap_input::sequence_to_mcap(&sequence, &mcap, &|_| formats::mcap_input::ImageMessage::Compressed)
+        .unwrap();
+    let bytes = std::fs::read(&mcap).unwrap();
+    let server = Server::start(&dir.path().join("data"), &[]);
+    let client = server.client(None);
+    assert_eq!(status_of(client.post_bytes("/sequences", "application/octet-stream", &bytes)), 409);
+    client.put_json("/cameras", &ispace::replay::cameras_json(&sequence)).unwrap();
+    let err = client.post_bytes("/sequences", "application/octet-stream", &bytes[..bytes.len() / 2]).unwrap_err();
+    let text = err.to_string();
+    assert!(text.contains("422") && text.contains("the upload") && !text.contains("uploads/"), "{text}");
+    let posted = client.post_bytes("/sequences", "application/octet-stream", &bytes).unwrap();
+    let id = posted["id"].as_str().unwrap().to_owned();
+    let job = wait_for(&client, &id, &|j| j["state"] == "done" || j["state"] == "failed");
+    assert_eq!(job["state"], "done", "{job}");
+    let trajectory = client.get(&format!("/sequences/{id}/trajectory")).unwrap();
+    let frames = trajectory["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 24);
+    assert!(frames.iter().any(|f| !f["robots"].as_array().unwrap().is_empty()), "{trajectory}");
+}
+
 #[test]
 fn every_documented_endpoint_is_routed() {
     let dir = tempfile::tempdir().unwrap();

@@ -90,6 +90,23 @@ pub struct CamerasJson {
     pub cameras: Vec<CameraJson>,
 }
 
+impl CamerasJson {
+    /// Every camera through the `sensor.yaml` reader (NaN, focal lengths, `T_BS`, ...): its
+    /// id and configuration, in order; the error names the camera.
+    pub fn sensor_configs(&self) -> Result<Vec<(String, formats::sensor_yaml::SensorConfig)>, String> {
+        self.cameras
+            .iter()
+            .map(|camera| {
+                // JSON is YAML: the sensor.yaml reader validates every key.
+                let text = serde_json::Value::Object(camera.sensor.clone()).to_string();
+                formats::sensor_yaml::parse(&text, Path::new(&camera.id))
+                    .map(|config| (camera.id.clone(), config))
+                    .map_err(|e| format!("camera {}: {e}", camera.id))
+            })
+            .collect()
+    }
+}
+
 /// One camera: its id and the EuRoC `sensor.yaml` keys (design README).
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct CameraJson {
@@ -211,21 +228,17 @@ pub(super) fn live_cameras(parsed: &CamerasJson) -> Result<LiveCameras, String> 
     let (mut cameras, mut mask_cameras) = (Vec::new(), Vec::new());
     let mut fastest_hz: Option<f64> = None;
     let mut ignored_keys: std::collections::BTreeMap<String, Vec<String>> = std::collections::BTreeMap::new();
-    for camera in &parsed.cameras {
-        // JSON is YAML: the sensor.yaml reader validates every key (NaN, focal, T_BS, ...).
-        let text = serde_json::Value::Object(camera.sensor.clone()).to_string();
-        let config = formats::sensor_yaml::parse(&text, Path::new(&camera.id))
-            .map_err(|e| format!("camera {}: {e}", camera.id))?;
+    for (id, config) in parsed.sensor_configs()? {
         if config.masks {
-            mask_cameras.push(camera.id.clone());
+            mask_cameras.push(id.clone());
         }
         if let Some(rate) = config.rate_hz {
             fastest_hz = Some(fastest_hz.map_or(rate, |f| f.max(rate)));
         }
         for key in config.ignored_keys {
-            ignored_keys.entry(key).or_default().push(camera.id.clone());
+            ignored_keys.entry(key).or_default().push(id.clone());
         }
-        cameras.push((camera.id.clone(), config.camera));
+        cameras.push((id, config.camera));
     }
     let cameras = CameraArray::new(cameras).map_err(|e| e.to_string())?;
     let period_ns = fastest_hz.map(|hz| (1e9 / hz).round() as u64);

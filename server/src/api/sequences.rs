@@ -171,9 +171,17 @@ pub(super) async fn post_sequence(
     let jobs_dir = state.config.data_dir.join("jobs");
     let job_id = id.clone();
     let clip = options.background.clone();
-    let extracted = tokio::task::spawn_blocking(move || extract_upload(&upload, &jobs_dir, &job_id, clip.as_deref()))
-        .await
-        .map_err(Problem::internal)?;
+    // An MCAP recording takes its cameras from the server's camera array.
+    let cameras = state
+        .lock_store()?
+        .cameras()?
+        .and_then(|json| serde_json::from_str::<CamerasJson>(&json).ok())
+        .and_then(|parsed| parsed.sensor_configs().ok());
+    let extracted = tokio::task::spawn_blocking(move || {
+        extract_upload(&upload, &jobs_dir, &job_id, clip.as_deref(), cameras.as_deref())
+    })
+    .await
+    .map_err(Problem::internal)?;
     let warnings = extracted?;
     state.lock_store()?.insert_job_with(&id, now_ns(), &options)?;
     state.publish_job(&id);
@@ -192,13 +200,37 @@ pub(super) fn extract_upload(
     jobs_dir: &Path,
     id: &str,
     clip: Option<&str>,
+    cameras: Option<&[(String, formats::sensor_yaml::SensorConfig)]>,
 ) -> Result<Vec<String>, Problem> {
     let staging = jobs_dir.join(format!(".{id}.partial"));
     let result = (|| {
         std::fs::create_dir_all(&staging).map_err(Problem::internal)?;
-        let file = std::fs::File::open(upload).map_err(Problem::internal)?;
-        crate::archive::extract(file, &staging, &crate::archive::ArchiveLimits::default())
-            .map_err(|e| Problem::new(StatusCode::BAD_REQUEST, e.to_string()))?;
+        let mut file = std::fs::File::open(upload).map_err(Problem::internal)?;
+        let mut magic = [0u8; 8];
+        let is_mcap = std::io::Read::read_exact(&mut file, &mut magic).is_ok() && magic == *b"\x89MCAP0\r\n";
+        if is_mcap {
+            if clip.is_some() {
+                return Err(Problem::new(
+                    StatusCode::BAD_REQUEST,
+                    "an MCAP recording has no folders: post the empty-room clip as its own recording",
+                ));
+            }
+            let cameras = cameras.ok_or_else(|| {
+                Problem::new(
+                    StatusCode::CONFLICT,
+                    "an MCAP recording takes the server's cameras: PUT /api/v1/cameras first",
+                )
+            })?;
+            formats::mcap_input::mcap_to_sequence(upload, cameras, &[], &staging.join("sequence")).map_err(|e| {
+                // The error names the file: the upload, not the server's path to it.
+                let message = e.to_string().replace(&upload.display().to_string(), "the upload");
+                Problem::new(StatusCode::UNPROCESSABLE_ENTITY, format!("not a usable recording: {message}"))
+            })?;
+        } else {
+            let file = std::fs::File::open(upload).map_err(Problem::internal)?;
+            crate::archive::extract(file, &staging, &crate::archive::ArchiveLimits::default())
+                .map_err(|e| Problem::new(StatusCode::BAD_REQUEST, e.to_string()))?;
+        }
         let root = crate::archive::sequence_root_beside(&staging, clip);
         let sequence = Sequence::open(&root)
             .map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, format!("not a sequence: {e}")))?;

@@ -4,8 +4,10 @@ use crate::*;
 
 #[derive(clap::Args)]
 pub(crate) struct LocateArgs {
-    /// The ASL sequence folder.
+    /// The ASL sequence folder, or a ROS 2 MCAP recording (with --calibration).
     sequence: PathBuf,
+    #[command(flatten)]
+    mcap: McapArgs,
     #[command(flatten)]
     training: TrainingArgs,
     /// Where to write the trajectory (JSON).
@@ -34,7 +36,8 @@ pub(crate) fn locate(args: LocateArgs, strict: bool) -> Result<()> {
     use ispace::offline::{Recording, run_locate};
     use pipeline::locate::LocateParams;
     let started = Instant::now();
-    let mut sequence = crate::open_sequence(&args.sequence, strict)?;
+    let input = crate::open_input(&args.sequence, &args.mcap, strict)?;
+    let mut sequence = input.sequence;
     if let Some(ids) = &args.cameras {
         sequence = sequence.with_cameras(ids)?;
     }
