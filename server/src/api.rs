@@ -196,6 +196,8 @@ pub struct AppState {
     manipulators: RwLock<manipulators::Manipulators>,
     /// Frames posted camera by camera, grouped into frame-sets (`POST /cameras/{id}/frames`).
     sync: Mutex<Option<FrameSynchroniser<DecodedFrame>>>,
+    /// Per camera id, whose clock its posted timestamps are (`sender` or `arrival`).
+    camera_clocks: RwLock<BTreeMap<String, String>>,
 }
 
 /// A decoded frame: luminance, and the chromaticity of a colour frame.
@@ -353,6 +355,7 @@ pub fn app(config: ServerConfig) -> Result<Router, ServeError> {
         occupancy: RwLock::new(None),
         manipulators: RwLock::new(arms),
         sync: Mutex::new(None),
+        camera_clocks: RwLock::new(BTreeMap::new()),
     });
     for id in pending {
         let _ = state.queue.send(id);

@@ -137,8 +137,21 @@ impl Client {
         timestamp_ns: u64,
         image: &[u8],
     ) -> Result<serde_json::Value, ClientError> {
+        self.post_camera_frame_clocked(camera, timestamp_ns, image, "sender")
+    }
+
+    /// [`Self::post_camera_frame`] saying whose clock the timestamp is: `sender` (the
+    /// camera's) or `arrival` (when the frame reached the sender).
+    pub fn post_camera_frame_clocked(
+        &self,
+        camera: &str,
+        timestamp_ns: u64,
+        image: &[u8],
+        clock: &str,
+    ) -> Result<serde_json::Value, ClientError> {
         let content_type = if image.starts_with(&[0xff, 0xd8]) { "image/jpeg" } else { "image/png" };
-        self.post_bytes(&format!("/cameras/{camera}/frames?timestamp_ns={timestamp_ns}"), content_type, image)
+        let path = format!("/cameras/{camera}/frames?timestamp_ns={timestamp_ns}&clock={clock}");
+        self.post_bytes(&path, content_type, image)
     }
 
     /// Posts a live frame-set: one image (PNG or JPEG bytes) per camera id, as multipart.

@@ -13,6 +13,8 @@
 //! - [`api`]: the HTTP API (`ispace serve`) with its [`store`] (SQLite), safe [`archive`]
 //!   extraction, live tracking of posted frame-sets, and the [`client`] of `ispace post`;
 //! - [`demo`]: a rendered fixture fed to the live path (`ispace demo`);
+//! - [`feed`]: camera sources (HTTP MJPEG streams, recordings) posting each camera's
+//!   frames to a server (`ispace feed`, `ispace serve --camera`);
 //! - [`replay`]: a recording posted to the live path at its rate, the answers scored
 //!   (`ispace replay`, the live benchmark);
 //! - [`calibrate`]: landmark calibration of a fixed camera (CLI and API);
@@ -28,6 +30,7 @@ pub mod archive;
 pub mod calibrate;
 pub mod client;
 pub mod demo;
+pub mod feed;
 pub mod fixture;
 pub mod import;
 pub mod lenient;

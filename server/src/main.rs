@@ -45,6 +45,8 @@ enum Command {
     Serve(ServeArgs),
     /// Upload a sequence to a server, follow its job and print the result.
     Post(PostArgs),
+    /// Post cameras' frames to a server as they come: HTTP MJPEG streams, recordings.
+    Feed(FeedArgs),
     /// Load a server: clients polling /robots and /events subscribers while a sequence is
     /// processed; prints requests/s, latencies, errors and the processing slowdown.
     Load(LoadArgs),
@@ -202,6 +204,7 @@ fn main() -> std::process::ExitCode {
         Command::Serve(args) => serve(args),
         Command::Demo(args) => demo(args),
         Command::Post(args) => post(args, cli.strict),
+        Command::Feed(args) => feed(args),
         Command::Load(args) => load(args),
         Command::Replay(args) => replay(args, cli.strict),
         Command::Bench(args) => bench(args, cli.strict),

@@ -377,6 +377,9 @@ fn decode_camera_frame(cameras: &CameraArray, index: usize, data: &[u8]) -> Resu
 pub(super) struct FrameQuery {
     /// The frame's capture time (ns); or the `X-Timestamp-Ns` header, or a multipart field.
     timestamp_ns: Option<u64>,
+    /// Whose clock the timestamp is: `sender` (the camera's own, the default) or `arrival`
+    /// (when the frame reached the sender, for streams that carry no capture time).
+    clock: Option<String>,
 }
 
 /// One camera's frame: the image as the body (`image/jpeg`, `image/png`) with its capture
@@ -404,6 +407,10 @@ pub(super) async fn post_camera_frame(
             .parse::<u64>()
             .map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("timestamp_ns {text:?}: {e}")))
     };
+    let clock = query.clock.unwrap_or_else(|| "sender".to_owned());
+    if clock != "sender" && clock != "arrival" {
+        return Err(Problem::new(StatusCode::BAD_REQUEST, format!("clock {clock:?}: sender or arrival")));
+    }
     let mut timestamp_ns = query.timestamp_ns;
     if let Some(text) = &header_time {
         timestamp_ns = Some(parse_time(text)?);
@@ -463,6 +470,11 @@ pub(super) async fn post_camera_frame(
             .map_err(|e| Problem::new(StatusCode::CONFLICT, format!("camera {id}: {e}")))?
     };
     let released_ns = send_synced(&state, released);
+    if let Ok(mut clocks) = state.camera_clocks.write()
+        && clocks.get(&id) != Some(&clock)
+    {
+        clocks.insert(id.clone(), clock);
+    }
     let body = serde_json::json!({
         "camera": id,
         "timestamp_ns": timestamp_ns,
@@ -522,6 +534,7 @@ fn sync_json(state: &AppState) -> Option<serde_json::Value> {
     }
     let ids: Vec<String> =
         state.cameras.read().ok().and_then(|c| c.as_ref().map(|c| c.ids().to_vec())).unwrap_or_default();
+    let clocks = state.camera_clocks.read().ok()?;
     let cameras: serde_json::Map<String, serde_json::Value> = stats
         .iter()
         .zip(&ids)
@@ -535,6 +548,7 @@ fn sync_json(state: &AppState) -> Option<serde_json::Value> {
                     "arrival_hz": s.arrival_hz,
                     "clock_offset_ms": s.clock_offset_ms,
                     "period_ms": s.period_ms,
+                    "timestamps": clocks.get(id).map_or("sender", String::as_str),
                 }),
             )
         })
@@ -543,7 +557,6 @@ fn sync_json(state: &AppState) -> Option<serde_json::Value> {
     let spread =
         sync.spread_ns().map(|(p50, max)| serde_json::json!({"p50": p50 as f64 / 1e6, "max": max as f64 / 1e6}));
     Some(serde_json::json!({
-        "timestamps": "sender",
         "period_ms": sync.period_ns() as f64 / 1e6,
         "tolerance_ms": sync.tolerance_ns() as f64 / 1e6,
         "deadline_ms": ms(sync.deadline()),

@@ -41,6 +41,62 @@ pub(crate) struct ServeArgs {
     /// Largest other request body, such as a frame-set (MiB).
     #[arg(long, default_value_t = 64)]
     max_body_mib: usize,
+    /// A camera to pull frames from, ID=SOURCE (an HTTP MJPEG URL or a recording's camera
+    /// folder), repeated per camera; as `ispace feed` does, in this process.
+    #[arg(long = "camera", value_name = "ID=SOURCE")]
+    cameras: Vec<String>,
+}
+
+#[derive(clap::Args)]
+pub(crate) struct FeedArgs {
+    /// Cameras, ID=SOURCE: an HTTP MJPEG stream (cam0=http://192.168.1.20:81/stream) or a
+    /// recording's camera folder played at its rate (cam0=recording/cam0).
+    #[arg(required = true, value_name = "ID=SOURCE")]
+    cameras: Vec<String>,
+    /// The server, e.g. http://127.0.0.1:8080.
+    #[arg(long)]
+    server: String,
+    /// Stop after this many frames per camera (default: run until Ctrl-C or the recordings end).
+    #[arg(long)]
+    frames: Option<u64>,
+    /// Bearer token.
+    #[arg(long, env = "ISPACE_TOKEN", hide_env_values = true)]
+    token: Option<String>,
+}
+
+/// One line per camera: frames posted, late, failed, reopened, the last problem.
+fn feed_report(stats: &[ispace::feed::FeedStats]) {
+    for s in stats {
+        let problem = s.last_error.as_deref().map(|e| format!("; last problem: {e}")).unwrap_or_default();
+        eprintln!(
+            "{}: {} frames posted, {} late, {} failed, {} reopened{}{problem}",
+            s.id,
+            s.posted,
+            s.late,
+            s.failed,
+            s.reconnects,
+            if s.finished { ", done" } else { "" }
+        );
+    }
+}
+
+pub(crate) fn feed(args: FeedArgs) -> Result<()> {
+    let cameras = args.cameras.iter().map(|c| ispace::feed::parse_camera_source(c)).collect::<Result<Vec<_>, _>>()?;
+    let client = ispace::client::Client::new(&args.server, args.token.clone());
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            if let Ok(runtime) = tokio::runtime::Builder::new_current_thread().enable_all().build() {
+                let _ = runtime.block_on(tokio::signal::ctrl_c());
+                stop.store(true, std::sync::atomic::Ordering::Relaxed);
+            }
+        });
+    }
+    let stats = ispace::feed::run_feed(&client, &cameras, args.frames, &stop, Duration::from_secs(5), &feed_report)?;
+    let posted: u64 = stats.iter().map(|s| s.posted).sum();
+    println!("{posted} frames posted from {} cameras", stats.len());
+    Ok(())
 }
 
 #[derive(clap::Args)]
@@ -126,8 +182,27 @@ pub(crate) fn serve(args: ServeArgs) -> Result<()> {
     config.token = args.token.filter(|t| !t.is_empty());
     config.sequence_limit_bytes = args.max_sequence_mib << 20;
     config.body_limit_bytes = args.max_body_mib << 20;
+    let cameras = args.cameras.iter().map(|c| ispace::feed::parse_camera_source(c)).collect::<Result<Vec<_>, _>>()?;
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting the runtime")?;
-    runtime.block_on(ispace::api::serve(args.bind, config))?;
+    if cameras.is_empty() {
+        runtime.block_on(ispace::api::serve(args.bind, config))?;
+        return Ok(());
+    }
+    // The cameras post to this server's own address, as a feed beside it would.
+    let listener = runtime.block_on(ispace::api::bind_checked(args.bind, &config))?;
+    let address = listener.local_addr()?;
+    let client = ispace::client::Client::new(&format!("http://{address}"), config.token.clone());
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let feeding = {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            ispace::feed::run_feed(&client, &cameras, None, &stop, Duration::from_secs(60), &feed_report)
+        })
+    };
+    let served = runtime.block_on(ispace::api::serve_on(listener, config));
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let _ = feeding.join();
+    served?;
     Ok(())
 }
 
