@@ -461,7 +461,9 @@ mod tests {
 
     #[test]
     fn the_linear_solution_is_exact_on_noiseless_data() {
-        for distortion in [Distortion::none(), Distortion { k1: -0.2, k2: 0.05, p1: 1e-4, p2: -2e-4, k3: 0.0 }] {
+        for distortion in
+            [Distortion::none(), Distortion { k1: -0.2, k2: 0.05, p1: 1e-4, p2: -2e-4, k3: 0.0, ..Distortion::none() }]
+        {
             let cam = camera(distortion);
             let pose = linear_pose(&cam, &landmarks(&cam, 8, 0.0, 3)).unwrap();
             let (dc, dr) = pose_error(&pose, cam.world_from_camera());
@@ -502,7 +504,7 @@ mod tests {
 
     #[test]
     fn one_frame_calibration_on_8_landmarks_with_half_a_pixel_of_noise() {
-        let cam = camera(Distortion { k1: -0.1, k2: 0.01, p1: 0.0, p2: 0.0, k3: 0.0 });
+        let cam = camera(Distortion { k1: -0.1, k2: 0.01, p1: 0.0, p2: 0.0, k3: 0.0, ..Distortion::none() });
         let distance = (cam.centre_in_world() - Point3::new(0.0, 0.0, 0.8)).norm();
         assert!((distance - 3.0).abs() < 0.2, "the scene is about 3 m away ({distance})");
         let mut errors = Vec::new();
@@ -539,7 +541,7 @@ mod tests {
 
     #[test]
     fn the_reprojection_jacobian_matches_central_differences() {
-        let cam = camera(Distortion { k1: -0.2, k2: 0.05, p1: 1e-4, p2: -2e-4, k3: 0.0 });
+        let cam = camera(Distortion { k1: -0.2, k2: 0.05, p1: 1e-4, p2: -2e-4, k3: 0.0, ..Distortion::none() });
         let points = landmarks(&cam, 6, 0.3, 5);
         let cameras = [RigCamera { camera: &cam, camera_from_rig: IsometryMatrix3::identity() }];
         let observations: Vec<RigObservation> =
@@ -567,7 +569,8 @@ mod tests {
             .enumerate()
             .map(|(i, eye)| {
                 let pose = look_at(eye, &target, &nalgebra::Vector3::z()).unwrap();
-                let distortion = Distortion { k1: -0.1 * i as f64, k2: 0.01, p1: 1e-4, p2: 0.0, k3: 0.0 };
+                let distortion =
+                    Distortion { k1: -0.1 * i as f64, k2: 0.01, p1: 1e-4, p2: 0.0, k3: 0.0, ..Distortion::none() };
                 Camera::new(
                     Intrinsics { fu: 1000.0, fv: 990.0, cu: 600.0, cv: 610.0 },
                     distortion,

@@ -107,31 +107,84 @@ pub struct Intrinsics {
     pub cv: f64,
 }
 
-/// Radial-tangential (Brown-Conrady, OpenCV order) distortion coefficients.
+/// Which lens model the distortion coefficients belong to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum DistortionModel {
+    /// Brown-Conrady in OpenCV's order: radial `k1, k2, k3` on r², tangential `p1, p2`
+    /// (EuRoC `radial-tangential`, Kalibr `radtan`, ROS `plumb_bob`).
+    #[default]
+    RadialTangential,
+    /// Kannala-Brandt on the angle off axis, as OpenCV's `fisheye` module, Kalibr's and
+    /// EuRoC's `equidistant` and ROS's `equidistant`: `θ_d = θ (1 + k1 θ² + k2 θ⁴ + k3 θ⁶ +
+    /// k4 θ⁸)` with `θ = atan r`, the point moved radially to `θ_d`. `p1`, `p2` are zero.
+    Equidistant,
+}
+
+impl DistortionModel {
+    /// The name `sensor.yaml` gives it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::RadialTangential => "radial-tangential",
+            Self::Equidistant => "equidistant",
+        }
+    }
+}
+
+/// Lens distortion coefficients of one [`DistortionModel`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Distortion {
-    /// Radial r² coefficient.
+    /// Radial r² coefficient (equidistant: θ²).
     pub k1: f64,
-    /// Radial r⁴ coefficient.
+    /// Radial r⁴ coefficient (equidistant: θ⁴).
     pub k2: f64,
-    /// Tangential coefficient p1.
+    /// Tangential coefficient p1 (radial-tangential only).
     pub p1: f64,
-    /// Tangential coefficient p2.
+    /// Tangential coefficient p2 (radial-tangential only).
     pub p2: f64,
-    /// Radial r⁶ coefficient (0 when the file gives four coefficients).
+    /// Radial r⁶ coefficient (0 when the file gives four coefficients; equidistant: θ⁶).
     pub k3: f64,
+    /// Equidistant θ⁸ coefficient (0 for radial-tangential).
+    pub k4: f64,
+    /// The model the coefficients are of.
+    pub model: DistortionModel,
 }
+
+/// The equidistant model's `θ_d(θ)` and its derivative.
+#[inline]
+fn equidistant_theta(d: &Distortion, theta: f64) -> (f64, f64) {
+    let t2 = theta * theta;
+    let poly = 1.0 + t2 * (d.k1 + t2 * (d.k2 + t2 * (d.k3 + t2 * d.k4)));
+    let slope = 1.0 + t2 * (3.0 * d.k1 + t2 * (5.0 * d.k2 + t2 * (7.0 * d.k3 + t2 * 9.0 * d.k4)));
+    (theta * poly, slope)
+}
+
+/// Below this undistorted radius the equidistant mapping is taken as its Taylor series
+/// (`θ_d / r = 1 + (k1 - 1/3) r² + ...`): the exact form divides by r.
+const EQUIDISTANT_SMALL_RADIUS: f64 = 1e-4;
 
 impl Distortion {
     /// No distortion at all.
-    pub fn none() -> Self {
-        Self { k1: 0.0, k2: 0.0, p1: 0.0, p2: 0.0, k3: 0.0 }
+    pub const fn none() -> Self {
+        Self { k1: 0.0, k2: 0.0, p1: 0.0, p2: 0.0, k3: 0.0, k4: 0.0, model: DistortionModel::RadialTangential }
+    }
+
+    /// The equidistant (fisheye) model with its four coefficients.
+    pub const fn equidistant(k1: f64, k2: f64, k3: f64, k4: f64) -> Self {
+        Self { k1, k2, p1: 0.0, p2: 0.0, k3, k4, model: DistortionModel::Equidistant }
     }
 
     /// Maps undistorted normalised coordinates to distorted ones (what [`Self::apply`]
     /// gives, without the Jacobian: the voxel tables project millions of points).
     #[inline]
     pub fn distort(&self, x: Vector2<f64>) -> Vector2<f64> {
+        if self.model == DistortionModel::Equidistant {
+            let r2 = x.norm_squared();
+            let r = r2.sqrt();
+            if r < EQUIDISTANT_SMALL_RADIUS {
+                return x * (1.0 + (self.k1 - 1.0 / 3.0) * r2);
+            }
+            return x * (equidistant_theta(self, r.atan()).0 / r);
+        }
         let (xn, yn) = (x.x, x.y);
         let r2 = xn * xn + yn * yn;
         let radial = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3));
@@ -144,6 +197,20 @@ impl Distortion {
 
     /// Maps undistorted normalised coordinates to distorted ones, with the 2x2 Jacobian.
     pub fn apply(&self, x: Vector2<f64>) -> (Vector2<f64>, Matrix2<f64>) {
+        if self.model == DistortionModel::Equidistant {
+            // x_d = s(r) x with s = θ_d / r: J = s I + (s'(r) / r) x xᵀ.
+            let r2 = x.norm_squared();
+            let r = r2.sqrt();
+            let (s, ds_over_r) = if r < EQUIDISTANT_SMALL_RADIUS {
+                (1.0 + (self.k1 - 1.0 / 3.0) * r2, 2.0 * (self.k1 - 1.0 / 3.0))
+            } else {
+                let (theta_d, slope) = equidistant_theta(self, r.atan());
+                let d_theta_d_dr = slope / (1.0 + r2);
+                (theta_d / r, (d_theta_d_dr * r - theta_d) / (r2 * r))
+            };
+            let outer = x * x.transpose();
+            return (x * s, Matrix2::identity() * s + outer * ds_over_r);
+        }
         let (xn, yn) = (x.x, x.y);
         let r2 = xn * xn + yn * yn;
         let radial = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3));
@@ -160,32 +227,47 @@ impl Distortion {
         (Vector2::new(xd, yd), Matrix2::new(dxd_dx, dxd_dy, dyd_dx, dyd_dy))
     }
 
-    /// The squared undistorted radius up to which the radial mapping `r -> r (1 + k1 r² + ...)`
-    /// is monotonic, i.e. where the model is invertible. Beyond it a polynomial lens model
-    /// folds back on itself and points would project to wrong pixels.
+    /// The squared undistorted radius up to which the radial mapping is monotonic, i.e.
+    /// where the model is invertible. Beyond it a polynomial lens model folds back on
+    /// itself and points would project to wrong pixels.
     fn valid_radius_sq(&self) -> f64 {
-        // d/dr [r (1 + k1 s + k2 s² + k3 s³)] with s = r² is 1 + 3 k1 s + 5 k2 s² + 7 k3 s³.
-        let slope = |s: f64| 1.0 + s * (3.0 * self.k1 + s * (5.0 * self.k2 + s * 7.0 * self.k3));
-        const STEPS: usize = 4000;
-        let mut previous = 0.0;
-        for i in 1..=STEPS {
-            let s = MAX_RADIUS_SQ * i as f64 / STEPS as f64;
-            if slope(s) <= 0.0 {
-                let (mut lo, mut hi) = (previous, s);
-                for _ in 0..60 {
-                    let mid = 0.5 * (lo + hi);
-                    if slope(mid) > 0.0 { lo = mid } else { hi = mid }
-                }
-                return lo;
+        match self.model {
+            // d/dr [r (1 + k1 s + k2 s² + k3 s³)] with s = r² is 1 + 3 k1 s + 5 k2 s² + 7 k3 s³.
+            DistortionModel::RadialTangential => {
+                first_fold(|s| 1.0 + s * (3.0 * self.k1 + s * (5.0 * self.k2 + s * 7.0 * self.k3)), MAX_RADIUS_SQ)
+                    .unwrap_or(MAX_RADIUS_SQ)
             }
-            previous = s;
+            // dθ_d/dθ on θ = atan r (r and θ grow together).
+            DistortionModel::Equidistant => {
+                first_fold(|theta| equidistant_theta(self, theta).1, MAX_RADIUS_SQ.sqrt().atan())
+                    .map_or(MAX_RADIUS_SQ, |theta| theta.tan().powi(2))
+            }
         }
-        MAX_RADIUS_SQ
     }
 
-    fn coefficients(&self) -> [(&'static str, f64); 5] {
-        [("k1", self.k1), ("k2", self.k2), ("p1", self.p1), ("p2", self.p2), ("k3", self.k3)]
+    fn coefficients(&self) -> [(&'static str, f64); 6] {
+        [("k1", self.k1), ("k2", self.k2), ("p1", self.p1), ("p2", self.p2), ("k3", self.k3), ("k4", self.k4)]
     }
+}
+
+/// The first parameter in (0, u_max] where a mapping's slope stops being positive (where
+/// it folds back on itself), to bisection precision; `None` if it is monotonic throughout.
+fn first_fold(slope: impl Fn(f64) -> f64, u_max: f64) -> Option<f64> {
+    const STEPS: usize = 4000;
+    let mut previous = 0.0;
+    for i in 1..=STEPS {
+        let u = u_max * i as f64 / STEPS as f64;
+        if slope(u) <= 0.0 {
+            let (mut lo, mut hi) = (previous, u);
+            for _ in 0..60 {
+                let mid = 0.5 * (lo + hi);
+                if slope(mid) > 0.0 { lo = mid } else { hi = mid }
+            }
+            return Some(lo);
+        }
+        previous = u;
+    }
+    None
 }
 
 /// Image size in pixels.
@@ -247,6 +329,17 @@ impl Camera {
         }
         for (name, value) in distortion.coefficients() {
             check_finite(&format!("distortion_coefficients ({name})"), value)?;
+        }
+        let foreign = match distortion.model {
+            DistortionModel::RadialTangential => [("k4", distortion.k4)].to_vec(),
+            DistortionModel::Equidistant => [("p1", distortion.p1), ("p2", distortion.p2)].to_vec(),
+        };
+        if let Some((name, value)) = foreign.into_iter().find(|(_, v)| *v != 0.0) {
+            return Err(CameraError::Unsupported {
+                field: format!("distortion_coefficients ({name})"),
+                value: value.to_string(),
+                supported: format!("0: the {} model has no {name}", distortion.model.name()),
+            });
         }
         if resolution.width == 0 || resolution.height == 0 {
             return Err(CameraError::ZeroResolution {
@@ -457,7 +550,7 @@ mod tests {
         let pose = look_at(&Point3::new(2.9, 2.9, 2.8), &Point3::new(0.0, 0.0, 0.2), &Vector3::z()).unwrap();
         Camera::new(
             Intrinsics { fu: 448.0, fv: 447.0, cu: 321.3, cv: 238.7 },
-            Distortion { k1: -0.3, k2: 0.07, p1: 2e-4, p2: -3e-4, k3: 0.0 },
+            Distortion { k1: -0.3, k2: 0.07, p1: 2e-4, p2: -3e-4, k3: 0.0, ..Distortion::none() },
             Resolution { width: 640, height: 480 },
             pose,
         )
@@ -576,7 +669,7 @@ mod tests {
             x in -0.8f64..0.8, y in -0.6f64..0.6,
             k1 in -0.3f64..0.1, k2 in 0.0f64..0.1, p1 in -1e-3f64..1e-3, p2 in -1e-3f64..1e-3, k3 in -0.01f64..0.01,
         ) {
-            let d = Distortion { k1, k2, p1, p2, k3 };
+            let d = Distortion { k1, k2, p1, p2, k3, ..Distortion::none() };
             let h = 1e-7;
             let (_, j) = d.apply(Vector2::new(x, y));
             let dx = (d.apply(Vector2::new(x + h, y)).0 - d.apply(Vector2::new(x - h, y)).0) / (2.0 * h);
@@ -594,7 +687,7 @@ mod tests {
         ) {
             let camera = Camera::new(
                 Intrinsics { fu: 500.0, fv: 500.0, cu: 320.0, cv: 240.0 },
-                Distortion { k1, k2, p1, p2, k3: 0.0 },
+                Distortion { k1, k2, p1, p2, k3: 0.0, ..Distortion::none() },
                 Resolution { width: 640, height: 480 },
                 IsometryMatrix3::identity(),
             ).unwrap();
@@ -604,5 +697,62 @@ mod tests {
             let back = camera.undistort(distorted).unwrap();
             proptest::prop_assert!((back - p).norm() < 1e-9, "{back} vs {p}");
         }
+
+        /// The equidistant model: its Jacobian against central differences (near the axis,
+        /// where the Taylor form takes over, too), and OpenCV's fisheye formula.
+        #[test]
+        fn equidistant_jacobian_and_formula(
+            x in -1.5f64..1.5, y in -1.2f64..1.2, tiny in proptest::bool::ANY,
+            k1 in -0.1f64..0.1, k2 in -0.05f64..0.05, k3 in -0.01f64..0.01, k4 in -0.005f64..0.005,
+        ) {
+            let d = Distortion::equidistant(k1, k2, k3, k4);
+            let p = if tiny { Vector2::new(x, y) * 1e-5 } else { Vector2::new(x, y) };
+            let h = if tiny { 1e-9 } else { 1e-7 };
+            let (value, j) = d.apply(p);
+            let dx = (d.apply(Vector2::new(p.x + h, p.y)).0 - d.apply(Vector2::new(p.x - h, p.y)).0) / (2.0 * h);
+            let dy = (d.apply(Vector2::new(p.x, p.y + h)).0 - d.apply(Vector2::new(p.x, p.y - h)).0) / (2.0 * h);
+            proptest::prop_assert!((dx - j.column(0)).norm() < 1e-6, "{dx} vs {}", j.column(0));
+            proptest::prop_assert!((dy - j.column(1)).norm() < 1e-6, "{dy} vs {}", j.column(1));
+            proptest::prop_assert!((d.distort(p) - value).norm() < 1e-15);
+            // cv::fisheye::distortPoints: θ = atan(r), θ_d = θ (1 + k1 θ² + ...), x_d = (θ_d / r) x.
+            let r = p.norm();
+            let theta = r.atan();
+            let theta_d = theta * (1.0 + k1 * theta.powi(2) + k2 * theta.powi(4) + k3 * theta.powi(6) + k4 * theta.powi(8));
+            let expected = if r > 0.0 { p * (theta_d / r) } else { p };
+            proptest::prop_assert!((value - expected).norm() < 1e-12 * (1.0 + r), "{value} vs {expected}");
+        }
+
+        #[test]
+        fn equidistant_undistort_inverts_distort(
+            x in -3.0f64..3.0, y in -3.0f64..3.0,
+            k1 in -0.1f64..0.1, k2 in -0.05f64..0.05, k3 in -0.01f64..0.01, k4 in -0.005f64..0.005,
+        ) {
+            let camera = Camera::new(
+                Intrinsics { fu: 300.0, fv: 300.0, cu: 320.0, cv: 240.0 },
+                Distortion::equidistant(k1, k2, k3, k4),
+                Resolution { width: 640, height: 480 },
+                IsometryMatrix3::identity(),
+            ).unwrap();
+            let p = Vector2::new(x, y);
+            proptest::prop_assume!(p.norm_squared() < 0.9 * camera.valid_radius_sq());
+            let back = camera.undistort(camera.distortion().distort(p)).unwrap();
+            proptest::prop_assert!((back - p).norm() < 1e-9 * (1.0 + p.norm()), "{back} vs {p}");
+        }
+    }
+
+    /// A camera model refuses coefficients its model does not have.
+    #[test]
+    fn coefficients_of_the_other_model_are_refused() {
+        let k = Intrinsics { fu: 300.0, fv: 300.0, cu: 320.0, cv: 240.0 };
+        let res = Resolution { width: 640, height: 480 };
+        let pose = IsometryMatrix3::identity();
+        let fisheye = Distortion { p1: 1e-3, ..Distortion::equidistant(0.1, 0.0, 0.0, 0.0) };
+        let err = Camera::new(k, fisheye, res, pose).unwrap_err();
+        assert!(err.to_string().contains("p1") && err.to_string().contains("equidistant"), "{err}");
+        let radtan = Distortion { k4: 0.01, ..Distortion::none() };
+        assert!(Camera::new(k, radtan, res, pose).unwrap_err().to_string().contains("k4"));
+        // A strong fisheye keeps a wide valid domain (the slope of θ_d stays positive).
+        let wide = Camera::new(k, Distortion::equidistant(-0.02, 0.003, 0.0, 0.0), res, pose).unwrap();
+        assert!(wide.valid_radius_sq() > 50.0, "{}", wide.valid_radius_sq());
     }
 }

@@ -52,7 +52,7 @@ pub mod sync;
 mod truth;
 
 pub use array::{ArrayError, CameraArray};
-pub use camera::{Camera, CameraError, Distortion, Intrinsics, Resolution, look_at, pose_from_matrix};
+pub use camera::{Camera, CameraError, Distortion, DistortionModel, Intrinsics, Resolution, look_at, pose_from_matrix};
 pub use frameset::{FrameSet, FrameSetIndex, group_frame_sets};
 pub use images::{ChromaImage, DepthMap, LumaImage, chromaticity};
 pub use source::{DecodedFrames, Frame, FrameError, FrameSource, MemoryFrames, decode_frame_set};

@@ -6,9 +6,10 @@
 //! where the tool knows it, where the cameras sit relative to each other (a *rig*: Kalibr's
 //! chain of `T_cn_cnm1`, composed from `cam0`; EuRoC's `T_BS`, the body frame). None of them
 //! knows the room: the caller places each rig in the world (a given camera pose or
-//! landmarks). What the camera model cannot represent (fisheye lenses, rational or
-//! thin-prism coefficients, skew, a rolling shutter) is refused naming the file and the
-//! key, never turned silently into a different camera. Keys a format has and ispace does not
+//! landmarks). Lenses are radial-tangential or equidistant (fisheye: Kalibr's and ROS's
+//! `equidistant`, OpenCV's `fisheye_model: 1`). What the camera model cannot represent
+//! (omnidirectional models, rational or thin-prism coefficients, skew, a rolling shutter) is
+//! refused naming the file and the key, never turned silently into a different camera. Keys a format has and ispace does not
 //! use are known; any other key is listed in [`ImportedFile::ignored_keys`].
 
 use crate::sensor_yaml;
@@ -471,9 +472,17 @@ fn kalibr(top: &Fields<'_>) -> Result<ImportedFile, ImportError> {
         let model = f.text("distortion_model")?;
         let distortion = match model {
             "radtan" => match *f.vector("distortion_coeffs")?.as_slice() {
-                [k1, k2, p1, p2] => Distortion { k1, k2, p1, p2, k3: 0.0 },
+                [k1, k2, p1, p2] => Distortion { k1, k2, p1, p2, ..Distortion::none() },
                 ref other => {
                     return Err(f.invalid("distortion_coeffs", format!("radtan has 4 values, got {}", other.len())));
+                }
+            },
+            "equidistant" => match *f.vector("distortion_coeffs")?.as_slice() {
+                [k1, k2, k3, k4] => Distortion::equidistant(k1, k2, k3, k4),
+                ref other => {
+                    return Err(
+                        f.invalid("distortion_coeffs", format!("equidistant has 4 values, got {}", other.len()))
+                    );
                 }
             },
             "none" => Distortion::none(),
@@ -481,7 +490,7 @@ fn kalibr(top: &Fields<'_>) -> Result<ImportedFile, ImportError> {
                 return Err(f.unsupported(
                     "distortion_model",
                     other,
-                    "ispace's camera has radial-tangential distortion (radtan) or none",
+                    "ispace's camera has radial-tangential (radtan), equidistant or no distortion",
                 ));
             }
         };
@@ -552,7 +561,15 @@ fn opencv_distortion(f: &Fields<'_>, name: &str, values: &[f64]) -> Result<Disto
         ));
     }
     let at = |i: usize| values.get(i).copied().unwrap_or(0.0);
-    Ok(Distortion { k1: at(0), k2: at(1), p1: at(2), p2: at(3), k3: at(4) })
+    Ok(Distortion { k1: at(0), k2: at(1), p1: at(2), p2: at(3), k3: at(4), ..Distortion::none() })
+}
+
+/// `cv::fisheye`'s four coefficients `k1, k2, k3, k4` (the equidistant model).
+fn fisheye_distortion(f: &Fields<'_>, name: &str, values: &[f64]) -> Result<Distortion, ImportError> {
+    match *values {
+        [k1, k2, k3, k4] => Ok(Distortion::equidistant(k1, k2, k3, k4)),
+        ref other => Err(f.invalid(name, format!("the fisheye model has 4 coefficients, got {}", other.len()))),
+    }
 }
 
 const OPENCV_KEYS: [&str; 21] = [
@@ -581,24 +598,21 @@ const OPENCV_KEYS: [&str; 21] = [
 
 /// OpenCV FileStorage, as `calibrateCamera`'s samples write it: `image_width`,
 /// `image_height`, `camera_matrix`, `distortion_coefficients` (`!!opencv-matrix` in YAML,
-/// `type_id="opencv-matrix"` in XML). `fisheye_model: 1` is refused.
+/// `type_id="opencv-matrix"` in XML); with `fisheye_model: 1` the four coefficients are
+/// `cv::fisheye`'s.
 fn opencv(f: &Fields<'_>, id: &str) -> Result<ImportedFile, ImportError> {
-    if let Some(Node::Number(fisheye)) = f.get("fisheye_model")
-        && *fisheye != 0.0
-    {
-        return Err(f.unsupported(
-            "fisheye_model",
-            fisheye.to_string(),
-            "OpenCV's fisheye (equidistant) model is not in ispace's camera, which is pinhole with radial-tangential distortion",
-        ));
-    }
+    let fisheye = matches!(f.get("fisheye_model"), Some(Node::Number(x)) if *x != 0.0);
     let resolution = Resolution { width: f.pixels("image_width")?, height: f.pixels("image_height")? };
     let intrinsics = camera_matrix(f, "camera_matrix")?;
     let coefficients = match f.get("distortion_coefficients") {
         Some(_) => f.vector("distortion_coefficients")?,
         None => Vec::new(),
     };
-    let distortion = opencv_distortion(f, "distortion_coefficients", &coefficients)?;
+    let distortion = if fisheye {
+        fisheye_distortion(f, "distortion_coefficients", &coefficients)?
+    } else {
+        opencv_distortion(f, "distortion_coefficients", &coefficients)?
+    };
     let camera = lens(f, intrinsics, distortion, resolution, IsometryMatrix3::identity())?;
     Ok(ImportedFile {
         format: CalibrationFormat::OpenCv,
@@ -619,8 +633,8 @@ const ROS_KEYS: [&str; 8] = [
 ];
 
 /// ROS `camera_info` YAML: the raw image's `camera_matrix` and `distortion_coefficients`
-/// under `plumb_bob` (k1, k2, t1, t2, k3) or `rational_polynomial` (8, the last three
-/// zero); `equidistant` is refused. The rectification and projection matrices describe the
+/// under `plumb_bob` (k1, k2, t1, t2, k3), `rational_polynomial` (8, the last three zero)
+/// or `equidistant` (k1-k4, OpenCV's fisheye). The rectification and projection matrices describe the
 /// rectified image, which ispace does not use.
 fn ros(f: &Fields<'_>, id: &str) -> Result<ImportedFile, ImportError> {
     let resolution = Resolution { width: f.pixels("image_width")?, height: f.pixels("image_height")? };
@@ -629,11 +643,12 @@ fn ros(f: &Fields<'_>, id: &str) -> Result<ImportedFile, ImportError> {
     let coefficients = f.vector("distortion_coefficients")?;
     let distortion = match model {
         "plumb_bob" | "rational_polynomial" => opencv_distortion(f, "distortion_coefficients", &coefficients)?,
+        "equidistant" => fisheye_distortion(f, "distortion_coefficients", &coefficients)?,
         other => {
             return Err(f.unsupported(
                 "distortion_model",
                 other,
-                "ispace's camera has radial-tangential distortion: plumb_bob, or rational_polynomial with k4-k6 zero",
+                "ispace's camera has plumb_bob, rational_polynomial with k4-k6 zero, or equidistant",
             ));
         }
     };

@@ -13,6 +13,7 @@
 use crate::sensor_yaml::SensorConfig;
 use crate::{FrameFormat, SequenceError, SequenceWriter};
 use byteorder::{BigEndian, LittleEndian};
+use ispace_core::DistortionModel;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -295,15 +296,23 @@ fn check_info(info: &CameraInfo, config: &SensorConfig) -> Option<(String, Strin
         return Some(("camera matrix K".into(), format!("{:?}", info.k), format!("{expected_k:?}")));
     }
     let d = camera.distortion();
-    let expected_d = [d.k1, d.k2, d.p1, d.p2, d.k3];
-    let model_ok = matches!(info.distortion_model.as_str(), "plumb_bob" | "rational_polynomial" | "");
+    let (model, expected_d, model_ok) = match d.model {
+        DistortionModel::RadialTangential => (
+            "plumb_bob",
+            vec![d.k1, d.k2, d.p1, d.p2, d.k3],
+            matches!(info.distortion_model.as_str(), "plumb_bob" | "rational_polynomial" | ""),
+        ),
+        DistortionModel::Equidistant => {
+            ("equidistant", vec![d.k1, d.k2, d.k3, d.k4], info.distortion_model == "equidistant")
+        }
+    };
     let given = |k: usize| info.d.get(k).copied().unwrap_or(0.0);
-    let extra_zero = info.d.iter().skip(5).all(|x| *x == 0.0);
-    if !model_ok || !extra_zero || !(0..5).all(|k| close(given(k), expected_d[k])) {
+    let extra_zero = info.d.iter().skip(expected_d.len()).all(|x| *x == 0.0);
+    if !model_ok || !extra_zero || !expected_d.iter().enumerate().all(|(k, e)| close(given(k), *e)) {
         return Some((
             "distortion".into(),
             format!("{} {:?}", info.distortion_model, info.d),
-            format!("plumb_bob {expected_d:?}"),
+            format!("{model} {expected_d:?}"),
         ));
     }
     None
@@ -587,8 +596,14 @@ pub fn sequence_to_mcap(
                 header,
                 height: r.height,
                 width: r.width,
-                distortion_model: "plumb_bob".into(),
-                d: vec![d.k1, d.k2, d.p1, d.p2, d.k3],
+                distortion_model: match d.model {
+                    DistortionModel::RadialTangential => "plumb_bob".into(),
+                    DistortionModel::Equidistant => "equidistant".into(),
+                },
+                d: match d.model {
+                    DistortionModel::RadialTangential => vec![d.k1, d.k2, d.p1, d.p2, d.k3],
+                    DistortionModel::Equidistant => vec![d.k1, d.k2, d.k3, d.k4],
+                },
                 k,
                 r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
                 p: [i.fu, 0.0, i.cu, 0.0, 0.0, i.fv, i.cv, 0.0, 0.0, 0.0, 1.0, 0.0],

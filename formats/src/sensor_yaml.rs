@@ -3,12 +3,13 @@
 //! Keys follow EuRoC: `T_BS` (4x4 row-major; in this project the camera pose in the world,
 //! `X_world = T_BS X_cam`), `resolution [w, h]`, `camera_model: pinhole`,
 //! `intrinsics [fu, fv, cu, cv]`, `distortion_model: radial-tangential` (Kalibr's `radtan`
-//! is accepted too), `distortion_coefficients [k1, k2, p1, p2(, k3)]`, `rate_hz`. Keys the
+//! is accepted too) with `distortion_coefficients [k1, k2, p1, p2(, k3)]`, or
+//! `equidistant` (fisheye) with `[k1, k2, k3, k4]`, `rate_hz`. Keys the
 //! format does not have are ignored and listed in [`SensorConfig::ignored_keys`], for the
 //! caller to warn about (once per key name) or to refuse in strict mode. Writing then
 //! reading gives back the same camera bit for bit.
 
-use ispace_core::{Camera, CameraError, Distortion, Intrinsics, Resolution, pose_from_matrix};
+use ispace_core::{Camera, CameraError, Distortion, DistortionModel, Intrinsics, Resolution, pose_from_matrix};
 use nalgebra::Matrix4;
 use serde::Deserialize;
 use std::fmt::Write as _;
@@ -168,13 +169,17 @@ fn from_raw(raw: RawSensor) -> Result<SensorConfig, CameraError> {
             supported: "pinhole".into(),
         });
     }
-    if !matches!(raw.distortion_model.as_str(), "radial-tangential" | "radtan") {
-        return Err(CameraError::Unsupported {
-            field: "distortion_model".into(),
-            value: raw.distortion_model,
-            supported: "radial-tangential (or radtan)".into(),
-        });
-    }
+    let equidistant = match raw.distortion_model.as_str() {
+        "radial-tangential" | "radtan" => false,
+        "equidistant" => true,
+        _ => {
+            return Err(CameraError::Unsupported {
+                field: "distortion_model".into(),
+                value: raw.distortion_model,
+                supported: "radial-tangential (or radtan), equidistant".into(),
+            });
+        }
+    };
     if raw.t_bs.rows != 4 || raw.t_bs.cols != 4 || raw.t_bs.data.len() != 16 {
         return Err(wrong_length("T_BS.data (4x4)", "16", raw.t_bs.data.len()));
     }
@@ -188,10 +193,12 @@ fn from_raw(raw: RawSensor) -> Result<SensorConfig, CameraError> {
     let &[fu, fv, cu, cv] = raw.intrinsics.as_slice() else {
         return Err(wrong_length("intrinsics", "4", raw.intrinsics.len()));
     };
-    let distortion = match *raw.distortion_coefficients.as_slice() {
-        [k1, k2, p1, p2] => Distortion { k1, k2, p1, p2, k3: 0.0 },
-        [k1, k2, p1, p2, k3] => Distortion { k1, k2, p1, p2, k3 },
-        ref other => return Err(wrong_length("distortion_coefficients", "4 or 5", other.len())),
+    let distortion = match (equidistant, raw.distortion_coefficients.as_slice()) {
+        (true, &[k1, k2, k3, k4]) => Distortion::equidistant(k1, k2, k3, k4),
+        (true, other) => return Err(wrong_length("distortion_coefficients (equidistant)", "4", other.len())),
+        (false, &[k1, k2, p1, p2]) => Distortion { k1, k2, p1, p2, ..Distortion::none() },
+        (false, &[k1, k2, p1, p2, k3]) => Distortion { k1, k2, p1, p2, k3, ..Distortion::none() },
+        (false, other) => return Err(wrong_length("distortion_coefficients", "4 or 5", other.len())),
     };
     if let Some(rate) = raw.rate_hz {
         if !rate.is_finite() {
@@ -226,6 +233,16 @@ fn list(values: &[f64]) -> String {
     values.iter().map(|&v| number(v)).collect::<Vec<_>>().join(", ")
 }
 
+/// The `distortion_coefficients` of a model, in the order `sensor.yaml` lists them:
+/// `[k1, k2, p1, p2]` (with `k3` when it is not zero) or, equidistant, `[k1, k2, k3, k4]`.
+pub fn distortion_coefficients(d: &Distortion) -> Vec<f64> {
+    match d.model {
+        DistortionModel::Equidistant => vec![d.k1, d.k2, d.k3, d.k4],
+        DistortionModel::RadialTangential if d.k3 == 0.0 => vec![d.k1, d.k2, d.p1, d.p2],
+        DistortionModel::RadialTangential => vec![d.k1, d.k2, d.p1, d.p2, d.k3],
+    }
+}
+
 /// Renders a `sensor.yaml` in EuRoC's layout.
 pub fn to_string(config: &SensorConfig) -> String {
     let camera = &config.camera;
@@ -233,7 +250,7 @@ pub fn to_string(config: &SensorConfig) -> String {
     let rows: Vec<String> = (0..4).map(|r| list(&[pose[(r, 0)], pose[(r, 1)], pose[(r, 2)], pose[(r, 3)]])).collect();
     let i = camera.intrinsics();
     let d = camera.distortion();
-    let coefficients = if d.k3 == 0.0 { vec![d.k1, d.k2, d.p1, d.p2] } else { vec![d.k1, d.k2, d.p1, d.p2, d.k3] };
+    let coefficients = distortion_coefficients(d);
     let resolution = camera.resolution();
     let mut out = String::new();
     out.push_str("# General sensor definitions.\nsensor_type: camera\n");
@@ -259,8 +276,12 @@ pub fn to_string(config: &SensorConfig) -> String {
     let _ = writeln!(out, "resolution: [{}, {}]", resolution.width, resolution.height);
     out.push_str("camera_model: pinhole\n");
     let _ = writeln!(out, "intrinsics: [{}] # fu, fv, cu, cv", list(&[i.fu, i.fv, i.cu, i.cv]));
-    out.push_str("distortion_model: radial-tangential\n");
-    let _ = writeln!(out, "distortion_coefficients: [{}] # k1, k2, p1, p2[, k3]", list(&coefficients));
+    let _ = writeln!(out, "distortion_model: {}", d.model.name());
+    let names = match d.model {
+        DistortionModel::RadialTangential => "k1, k2, p1, p2[, k3]",
+        DistortionModel::Equidistant => "k1, k2, k3, k4",
+    };
+    let _ = writeln!(out, "distortion_coefficients: [{}] # {names}", list(&coefficients));
     if config.masks {
         out.push_str("input: masks # the frames are binary silhouettes (ispace)\n");
     }
@@ -338,7 +359,7 @@ distortion_coefficients: [-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05]
         let pose = look_at(&Point3::new(2.9, -2.9, 2.8), &Point3::new(0.0, 0.0, 0.2), &Vector3::z()).unwrap();
         let camera = Camera::new(
             Intrinsics { fu: 1.0 / 3.0, fv: 1e-7, cu: 1e300, cv: -0.0 },
-            Distortion { k1: -0.3, k2: 0.07, p1: 1e-12, p2: 0.0, k3: 2.5e-3 },
+            Distortion { k1: -0.3, k2: 0.07, p1: 1e-12, p2: 0.0, k3: 2.5e-3, ..Distortion::none() },
             Resolution { width: 1, height: 7 },
             pose,
         )
@@ -354,6 +375,19 @@ distortion_coefficients: [-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05]
         let path = dir.path().join("sensor.yaml");
         write(&path, &config).unwrap();
         assert_eq!(read(&path).unwrap(), config);
+    }
+
+    /// A fisheye camera (EuRoC's and Kalibr's `equidistant`) reads and writes back exactly.
+    #[test]
+    fn an_equidistant_camera_round_trips() {
+        let text = EUROC_CAM0
+            .replace("radial-tangential", "equidistant")
+            .replace("[-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05]", "[-0.0137, 0.0041, -0.0011, 0.00012]");
+        let config = parse_str(&text).unwrap();
+        assert_eq!(*config.camera.distortion(), Distortion::equidistant(-0.0137, 0.0041, -0.0011, 0.00012));
+        let written = to_string(&config);
+        assert!(written.contains("distortion_model: equidistant"), "{written}");
+        assert_eq!(parse_str(&written).unwrap(), config);
     }
 
     /// `input` says what the frames are; anything but `frames` or `masks` is named.
@@ -426,8 +460,10 @@ distortion_coefficients: [-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05]
     fn wrong_models_and_lengths_are_refused() {
         let err = invalid(&EUROC_CAM0.replace("pinhole", "omni"));
         assert!(matches!(err, CameraError::Unsupported { ref field, .. } if field == "camera_model"));
-        let err = invalid(&EUROC_CAM0.replace("radial-tangential", "equidistant"));
+        let err = invalid(&EUROC_CAM0.replace("radial-tangential", "omni"));
         assert!(matches!(err, CameraError::Unsupported { ref field, .. } if field == "distortion_model"));
+        let err = invalid(&EUROC_CAM0.replace("radial-tangential", "equidistant").replace(", 1.76187114e-05]", "]"));
+        assert!(matches!(err, CameraError::WrongLength { found: 3, .. }), "{err}");
         let err = invalid(&EUROC_CAM0.replace(", 248.375]", "]"));
         assert!(matches!(err, CameraError::WrongLength { ref field, found: 3, .. } if field == "intrinsics"));
         let err = invalid(&EUROC_CAM0.replace("rate_hz: 20", "rate_hz: 0"));

@@ -265,6 +265,65 @@ fn a_euroc_sensor_yaml_is_on_the_body_rig() {
     );
 }
 
+/// `cv::fisheye::projectPoints` for a point in the camera's frame (the equidistant model of
+/// Kannala and Brandt as OpenCV and Kalibr write it), independently of ispace's camera.
+fn fisheye_project(k: [f64; 4], d: [f64; 4], p: &Point3<f64>) -> [f64; 2] {
+    let (a, b) = (p.x / p.z, p.y / p.z);
+    let r = (a * a + b * b).sqrt();
+    let theta = r.atan();
+    let t2 = theta * theta;
+    let theta_d = theta * (1.0 + d[0] * t2 + d[1] * t2 * t2 + d[2] * t2.powi(3) + d[3] * t2.powi(4));
+    let scale = if r > 1e-12 { theta_d / r } else { 1.0 };
+    [k[0] * a * scale + k[2], k[1] * b * scale + k[3]]
+}
+
+fn max_fisheye_error_px(camera: &Camera, k: [f64; 4], d: [f64; 4], frame_from_camera: &IsometryMatrix3<f64>) -> f64 {
+    points_in_front()
+        .iter()
+        .map(|p_camera| {
+            let expected = fisheye_project(k, d, p_camera);
+            let got = camera.project(&(frame_from_camera * p_camera)).expect("in view");
+            (got.x - expected[0]).abs().max((got.y - expected[1]).abs())
+        })
+        .fold(0.0, f64::max)
+}
+
+/// A fisheye lens as the three tools write it: Kalibr's `equidistant`, OpenCV's
+/// `fisheye_model: 1` (YAML and XML) and ROS's `equidistant`, each checked against
+/// `cv::fisheye`'s projection.
+#[test]
+fn fisheye_lenses_in_every_format() {
+    // A T265-like lens: wide, strong equidistant terms.
+    let k = [286.18, 286.39, 421.46, 399.65];
+    let d = [-0.0114, 0.0517, -0.0494, 0.0095];
+    let lens = Lens { k, d: [0.0; 5], size: [848, 800] };
+    let kalibr = kalibr_camchain()
+        .replacen("distortion_model: radtan", "distortion_model: equidistant", 3)
+        .replacen(
+            &format!("distortion_coeffs: [{}]", list(&LENSES[0].d[..4])),
+            &format!("distortion_coeffs: [{}]", list(&d)),
+            1,
+        )
+        .replacen(&format!("intrinsics: [{}]", list(&LENSES[0].k)), &format!("intrinsics: [{}]", list(&k)), 1);
+    let file = import(&kalibr, "camchain.yaml", None).unwrap();
+    let cam0 = &file.cameras[0].camera;
+    assert_eq!(cam0.distortion().model, ispace_core::DistortionModel::Equidistant);
+    let error = max_fisheye_error_px(cam0, k, d, &IsometryMatrix3::identity());
+    assert!(error < 1e-9, "kalibr: {error:e} px");
+
+    let opencv = opencv_yaml(&lens, &d, "").replace("fisheye_model: 0", "fisheye_model: 1");
+    let xml = opencv_xml(&lens, &d).replace("<fisheye_model>0<", "<fisheye_model>1<");
+    let ros = ros_yaml(&lens, "equidistant", &d);
+    for (text, name) in [(opencv, "fisheye.yml"), (xml, "fisheye.xml"), (ros, "fisheye_ros.yaml")] {
+        let file = import(&text, name, None).unwrap();
+        assert!(file.ignored_keys.is_empty(), "{name}: {:?}", file.ignored_keys);
+        let camera = &file.cameras[0].camera;
+        assert_eq!(camera.distortion().model, ispace_core::DistortionModel::Equidistant, "{name}");
+        let error = max_fisheye_error_px(camera, k, d, &IsometryMatrix3::identity());
+        assert!(error < 1e-9, "{name}: {error:e} px");
+    }
+}
+
 mod refused {
     use super::*;
 
@@ -277,9 +336,6 @@ mod refused {
     #[test]
     fn models_the_camera_cannot_represent() {
         let camchain = kalibr_camchain();
-        let fisheye = camchain.replacen("distortion_model: radtan", "distortion_model: equidistant", 2);
-        let err = error(&fisheye, "fisheye.yaml");
-        assert!(err.contains("cam0.distortion_model") && err.contains("equidistant"), "{err}");
         let err = error(&camchain.replacen("camera_model: pinhole", "camera_model: omni", 1), "omni.yaml");
         assert!(err.contains("cam0.camera_model") && err.contains("omni"), "{err}");
         let rolling = camchain.replacen(
@@ -294,13 +350,16 @@ mod refused {
         let rational = [-0.28, 0.08, 0.0, 0.0, 0.01, 0.002, 0.0, 0.0];
         let err = error(&opencv_yaml(lens, &rational, ""), "rational.yml");
         assert!(err.contains("distortion_coefficients") && err.contains("rational"), "{err}");
-        let err = error(&opencv_yaml(lens, &lens.d, "").replace("fisheye_model: 0", "fisheye_model: 1"), "fish.yml");
-        assert!(err.contains("fisheye_model"), "{err}");
+        let fisheye_five = opencv_yaml(lens, &lens.d, "").replace("fisheye_model: 0", "fisheye_model: 1");
+        let err = error(&fisheye_five, "fish.yml");
+        assert!(err.contains("distortion_coefficients") && err.contains("fisheye model has 4"), "{err}");
         let skewed = opencv_xml(lens, &lens.d).replacen(" 0. ", " 0.5 ", 1);
         let err = error(&skewed, "skew.xml");
         assert!(err.contains("camera_matrix") && err.contains("skew"), "{err}");
-        let err = error(&ros_yaml(lens, "equidistant", &[0.1, 0.01, 0.0, 0.0]), "fish_ros.yaml");
-        assert!(err.contains("distortion_model") && err.contains("equidistant"), "{err}");
+        let err = error(&ros_yaml(lens, "equidistant", &[0.1, 0.01, 0.0]), "fish_ros.yaml");
+        assert!(err.contains("distortion_coefficients") && err.contains("got 3"), "{err}");
+        let err = error(&ros_yaml(lens, "fov", &[0.9]), "fov.yaml");
+        assert!(err.contains("distortion_model") && err.contains("fov"), "{err}");
     }
 
     #[test]

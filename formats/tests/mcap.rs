@@ -104,6 +104,35 @@ fn a_ros2_recording_reads_back_as_its_sequence() {
 
 /// A CDR message round trip, byte layout included (the header's alignment, the sequence
 /// length).
+/// A fisheye calibration travels as `equidistant` CameraInfo and is accepted back.
+#[test]
+fn a_fisheye_camera_info_round_trips() {
+    let dir = tempfile::tempdir().unwrap();
+    let (seq, sensors) = written(dir.path());
+    let fisheye: Vec<(String, SensorConfig)> = sensors
+        .iter()
+        .map(|(id, s)| {
+            let c = &s.camera;
+            let d = ispace_core::Distortion::equidistant(-0.011, 0.05, -0.049, 0.0095);
+            let camera = ispace_core::Camera::new(*c.intrinsics(), d, c.resolution(), *c.world_from_camera()).unwrap();
+            (id.clone(), SensorConfig { camera, ..s.clone() })
+        })
+        .collect();
+    // The same recording with fisheye lenses in its sensor.yaml files.
+    for (id, config) in &fisheye {
+        formats::sensor_yaml::write(&seq.join(id).join("sensor.yaml"), config).unwrap();
+    }
+    let fisheye_seq = Sequence::open(&seq).unwrap();
+    let mcap = dir.path().join("fisheye.mcap");
+    sequence_to_mcap(&fisheye_seq, &mcap, &raw_for_cam1).unwrap();
+    let back = mcap_to_sequence(&mcap, &fisheye, &[], &dir.path().join("back")).unwrap();
+    assert_eq!(back.cameras.len(), 3);
+    assert_eq!(back.camera_infos_checked, 30);
+    // The radial-tangential calibration does not take the fisheye CameraInfo.
+    let err = mcap_to_sequence(&mcap, &sensors, &[], &dir.path().join("back2")).unwrap_err().to_string();
+    assert!(err.contains("distortion") && err.contains("equidistant"), "{err}");
+}
+
 #[test]
 fn cdr_messages_round_trip() {
     let image = CompressedImage {
@@ -154,6 +183,14 @@ mod refused {
             ispace_core::Camera::new(intrinsics, *c.distortion(), c.resolution(), *c.world_from_camera()).unwrap();
         let err = error(&mcap, &sensors, &[]);
         assert!(err.contains("/cam2/camera_info") && err.contains("camera matrix K"), "{err}");
+        // The same numbers under the other lens model are a different camera.
+        let (_dir, mcap, mut sensors, _) = setup();
+        let c = &sensors[1].1.camera;
+        let fisheye = ispace_core::Distortion::equidistant(0.01, -0.002, 0.0, 0.0);
+        sensors[1].1.camera =
+            ispace_core::Camera::new(*c.intrinsics(), fisheye, c.resolution(), *c.world_from_camera()).unwrap();
+        let err = error(&mcap, &sensors, &[]);
+        assert!(err.contains("/cam1/camera_info") && err.contains("equidistant [0.01"), "{err}");
     }
 
     #[test]

@@ -258,7 +258,9 @@ mod tests {
     /// when the point moves by `epsilon rho`.
     #[test]
     fn the_row_is_the_derivative_of_the_projected_rigid_motion() {
-        for distortion in [Distortion::none(), Distortion { k1: -0.3, k2: 0.07, p1: 2e-4, p2: -2e-4, k3: 0.0 }] {
+        for distortion in
+            [Distortion::none(), Distortion { k1: -0.3, k2: 0.07, p1: 2e-4, p2: -2e-4, k3: 0.0, ..Distortion::none() }]
+        {
             let cam = camera(distortion);
             let geometry = CameraGeometry::new(&cam, 1);
             let level = &geometry.levels[0];
@@ -293,7 +295,7 @@ mod tests {
 
     #[test]
     fn shared_level_zero_rays_give_the_same_geometry() {
-        let cam = camera(Distortion { k1: -0.2, k2: 0.03, p1: 1e-3, p2: -5e-4, k3: 0.0 });
+        let cam = camera(Distortion { k1: -0.2, k2: 0.03, p1: 1e-3, p2: -5e-4, k3: 0.0, ..Distortion::none() });
         let own = CameraGeometry::new(&cam, 3);
         let shared = CameraGeometry::with_level_zero_rays(&cam, 3, pixel_rays(&cam));
         // The wrong length (another camera's rays) is not taken: the rays are recomputed.
@@ -318,7 +320,7 @@ mod tests {
 
     #[test]
     fn level_rays_match_the_level_zero_rays_at_the_same_point() {
-        let cam = camera(Distortion { k1: -0.2, k2: 0.03, p1: 0.0, p2: 0.0, k3: 0.0 });
+        let cam = camera(Distortion { k1: -0.2, k2: 0.03, p1: 0.0, p2: 0.0, k3: 0.0, ..Distortion::none() });
         let geometry = CameraGeometry::new(&cam, 3);
         // Level-2 pixel (40, 30) is centred at level-0 (161.5, 121.5): compare with the
         // level-0 camera's unprojection there.

@@ -222,7 +222,8 @@ impl CameraJson {
                     return Err(bad(format!("distortion_coefficients must have 4 or 5 numbers, got {}", d.len())));
                 }
                 let at = |i: usize| d.get(i).copied().unwrap_or(0.0);
-                let distortion = Distortion { k1: at(0), k2: at(1), p1: at(2), p2: at(3), k3: at(4) };
+                let distortion =
+                    Distortion { k1: at(0), k2: at(1), p1: at(2), p2: at(3), k3: at(4), ..Distortion::none() };
                 let pose = isometry_from_row_major("T_world_camera", t_world_camera)?;
                 let [fu, fv, cu, cv] = *intrinsics;
                 Ok(Camera::new(

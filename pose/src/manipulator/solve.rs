@@ -849,7 +849,7 @@ mod tests {
         let arm = scorbot();
         let side = Camera::new(
             Intrinsics { fu: 2500.0, fv: 2500.0, cu: 960.0, cv: 600.0 },
-            Distortion { k1: -0.1, k2: 0.01, p1: 0.0, p2: 0.0, k3: 0.0 },
+            Distortion { k1: -0.1, k2: 0.01, p1: 0.0, p2: 0.0, k3: 0.0, ..Distortion::none() },
             Resolution { width: 1920, height: 1200 },
             ispace_core::look_at(
                 &nalgebra::Point3::new(1.2, 0.6, 0.5),

@@ -159,10 +159,7 @@ impl CameraJson {
         let camera = &config.camera;
         let i = camera.intrinsics();
         let d = camera.distortion();
-        let mut coefficients = vec![d.k1, d.k2, d.p1, d.p2];
-        if d.k3 != 0.0 {
-            coefficients.push(d.k3);
-        }
+        let coefficients = formats::sensor_yaml::distortion_coefficients(d);
         let r = camera.resolution();
         let mut sensor = serde_json::json!({
             "sensor_type": "camera",
@@ -170,7 +167,7 @@ impl CameraJson {
             "resolution": [r.width, r.height],
             "camera_model": "pinhole",
             "intrinsics": [i.fu, i.fv, i.cu, i.cv],
-            "distortion_model": "radial-tangential",
+            "distortion_model": d.model.name(),
             "distortion_coefficients": coefficients,
         });
         if let Some(rate) = config.rate_hz {
