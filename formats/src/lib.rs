@@ -31,4 +31,4 @@ pub use error::SequenceError;
 pub use groundtruth::{
     GROUND_TRUTH_HEADER, GroundTruthRow, format_ground_truth, parse_ground_truth, read_ground_truth, write_ground_truth,
 };
-pub use writer::{FrameFormat, SequenceWriter, encode_image};
+pub use writer::{FrameFormat, SequenceWriter, encode_image, encode_jpeg};

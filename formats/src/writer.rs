@@ -82,6 +82,15 @@ where
     out.flush().map_err(SequenceError::io(path))
 }
 
+/// An RGB image as JPEG bytes at `quality` (1-100): the workspace's one in-memory JPEG
+/// encoder (frames decoded from video for the server, rendered demo frames, the page's
+/// latest images). Not generic, so it is compiled with this crate's optimisation.
+pub fn encode_jpeg(rgb: &image::RgbImage, quality: u8) -> Result<Vec<u8>, image::ImageError> {
+    let mut bytes = Vec::with_capacity(rgb.as_raw().len() / 8);
+    JpegEncoder::new_with_quality(&mut bytes, quality.clamp(1, 100)).encode_image(rgb)?;
+    Ok(bytes)
+}
+
 impl SequenceWriter {
     /// Starts a sequence at `destination` (which must not exist, or be an empty folder) with
     /// one camera folder per `(id, sensor.yaml)` pair. Ids must be valid camera ids.

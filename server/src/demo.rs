@@ -34,9 +34,7 @@ pub fn render_frame(renderer: &Renderer<'_>, k: usize) -> Result<Vec<(String, Ve
         .into_par_iter()
         .map(|c| {
             let view = renderer.render(k, c);
-            let mut bytes = Vec::new();
-            image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, 90).encode_image(&view.rgb)?;
-            Ok((ids[c].clone(), bytes))
+            Ok((ids[c].clone(), formats::encode_jpeg(&view.rgb, 90)?))
         })
         .collect()
 }

@@ -7,9 +7,14 @@
 //!   and ESP32-CAMs serve). Frames are stamped with the feeder's wall clock when they have
 //!   arrived (the stream carries no capture time). A stream that fails or ends is reopened
 //!   with a backoff (0.5 s doubling to 10 s); a camera that stops is reported, not fatal.
+//! - `rtsp://[user:password@]HOST/PATH`: an RTSP camera's H.264 or MJPEG video (see
+//!   [`rtsp`]), stamped with the camera's clock from its RTCP sender reports, or by
+//!   arrival when it sends none; reopened with the same backoff.
 //! - a folder: an ASL camera folder (`seq/cam0`) or a sequence folder holding the camera's
 //!   id, played at its recorded rate, its timestamps moved to the feeder's clock by one
 //!   offset shared by every folder source of the feed (so they stay synchronised).
+
+pub mod rtsp;
 
 use crate::client::Client;
 use formats::Sequence;
@@ -51,6 +56,11 @@ pub enum Source {
         /// Its URL.
         url: String,
     },
+    /// An RTSP stream (H.264 or MJPEG).
+    Rtsp {
+        /// Its URL, credentials included.
+        url: String,
+    },
     /// One camera of a recorded sequence, played at its rate.
     Recording {
         /// The sequence folder.
@@ -80,8 +90,10 @@ pub fn parse_camera_source(text: &str) -> Result<CameraSource, FeedError> {
         Source::Mjpeg { url: source.to_owned() }
     } else if source.starts_with("https://") {
         return Err(unsupported("no TLS in this build: use http:// on the lab network"));
-    } else if source.starts_with("rtsp://") || source.starts_with("rtsps://") {
-        return Err(unsupported("RTSP is not built in yet: serve the camera as HTTP MJPEG, or record it"));
+    } else if source.starts_with("rtsp://") {
+        Source::Rtsp { url: source.to_owned() }
+    } else if source.starts_with("rtsps://") {
+        return Err(unsupported("no TLS in this build: use rtsp:// on the lab network"));
     } else {
         let path = Path::new(source);
         if path.join("sensor.yaml").is_file() {
@@ -225,6 +237,8 @@ pub struct FeedStats {
     pub last_error: Option<String>,
     /// The source is done (a recording played to its end, or the frame limit reached).
     pub finished: bool,
+    /// Whose clock the posted timestamps are (`sender`, `rtcp` or `arrival`), once known.
+    pub clock: Option<&'static str>,
 }
 
 impl FeedStats {
@@ -271,16 +285,21 @@ pub fn mjpeg_boundary(content_type: &str) -> Option<String> {
     })
 }
 
+/// One camera's stream being fed: what a session of any source needs.
+#[derive(Clone, Copy)]
+struct CameraFeed<'a> {
+    client: &'a Client,
+    id: &'a str,
+    url: &'a str,
+    limit: Option<u64>,
+    stop: &'a AtomicBool,
+    stats: &'a Mutex<FeedStats>,
+}
+
 /// Opens the MJPEG stream once and posts its frames until it ends, fails, `stop` is set or
 /// `limit` frames have gone. Ok(true) when done for good.
-fn stream_mjpeg(
-    client: &Client,
-    id: &str,
-    url: &str,
-    limit: Option<u64>,
-    stop: &AtomicBool,
-    stats: &Mutex<FeedStats>,
-) -> Result<bool, String> {
+fn stream_mjpeg(feed: &CameraFeed<'_>) -> Result<bool, String> {
+    let CameraFeed { client, id, url, limit, stop, stats } = *feed;
     let agent: ureq::Agent = ureq::Agent::config_builder()
         .http_status_as_error(false)
         .timeout_connect(Some(Duration::from_secs(5)))
@@ -305,6 +324,7 @@ fn stream_mjpeg(
         let timestamp_ns = wall_ns();
         let answer = client.post_camera_frame_clocked(id, timestamp_ns, &part, "arrival");
         let mut s = stats.lock().map_err(|_| "stats poisoned".to_owned())?;
+        s.clock = Some("arrival");
         s.record(answer);
         if limit.is_some_and(|n| s.posted + s.failed >= n) {
             return Ok(true);
@@ -312,13 +332,18 @@ fn stream_mjpeg(
     }
 }
 
-fn feed_mjpeg(client: &Client, id: &str, url: &str, limit: Option<u64>, stop: &AtomicBool, stats: &Mutex<FeedStats>) {
+/// Runs `session` (one connection to a stream) until it is done for good or `stop` is set,
+/// reopening it after a failure with a backoff of 0.5 s doubling to 10 s (back to 0.5 s
+/// once a session has posted frames).
+fn reconnecting(feed: &CameraFeed<'_>, session: fn(&CameraFeed<'_>) -> Result<bool, String>) {
+    let CameraFeed { id, url, stop, stats, .. } = *feed;
     const FIRST_BACKOFF: Duration = Duration::from_millis(500);
     let mut backoff = FIRST_BACKOFF;
     loop {
         let before = stats.lock().map_or(0, |s| s.posted);
-        match stream_mjpeg(client, id, url, limit, stop, stats) {
+        match session(feed) {
             Ok(_) => break,
+            Err(_) if stop.load(Ordering::Relaxed) => break,
             Err(error) => {
                 let posted = stats.lock().map_or(0, |s| s.posted);
                 if posted > before {
@@ -368,6 +393,7 @@ fn feed_recording(
             .map_err(|e| format!("{}: {e}", frame.file.display()))
             .map(|bytes| client.post_camera_frame(id, timestamp_ns, &bytes));
         if let Ok(mut s) = stats.lock() {
+            s.clock = Some("sender");
             match answer {
                 Ok(answer) => s.record(answer),
                 Err(e) => {
@@ -396,7 +422,7 @@ pub fn run_feed(
     let mut opened: Vec<Option<formats::CameraStream>> = Vec::with_capacity(cameras.len());
     for camera in cameras {
         opened.push(match &camera.source {
-            Source::Mjpeg { .. } => None,
+            Source::Mjpeg { .. } | Source::Rtsp { .. } => None,
             Source::Recording { sequence, camera: name } => {
                 let folder_error = |reason: String| FeedError::Folder { path: sequence.clone(), reason };
                 let sequence = Sequence::open(sequence).map_err(|e| folder_error(e.to_string()))?;
@@ -421,7 +447,16 @@ pub fn run_feed(
         for ((camera, stream), stats) in cameras.iter().zip(&opened).zip(&stats) {
             let client = client.clone();
             scope.spawn(move || match (&camera.source, stream) {
-                (Source::Mjpeg { url }, _) => feed_mjpeg(&client, &camera.id, url, limit, stop, stats),
+                (Source::Mjpeg { url }, _) => {
+                    reconnecting(
+                        &CameraFeed { client: &client, id: &camera.id, url, limit, stop, stats },
+                        stream_mjpeg,
+                    );
+                }
+                (Source::Rtsp { url }, _) => reconnecting(
+                    &CameraFeed { client: &client, id: &camera.id, url, limit, stop, stats },
+                    rtsp::stream_rtsp,
+                ),
                 (Source::Recording { .. }, Some(stream)) => {
                     feed_recording(&client, &camera.id, stream, t0_ns, offset_ns, start, limit, stop, stats);
                 }
@@ -491,7 +526,8 @@ mod tests {
     fn sources() {
         assert!(matches!(parse_camera_source("cam0=http://10.0.0.5/stream").unwrap().source, Source::Mjpeg { .. }));
         assert!(parse_camera_source("cam0").unwrap_err().to_string().contains("ID=SOURCE"));
-        assert!(parse_camera_source("cam0=rtsp://x/y").unwrap_err().to_string().contains("RTSP"));
+        assert!(matches!(parse_camera_source("cam0=rtsp://x/y").unwrap().source, Source::Rtsp { .. }));
+        assert!(parse_camera_source("cam0=rtsps://x/y").unwrap_err().to_string().contains("TLS"));
         assert!(parse_camera_source("cam0=https://x/y").unwrap_err().to_string().contains("TLS"));
         assert!(parse_camera_source("cam0=/nonexistent/folder").unwrap_err().to_string().contains("camera folder"));
     }

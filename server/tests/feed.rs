@@ -1,6 +1,8 @@
 //! `ispace feed` against real peers: MJPEG streams served by Python's HTTP server (one with
 //! Content-Length on every part, one without, one that drops the connection mid-stream),
-//! and recordings played at their rate; the server synchronises the cameras and tracks.
+//! RTSP streams (H.264 and MJPEG) served by GStreamer's RTSP server
+//! (`tests/peers/rtsp_server.py`, Debian's gst-rtsp-server through python3-gi), and
+//! recordings played at their rate; the server synchronises the cameras and tracks.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly by design
 
@@ -86,6 +88,33 @@ fn mjpeg_server(dir: &Path, sequence: &Path) -> (Python, u16) {
     (Python(child), port)
 }
 
+/// The RTSP server script and the Python that has Debian's GStreamer bindings (a pyenv or
+/// venv `python3` first on the PATH does not).
+const RTSP_SERVER: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/peers/rtsp_server.py");
+
+fn system_python() -> &'static str {
+    if Path::new("/usr/bin/python3").exists() { "/usr/bin/python3" } else { "python3" }
+}
+
+/// Serves the sequence's cameras over RTSP; its port, and the reader of its stdout (which
+/// says T0, the wall time of the sequence's frame 0, once a client has connected).
+fn rtsp_server(sequence: &Path, preroll_s: f64) -> (Python, u16, BufReader<std::process::ChildStdout>) {
+    let mut child = Command::new(system_python())
+        .arg(RTSP_SERVER)
+        .arg(sequence)
+        .args(["--preroll", &preroll_s.to_string(), "--empty", &EMPTY_FRAMES.to_string()])
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("python3 serves the RTSP streams");
+    let mut out = BufReader::new(child.stdout.take().unwrap());
+    let mut line = String::new();
+    out.read_line(&mut line).unwrap();
+    let port = line.trim().parse().unwrap_or_else(|_| {
+        panic!("the RTSP server's port, got {line:?} (needs python3-gi, gir1.2-gst-rtsp-server-1.0, gstreamer1.0-plugins-good/-ugly)")
+    });
+    (Python(child), port, out)
+}
+
 fn fixture(dir: &Path) -> PathBuf {
     let config =
         SceneConfig { frames: 30, resolution: Resolution { width: 320, height: 240 }, ..SceneConfig::default() };
@@ -155,6 +184,110 @@ fn mjpeg_streams_are_fed_synchronised_and_tracked() {
     assert!(robots[0]["position"][2].as_f64().unwrap() > 0.05, "{robots:?}");
 }
 
+/// Four RTSP cameras, two H.264 and two MJPEG, on one clock: every frame stamped with the
+/// camera's wall clock from its RTCP sender reports, frame-sets grouped within a fraction of
+/// a millisecond, and the robot located where the truth has it at the frame its timestamp
+/// names.
+#[test]
+fn rtsp_streams_h264_and_mjpeg_are_fed_on_the_cameras_clock() {
+    let dir = tempfile::tempdir().unwrap();
+    let (seq, server, client) = served_fixture(dir.path());
+    client.post_json("/background", &serde_json::json!({"frame_sets": EMPTY_FRAMES})).unwrap();
+    // Three seconds of empty room, then the 30 frames: 60 frames per camera end in the run.
+    let (_python, port, mut out) = rtsp_server(&seq, 3.0);
+    let cameras: Vec<String> = ["cam0", "cam1", "cam2", "cam3"]
+        .iter()
+        .enumerate()
+        .map(|(i, c)| format!("{c}=rtsp://127.0.0.1:{port}/{c}/{}", if i % 2 == 0 { "h264" } else { "mjpeg" }))
+        .collect();
+    let mut args = vec!["--frames", "60"];
+    args.extend(cameras.iter().map(String::as_str));
+    let (stdout, stderr) = feed(&server, &args);
+    assert!(stdout.contains("240 frames posted from 4 cameras"), "{stdout}{stderr}");
+    let mut line = String::new();
+    out.read_line(&mut line).unwrap();
+    let t0_s: f64 = line.trim().strip_prefix("T0 ").and_then(|t| t.parse().ok()).expect("T0");
+
+    let live = client.get("/live").unwrap();
+    let sync = &live["sync"];
+    for camera in ["cam0", "cam1", "cam2", "cam3"] {
+        assert_eq!(sync["cameras"][camera]["timestamps"], "rtcp", "{live}");
+        assert_eq!(sync["cameras"][camera]["received"], 60, "{live}");
+    }
+    // One sender clock: the cameras' frames of one instant carry the same time, to the
+    // jitter of the test server's pushes (about 1 ms on a loaded machine), whatever each
+    // stream's own delay (H.264 ~20 ms more than MJPEG here).
+    let spread = sync["spread_ms"]["p50"].as_f64().unwrap();
+    eprintln!("RTSP timestamp spread within frame-sets: p50 {spread:.3} ms, max {} ms", sync["spread_ms"]["max"]);
+    for camera in ["cam0", "cam1", "cam2", "cam3"] {
+        let c = &sync["cameras"][camera];
+        eprintln!(
+            "{camera}: arrival minus timestamp {} ms, late {}, missing {}",
+            c["clock_offset_ms"], c["late"], c["missing"]
+        );
+    }
+    assert!(spread < 8.0, "{live}");
+
+    let sequence = formats::Sequence::open(&seq).unwrap();
+    let truth = sequence.ground_truth().unwrap().unwrap();
+    let frame_times: Vec<u64> = sequence.streams()[0].frames.iter().map(|f| f.timestamp_ns).collect();
+    let started = Instant::now();
+    let (error_mm, k) = loop {
+        let robots = wait_for_robots(&client);
+        let robot = &robots[0];
+        let at_s = robot["timestamp_ns"].as_u64().unwrap() as f64 / 1e9;
+        // The frame a sender timestamp names: T0 + k / 15 s.
+        let k = ((at_s - t0_s) * 15.0).round();
+        let offset_ms = ((at_s - t0_s) * 15.0 - k).abs() / 15.0 * 1e3;
+        assert!(offset_ms < 8.0, "timestamps {offset_ms:.1} ms off the frame grid: {robot}");
+        if k >= (EMPTY_FRAMES + 2) as f64 || started.elapsed() > Duration::from_secs(60) {
+            let at = frame_times[k as usize];
+            let row = truth.iter().find(|r| r.timestamp_ns == at).expect("the robot is in the room at frame k");
+            let p: Vec<f64> = (0..2).map(|i| robot["position"][i].as_f64().unwrap()).collect();
+            let error = ((p[0] - row.position_m[0]).powi(2) + (p[1] - row.position_m[1]).powi(2)).sqrt();
+            break (error * 1e3, k);
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    eprintln!("robot at frame {k}: {error_mm:.1} mm from the truth");
+    assert!(error_mm < 25.0, "frame {k}: {error_mm:.1} mm");
+}
+
+/// A peer that is not an RTSP server, and one that does not answer: reported and retried
+/// with a backoff, never fatal, nothing posted.
+#[test]
+fn rtsp_peers_that_fail_are_retried() {
+    let dir = tempfile::tempdir().unwrap();
+    let (seq, server, client) = served_fixture(dir.path());
+    let (_python, http_port) = mjpeg_server(dir.path(), &seq);
+    let silent = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let cameras = vec![
+        ispace::feed::parse_camera_source(&format!("cam0=rtsp://127.0.0.1:{http_port}/cam0")).unwrap(),
+        ispace::feed::parse_camera_source(&format!("cam1=rtsp://{}/cam1", silent.local_addr().unwrap())).unwrap(),
+        ispace::feed::parse_camera_source("cam2=rtsp://127.0.0.1:1/cam2").unwrap(),
+    ];
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let stopper = {
+        let stop = stop.clone();
+        std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_secs(3));
+            stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        })
+    };
+    let stats = ispace::feed::run_feed(&client, &cameras, None, &stop, Duration::from_secs(60), &|_| {}).unwrap();
+    stopper.join().unwrap();
+    for s in &stats {
+        assert_eq!(s.posted, 0, "{s:?}");
+        assert!(s.finished, "{s:?}");
+    }
+    let error = |i: usize| stats[i].last_error.clone().unwrap_or_default();
+    assert!(stats[0].reconnects >= 2 && error(0).contains("DESCRIBE"), "{:?}", stats[0]);
+    assert!(stats[2].reconnects >= 2 && error(2).contains("DESCRIBE"), "{:?}", stats[2]);
+    // The silent peer holds the first DESCRIBE past the stop.
+    assert!(stats[1].reconnects <= 1, "{:?}", stats[1]);
+    drop(server);
+}
+
 /// Recordings played at their rate keep their relative timestamps: one frame-set per
 /// recorded instant.
 #[test]
@@ -167,7 +300,16 @@ fn recordings_are_fed_at_their_rate() {
     let (stdout, _) = feed(&server, &[&folder("cam0"), &folder("cam1"), &folder("cam2"), &whole]);
     assert!(stdout.contains("120 frames posted from 4 cameras"), "{stdout}");
     assert!(started.elapsed() >= Duration::from_millis(29 * 66), "played at the recorded rate");
-    let live = client.get("/live").unwrap();
+    // The last frame-sets wait out their deadline, then queue behind the training on a
+    // loaded machine: wait until the live path has them all.
+    let waiting = Instant::now();
+    let live = loop {
+        let live = client.get("/live").unwrap();
+        if live["stats"]["received"] == 30 || waiting.elapsed() > Duration::from_secs(60) {
+            break live;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
     assert_eq!(live["sync"]["spread_ms"]["max"], 0.0, "{live}");
     assert_eq!(live["sync"]["cameras"]["cam1"]["timestamps"], "sender", "{live}");
     assert_eq!(live["stats"]["received"], 30, "{live}");

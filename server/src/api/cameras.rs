@@ -78,9 +78,7 @@ pub(super) fn draw_view(view: &CameraView) -> Result<Vec<u8>, Problem> {
             }
         }
     }
-    let mut bytes = Vec::new();
-    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, 80).encode_image(&rgb).map_err(Problem::internal)?;
-    Ok(bytes)
+    formats::encode_jpeg(&rgb, 80).map_err(Problem::internal)
 }
 
 /// The camera array as JSON: per camera its id and its `sensor.yaml` keys.

@@ -377,8 +377,9 @@ fn decode_camera_frame(cameras: &CameraArray, index: usize, data: &[u8]) -> Resu
 pub(super) struct FrameQuery {
     /// The frame's capture time (ns); or the `X-Timestamp-Ns` header, or a multipart field.
     timestamp_ns: Option<u64>,
-    /// Whose clock the timestamp is: `sender` (the camera's own, the default) or `arrival`
-    /// (when the frame reached the sender, for streams that carry no capture time).
+    /// Whose clock the timestamp is: `sender` (the camera's own, the default), `rtcp` (the
+    /// camera's wall clock from its RTCP sender reports) or `arrival` (when the frame reached
+    /// the sender, for streams that carry no capture time).
     clock: Option<String>,
 }
 
@@ -408,8 +409,8 @@ pub(super) async fn post_camera_frame(
             .map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("timestamp_ns {text:?}: {e}")))
     };
     let clock = query.clock.unwrap_or_else(|| "sender".to_owned());
-    if clock != "sender" && clock != "arrival" {
-        return Err(Problem::new(StatusCode::BAD_REQUEST, format!("clock {clock:?}: sender or arrival")));
+    if !matches!(clock.as_str(), "sender" | "rtcp" | "arrival") {
+        return Err(Problem::new(StatusCode::BAD_REQUEST, format!("clock {clock:?}: sender, rtcp or arrival")));
     }
     let mut timestamp_ns = query.timestamp_ns;
     if let Some(text) = &header_time {

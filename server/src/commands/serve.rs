@@ -41,16 +41,18 @@ pub(crate) struct ServeArgs {
     /// Largest other request body, such as a frame-set (MiB).
     #[arg(long, default_value_t = 64)]
     max_body_mib: usize,
-    /// A camera to pull frames from, ID=SOURCE (an HTTP MJPEG URL or a recording's camera
-    /// folder), repeated per camera; as `ispace feed` does, in this process.
+    /// A camera to pull frames from, ID=SOURCE (an RTSP or HTTP MJPEG URL or a recording's
+    /// camera folder), repeated per camera; as `ispace feed` does, in this process.
     #[arg(long = "camera", value_name = "ID=SOURCE")]
     cameras: Vec<String>,
 }
 
 #[derive(clap::Args)]
 pub(crate) struct FeedArgs {
-    /// Cameras, ID=SOURCE: an HTTP MJPEG stream (cam0=http://192.168.1.20:81/stream) or a
-    /// recording's camera folder played at its rate (cam0=recording/cam0).
+    /// Cameras, ID=SOURCE: an RTSP stream, H.264 or MJPEG
+    /// (cam0=rtsp://user:password@192.168.1.21/stream1), an HTTP MJPEG stream
+    /// (cam0=http://192.168.1.20:81/stream) or a recording's camera folder played at its rate
+    /// (cam0=recording/cam0).
     #[arg(required = true, value_name = "ID=SOURCE")]
     cameras: Vec<String>,
     /// The server, e.g. http://127.0.0.1:8080.
@@ -68,8 +70,9 @@ pub(crate) struct FeedArgs {
 fn feed_report(stats: &[ispace::feed::FeedStats]) {
     for s in stats {
         let problem = s.last_error.as_deref().map(|e| format!("; last problem: {e}")).unwrap_or_default();
+        let clock = s.clock.map(|c| format!(" ({c} clock)")).unwrap_or_default();
         eprintln!(
-            "{}: {} frames posted, {} late, {} failed, {} reopened{}{problem}",
+            "{}: {} frames posted{clock}, {} late, {} failed, {} reopened{}{problem}",
             s.id,
             s.posted,
             s.late,
