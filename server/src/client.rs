@@ -149,9 +149,35 @@ impl Client {
         image: &[u8],
         clock: &str,
     ) -> Result<serde_json::Value, ClientError> {
-        let content_type = if image.starts_with(&[0xff, 0xd8]) { "image/jpeg" } else { "image/png" };
-        let path = format!("/cameras/{camera}/frames?timestamp_ns={timestamp_ns}&clock={clock}");
+        self.post_camera_frame_coded(camera, timestamp_ns, image, clock, false)
+    }
+
+    /// [`Self::post_camera_frame_clocked`] saying whether the image's colour was coded
+    /// coarser than its brightness before it became these bytes (a video frame's 4:2:0
+    /// chroma, sent as raw pixels): the server then treats its colour as it does JPEG's.
+    pub fn post_camera_frame_coded(
+        &self,
+        camera: &str,
+        timestamp_ns: u64,
+        image: &[u8],
+        clock: &str,
+        coarse_colour: bool,
+    ) -> Result<serde_json::Value, ClientError> {
+        let content_type = if image.starts_with(&[0xff, 0xd8]) {
+            "image/jpeg"
+        } else if image.starts_with(b"P6") || image.starts_with(b"P5") {
+            "image/x-portable-anymap"
+        } else {
+            "image/png"
+        };
+        let coarse = if coarse_colour { "&coarse_colour=true" } else { "" };
+        let path = format!("/cameras/{camera}/frames?timestamp_ns={timestamp_ns}&clock={clock}{coarse}");
         self.post_bytes(&path, content_type, image)
+    }
+
+    /// The server's address as given.
+    pub fn base(&self) -> &str {
+        &self.base
     }
 
     /// Posts a live frame-set: one image (PNG or JPEG bytes) per camera id, as multipart.

@@ -294,12 +294,24 @@ struct CameraFeed<'a> {
     limit: Option<u64>,
     stop: &'a AtomicBool,
     stats: &'a Mutex<FeedStats>,
+    /// Decoded video goes to the server as raw pixels (it is on this machine), not JPEG.
+    raw_frames: bool,
+}
+
+/// Whether a server URL names this machine (`localhost`, `127.x.x.x`, `[::1]`): frames
+/// decoded from video then go to it raw, costing no encoding.
+pub fn is_local_server(url: &str) -> bool {
+    url::Url::parse(url).ok().and_then(|u| u.host().map(|h| h.to_owned())).is_some_and(|host| match host {
+        url::Host::Domain(d) => d.eq_ignore_ascii_case("localhost"),
+        url::Host::Ipv4(ip) => ip.is_loopback(),
+        url::Host::Ipv6(ip) => ip.is_loopback(),
+    })
 }
 
 /// Opens the MJPEG stream once and posts its frames until it ends, fails, `stop` is set or
 /// `limit` frames have gone. Ok(true) when done for good.
 fn stream_mjpeg(feed: &CameraFeed<'_>) -> Result<bool, String> {
-    let CameraFeed { client, id, url, limit, stop, stats } = *feed;
+    let CameraFeed { client, id, url, limit, stop, stats, .. } = *feed;
     let agent: ureq::Agent = ureq::Agent::config_builder()
         .http_status_as_error(false)
         .timeout_connect(Some(Duration::from_secs(5)))
@@ -436,6 +448,7 @@ pub fn run_feed(
             }
         });
     }
+    let raw_frames = is_local_server(client.base());
     // One clock for every recording: the earliest frame goes out now.
     let t0_ns = opened.iter().flatten().filter_map(|s| s.frames.first().map(|f| f.timestamp_ns)).min().unwrap_or(0);
     let start = Instant::now();
@@ -449,12 +462,12 @@ pub fn run_feed(
             scope.spawn(move || match (&camera.source, stream) {
                 (Source::Mjpeg { url }, _) => {
                     reconnecting(
-                        &CameraFeed { client: &client, id: &camera.id, url, limit, stop, stats },
+                        &CameraFeed { client: &client, id: &camera.id, url, limit, stop, stats, raw_frames },
                         stream_mjpeg,
                     );
                 }
                 (Source::Rtsp { url }, _) => reconnecting(
-                    &CameraFeed { client: &client, id: &camera.id, url, limit, stop, stats },
+                    &CameraFeed { client: &client, id: &camera.id, url, limit, stop, stats, raw_frames },
                     rtsp::stream_rtsp,
                 ),
                 (Source::Recording { .. }, Some(stream)) => {
@@ -520,6 +533,16 @@ mod tests {
         );
         assert_eq!(mjpeg_boundary("image/jpeg"), None);
         assert_eq!(mjpeg_boundary("multipart/x-mixed-replace"), None);
+    }
+
+    #[test]
+    fn local_servers() {
+        for url in ["http://127.0.0.1:8080", "http://localhost:80/", "http://[::1]:8080", "http://127.1.2.3"] {
+            assert!(is_local_server(url), "{url}");
+        }
+        for url in ["http://192.168.1.5:8080", "http://ispace.lab", "not a url"] {
+            assert!(!is_local_server(url), "{url}");
+        }
     }
 
     #[test]

@@ -381,6 +381,9 @@ pub(super) struct FrameQuery {
     /// camera's wall clock from its RTCP sender reports) or `arrival` (when the frame reached
     /// the sender, for streams that carry no capture time).
     clock: Option<String>,
+    /// The image's colour was coded coarser than its brightness before it became these bytes
+    /// (a video frame's 4:2:0 chroma sent as raw pixels); JPEG says so itself.
+    coarse_colour: Option<bool>,
 }
 
 /// One camera's frame: the image as the body (`image/jpeg`, `image/png`) with its capture
@@ -461,9 +464,11 @@ pub(super) async fn post_camera_frame(
         .index_of(&id)
         .ok_or_else(|| Problem::not_found(format!("no camera {id:?} in the array ({})", cameras.ids().join(", "))))?;
     let decoding = cameras.clone();
-    let frame = tokio::task::spawn_blocking(move || decode_camera_frame(&decoding, index, &data))
+    let coarse_colour = query.coarse_colour.unwrap_or(false);
+    let (luma, colour) = tokio::task::spawn_blocking(move || decode_camera_frame(&decoding, index, &data))
         .await
         .map_err(Problem::internal)??;
+    let frame = (luma, if coarse_colour { colour.map(ispace_core::ChromaImage::with_coarse_colour) } else { colour });
     let (pushed, released) = {
         let mut sync = state.sync.lock().map_err(|_| Problem::internal("synchroniser poisoned"))?;
         let sync = sync.as_mut().ok_or_else(|| Problem::internal("no synchroniser for the camera array"))?;

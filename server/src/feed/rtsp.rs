@@ -31,8 +31,10 @@ const IDLE: Duration = Duration::from_secs(5);
 /// Time allowed for DESCRIBE, SETUP and PLAY.
 const HANDSHAKE: Duration = Duration::from_secs(10);
 
-/// JPEG quality of decoded H.264 frames re-encoded for the server (which takes JPEG and
-/// PNG): high enough that the re-encoding adds far less than the H.264 coding did.
+/// JPEG quality of decoded H.264 frames re-encoded for a server on another machine: high
+/// enough that the re-encoding adds far less than the H.264 coding did. A server on this
+/// machine gets the raw pixels (PPM): encoding a 640x480 frame costs more CPU than
+/// decoding it.
 const REENCODE_QUALITY: u8 = 95;
 
 /// Whose clock a frame's timestamp is, as `POST /cameras/{id}/frames?clock=` takes it.
@@ -133,24 +135,36 @@ impl SenderClock {
 
 /// Turns a stream's frames into images the server takes.
 enum Decoder {
-    /// H.264 (Annex B with parameter sets at every key frame) decoded, re-encoded as JPEG.
-    H264 { decoder: Box<openh264::decoder::Decoder>, rgb: Vec<u8> },
+    /// H.264 (Annex B with parameter sets at every key frame) decoded, then sent as raw
+    /// pixels (PPM) or re-encoded as JPEG.
+    H264 { decoder: Box<openh264::decoder::Decoder>, rgb: Vec<u8>, raw: bool },
     /// RFC 2435 JPEG: retina hands over complete JPEG files.
     Jpeg,
 }
 
 impl Decoder {
+    fn is_video(&self) -> bool {
+        matches!(self, Self::H264 { .. })
+    }
+
     /// The frame as an image file; `None` when the decoder needs more data (before the
     /// first key frame).
     fn image(&mut self, data: &[u8]) -> Result<Option<Vec<u8>>, String> {
         match self {
             Self::Jpeg => Ok(Some(data.to_vec())),
-            Self::H264 { decoder, rgb } => {
+            Self::H264 { decoder, rgb, raw } => {
                 use openh264::formats::YUVSource;
                 let Some(yuv) = decoder.decode(data).map_err(|e| format!("H.264: {e}"))? else {
                     return Ok(None);
                 };
                 let (width, height) = yuv.dimensions();
+                if *raw {
+                    let header = format!("P6\n{width} {height}\n255\n");
+                    let mut out = vec![0; header.len() + width * height * 3];
+                    out[..header.len()].copy_from_slice(header.as_bytes());
+                    yuv.write_rgb8(&mut out[header.len()..]);
+                    return Ok(Some(out));
+                }
                 rgb.resize(width * height * 3, 0);
                 yuv.write_rgb8(rgb);
                 let image = image::RgbImage::from_raw(width as u32, height as u32, std::mem::take(rgb))
@@ -225,7 +239,7 @@ pub(super) fn stream_rtsp(feed: &CameraFeed<'_>) -> Result<bool, String> {
 }
 
 async fn session(feed: &CameraFeed<'_>) -> Result<bool, String> {
-    let CameraFeed { client, id, url, limit, stop, stats } = *feed;
+    let CameraFeed { client, id, url, limit, stop, stats, .. } = *feed;
     let (url, creds) = split_credentials(url)?;
     let options = SessionOptions::default().creds(creds).user_agent(format!("ispace/{}", env!("CARGO_PKG_VERSION")));
     let mut described = within("DESCRIBE", stop, Session::describe(url, options)).await?;
@@ -238,7 +252,7 @@ async fn session(feed: &CameraFeed<'_>) -> Result<bool, String> {
     let clock_rate_hz = streams[index].clock_rate_hz();
     let mut decoder = if streams[index].encoding_name() == "h264" {
         let decoder = openh264::decoder::Decoder::new().map_err(|e| format!("H.264 decoder: {e}"))?;
-        Decoder::H264 { decoder: Box::new(decoder), rgb: Vec::new() }
+        Decoder::H264 { decoder: Box::new(decoder), rgb: Vec::new(), raw: feed.raw_frames }
     } else {
         Decoder::Jpeg
     };
@@ -284,8 +298,9 @@ async fn session(feed: &CameraFeed<'_>) -> Result<bool, String> {
                 let image = decoder.image(frame.data());
                 let Some((timestamp_ns, frame_clock)) = stamp else { continue };
                 let answer = match image {
+                    // H.264 codes colour at half resolution (4:2:0), as JPEG mostly does.
                     Ok(Some(image)) => client
-                        .post_camera_frame_clocked(id, timestamp_ns, &image, frame_clock.name())
+                        .post_camera_frame_coded(id, timestamp_ns, &image, frame_clock.name(), decoder.is_video())
                         .map_err(|e| e.to_string()),
                     Ok(None) => continue,
                     Err(e) => Err(e),
@@ -356,6 +371,42 @@ mod tests {
 
         let mut clock = SenderClock::new(90_000, start);
         assert!(clock.sender_report(0, 77, unix_ns).unwrap().contains("before 1970"));
+    }
+
+    /// A textured frame through openh264's encoder, then the feed's decoder: raw PPM and
+    /// re-encoded JPEG both give the picture back, to the H.264 coding's error.
+    #[test]
+    fn h264_frames_become_images_the_server_reads() {
+        let (w, h) = (96usize, 64usize);
+        let rgb: Vec<u8> = (0..w * h)
+            .flat_map(|i| {
+                let (x, y) = (i % w, i / w);
+                let v = (128.0 + 90.0 * ((x as f64) * 0.21).sin() * ((y as f64) * 0.13).cos()) as u8;
+                [v, v / 2 + 40, 255 - v]
+            })
+            .collect();
+        let yuv = openh264::formats::YUVBuffer::from_rgb8_source(openh264::formats::RgbSliceU8::new(&rgb, (w, h)));
+        let mut encoder = openh264::encoder::Encoder::new().unwrap();
+        let stream = encoder.encode(&yuv).unwrap().to_vec();
+        for raw in [true, false] {
+            let decoder = openh264::decoder::Decoder::new().unwrap();
+            let mut decoder = Decoder::H264 { decoder: Box::new(decoder), rgb: Vec::new(), raw };
+            let bytes = decoder.image(&stream).unwrap().expect("a key frame decodes on its own");
+            assert_eq!(bytes.starts_with(b"P6"), raw);
+            let (luma, colour) = formats::decode_frame(&bytes).unwrap();
+            assert_eq!((luma.width() as usize, luma.height() as usize), (w, h));
+            assert!(colour.is_some());
+            let error: f64 = rgb
+                .chunks_exact(3)
+                .zip(luma.as_raw())
+                .map(|(p, l)| {
+                    let truth = (0.299 * f64::from(p[0]) + 0.587 * f64::from(p[1]) + 0.114 * f64::from(p[2])) / 255.0;
+                    (truth - f64::from(*l)).abs()
+                })
+                .sum::<f64>()
+                / (w * h) as f64;
+            assert!(error < 0.03, "raw {raw}: mean luma error {error}");
+        }
     }
 
     #[test]
