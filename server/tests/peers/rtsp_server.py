@@ -9,7 +9,8 @@ rtsp://127.0.0.1:PORT/<camera>/mjpeg (JPEG 4:2:0 at quality 90, RFC 2435), and p
 port once it listens. One clock for all cameras, as cameras filming one room have: the
 first client to connect sets T0 = then + PREROLL (printed as "T0 <unix seconds>"); every
 stream cycles the sequence's first N frames (the empty room) before T0 and shows frame k at
-T0 + k / RATE, whenever its client connected; after the last frame the stream ends.
+T0 + k / RATE, whenever its client connected; after the last frame it holds that frame (the
+robots have stopped) until the client leaves.
 RTCP sender reports carry the server's wall clock (NTP), every half second (real cameras:
 every 1-5 s).
 """
@@ -94,11 +95,14 @@ class Factory(GstRtspServer.RTSPMediaFactory):
         t0 = clock_start()
         k = math.ceil((time.time() - t0) * rate)
         started = False
-        while k < len(self.frames) and not stopped.is_set():
+        while not stopped.is_set():
             delay = t0 + k / rate - time.time()
             if delay > 0:
                 time.sleep(delay)
-            frame = k if k >= 0 else k % max(1, min(args.empty, len(self.frames)))
+            if k < 0:
+                frame = k % max(1, min(args.empty, len(self.frames)))
+            else:
+                frame = min(k, len(self.frames) - 1)
             buffer = Gst.Buffer.new_wrapped(self.frames[frame])
             result = source.emit("push-buffer", buffer)
             if result == Gst.FlowReturn.FLUSHING and not started:
@@ -111,7 +115,6 @@ class Factory(GstRtspServer.RTSPMediaFactory):
                 return
             started = True
             k += 1
-        source.emit("end-of-stream")
 
 
 server = GstRtspServer.RTSPServer()
