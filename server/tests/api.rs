@@ -466,12 +466,20 @@ fn live_frames_posted_camera_by_camera_are_synchronised() {
                 std::thread::sleep(Duration::from_millis(50));
             }
         }
-        for step in 0..cameras {
-            let c = (step + k) % cameras;
-            if (c, k) == dropped || (c, k) == late {
-                continue;
-            }
-            let answer = client.post_camera_frame(&sequence.streams()[c].id, t(k), &frame(c, k)).unwrap();
+        // The cameras post at once, each from its own thread as cameras on their own
+        // machines do (one after the other, a loaded test machine's decoding of the first
+        // frames can take the last past the deadline).
+        let answers: Vec<serde_json::Value> = std::thread::scope(|scope| {
+            let posts: Vec<_> = (0..cameras)
+                .filter(|&c| (c, k) != dropped && (c, k) != late)
+                .map(|c| {
+                    let (client, id, bytes) = (&client, &sequence.streams()[c].id, frame(c, k));
+                    scope.spawn(move || client.post_camera_frame(id, t(k), &bytes).unwrap())
+                })
+                .collect();
+            posts.into_iter().map(|p| p.join().unwrap()).collect()
+        });
+        for answer in answers {
             assert_eq!(answer["late"], false, "{answer}");
         }
         if k == late.1 {

@@ -398,7 +398,6 @@ pub(super) async fn post_camera_frame(
     request: Request,
 ) -> Result<Response, Problem> {
     use axum::extract::FromRequest;
-    let arrived = std::time::Instant::now();
     let wall_ns = now_ns();
     let header_time = request.headers().get("x-timestamp-ns").and_then(|v| v.to_str().ok()).map(str::to_owned);
     let multipart = request
@@ -469,6 +468,11 @@ pub(super) async fn post_camera_frame(
         .await
         .map_err(Problem::internal)??;
     let frame = (luma, if coarse_colour { colour.map(ispace_core::ChromaImage::with_coarse_colour) } else { colour });
+    // A frame counts as arrived once it is decoded: a frame-set's deadline for its missing
+    // cameras starts when its first frame is ready, so cameras whose frames came together
+    // but decoded one after another on a busy server are not late. (The clock offset keeps
+    // the request's wall time.)
+    let arrived = std::time::Instant::now();
     let (pushed, released) = {
         let mut sync = state.sync.lock().map_err(|_| Problem::internal("synchroniser poisoned"))?;
         let sync = sync.as_mut().ok_or_else(|| Problem::internal("no synchroniser for the camera array"))?;
