@@ -459,21 +459,17 @@ pub fn run_feed(
     std::thread::scope(|scope| {
         for ((camera, stream), stats) in cameras.iter().zip(&opened).zip(&stats) {
             let client = client.clone();
-            scope.spawn(move || match (&camera.source, stream) {
-                (Source::Mjpeg { url }, _) => {
-                    reconnecting(
-                        &CameraFeed { client: &client, id: &camera.id, url, limit, stop, stats, raw_frames },
-                        stream_mjpeg,
-                    );
+            scope.spawn(move || {
+                let streamed =
+                    |url| CameraFeed { client: &client, id: &camera.id, url, limit, stop, stats, raw_frames };
+                match (&camera.source, stream) {
+                    (Source::Mjpeg { url }, _) => reconnecting(&streamed(url), stream_mjpeg),
+                    (Source::Rtsp { url }, _) => reconnecting(&streamed(url), rtsp::stream_rtsp),
+                    (Source::Recording { .. }, Some(stream)) => {
+                        feed_recording(&client, &camera.id, stream, t0_ns, offset_ns, start, limit, stop, stats);
+                    }
+                    (Source::Recording { .. }, None) => {}
                 }
-                (Source::Rtsp { url }, _) => reconnecting(
-                    &CameraFeed { client: &client, id: &camera.id, url, limit, stop, stats, raw_frames },
-                    rtsp::stream_rtsp,
-                ),
-                (Source::Recording { .. }, Some(stream)) => {
-                    feed_recording(&client, &camera.id, stream, t0_ns, offset_ns, start, limit, stop, stats);
-                }
-                (Source::Recording { .. }, None) => {}
             });
         }
         let mut last_report = Instant::now();
