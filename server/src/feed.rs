@@ -10,10 +10,15 @@
 //! - `rtsp://[user:password@]HOST/PATH`: an RTSP camera's H.264 or MJPEG video (see
 //!   [`rtsp`]), stamped with the camera's clock from its RTCP sender reports, or by
 //!   arrival when it sends none; reopened with the same backoff.
+//! - `gst:PIPELINE`: any GStreamer pipeline ending in an `appsink` (V4L2 USB cameras, GigE
+//!   through aravis, files), with the cargo feature `gstreamer` (see [`gst`]); stamped with
+//!   the pipeline's clock.
 //! - a folder: an ASL camera folder (`seq/cam0`) or a sequence folder holding the camera's
 //!   id, played at its recorded rate, its timestamps moved to the feeder's clock by one
 //!   offset shared by every folder source of the feed (so they stay synchronised).
 
+#[cfg(feature = "gstreamer")]
+pub mod gst;
 pub mod rtsp;
 
 use crate::client::Client;
@@ -61,6 +66,11 @@ pub enum Source {
         /// Its URL, credentials included.
         url: String,
     },
+    /// A GStreamer pipeline ending in an appsink.
+    Gstreamer {
+        /// Its description, `gst-launch-1.0` syntax.
+        pipeline: String,
+    },
     /// One camera of a recorded sequence, played at its rate.
     Recording {
         /// The sequence folder.
@@ -94,6 +104,17 @@ pub fn parse_camera_source(text: &str) -> Result<CameraSource, FeedError> {
         Source::Rtsp { url: source.to_owned() }
     } else if source.starts_with("rtsps://") {
         return Err(unsupported("no TLS in this build: use rtsp:// on the lab network"));
+    } else if let Some(pipeline) = source.strip_prefix("gst:") {
+        if !cfg!(feature = "gstreamer") {
+            return Err(unsupported(
+                "this build has no GStreamer: build with `--features gstreamer` (needs Debian's \
+                 libgstreamer1.0-dev and libgstreamer-plugins-base1.0-dev)",
+            ));
+        }
+        if pipeline.trim().is_empty() {
+            return Err(unsupported("an empty pipeline: gst:v4l2src device=/dev/video0 ! videoconvert ! appsink"));
+        }
+        Source::Gstreamer { pipeline: pipeline.trim().to_owned() }
     } else {
         let path = Path::new(source);
         if path.join("sensor.yaml").is_file() {
@@ -237,11 +258,24 @@ pub struct FeedStats {
     pub last_error: Option<String>,
     /// The source is done (a recording played to its end, or the frame limit reached).
     pub finished: bool,
-    /// Whose clock the posted timestamps are (`sender`, `rtcp` or `arrival`), once known.
+    /// Whose clock the posted timestamps are (`sender`, `rtcp`, `pipeline` or `arrival`),
+    /// once known.
     pub clock: Option<&'static str>,
 }
 
 impl FeedStats {
+    /// Counts one frame of a stream, stamped by `clock`: posted, or the reason it was not.
+    fn record_frame(&mut self, answer: Result<serde_json::Value, String>, clock: &'static str) {
+        self.clock = Some(clock);
+        match answer {
+            Ok(body) => self.record(Ok(body)),
+            Err(e) => {
+                self.failed += 1;
+                self.last_error = Some(e);
+            }
+        }
+    }
+
     fn record(&mut self, answer: Result<serde_json::Value, crate::client::ClientError>) {
         match answer {
             Ok(body) => {
@@ -283,6 +317,26 @@ pub fn mjpeg_boundary(content_type: &str) -> Option<String> {
         let (name, value) = p.split_once('=')?;
         name.trim().eq_ignore_ascii_case("boundary").then(|| value.trim().trim_matches('"').to_owned())
     })
+}
+
+/// A decoded frame (`width * height * channels` bytes, RGB or grey, rows tight) as a file
+/// the server reads: PPM/PGM for a server on this machine (`raw`), JPEG at
+/// [`rtsp::REENCODE_QUALITY`] elsewhere.
+fn frame_file(pixels: Vec<u8>, width: usize, height: usize, channels: usize, raw: bool) -> Result<Vec<u8>, String> {
+    if pixels.len() != width * height * channels || !matches!(channels, 1 | 3) {
+        return Err(format!("{} bytes are not a {width}x{height} frame of {channels} channels", pixels.len()));
+    }
+    if raw {
+        let header = format!("P{}\n{width} {height}\n255\n", if channels == 3 { 6 } else { 5 });
+        let mut out = Vec::with_capacity(header.len() + pixels.len());
+        out.extend_from_slice(header.as_bytes());
+        out.extend_from_slice(&pixels);
+        return Ok(out);
+    }
+    let rgb = if channels == 3 { pixels } else { pixels.iter().flat_map(|&v| [v, v, v]).collect() };
+    let image = image::RgbImage::from_raw(width as u32, height as u32, rgb)
+        .ok_or_else(|| format!("a {width}x{height} frame that does not fit"))?;
+    formats::encode_jpeg(&image, rtsp::REENCODE_QUALITY).map_err(|e| format!("JPEG: {e}"))
 }
 
 /// One camera's stream being fed: what a session of any source needs.
@@ -434,7 +488,7 @@ pub fn run_feed(
     let mut opened: Vec<Option<formats::CameraStream>> = Vec::with_capacity(cameras.len());
     for camera in cameras {
         opened.push(match &camera.source {
-            Source::Mjpeg { .. } | Source::Rtsp { .. } => None,
+            Source::Mjpeg { .. } | Source::Rtsp { .. } | Source::Gstreamer { .. } => None,
             Source::Recording { sequence, camera: name } => {
                 let folder_error = |reason: String| FeedError::Folder { path: sequence.clone(), reason };
                 let sequence = Sequence::open(sequence).map_err(|e| folder_error(e.to_string()))?;
@@ -465,6 +519,10 @@ pub fn run_feed(
                 match (&camera.source, stream) {
                     (Source::Mjpeg { url }, _) => reconnecting(&streamed(url), stream_mjpeg),
                     (Source::Rtsp { url }, _) => reconnecting(&streamed(url), rtsp::stream_rtsp),
+                    #[cfg(feature = "gstreamer")]
+                    (Source::Gstreamer { pipeline }, _) => reconnecting(&streamed(pipeline), gst::stream_gstreamer),
+                    #[cfg(not(feature = "gstreamer"))]
+                    (Source::Gstreamer { .. }, _) => {}
                     (Source::Recording { .. }, Some(stream)) => {
                         feed_recording(&client, &camera.id, stream, t0_ns, offset_ns, start, limit, stop, stats);
                     }
@@ -549,6 +607,14 @@ mod tests {
         assert!(parse_camera_source("cam0=rtsps://x/y").unwrap_err().to_string().contains("TLS"));
         assert!(parse_camera_source("cam0=https://x/y").unwrap_err().to_string().contains("TLS"));
         assert!(parse_camera_source("cam0=/nonexistent/folder").unwrap_err().to_string().contains("camera folder"));
+        let gst = parse_camera_source("cam0=gst:v4l2src ! videoconvert ! appsink");
+        if cfg!(feature = "gstreamer") {
+            let pipeline = "v4l2src ! videoconvert ! appsink".to_owned();
+            assert_eq!(gst.unwrap().source, Source::Gstreamer { pipeline });
+            assert!(parse_camera_source("cam0=gst: ").unwrap_err().to_string().contains("empty pipeline"));
+        } else {
+            assert!(gst.unwrap_err().to_string().contains("--features gstreamer"));
+        }
     }
 
     proptest! {

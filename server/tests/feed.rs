@@ -2,7 +2,8 @@
 //! Content-Length on every part, one without, one that drops the connection mid-stream),
 //! RTSP streams (H.264 and MJPEG) served by GStreamer's RTSP server
 //! (`tests/peers/rtsp_server.py`, Debian's gst-rtsp-server through python3-gi), and
-//! recordings played at their rate; the server synchronises the cameras and tracks.
+//! recordings played at their rate, and (with the `gstreamer` feature) GStreamer pipelines;
+//! the server synchronises the cameras and tracks.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly by design
 
@@ -171,6 +172,18 @@ fn wait_for_robots(client: &ispace::client::Client) -> Vec<serde_json::Value> {
     }
 }
 
+/// `GET /live` once the live path has received `n` frame-sets (or a minute has gone).
+fn wait_for_frame_sets(client: &ispace::client::Client, n: u64) -> serde_json::Value {
+    let waiting = Instant::now();
+    loop {
+        let live = client.get("/live").unwrap();
+        if live["stats"]["received"] == n || waiting.elapsed() > Duration::from_secs(60) {
+            return live;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
 #[test]
 fn mjpeg_streams_are_fed_synchronised_and_tracked() {
     let dir = tempfile::tempdir().unwrap();
@@ -324,14 +337,7 @@ fn recordings_are_fed_at_their_rate() {
     assert!(started.elapsed() >= Duration::from_millis(29 * 66), "played at the recorded rate");
     // The last frame-sets wait out their deadline, then queue behind the training on a
     // loaded machine: wait until the live path has them all.
-    let waiting = Instant::now();
-    let live = loop {
-        let live = client.get("/live").unwrap();
-        if live["stats"]["received"] == 30 || waiting.elapsed() > Duration::from_secs(60) {
-            break live;
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    };
+    let live = wait_for_frame_sets(&client, 30);
     assert_eq!(live["sync"]["spread_ms"]["max"], 0.0, "{live}");
     assert_eq!(live["sync"]["cameras"]["cam1"]["timestamps"], "sender", "{live}");
     assert_eq!(live["stats"]["received"], 30, "{live}");
@@ -341,4 +347,52 @@ fn recordings_are_fed_at_their_rate() {
         assert_eq!(live["sync"]["cameras"][camera]["received"], 30, "{live}");
     }
     wait_for_robots(&client);
+}
+
+/// Four GStreamer pipelines (cargo feature `gstreamer`) playing the fixture's JPEG files at
+/// 15 Hz: decoded to RGB, with the appsink appended, JPEG passed through, and grey. Every
+/// frame reaches the server stamped with the pipeline clock, the frame-sets group within
+/// a few milliseconds, and the robot is tracked.
+#[cfg(feature = "gstreamer")]
+#[test]
+fn gstreamer_pipelines_are_fed_on_their_clock() {
+    let dir = tempfile::tempdir().unwrap();
+    let (seq, server, client) = served_fixture(dir.path());
+    client.post_json("/background", &serde_json::json!({"frame_sets": EMPTY_FRAMES})).unwrap();
+    // multifilesrc reads numbered files: the ASL folders are named by timestamp.
+    let numbered = |camera: &str| {
+        let folder = dir.path().join("numbered").join(camera);
+        std::fs::create_dir_all(&folder).unwrap();
+        let mut files: Vec<PathBuf> =
+            std::fs::read_dir(seq.join(camera).join("data")).unwrap().map(|e| e.unwrap().path()).collect();
+        files.sort();
+        for (k, file) in files.iter().enumerate() {
+            std::fs::copy(file, folder.join(format!("{k:03}.jpg"))).unwrap();
+        }
+        format!(
+            "multifilesrc location={}/%03d.jpg index=0 stop-index=29 caps=image/jpeg,framerate=15/1",
+            folder.display()
+        )
+    };
+    let cam0 = format!("cam0=gst:{} ! jpegdec ! videoconvert ! appsink", numbered("cam0"));
+    let cam1 = format!("cam1=gst:{} ! jpegdec", numbered("cam1"));
+    // JPEG passed through: re-encoded, as a multifilesrc carries no frame times.
+    let cam2 = format!("cam2=gst:{} ! jpegdec ! jpegenc ! appsink", numbered("cam2"));
+    let cam3 = format!("cam3=gst:{} ! jpegdec ! videoconvert ! video/x-raw,format=GRAY8 ! appsink", numbered("cam3"));
+    let (stdout, stderr) = feed(&server, &[&cam0, &cam1, &cam2, &cam3]);
+    assert!(stdout.contains("120 frames posted from 4 cameras"), "{stdout}{stderr}");
+    assert!(stderr.contains("cam0: the pipeline reached its end"), "{stderr}");
+    let live = wait_for_frame_sets(&client, 30);
+    let sync = &live["sync"];
+    for camera in ["cam0", "cam1", "cam2", "cam3"] {
+        assert_eq!(sync["cameras"][camera]["received"], 30, "{live}");
+        assert_eq!(sync["cameras"][camera]["timestamps"], "pipeline", "{live}");
+    }
+    // The pipelines start within milliseconds of each other, each on its own frame grid.
+    let spread = sync["spread_ms"]["p50"].as_f64().unwrap();
+    eprintln!("timestamp spread within frame-sets: p50 {spread:.1} ms, max {} ms", sync["spread_ms"]["max"]);
+    assert!(spread < 20.0, "{live}");
+    assert_eq!(live["stats"]["received"], 30, "{live}");
+    let robots = wait_for_robots(&client);
+    assert!(robots[0]["position"][2].as_f64().unwrap() > 0.05, "{robots:?}");
 }

@@ -378,7 +378,8 @@ pub(super) struct FrameQuery {
     /// The frame's capture time (ns); or the `X-Timestamp-Ns` header, or a multipart field.
     timestamp_ns: Option<u64>,
     /// Whose clock the timestamp is: `sender` (the camera's own, the default), `rtcp` (the
-    /// camera's wall clock from its RTCP sender reports) or `arrival` (when the frame reached
+    /// camera's wall clock from its RTCP sender reports), `pipeline` (a GStreamer pipeline's
+    /// buffer times moved to the sender's wall clock) or `arrival` (when the frame reached
     /// the sender, for streams that carry no capture time).
     clock: Option<String>,
     /// The image's colour was coded coarser than its brightness before it became these bytes
@@ -411,8 +412,11 @@ pub(super) async fn post_camera_frame(
             .map_err(|e| Problem::new(StatusCode::BAD_REQUEST, format!("timestamp_ns {text:?}: {e}")))
     };
     let clock = query.clock.unwrap_or_else(|| "sender".to_owned());
-    if !matches!(clock.as_str(), "sender" | "rtcp" | "arrival") {
-        return Err(Problem::new(StatusCode::BAD_REQUEST, format!("clock {clock:?}: sender, rtcp or arrival")));
+    if !matches!(clock.as_str(), "sender" | "rtcp" | "pipeline" | "arrival") {
+        return Err(Problem::new(
+            StatusCode::BAD_REQUEST,
+            format!("clock {clock:?}: sender, rtcp, pipeline or arrival"),
+        ));
     }
     let mut timestamp_ns = query.timestamp_ns;
     if let Some(text) = &header_time {

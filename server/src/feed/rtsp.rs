@@ -35,7 +35,7 @@ const HANDSHAKE: Duration = Duration::from_secs(10);
 /// enough that the re-encoding adds far less than the H.264 coding did. A server on this
 /// machine gets the raw pixels (PPM): encoding a 640x480 frame costs more CPU than
 /// decoding it.
-const REENCODE_QUALITY: u8 = 95;
+pub const REENCODE_QUALITY: u8 = 95;
 
 /// Whose clock a frame's timestamp is, as `POST /cameras/{id}/frames?clock=` takes it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -137,7 +137,7 @@ impl SenderClock {
 enum Decoder {
     /// H.264 (Annex B with parameter sets at every key frame) decoded, then sent as raw
     /// pixels (PPM) or re-encoded as JPEG.
-    H264 { decoder: Box<openh264::decoder::Decoder>, rgb: Vec<u8>, raw: bool },
+    H264 { decoder: Box<openh264::decoder::Decoder>, raw: bool },
     /// RFC 2435 JPEG: retina hands over complete JPEG files.
     Jpeg,
 }
@@ -152,26 +152,15 @@ impl Decoder {
     fn image(&mut self, data: &[u8]) -> Result<Option<Vec<u8>>, String> {
         match self {
             Self::Jpeg => Ok(Some(data.to_vec())),
-            Self::H264 { decoder, rgb, raw } => {
+            Self::H264 { decoder, raw } => {
                 use openh264::formats::YUVSource;
                 let Some(yuv) = decoder.decode(data).map_err(|e| format!("H.264: {e}"))? else {
                     return Ok(None);
                 };
                 let (width, height) = yuv.dimensions();
-                if *raw {
-                    let header = format!("P6\n{width} {height}\n255\n");
-                    let mut out = vec![0; header.len() + width * height * 3];
-                    out[..header.len()].copy_from_slice(header.as_bytes());
-                    yuv.write_rgb8(&mut out[header.len()..]);
-                    return Ok(Some(out));
-                }
-                rgb.resize(width * height * 3, 0);
-                yuv.write_rgb8(rgb);
-                let image = image::RgbImage::from_raw(width as u32, height as u32, std::mem::take(rgb))
-                    .ok_or_else(|| format!("H.264: a {width}x{height} picture that is not {width}x{height}"))?;
-                let encoded = formats::encode_jpeg(&image, REENCODE_QUALITY).map_err(|e| format!("JPEG: {e}"));
-                *rgb = image.into_raw();
-                encoded.map(Some)
+                let mut rgb = vec![0; width * height * 3];
+                yuv.write_rgb8(&mut rgb);
+                super::frame_file(rgb, width, height, 3, *raw).map(Some)
             }
         }
     }
@@ -236,7 +225,7 @@ async fn session(feed: &CameraFeed<'_>) -> Result<bool, String> {
     let clock_rate_hz = streams[index].clock_rate_hz();
     let mut decoder = if streams[index].encoding_name() == "h264" {
         let decoder = openh264::decoder::Decoder::new().map_err(|e| format!("H.264 decoder: {e}"))?;
-        Decoder::H264 { decoder: Box::new(decoder), rgb: Vec::new(), raw: feed.raw_frames }
+        Decoder::H264 { decoder: Box::new(decoder), raw: feed.raw_frames }
     } else {
         Decoder::Jpeg
     };
@@ -290,14 +279,7 @@ async fn session(feed: &CameraFeed<'_>) -> Result<bool, String> {
                     Err(e) => Err(e),
                 };
                 let mut s = stats.lock().map_err(|_| "stats poisoned".to_owned())?;
-                s.clock = Some(frame_clock.name());
-                match answer {
-                    Ok(body) => s.record(Ok(body)),
-                    Err(e) => {
-                        s.failed += 1;
-                        s.last_error = Some(e);
-                    }
-                }
+                s.record_frame(answer, frame_clock.name());
                 if limit.is_some_and(|n| s.posted + s.failed >= n) {
                     return Ok(true);
                 }
@@ -374,7 +356,7 @@ mod tests {
         let stream = encoder.encode(&yuv).unwrap().to_vec();
         for raw in [true, false] {
             let decoder = openh264::decoder::Decoder::new().unwrap();
-            let mut decoder = Decoder::H264 { decoder: Box::new(decoder), rgb: Vec::new(), raw };
+            let mut decoder = Decoder::H264 { decoder: Box::new(decoder), raw };
             let bytes = decoder.image(&stream).unwrap().expect("a key frame decodes on its own");
             assert_eq!(bytes.starts_with(b"P6"), raw);
             let (luma, colour) = formats::decode_frame(&bytes).unwrap();
