@@ -62,6 +62,9 @@ pub struct ServerConfig {
     pub body_limit_bytes: usize,
     /// Time limit of a request other than an upload or the event stream.
     pub request_timeout: Duration,
+    /// How long a frame-set of per-camera frames waits for its missing cameras after its
+    /// first frame (`None`: 1.5 frame periods). Longer for cameras on a network with jitter.
+    pub sync_deadline: Option<Duration>,
 }
 
 impl ServerConfig {
@@ -73,6 +76,7 @@ impl ServerConfig {
             sequence_limit_bytes: 4 << 30,
             body_limit_bytes: 64 << 20,
             request_timeout: Duration::from_secs(30),
+            sync_deadline: None,
         }
     }
 }
@@ -266,7 +270,7 @@ impl AppState {
         if let Ok(mut sync) = self.sync.lock() {
             *sync = Some(FrameSynchroniser::new(
                 live.cameras.len(),
-                SyncParams { period_ns: live.period_ns, deadline: None },
+                SyncParams { period_ns: live.period_ns, deadline: self.config.sync_deadline },
             ));
         }
         let _ = self.live.send(LiveMessage::Cameras(live));

@@ -432,12 +432,15 @@ fn live_frame_sets_are_tracked_and_bad_ones_refused() {
 /// Frames posted camera by camera, as cameras on their own machines would send them: in a
 /// different camera order every frame-set, cam2 dropping a frame, cam1 late past the
 /// deadline once. The server groups them into the recording's frame-sets, tracks the robot
-/// as from whole frame-sets, and `GET /live` counts the late and missing frames.
+/// as from whole frame-sets, and `GET /live` counts the late and missing frames. The
+/// deadline is 400 ms (`--sync-deadline-ms`), not 1.5 periods: beside this binary's other
+/// servers on a loaded test machine, a frame's decoding was starved past 100 ms.
 #[test]
 fn live_frames_posted_camera_by_camera_are_synchronised() {
     let dir = tempfile::tempdir().unwrap();
     let seq = fixture(dir.path(), 30);
-    let server = Server::start(&dir.path().join("data"), &[]);
+    let deadline = Duration::from_millis(400);
+    let server = Server::start(&dir.path().join("data"), &["--sync-deadline-ms", "400"]);
     let client = server.client(None);
     let sequence = formats::Sequence::open(&seq).unwrap();
     let frame = |c: usize, k: usize| std::fs::read(&sequence.streams()[c].frames[k].file).unwrap();
@@ -483,8 +486,8 @@ fn live_frames_posted_camera_by_camera_are_synchronised() {
             assert_eq!(answer["late"], false, "{answer}");
         }
         if k == late.1 {
-            // Past the deadline (1.5 periods): its frame-set has gone without it.
-            std::thread::sleep(period * 2);
+            // Past the deadline: its frame-set has gone without it.
+            std::thread::sleep(deadline * 2);
             let answer = client.post_camera_frame(&sequence.streams()[late.0].id, t(k), &frame(late.0, k)).unwrap();
             assert_eq!(answer["late"], true, "{answer}");
         }
@@ -505,6 +508,7 @@ fn live_frames_posted_camera_by_camera_are_synchronised() {
     assert!(error < 0.05, "live position {error} m off");
     let live = client.get("/live").unwrap();
     let sync = &live["sync"];
+    assert_eq!(sync["deadline_ms"], 400.0, "{live}");
     assert_eq!(sync["cameras"]["cam1"]["late"], 1, "{live}");
     assert!(sync["cameras"]["cam1"]["missing"].as_u64().unwrap() >= 1, "{live}");
     assert!(sync["cameras"]["cam2"]["missing"].as_u64().unwrap() >= 1, "{live}");

@@ -41,6 +41,10 @@ pub(crate) struct ServeArgs {
     /// Largest other request body, such as a frame-set (MiB).
     #[arg(long, default_value_t = 64)]
     max_body_mib: usize,
+    /// How long a frame-set of per-camera frames waits for a missing camera after its first
+    /// frame (ms); 1.5 frame periods by default. Longer for cameras on a network with jitter.
+    #[arg(long, value_name = "MS")]
+    sync_deadline_ms: Option<u64>,
     /// A camera to pull frames from, ID=SOURCE (an RTSP or HTTP MJPEG URL or a recording's
     /// camera folder), repeated per camera; as `ispace feed` does, in this process.
     #[arg(long = "camera", value_name = "ID=SOURCE")]
@@ -185,6 +189,7 @@ pub(crate) fn serve(args: ServeArgs) -> Result<()> {
     config.token = args.token.filter(|t| !t.is_empty());
     config.sequence_limit_bytes = args.max_sequence_mib << 20;
     config.body_limit_bytes = args.max_body_mib << 20;
+    config.sync_deadline = args.sync_deadline_ms.map(std::time::Duration::from_millis);
     let cameras = args.cameras.iter().map(|c| ispace::feed::parse_camera_source(c)).collect::<Result<Vec<_>, _>>()?;
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting the runtime")?;
     if cameras.is_empty() {
