@@ -130,10 +130,19 @@ function renderRobots() {
     const speed = Math.hypot(r.velocity[0], r.velocity[1], r.velocity[2]);
     tr.innerHTML = `<td><span class="swatch" style="background:${colour(r.id)}"></span>${r.id}</td>` +
       `<td class="x">${fmt(r.position[0])}</td><td class="y">${fmt(r.position[1])}</td><td>${fmt(r.position[2])}</td>` +
+      `<td class="yaw">${headingText(r)}</td>` +
       `<td>${fmt(speed, 2)}</td><td>${fmt(r.angular_velocity[2], 2)}</td><td></td>`;
     tr.lastElementChild.appendChild(sparkline(r.trail.map((p) => p.speed), colour(r.id)));
     return tr;
   }));
+}
+
+// Heading in degrees with its standard deviation; "?" marks a front not yet known (the
+// robot has not driven along its axis: the heading may be off by 180 degrees).
+function headingText(r) {
+  if (r.yaw === undefined || !(r.yaw_sigma < Math.PI / 2)) return "–";
+  const deg = ((r.yaw * 180 / Math.PI) % 360 + 540) % 360 - 180;
+  return `${deg.toFixed(0)}° ±${(r.yaw_sigma * 180 / Math.PI).toFixed(0)}${r.heading_resolved ? "" : " ?"}`;
 }
 
 function sparkline(values, stroke) {
@@ -220,6 +229,12 @@ function renderCameras() {
   }));
 }
 
+// Semi-axes (m) and angle (rad) of the 1-sigma ellipse of the 2x2 covariance [[a, b], [b, d]].
+function ellipse(a, b, d) {
+  const mean = (a + d) / 2, spread = Math.hypot((a - d) / 2, b);
+  return { major: Math.sqrt(Math.max(0, mean + spread)), minor: Math.sqrt(Math.max(0, mean - spread)), angle: 0.5 * Math.atan2(2 * b, a - d) };
+}
+
 function drawMap() {
   const canvas = document.getElementById("map");
   const ctx = canvas.getContext("2d");
@@ -271,14 +286,29 @@ function drawMap() {
     ctx.fillStyle = "#58a6ff"; ctx.beginPath(); ctx.arc(px(c.x), py(c.y), 5, 0, 2 * Math.PI); ctx.fill();
     ctx.fillText(c.id, px(c.x) + 7, py(c.y) - 7);
   }
-  // Robots: trail, body, velocity arrow (1 s ahead), id.
+  // Robots: trail, position uncertainty (2 sigma ellipse, at least 3 px), body, heading
+  // arrow (dashed while the front is not known), velocity (1 s ahead), id.
   for (const r of state.robots.values()) {
     const col = colour(r.id);
     ctx.strokeStyle = col; ctx.globalAlpha = 0.5; ctx.beginPath();
     r.trail.forEach((p, i) => (i ? ctx.lineTo(px(p.x), py(p.y)) : ctx.moveTo(px(p.x), py(p.y))));
     ctx.stroke(); ctx.globalAlpha = 1;
     const [x, y] = r.position, [vx, vy] = r.velocity;
+    if (r.position_covariance) {
+      const [a, b, , c, d] = r.position_covariance;
+      const e = ellipse(a, b, d);
+      ctx.strokeStyle = col; ctx.beginPath();
+      ctx.ellipse(px(x), py(y), Math.max(3, 2 * e.major * scale), Math.max(3, 2 * e.minor * scale), -e.angle, 0, 2 * Math.PI);
+      ctx.stroke();
+    }
     ctx.fillStyle = col; ctx.beginPath(); ctx.arc(px(x), py(y), Math.max(4, 0.2 * scale), 0, 2 * Math.PI); ctx.fill();
+    if (r.yaw !== undefined && r.yaw_sigma < Math.PI / 2) {
+      const reach = 0.35;
+      ctx.strokeStyle = col; ctx.lineWidth = 3; ctx.setLineDash(r.heading_resolved ? [] : [4, 3]);
+      ctx.beginPath(); ctx.moveTo(px(x), py(y));
+      ctx.lineTo(px(x + reach * Math.cos(r.yaw)), py(y + reach * Math.sin(r.yaw))); ctx.stroke();
+      ctx.setLineDash([]);
+    }
     ctx.strokeStyle = "#e6edf3"; ctx.lineWidth = 2; ctx.beginPath(); ctx.moveTo(px(x), py(y)); ctx.lineTo(px(x + vx), py(y + vy)); ctx.stroke();
     ctx.lineWidth = 1; ctx.fillStyle = "#e6edf3"; ctx.font = "bold 13px system-ui";
     ctx.fillText(String(r.id), px(x) + 0.22 * scale, py(y) - 0.22 * scale);

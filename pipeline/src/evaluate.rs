@@ -219,6 +219,11 @@ pub struct TrajectoryScores {
     pub velocity_sq: Vec<f64>,
     /// Squared yaw-rate errors ((rad/s)²).
     pub yaw_rate_sq: Vec<f64>,
+    /// Squared heading errors (rad², wrapped to a half turn).
+    pub yaw_sq: Vec<f64>,
+    /// Matched robot-frames whose heading is more than a quarter turn off (the front
+    /// taken for the back).
+    pub yaw_flipped: usize,
     /// True robots without an estimate.
     pub missed: usize,
     /// Estimates without a true robot.
@@ -248,6 +253,9 @@ impl TrajectoryScores {
             let dv = est.velocity_m_s - nalgebra::Vector3::from(row.velocity_m_s);
             self.velocity_sq.push((dv * frame_s).norm_squared());
             self.yaw_rate_sq.push((est.angular_velocity_rad_s.z - row.angular_velocity_rad_s[2]).powi(2));
+            let yaw_error = angle_difference(est.yaw_rad, row.yaw_rad);
+            self.yaw_sq.push(yaw_error * yaw_error);
+            self.yaw_flipped += usize::from(yaw_error.abs() > std::f64::consts::FRAC_PI_2);
             if let Some(previous) = self.last_id.insert(row.robot, est.id)
                 && previous != est.id
             {
@@ -278,4 +286,16 @@ impl TrajectoryScores {
     pub fn rmse_yaw_rate_rad_s(&self) -> Option<f64> {
         rms(&self.yaw_rate_sq)
     }
+
+    /// Heading RMSE (rad).
+    pub fn rmse_yaw_rad(&self) -> Option<f64> {
+        rms(&self.yaw_sq)
+    }
+}
+
+/// `a - b` wrapped to `(-pi, pi]`.
+pub fn angle_difference(a: f64, b: f64) -> f64 {
+    use std::f64::consts::{PI, TAU};
+    let d = (a - b).rem_euclid(TAU);
+    if d > PI { d - TAU } else { d }
 }

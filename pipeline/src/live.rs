@@ -155,8 +155,13 @@ impl LiveTracker {
         let images = self.pending.replace(set);
         let frame = frame?;
         let first_frames = self.tentative.take().and_then(|(timestamp_ns, tentative)| {
-            let confirmed: Vec<TrackState> =
-                tentative.into_iter().filter(|t| frame.robots.iter().any(|r| r.id == t.id)).collect();
+            let confirmed: Vec<TrackState> = tentative
+                .iter()
+                .filter_map(|t| {
+                    let confirmed = frame.robots.iter().find(|r| r.id == t.id)?;
+                    Some(crate::locate::first_frame_state(t, confirmed))
+                })
+                .collect();
             (!confirmed.is_empty()).then_some((timestamp_ns, confirmed))
         });
         self.tentative = Some((frame.timestamp_ns, frame.tentative.clone()));

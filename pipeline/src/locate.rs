@@ -519,7 +519,17 @@ impl Solver {
     ) -> LocatedFrame {
         let started = Instant::now();
         let tables = &*self.tables;
-        let measurements: Vec<Measurement> = candidates.iter().map(|c| hull_measurement(c, tables)).collect();
+        let measurements: Vec<Measurement> = candidates
+            .iter()
+            .map(|c| {
+                let mut m = hull_measurement(c, tables);
+                // The hull's own footprint (phantom wedges and all): a coarser axis than the
+                // refined hull's, but a heading where there is no motion.
+                m.long_axis = visualhull::body_layers(tables.spec(), &c.voxels)
+                    .and_then(|layers| BodyFootprint::of(tables.spec(), &c.voxels, &layers).long_axis());
+                m
+            })
+            .collect();
         let floor = FloorOccupancy::of(candidates, &frame.others, tables.spec());
         let (_, robots) = self.tracker.update(frame.timestamp_ns, &measurements);
         let tentative = self.tracker.tentative(frame.timestamp_ns);
@@ -662,6 +672,7 @@ impl Solver {
                     .unwrap_or(hull_position);
                 let mut m = hull_measurement(candidate, tables);
                 m.position_m = position;
+                m.long_axis = footprint.as_ref().and_then(BodyFootprint::long_axis);
                 // A motion faster than the pipeline is sized for is a failed alignment, not a
                 // measurement.
                 let max_step_m = self.params.max_speed_m_s * dt_s.abs() * 1.5;
@@ -731,6 +742,7 @@ fn hull_measurement(candidate: &RobotCandidate, tables: &VoxelTables) -> Measure
         position_sigma_m: tables.spec().cell_m,
         velocity: None,
         yaw_rate: None,
+        long_axis: None,
         angular_velocity: None,
     }
 }
@@ -872,11 +884,27 @@ fn inside_grown_box(p: &Point3<f64>, candidate: &RobotCandidate, margin_m: f64) 
 /// confirmation one frame-set later need not cost a robot its first frame.
 pub fn backfill_first_frames(frame: &mut LocatedFrame, next: &LocatedFrame) {
     for state in &frame.tentative {
-        let confirmed = next.robots.iter().any(|r| r.id == state.id);
-        if confirmed && frame.robots.iter().all(|r| r.id != state.id) {
-            frame.robots.push(*state);
+        let Some(confirmed) = next.robots.iter().find(|r| r.id == state.id) else { continue };
+        if frame.robots.iter().all(|r| r.id != state.id) {
+            frame.robots.push(first_frame_state(state, confirmed));
         }
     }
+}
+
+/// A track's tentative first state as reported once `confirmed` (its state a frame-set
+/// later) is: a front the track has learnt since (see [`crate::track`]) turns the first
+/// frame's heading too, as the track turns its own past steps.
+pub fn first_frame_state(tentative: &TrackState, confirmed: &TrackState) -> TrackState {
+    use std::f64::consts::{FRAC_PI_2, PI, TAU};
+    let mut state = *tentative;
+    if confirmed.heading_resolved && !state.heading_resolved {
+        let turned = (confirmed.yaw_rad - state.yaw_rad).rem_euclid(TAU);
+        if (FRAC_PI_2..3.0 * FRAC_PI_2).contains(&turned) {
+            state.yaw_rad += PI;
+        }
+        state.heading_resolved = true;
+    }
+    state
 }
 
 #[cfg(test)]

@@ -77,6 +77,59 @@ impl BodyFootprint {
         }
     }
 
+    /// The footprint's long axis about world z, in `(-pi/2, pi/2]` (a box's footprint is
+    /// symmetric: the axis says nothing of which end is the front), and its standard
+    /// deviation: the principal axis of the occupied cells' second moments `C`, at
+    /// `theta = atan2(2 c_xy, c_xx - c_yy) / 2`. Its error: each boundary cell may be in or
+    /// out (the carving's error is about a cell), which moves the principal-frame `c_uv` by
+    /// `u v h^2 / A` for the cell at `(u, v)`; independent, they move `theta` by
+    /// `sqrt(sum (u v h^2)^2) / A` over the eigenvalue gap. A square has no axis (`None`
+    /// when that exceeds a radian).
+    pub fn long_axis(&self) -> Option<(f64, f64)> {
+        let h = self.cell_m;
+        let cells: Vec<(f64, f64, bool)> = (0..self.occupied.len())
+            .filter(|&i| self.occupied[i])
+            .map(|i| {
+                let (ix, iy) = (i % self.size[0], i / self.size[0]);
+                let filled = |dx: isize, dy: isize| {
+                    let (x, y) = (ix.checked_add_signed(dx), iy.checked_add_signed(dy));
+                    matches!((x, y), (Some(x), Some(y)) if x < self.size[0] && y < self.size[1] && self.occupied[y * self.size[0] + x])
+                };
+                let boundary = !(filled(-1, 0) && filled(1, 0) && filled(0, -1) && filled(0, 1));
+                (ix as f64 * h, iy as f64 * h, boundary)
+            })
+            .collect();
+        if cells.len() < 6 {
+            return None;
+        }
+        let n = cells.len() as f64;
+        let (mx, my) = cells.iter().fold((0.0, 0.0), |(a, b), c| (a + c.0 / n, b + c.1 / n));
+        // A cell's own second moment (h^2 / 12) makes the cells' moments those of their area.
+        let (mut cxx, mut cyy, mut cxy) = (h * h / 12.0, h * h / 12.0, 0.0);
+        for &(x, y, _) in &cells {
+            let (dx, dy) = (x - mx, y - my);
+            cxx += dx * dx / n;
+            cyy += dy * dy / n;
+            cxy += dx * dy / n;
+        }
+        let gap = ((cxx - cyy).powi(2) + 4.0 * cxy * cxy).sqrt();
+        let mut theta = 0.5 * (2.0 * cxy).atan2(cxx - cyy);
+        if theta <= -std::f64::consts::FRAC_PI_2 {
+            theta += std::f64::consts::PI;
+        }
+        let (s, c) = theta.sin_cos();
+        let spread: f64 = cells
+            .iter()
+            .filter(|cell| cell.2)
+            .map(|&(x, y, _)| {
+                let (dx, dy) = (x - mx, y - my);
+                ((c * dx + s * dy) * (-s * dx + c * dy) / n).powi(2)
+            })
+            .sum();
+        let sigma = spread.sqrt() / gap.max(f64::MIN_POSITIVE);
+        (sigma < 1.0).then_some((theta, sigma))
+    }
+
     fn holds(&self, x: f64, y: f64) -> bool {
         let (fx, fy) = ((x - self.origin_m[0]) / self.cell_m, (y - self.origin_m[1]) / self.cell_m);
         if fx < 0.0 || fy < 0.0 {
@@ -385,6 +438,45 @@ mod tests {
     use fixtures::{Preset, Renderer, Scene, SceneConfig};
     use image::GrayImage;
     use ispace_core::DepthMap;
+
+    /// The long axis of rasterised rectangles at known angles, within its stated sigma; a
+    /// square has none.
+    #[test]
+    fn a_rectangles_long_axis_is_its_yaw_modulo_pi() {
+        let footprint = |length: f64, width: f64, yaw: f64| {
+            let (cell, size) = (0.02, 60usize);
+            let (s, c) = yaw.sin_cos();
+            let occupied = (0..size * size)
+                .map(|i| {
+                    let (x, y) = (((i % size) as f64 + 0.5) * cell - 0.6, ((i / size) as f64 + 0.5) * cell - 0.6);
+                    let (along, across) = (c * x + s * y, -s * x + c * y);
+                    along.abs() <= length / 2.0 && across.abs() <= width / 2.0
+                })
+                .collect();
+            BodyFootprint {
+                origin_m: [-0.6, -0.6],
+                cell_m: cell,
+                size: [size, size],
+                occupied,
+                floor_m: 0.0,
+                top_m: 0.3,
+            }
+        };
+        for k in 0..24 {
+            let yaw = -3.0 + 0.25 * f64::from(k);
+            let (theta, sigma) = footprint(0.45, 0.35, yaw).long_axis().unwrap();
+            let mut error = (theta - yaw).rem_euclid(std::f64::consts::PI);
+            if error > std::f64::consts::FRAC_PI_2 {
+                error -= std::f64::consts::PI;
+            }
+            assert!(theta > -std::f64::consts::FRAC_PI_2 && theta <= std::f64::consts::FRAC_PI_2);
+            assert!(error.abs() < sigma && sigma < 0.15, "yaw {yaw}: {theta} (sigma {sigma})");
+            // A longer body is measured better.
+            let (_, longer) = footprint(0.6, 0.3, yaw).long_axis().unwrap();
+            assert!(longer < sigma / 2.0, "{longer} vs {sigma}");
+        }
+        assert_eq!(footprint(0.4, 0.4, 0.0).long_axis(), None);
+    }
 
     /// A square lying flat (a robot's top), seen obliquely: its para-perspective image about
     /// its centre is a parallelogram centred on the centre's image, so the centroid of the

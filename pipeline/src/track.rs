@@ -3,8 +3,19 @@
 //! measured positions with the measured velocities (seed 001's motion `rho_k`).
 //!
 //! Per axis the state is `(p, v)` with white-acceleration process noise; a measurement is a
-//! position, optionally with a velocity. The yaw rate has its own random-walk filter, and the
-//! prediction turns the floor-plane velocity at that rate (a coordinated turn). A
+//! position, optionally with a velocity. The heading has a filter of the same shape,
+//! `(yaw, yaw rate)`, fed the measured yaw rates and the footprint's long axis, and the
+//! prediction turns the floor-plane velocity at that rate (a coordinated turn).
+//!
+//! **Heading.** A box's footprint gives its long axis only up to pi (front and back look
+//! alike from above); each axis measurement is unwrapped to the branch nearest the track's
+//! yaw, so the heading stays continuous. Which end is the front is the direction of travel:
+//! the first time the track moves clearly (speed above three standard deviations and
+//! 5 cm/s) along its axis (within 60 degrees), the heading is turned by pi if it points
+//! backwards, its past steps with it, and is never flipped again (a robot that later
+//! reverses keeps its heading). Until then it is reported with its ambiguity, and a robot
+//! whose footprint has no long axis (a square, a cylinder) has a heading from its rates
+//! alone, starting with the standard deviation of pi. A
 //! measurement no track claims starts a tentative track, confirmed on its second hit (one
 //! spurious blob never gets an id); a track unmatched for [`TrackerParams::max_missed_s`] is
 //! dropped, so a robot that leaves and comes back later gets a new id.
@@ -18,6 +29,7 @@
 
 use nalgebra::{Matrix2, Point3, Vector2, Vector3};
 use std::collections::HashMap;
+use std::f64::consts::PI;
 
 /// Tracker settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -51,6 +63,8 @@ pub struct Measurement {
     pub velocity: Option<(Vector3<f64>, f64)>,
     /// Yaw rate and its standard deviation (rad/s), when measured.
     pub yaw_rate: Option<(f64, f64)>,
+    /// The footprint's long axis about z (rad, modulo pi) and its standard deviation.
+    pub long_axis: Option<(f64, f64)>,
     /// Full angular velocity (rad/s), when measured.
     pub angular_velocity: Option<Vector3<f64>>,
 }
@@ -66,8 +80,16 @@ pub struct TrackState {
     pub velocity_m_s: Vector3<f64>,
     /// Angular velocity (rad/s): the filtered yaw rate about z, plus any measured tilt rates.
     pub angular_velocity_rad_s: Vector3<f64>,
-    /// Standard deviation of the position, per axis (m).
+    /// Standard deviation of the position, per axis (m): the axes are filtered apart, so
+    /// the position covariance is diagonal.
     pub position_sigma_m: Vector3<f64>,
+    /// Heading about world z (rad, continuous: not wrapped to a turn, 0 along +x).
+    pub yaw_rad: f64,
+    /// Its standard deviation (rad); pi while only its rates are known.
+    pub yaw_sigma_rad: f64,
+    /// Whether the front is known (the track has moved along its axis); before, the
+    /// heading may be off by pi.
+    pub heading_resolved: bool,
 }
 
 #[derive(Debug, Clone)]
@@ -102,7 +124,9 @@ impl Axis {
 struct Track {
     id: u32,
     axes: [Axis; 3],
-    yaw_rate: (f64, f64),
+    /// `(yaw, yaw rate)` and their covariance.
+    heading: Axis,
+    heading_resolved: bool,
     tilt: Vector3<f64>,
     hits: usize,
     last_seen_ns: u64,
@@ -114,9 +138,8 @@ struct Track {
     predicted: Option<(f64, FilterState)>,
 }
 
-/// A track's filter state as the smoother needs it: per axis, and the yaw rate (value,
-/// variance).
-type FilterState = ([Axis; 3], (f64, f64));
+/// A track's filter state as the smoother needs it: per axis, and the heading.
+type FilterState = ([Axis; 3], Axis);
 
 /// One filter step of one track, as the smoother needs it.
 #[derive(Debug, Clone)]
@@ -124,7 +147,7 @@ struct Step {
     time_ns: u64,
     /// Time since the previous step (s); 0 for the first.
     dt_s: f64,
-    /// Per axis and the yaw rate, the prediction into this step (the estimate itself for the
+    /// Per axis and the heading, the prediction into this step (the estimate itself for the
     /// first step).
     predicted: FilterState,
     /// The same after this step's measurement (the prediction when there was none).
@@ -132,6 +155,7 @@ struct Step {
     /// Whether a measurement was applied (only those steps are reported).
     measured: bool,
     tilt: Vector3<f64>,
+    heading_resolved: bool,
 }
 
 impl Track {
@@ -173,9 +197,9 @@ impl Tracker {
         let histories =
             self.finished.iter().map(|(id, h)| (*id, h)).chain(self.tracks.iter().map(|t| (t.id, &t.history)));
         for (id, history) in histories {
-            for (step, (axes, yaw_rate)) in history.iter().zip(smooth(history)) {
+            for (step, (axes, heading)) in history.iter().zip(smooth(history)) {
                 if step.measured {
-                    out.insert((id, step.time_ns), state_from(id, &axes, yaw_rate.0, step.tilt));
+                    out.insert((id, step.time_ns), state_from(id, &axes, &heading, step.tilt, step.heading_resolved));
                 }
             }
         }
@@ -217,12 +241,12 @@ impl Tracker {
         // The floor-plane velocity turns at the filtered yaw rate over the interval (a
         // coordinated turn): the step is the arc's chord, not the tangent, which runs outside
         // a curve by theta / 2 of the step (2.5 mm per frame for `fast`, 0.1 rad per frame).
-        let (step, turned) = turn(v, track.yaw_rate.0 * dt, dt);
+        let (step, turned) = turn(v, track.heading.x[1] * dt, dt);
         for (i, axis) in track.axes.iter_mut().take(2).enumerate() {
             axis.x[0] += step[i] - v[i] * dt;
             axis.x[1] = turned[i];
         }
-        track.yaw_rate.1 += dt * self.params.yaw_acceleration_rad_s2.powi(2);
+        track.heading.predict(dt, self.params.yaw_acceleration_rad_s2);
         track.time_ns = timestamp_ns;
     }
 
@@ -242,7 +266,7 @@ impl Tracker {
             self.advance(t, timestamp_ns);
             if self.keep_history {
                 let dt_s = timestamp_ns.saturating_sub(previous_ns) as f64 * 1e-9;
-                t.predicted = Some((dt_s, (t.axes.clone(), t.yaw_rate)));
+                t.predicted = Some((dt_s, (t.axes.clone(), t.heading.clone())));
             }
         }
         // Gated nearest-neighbour association, closest pairs first.
@@ -308,7 +332,7 @@ impl Tracker {
                     continue;
                 }
                 let measured = track.last_seen_ns == timestamp_ns;
-                let estimated = (track.axes.clone(), track.yaw_rate);
+                let estimated = (track.axes.clone(), track.heading.clone());
                 // A track started now: its first estimate is its own prediction.
                 let (dt_s, predicted) =
                     prediction.filter(|_| !track.history.is_empty()).unwrap_or((0.0, estimated.clone()));
@@ -319,6 +343,7 @@ impl Tracker {
                     estimated,
                     measured,
                     tilt: track.tilt,
+                    heading_resolved: track.heading_resolved,
                 });
             }
         }
@@ -343,7 +368,15 @@ fn start(id: u32, timestamp_ns: u64, m: &Measurement) -> Track {
     Track {
         id,
         axes: [axis(0), axis(1), axis(2)],
-        yaw_rate: m.yaw_rate.unwrap_or((0.0, 1.0)),
+        heading: {
+            let (rate, rate_sigma) = m.yaw_rate.unwrap_or((0.0, 1.0));
+            let mut heading = Axis::new(0.0, std::f64::consts::PI, Some((rate, rate_sigma)));
+            if let Some((axis, sigma)) = m.long_axis {
+                heading.update(Vector2::new(1.0, 0.0), axis, sigma);
+            }
+            heading
+        },
+        heading_resolved: false,
         tilt: m.angular_velocity.map_or(Vector3::zeros(), |w| Vector3::new(w.x, w.y, 0.0)),
         hits: 0,
         last_seen_ns: timestamp_ns,
@@ -361,57 +394,92 @@ fn apply(track: &mut Track, m: &Measurement) {
         }
     }
     if let Some((rate, sigma)) = m.yaw_rate {
-        let (x, p) = track.yaw_rate;
-        let k = p / (p + sigma * sigma);
-        track.yaw_rate = (x + k * (rate - x), (1.0 - k) * p);
+        track.heading.update(Vector2::new(0.0, 1.0), rate, sigma);
+    }
+    if let Some((axis, sigma)) = m.long_axis {
+        // The branch of the axis nearest the heading (the footprint's symmetry).
+        let yaw = track.heading.x[0];
+        let z = axis + PI * ((yaw - axis) / PI).round();
+        track.heading.update(Vector2::new(1.0, 0.0), z, sigma);
     }
     if let Some(w) = m.angular_velocity {
         track.tilt = Vector3::new(w.x, w.y, 0.0);
     }
+    resolve_front(track);
 }
 
-/// Rauch-Tung-Striebel over one track's steps: per axis `C = P_k F^T P_{k+1|k}^-1`,
-/// `x_k|N = x_k + C (x_{k+1|N} - x_{k+1|k})` with the constant-velocity `F`, the yaw rate
-/// as a random walk. The predictions are the filter's own (its coordinated turn included).
+/// Turns the heading to the direction of travel the first time the track moves clearly
+/// along its axis (see the module documentation), its past steps with it.
+fn resolve_front(track: &mut Track) {
+    /// Slowest travel that tells the front (m/s).
+    const MIN_SPEED_M_S: f64 = 0.05;
+    if track.heading_resolved || track.heading.p[(0, 0)] > 0.5f64.powi(2) {
+        return;
+    }
+    let v = Vector2::new(track.axes[0].x[1], track.axes[1].x[1]);
+    let sigma_v = (track.axes[0].p[(1, 1)] + track.axes[1].p[(1, 1)]).sqrt();
+    if v.norm() < MIN_SPEED_M_S.max(3.0 * sigma_v) {
+        return;
+    }
+    let along = (v.y.atan2(v.x) - track.heading.x[0]).cos();
+    if along.abs() < 0.5 {
+        // Sideways (a holonomic base): the travel says nothing of the front.
+        return;
+    }
+    if along < 0.0 {
+        track.heading.x[0] += PI;
+        for step in &mut track.history {
+            step.predicted.1.x[0] += PI;
+            step.estimated.1.x[0] += PI;
+        }
+        if let Some((_, (_, heading))) = &mut track.predicted {
+            heading.x[0] += PI;
+        }
+    }
+    track.heading_resolved = true;
+}
+
+/// Rauch-Tung-Striebel over one track's steps: per axis and for the heading
+/// `C = P_k F^T P_{k+1|k}^-1`, `x_k|N = x_k + C (x_{k+1|N} - x_{k+1|k})` with the
+/// constant-velocity (constant-rate) `F`. The predictions are the filter's own (its
+/// coordinated turn included).
 fn smooth(history: &[Step]) -> Vec<FilterState> {
     let mut out: Vec<FilterState> = history.iter().map(|s| s.estimated.clone()).collect();
     for k in (0..history.len().saturating_sub(1)).rev() {
         let next = &history[k + 1];
         let f = Matrix2::new(1.0, next.dt_s, 0.0, 1.0);
-        let (later_axes, later_yaw) = out[k + 1].clone();
-        let (axes, yaw) = &mut out[k];
-        for ((axis, predicted), later) in axes.iter_mut().zip(&next.predicted.0).zip(&later_axes) {
+        let (later_axes, later_heading) = out[k + 1].clone();
+        let (axes, heading) = &mut out[k];
+        let pairs = axes.iter_mut().zip(&next.predicted.0).zip(&later_axes);
+        for ((axis, predicted), later) in pairs.chain([((heading, &next.predicted.1), &later_heading)]) {
             let Some(inverse) = predicted.p.try_inverse() else { continue };
             let gain = axis.p * f.transpose() * inverse;
             axis.x += gain * (later.x - predicted.x);
             axis.p += gain * (later.p - predicted.p) * gain.transpose();
-        }
-        let (predicted_rate, predicted_var) = next.predicted.1;
-        if predicted_var > 0.0 {
-            let gain = yaw.1 / predicted_var;
-            yaw.0 += gain * (later_yaw.0 - predicted_rate);
-            yaw.1 += gain * gain * (later_yaw.1 - predicted_var);
         }
     }
     out
 }
 
 fn state_of(t: &Track) -> TrackState {
-    state_from(t.id, &t.axes, t.yaw_rate.0, t.tilt)
+    state_from(t.id, &t.axes, &t.heading, t.tilt, t.heading_resolved)
 }
 
 fn position_of(axes: &[Axis; 3]) -> Point3<f64> {
     Point3::new(axes[0].x[0], axes[1].x[0], axes[2].x[0])
 }
 
-/// The reported state of track `id` from its per-axis filters, yaw rate and tilt rates.
-fn state_from(id: u32, axes: &[Axis; 3], yaw_rate: f64, tilt: Vector3<f64>) -> TrackState {
+/// The reported state of track `id` from its per-axis filters, heading and tilt rates.
+fn state_from(id: u32, axes: &[Axis; 3], heading: &Axis, tilt: Vector3<f64>, heading_resolved: bool) -> TrackState {
     TrackState {
         id,
         position_m: position_of(axes),
         velocity_m_s: Vector3::new(axes[0].x[1], axes[1].x[1], axes[2].x[1]),
-        angular_velocity_rad_s: tilt + Vector3::new(0.0, 0.0, yaw_rate),
+        angular_velocity_rad_s: tilt + Vector3::new(0.0, 0.0, heading.x[1]),
         position_sigma_m: Vector3::new(axes[0].p[(0, 0)].sqrt(), axes[1].p[(0, 0)].sqrt(), axes[2].p[(0, 0)].sqrt()),
+        yaw_rad: heading.x[0],
+        yaw_sigma_rad: heading.p[(0, 0)].max(0.0).sqrt(),
+        heading_resolved,
     }
 }
 
@@ -425,6 +493,7 @@ mod tests {
             position_sigma_m: 0.01,
             velocity: None,
             yaw_rate: None,
+            long_axis: None,
             angular_velocity: None,
         }
     }
@@ -590,5 +659,84 @@ mod tests {
         }
         // Unmeasured (predicted-only) steps of the first track are not reported.
         assert!(smoothed.keys().all(|(_, t)| *t < 1_000_000_000 || *t >= 2_600_000_000));
+    }
+
+    use std::f64::consts::FRAC_PI_2;
+
+    /// Deterministic noise in [-1, 1] (a fixed sequence, no seed to manage).
+    fn wobble(k: u64) -> f64 {
+        ((k as f64 * 12.9898).sin() * 43758.5453).fract()
+    }
+
+    /// A robot driving a circle at 1.5 rad/s for two turns, its footprint axis measured to
+    /// +-0.05 rad (given modulo pi, on either branch) and its yaw rate to 0.05 rad/s: the
+    /// heading stays continuous through the turns (no wrap, no flip) and on the truth.
+    #[test]
+    fn the_heading_follows_a_turning_robot_through_whole_turns() {
+        let (radius, rate, dt) = (0.5f64, 1.5f64, 1.0 / 15.0);
+        let mut tracker = Tracker::new(TrackerParams::default());
+        let mut worst = 0.0f64;
+        for k in 0..130u64 {
+            let t = k as f64 * dt;
+            let angle = rate * t;
+            let mut m = at(radius * angle.cos(), radius * angle.sin());
+            // Driving forward along the tangent: the heading is the angle plus a quarter turn.
+            let yaw = angle + FRAC_PI_2;
+            m.velocity = Some((Vector3::new(-radius * rate * angle.sin(), radius * rate * angle.cos(), 0.0), 0.01));
+            m.yaw_rate = Some((rate + 0.05 * wobble(k), 0.05));
+            let axis = (yaw + 0.05 * wobble(k + 1000)).rem_euclid(PI) - if k % 2 == 0 { 0.0 } else { PI };
+            m.long_axis = Some((axis, 0.05));
+            let (_, seen) = tracker.update((t * 1e9).round() as u64, &[m]);
+            if let Some(state) = seen.first()
+                && k > 3
+            {
+                assert!(state.heading_resolved);
+                // Continuous: the reported yaw itself, not wrapped, follows the truth.
+                worst = worst.max((state.yaw_rad - yaw).abs());
+            }
+        }
+        assert!(worst < 0.06, "worst heading error {worst} rad");
+    }
+
+    /// Driving towards -x, the footprint's axis says 0 or pi; the tracker starts on 0 and,
+    /// once the robot has moved, turns the heading to pi, its past (smoothed) steps with it.
+    #[test]
+    fn the_direction_of_travel_tells_the_front_for_the_past_steps_too() {
+        let mut tracker = Tracker::with_history(TrackerParams::default());
+        let mut causal = Vec::new();
+        for k in 0..30u64 {
+            let t = k as f64 / 15.0;
+            let mut m = at(1.0 - 0.3 * t, 0.2);
+            m.velocity = Some((Vector3::new(-0.3, 0.0, 0.0), 0.01));
+            m.yaw_rate = Some((0.0, 0.05));
+            m.long_axis = Some((0.02 * wobble(k), 0.05));
+            let (_, seen) = tracker.update((t * 1e9).round() as u64, &[m]);
+            causal.extend(seen);
+        }
+        assert!(causal.iter().all(|s| s.heading_resolved && (s.yaw_rad - PI).abs() < 0.05), "{causal:?}");
+        let smoothed = tracker.smoothed();
+        assert_eq!(smoothed.len(), 30);
+        for state in smoothed.values() {
+            assert!((state.yaw_rad - PI).abs() < 0.05, "{state:?}");
+        }
+    }
+
+    /// A holonomic base sliding sideways: the travel is across its axis and says nothing of
+    /// its front, which stays unknown (its heading is reported with the ambiguity flag).
+    #[test]
+    fn sideways_travel_leaves_the_front_unknown() {
+        let mut tracker = Tracker::new(TrackerParams::default());
+        let mut last = None;
+        for k in 0..20u64 {
+            let t = k as f64 / 15.0;
+            let mut m = at(0.0, 0.3 * t);
+            m.velocity = Some((Vector3::new(0.0, 0.3, 0.0), 0.01));
+            m.long_axis = Some((0.0, 0.05));
+            let (_, seen) = tracker.update((t * 1e9).round() as u64, &[m]);
+            last = seen.first().copied().or(last);
+        }
+        let last = last.unwrap();
+        assert!(!last.heading_resolved);
+        assert!(last.yaw_rad.abs() < 0.05 && last.yaw_sigma_rad < 0.05, "{last:?}");
     }
 }

@@ -176,3 +176,38 @@ fn a_gap_and_a_missing_camera_keep_the_ids() {
     assert!(after_gap >= 2 && located.iter().rev().take(after_gap).all(|f| f.robots.len() == 1));
     assert!(scores.missed <= 2, "{scores:?}");
 }
+
+/// Heading from the refined hull's footprint and the measured rotation, causal, against the
+/// scenes' true yaw: once the front is known (the first frames the robot drives) no
+/// robot-frame is flipped by pi, and the error is a few degrees. (The footprint of a
+/// 45 x 35 cm box is symmetric; only the travel tells the front.)
+#[test]
+fn headings_follow_the_truth_without_flipping() {
+    for (preset, max_rmse_deg) in [(Preset::Single, 4.0), (Preset::TwoRobots, 5.0), (Preset::Fast, 5.0)] {
+        let (scene, sets) = rendered(preset, 30);
+        let source = MemoryFrames::new(scene.cameras.clone(), sets);
+        let mut locator = Locator::for_source(&source, LocateParams::default()).unwrap();
+        let mut located: Vec<LocatedFrame> = Vec::new();
+        for set in source.into_sets() {
+            located.extend(locator.push(&set));
+        }
+        located.extend(locator.finish());
+        let (mut unresolved, mut total) = (0, 0);
+        for frame in &mut located {
+            let before = frame.robots.len();
+            frame.robots.retain(|r| r.heading_resolved);
+            total += before;
+            unresolved += before - frame.robots.len();
+        }
+        let scores = score(&scene, &located);
+        let rmse_deg = scores.rmse_yaw_rad().unwrap().to_degrees();
+        eprintln!(
+            "{preset:?}: heading RMSE {rmse_deg:.2} deg over {} robot-frames with their front known, {} flipped; {unresolved} of {total} not yet known",
+            scores.yaw_sq.len(),
+            scores.yaw_flipped
+        );
+        assert_eq!(scores.yaw_flipped, 0, "{preset:?}");
+        assert!(rmse_deg <= max_rmse_deg, "{preset:?}: heading RMSE {rmse_deg:.2} deg");
+        assert!(unresolved * 5 <= total, "{preset:?}: {unresolved} of {total} robot-frames without a front");
+    }
+}

@@ -191,6 +191,12 @@ pub fn robot_json(state: &TrackState) -> RobotJson {
         position: state.position_m.coords.into(),
         velocity: state.velocity_m_s.into(),
         angular_velocity: state.angular_velocity_rad_s.into(),
+        pose: formats::json::PoseJson::planar(
+            state.yaw_rad,
+            state.yaw_sigma_rad,
+            state.position_sigma_m.into(),
+            state.heading_resolved,
+        ),
     }
 }
 

@@ -160,7 +160,7 @@ enum Heard {
     /// The events stream is open.
     Connected,
     /// A robot's state, when it arrived.
-    Robot(RobotStatus, Instant),
+    Robot(Box<RobotStatus>, Instant),
     /// A frame-set located.
     Frame(u64),
 }
@@ -190,7 +190,7 @@ fn follow_events(url: String, out: mpsc::Sender<Heard>) {
                     "robot" => serde_json::from_str::<RobotStatus>(data.trim())
                         .ok()
                         .filter(|r| r.kind == "mobile")
-                        .map(|r| Heard::Robot(r, Instant::now())),
+                        .map(|r| Heard::Robot(Box::new(r), Instant::now())),
                     "frame" => serde_json::from_str::<serde_json::Value>(data.trim())
                         .ok()
                         .and_then(|v| v["timestamp_ns"].as_u64())
@@ -250,7 +250,7 @@ pub fn replay(
     let drain = |robots: &mut Vec<(RobotStatus, Instant)>, located: &mut BTreeMap<u64, Instant>| {
         while let Ok(h) = heard.try_recv() {
             match h {
-                Heard::Robot(r, at) => robots.push((r, at)),
+                Heard::Robot(r, at) => robots.push((*r, at)),
                 Heard::Frame(t) => {
                     located.entry(t).or_insert_with(Instant::now);
                 }
@@ -402,6 +402,13 @@ fn track_state(r: &RobotStatus) -> TrackState {
         position_m: r.position.into(),
         velocity_m_s: r.velocity.into(),
         angular_velocity_rad_s: r.angular_velocity.into(),
-        position_sigma_m: nalgebra::Vector3::zeros(),
+        position_sigma_m: nalgebra::Vector3::new(
+            r.pose.position_covariance[0].sqrt(),
+            r.pose.position_covariance[4].sqrt(),
+            r.pose.position_covariance[8].sqrt(),
+        ),
+        yaw_rad: r.pose.yaw,
+        yaw_sigma_rad: r.pose.yaw_sigma,
+        heading_resolved: r.pose.heading_resolved,
     }
 }

@@ -20,6 +20,9 @@ pub struct RobotStatus {
     pub velocity: [f64; 3],
     /// Angular velocity (rad/s).
     pub angular_velocity: [f64; 3],
+    /// Frame, heading, orientation and uncertainties.
+    #[serde(flatten)]
+    pub pose: formats::json::PoseJson,
     /// `measured` (the frame-set's own result), or `predicted`: the live path's early
     /// estimate of a frame-set whose motion waits for the next one (the track's prediction
     /// where the hull shows the robot), replaced by the measured one a frame-set later.
@@ -47,6 +50,7 @@ pub(super) fn robot_status(robot: &RobotJson, timestamp_ns: u64, source: &str) -
         position: robot.position,
         velocity: robot.velocity,
         angular_velocity: robot.angular_velocity,
+        pose: robot.pose.clone(),
         estimate: Estimate::Measured,
     }
 }

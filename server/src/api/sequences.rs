@@ -342,6 +342,8 @@ pub(super) fn locate_job(
             "position_rmse_3d_m": scores.rmse_xyz_m(),
             "velocity_rmse_m_per_frame": scores.rmse_velocity_m_per_frame(),
             "yaw_rate_rmse_rad_s": scores.rmse_yaw_rate_rad_s(),
+            "yaw_rmse_rad": scores.rmse_yaw_rad(),
+            "yaw_flipped": scores.yaw_flipped,
             "id_switches": scores.id_switches,
             "missed": scores.missed,
             "false_robots": scores.false_positives,

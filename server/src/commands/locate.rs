@@ -97,11 +97,13 @@ pub(crate) fn locate(args: LocateArgs, strict: bool) -> Result<()> {
     if let Some(scores) = &run.scores {
         let mm = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{:.1}", v * 1e3));
         println!(
-            "against ground truth: position RMSE {} mm XY, {} mm 3D; velocity RMSE {} mm/frame; yaw-rate RMSE {} rad/s",
+            "against ground truth: position RMSE {} mm XY, {} mm 3D; velocity RMSE {} mm/frame; yaw-rate RMSE {} rad/s; heading RMSE {} deg ({} robot-frames flipped)",
             mm(scores.rmse_xy_m()),
             mm(scores.rmse_xyz_m()),
             mm(scores.rmse_velocity_m_per_frame()),
-            scores.rmse_yaw_rate_rad_s().map_or("-".to_owned(), |v| format!("{v:.3}"))
+            scores.rmse_yaw_rate_rad_s().map_or("-".to_owned(), |v| format!("{v:.3}")),
+            scores.rmse_yaw_rad().map_or("-".to_owned(), |v| format!("{:.1}", v.to_degrees())),
+            scores.yaw_flipped
         );
         println!(
             "  {} id switches, {} missed and {} false robots (of {} true robot-frames)",
