@@ -14,7 +14,8 @@
 //! - [`mcap_input`]: ROS 2 recordings (MCAP, CDR `sensor_msgs` images) read into a sequence;
 //! - `groundtruth/data.csv` ([`read_ground_truth`], [`write_ground_truth`]);
 //! - [`truth`]: the side folder of a rendered fixture (true masks and depth maps);
-//! - [`json`]: the trajectory and hull JSON.
+//! - [`json`]: the trajectory and hull JSON;
+//! - [`trajectory_files`]: trajectories for evaluation tools (TUM per robot, CSV).
 
 mod asl;
 pub mod calibrations;
@@ -23,6 +24,7 @@ mod groundtruth;
 pub mod json;
 pub mod mcap_input;
 pub mod sensor_yaml;
+pub mod trajectory_files;
 pub mod truth;
 mod writer;
 

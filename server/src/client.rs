@@ -86,6 +86,12 @@ impl Client {
         serde_json::from_str(&text).map_err(|e| ClientError::Body { url, detail: e.to_string() })
     }
 
+    /// `GET path` as text (a CSV or TUM trajectory).
+    pub fn get_text(&self, path: &str) -> Result<String, ClientError> {
+        let url = self.url(path);
+        Self::finish(url.clone(), self.agent.get(&url).call())
+    }
+
     /// `POST path` with a streamed body of `content_type`.
     pub fn post_stream(
         &self,

@@ -122,6 +122,21 @@ fn a_posted_sequence_is_processed_and_matches_its_ground_truth() {
     assert!(truth["position_rmse_xy_m"].as_f64().unwrap() < 0.04, "{job}");
     let trajectory = client.get(&format!("/sequences/{id}/trajectory")).unwrap();
     assert_eq!(trajectory["frames"].as_array().unwrap().len(), 24);
+    // The same as CSV and as one robot's TUM, for evaluation tools.
+    let typed: formats::json::TrajectoryJson = serde_json::from_value(trajectory.clone()).unwrap();
+    let csv = client.get_text(&format!("/sequences/{id}/trajectory?format=csv")).unwrap();
+    let from_csv = formats::trajectory_files::parse_trajectory_csv(&csv).unwrap();
+    assert_eq!(
+        from_csv.frames.iter().map(|f| f.robots.len()).sum::<usize>(),
+        typed.frames.iter().map(|f| f.robots.len()).sum::<usize>()
+    );
+    let tum = client.get_text(&format!("/sequences/{id}/trajectory?format=tum&robot=1")).unwrap();
+    assert_eq!(tum, formats::trajectory_files::tum(&typed, 1));
+    assert!(!formats::trajectory_files::parse_tum(&tum).unwrap().is_empty());
+    let refused = client.get_text(&format!("/sequences/{id}/trajectory?format=tum")).unwrap_err().to_string();
+    assert!(refused.contains("400") && refused.contains("robots: 1"), "{refused}");
+    assert_eq!(status_of(client.get(&format!("/sequences/{id}/trajectory?format=tum&robot=9"))), 404);
+    assert_eq!(status_of(client.get(&format!("/sequences/{id}/trajectory?format=xml"))), 400);
     // A recording's robots are not in the space now: /robots is the live tracker's.
     assert!(client.get("/robots").unwrap().as_array().unwrap().is_empty());
     assert_eq!(client.get("/sequences").unwrap().as_array().unwrap().len(), 1);

@@ -321,3 +321,78 @@ fn frame_sets_too_far_apart_in_time_are_located_by_their_hulls() {
         assert_eq!(frame.greedy.is_none(), k == pause_after, "frame-set {k}");
     }
 }
+
+/// `--out traj.tum` and `--out traj.csv`: the TUM file per robot holds the CSV's poses, and
+/// the `evo` package (the trajectory evaluation tool labs use; `pip install evo`, which
+/// `.ci/run` does) reads it and scores it against the truth written as TUM with the figures
+/// computed here: its translation APE is the 3-D position RMSE, its rotation APE the
+/// heading RMSE.
+#[test]
+fn trajectories_for_evaluation_tools_are_read_by_evo() {
+    use formats::trajectory_files::{parse_trajectory_csv, parse_tum};
+    let (dir, path) = fixture(Preset::Single, 20);
+    let locate = |out: &std::path::Path| {
+        let output = std::process::Command::new(env!("CARGO_BIN_EXE_ispace"))
+            .args(["locate", path.to_str().unwrap(), "--out", out.to_str().unwrap()])
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
+        assert!(output.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&output.stderr));
+        stdout
+    };
+    let stdout = locate(&dir.path().join("traj.tum"));
+    assert!(stdout.contains("traj.1.tum"), "{stdout}");
+    locate(&dir.path().join("traj.csv"));
+    let tum_text = std::fs::read_to_string(dir.path().join("traj.1.tum")).unwrap();
+    let tum = parse_tum(&tum_text).unwrap();
+    let csv = parse_trajectory_csv(&std::fs::read_to_string(dir.path().join("traj.csv")).unwrap()).unwrap();
+    let robots: Vec<_> =
+        csv.frames.iter().flat_map(|f| f.robots.iter().map(move |r| (f.timestamp_ns, r.clone()))).collect();
+    assert_eq!(tum.len(), robots.len());
+    for ((t, pose), (ts, r)) in tum.iter().zip(&robots) {
+        assert_eq!(*t, *ts);
+        assert_eq!(&pose[..3], &r.position[..]);
+        assert_eq!(&pose[3..], &r.pose.orientation[..]);
+    }
+    // Our own figures against the truth, matched by timestamp (one robot).
+    let truth = Sequence::open(&path).unwrap().ground_truth().unwrap().unwrap();
+    let (mut position_sq, mut yaw_sq) = (Vec::new(), Vec::new());
+    let mut truth_tum = String::from("# ground truth\n");
+    for (ts, r) in &robots {
+        let row = truth.iter().find(|row| row.timestamp_ns == *ts).unwrap();
+        let d: f64 = (0..3).map(|i| (r.position[i] - row.position_m[i]).powi(2)).sum();
+        position_sq.push(d);
+        yaw_sq.push(pipeline::evaluate::angle_difference(r.pose.yaw, row.yaw_rad).powi(2));
+        let [x, y, z] = row.position_m;
+        let (s, c) = (0.5 * row.yaw_rad).sin_cos();
+        truth_tum.push_str(&format!("{}.{:09} {x} {y} {z} 0 0 {s} {c}\n", ts / 1_000_000_000, ts % 1_000_000_000));
+    }
+    let rms = |v: &[f64]| (v.iter().sum::<f64>() / v.len() as f64).sqrt();
+    let (position_rmse, heading_rmse_deg) = (rms(&position_sq), rms(&yaw_sq).to_degrees());
+    assert!(position_rmse < 0.03 && heading_rmse_deg < 5.0, "{position_rmse} m, {heading_rmse_deg} deg");
+    let truth_path = dir.path().join("truth.tum");
+    std::fs::write(&truth_path, truth_tum).unwrap();
+    let evo = |relation: &str| -> Option<f64> {
+        let output = std::process::Command::new("evo_ape")
+            .args(["tum", truth_path.to_str().unwrap(), dir.path().join("traj.1.tum").to_str().unwrap()])
+            .args(["--pose_relation", relation, "--no_warnings"])
+            .env("MPLBACKEND", "Agg")
+            .output()
+            .ok()?;
+        let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
+        assert!(output.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&output.stderr));
+        let line = stdout.lines().find(|l| l.trim_start().starts_with("rmse")).expect("evo prints an rmse");
+        Some(line.split_whitespace().nth(1).unwrap().parse().unwrap())
+    };
+    let Some(evo_position) = evo("trans_part") else {
+        assert!(std::env::var("ISPACE_REQUIRE_EVO").is_err(), "evo_ape is not installed (pip install evo)");
+        eprintln!("evo_ape is not installed (pip install evo): TUM checked against its documented layout only");
+        return;
+    };
+    let evo_heading = evo("angle_deg").unwrap();
+    eprintln!(
+        "evo APE: {evo_position:.5} m, {evo_heading:.3} deg; ours {position_rmse:.5} m, {heading_rmse_deg:.3} deg"
+    );
+    assert!((evo_position - position_rmse).abs() < 1e-5, "evo {evo_position} m vs {position_rmse} m");
+    assert!((evo_heading - heading_rmse_deg).abs() < 1e-3, "evo {evo_heading} deg vs {heading_rmse_deg} deg");
+}

@@ -62,9 +62,9 @@ pub const ENDPOINTS: &[Endpoint] = &[
     Endpoint {
         method: "get",
         path: "/sequences/{id}/trajectory",
-        summary: "The trajectory JSON of a done job (tracks smoothed over the whole recording)",
+        summary: "The trajectory of a done job (tracks smoothed over the whole recording): JSON, `?format=csv`, or `?format=tum&robot=ID` (TUM, one robot)",
         body: None,
-        responses: &[200, 404, 409],
+        responses: &[200, 400, 404, 409],
     },
     Endpoint {
         method: "post",

@@ -14,15 +14,52 @@ pub(super) async fn get_sequence(
     state.lock_store()?.job(&id)?.map(Json).ok_or_else(|| Problem::not_found(format!("no sequence {id:?}")))
 }
 
+/// `?format=json|csv|tum` and, for TUM (one robot per file), `&robot=ID`.
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct TrajectoryQuery {
+    format: Option<String>,
+    robot: Option<u32>,
+}
+
 pub(super) async fn get_trajectory(
     State(state): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
+    Query(query): Query<TrajectoryQuery>,
 ) -> Result<Response, Problem> {
     let store = state.lock_store()?;
     let job = store.job(&id)?.ok_or_else(|| Problem::not_found(format!("no sequence {id:?}")))?;
-    match store.trajectory(&id)? {
-        Some(json) => Ok(([(header::CONTENT_TYPE, "application/json")], json).into_response()),
-        None => Err(Problem::new(StatusCode::CONFLICT, format!("sequence {id:?} is {:?}, not done", job.state))),
+    let Some(json) = store.trajectory(&id)? else {
+        return Err(Problem::new(StatusCode::CONFLICT, format!("sequence {id:?} is {:?}, not done", job.state)));
+    };
+    drop(store);
+    let parsed = || {
+        serde_json::from_str::<TrajectoryJson>(&json)
+            .map_err(|e| Problem::internal(format!("the stored trajectory of {id:?}: {e}")))
+    };
+    match query.format.as_deref().unwrap_or("json") {
+        "json" => Ok(([(header::CONTENT_TYPE, "application/json")], json).into_response()),
+        "csv" => {
+            let csv = formats::trajectory_files::trajectory_csv(&parsed()?);
+            Ok(([(header::CONTENT_TYPE, "text/csv; charset=utf-8")], csv).into_response())
+        }
+        "tum" => {
+            let trajectory = parsed()?;
+            let ids = formats::trajectory_files::robot_ids(&trajectory);
+            let listed = || ids.iter().map(u32::to_string).collect::<Vec<_>>().join(", ");
+            let robot = query.robot.ok_or_else(|| {
+                Problem::new(
+                    StatusCode::BAD_REQUEST,
+                    format!("TUM holds one robot: add &robot=ID (robots: {})", listed()),
+                )
+            })?;
+            if !ids.contains(&robot) {
+                return Err(Problem::not_found(format!("no robot {robot} in sequence {id:?} (robots: {})", listed())));
+            }
+            let tum = formats::trajectory_files::tum(&trajectory, robot);
+            Ok(([(header::CONTENT_TYPE, "text/plain; charset=utf-8")], tum).into_response())
+        }
+        other => Err(Problem::new(StatusCode::BAD_REQUEST, format!("format {other:?}: json, csv or tum"))),
     }
 }
 

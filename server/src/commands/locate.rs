@@ -10,7 +10,9 @@ pub(crate) struct LocateArgs {
     mcap: McapArgs,
     #[command(flatten)]
     training: TrainingArgs,
-    /// Where to write the trajectory (JSON).
+    /// Where to write the trajectory, in the format of its extension: `.json` (the trajectory
+    /// JSON), `.csv` (one row per robot and frame-set) or `.tum` (TUM, one file per robot:
+    /// `traj.tum` writes `traj.1.tum`, `traj.2.tum`, ...).
     #[arg(long, default_value = "trajectory.json")]
     out: PathBuf,
     /// Write per-camera final regions, contours and depth maps as PNG here.
@@ -36,6 +38,8 @@ pub(crate) fn locate(args: LocateArgs, strict: bool) -> Result<()> {
     use ispace::offline::{Recording, run_locate};
     use pipeline::locate::LocateParams;
     let started = Instant::now();
+    // Refused before hours of work, not after.
+    let format = TrajectoryFormat::of(&args.out)?;
     let input = crate::open_input(&args.sequence, &args.mcap, strict)?;
     let mut sequence = input.sequence;
     if let Some(ids) = &args.cameras {
@@ -57,13 +61,13 @@ pub(crate) fn locate(args: LocateArgs, strict: bool) -> Result<()> {
     for warning in &run.warnings {
         eprintln!("warning: {warning}");
     }
-    write_atomically(&args.out, &serde_json::to_vec_pretty(&run.trajectory)?)?;
+    let written = format.write(&args.out, &run.trajectory)?;
     let elapsed = started.elapsed();
     let robots: usize = run.trajectory.frames.iter().map(|f| f.robots.len()).sum();
     println!(
         "{} frame-sets, {robots} robot positions -> {} ({:.1} s, {:.1} frame-sets/s end to end)",
         run.trajectory.frames.len(),
-        args.out.display(),
+        written,
         elapsed.as_secs_f64(),
         run.trajectory.frames.len() as f64 / elapsed.as_secs_f64().max(1e-9)
     );
@@ -111,4 +115,48 @@ pub(crate) fn locate(args: LocateArgs, strict: bool) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// The trajectory files `--out` writes, by extension.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum TrajectoryFormat {
+    Json,
+    Csv,
+    Tum,
+}
+
+impl TrajectoryFormat {
+    fn of(path: &Path) -> Result<Self> {
+        match path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref() {
+            Some("json") => Ok(Self::Json),
+            Some("csv") => Ok(Self::Csv),
+            Some("tum") => Ok(Self::Tum),
+            Some("mcap") => bail!("{}: MCAP output is not built yet; write .json, .csv or .tum", path.display()),
+            _ => bail!("{}: the extension names the format: .json, .csv or .tum", path.display()),
+        }
+    }
+
+    /// Writes the trajectory (each file whole or not at all); what was written, for the report.
+    fn write(self, path: &Path, trajectory: &formats::json::TrajectoryJson) -> Result<String> {
+        use formats::trajectory_files::{robot_ids, trajectory_csv, tum};
+        match self {
+            Self::Json => write_atomically(path, &serde_json::to_vec_pretty(trajectory)?)?,
+            Self::Csv => write_atomically(path, trajectory_csv(trajectory).as_bytes())?,
+            Self::Tum => {
+                let ids = robot_ids(trajectory);
+                let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+                let files: Vec<PathBuf> =
+                    ids.iter().map(|id| path.with_file_name(format!("{stem}.{id}.tum"))).collect();
+                for (id, file) in ids.iter().zip(&files) {
+                    write_atomically(file, tum(trajectory, *id).as_bytes())?;
+                }
+                return Ok(match files.as_slice() {
+                    [] => "no robots, no TUM file".to_owned(),
+                    [one] => one.display().to_string(),
+                    [first, .., last] => format!("{} .. {} ({} files)", first.display(), last.display(), files.len()),
+                });
+            }
+        }
+        Ok(path.display().to_string())
+    }
 }
