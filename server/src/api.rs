@@ -65,6 +65,12 @@ pub struct ServerConfig {
     /// How long a frame-set of per-camera frames waits for its missing cameras after its
     /// first frame (`None`: 1.5 frame periods). Longer for cameras on a network with jitter.
     pub sync_deadline: Option<Duration>,
+    /// Where to serve the Foxglove WebSocket protocol (`foxglove.sdk.v1`): the live
+    /// robots, cameras, images and occupancy on [`crate::viewer`]'s channels.
+    pub foxglove: Option<SocketAddr>,
+    /// A folder to record the same channels to as MCAP (`live-<unix seconds>.mcap`, closed
+    /// and indexed when the server stops).
+    pub record: Option<PathBuf>,
 }
 
 impl ServerConfig {
@@ -77,6 +83,8 @@ impl ServerConfig {
             body_limit_bytes: 64 << 20,
             request_timeout: Duration::from_secs(30),
             sync_deadline: None,
+            foxglove: None,
+            record: None,
         }
     }
 }
@@ -202,6 +210,10 @@ pub struct AppState {
     sync: Mutex<Option<FrameSynchroniser<DecodedFrame>>>,
     /// Per camera id, whose clock its posted timestamps are (`sender` or `arrival`).
     camera_clocks: RwLock<BTreeMap<String, String>>,
+    /// The Foxglove context of `--foxglove` (its WebSocket server is its sink).
+    viewer_context: Option<Arc<foxglove::Context>>,
+    /// The channels of the configured cameras' space on it.
+    viewer: RwLock<Option<Arc<crate::viewer::SceneChannels>>>,
 }
 
 /// A decoded frame: luminance, and the chromaticity of a colour frame.
@@ -266,6 +278,11 @@ impl AppState {
     fn set_cameras(&self, live: LiveCameras) {
         if let Ok(mut cameras) = self.cameras.write() {
             *cameras = Some(live.cameras.clone());
+        }
+        if let Some(context) = &self.viewer_context
+            && let Ok(mut viewer) = self.viewer.write()
+        {
+            *viewer = Some(Arc::new(crate::viewer::SceneChannels::new(context, &live.cameras)));
         }
         if let Ok(mut sync) = self.sync.lock() {
             *sync = Some(FrameSynchroniser::new(
@@ -332,6 +349,12 @@ fn now_ns() -> u64 {
 /// Opens the data directory, starts the worker (resuming queued and interrupted jobs) and
 /// returns the router.
 pub fn app(config: ServerConfig) -> Result<Router, ServeError> {
+    app_with_viewer(config, None)
+}
+
+/// [`app`] publishing the live space on `viewer_context` too (its sinks: the Foxglove
+/// WebSocket server of [`serve_on`]).
+fn app_with_viewer(config: ServerConfig, viewer_context: Option<Arc<foxglove::Context>>) -> Result<Router, ServeError> {
     for dir in [config.data_dir.clone(), config.data_dir.join("jobs"), config.data_dir.join("uploads")] {
         std::fs::create_dir_all(&dir).map_err(|source| ServeError::Io { path: dir.clone(), source })?;
     }
@@ -360,6 +383,8 @@ pub fn app(config: ServerConfig) -> Result<Router, ServeError> {
         manipulators: RwLock::new(arms),
         sync: Mutex::new(None),
         camera_clocks: RwLock::new(BTreeMap::new()),
+        viewer_context,
+        viewer: RwLock::new(None),
     });
     for id in pending {
         let _ = state.queue.send(id);
@@ -492,15 +517,64 @@ pub async fn bind_checked(bind: SocketAddr, config: &ServerConfig) -> Result<tok
 
 /// Serves on a bound listener until Ctrl-C, printing its address first.
 pub async fn serve_on(listener: tokio::net::TcpListener, config: ServerConfig) -> Result<(), ServeError> {
-    let app = app(config)?;
     let local = listener.local_addr().map_err(|source| ServeError::Io { path: PathBuf::from("listener"), source })?;
+    let config_foxglove = config.foxglove;
+    let context = (config.foxglove.is_some() || config.record.is_some()).then(foxglove::Context::new);
+    let foxglove = match (config.foxglove, &context) {
+        (Some(address), Some(context)) => {
+            let server = foxglove::WebSocketServer::new()
+                .name("ispace")
+                .context(context)
+                .bind(address.ip().to_string(), address.port())
+                .start()
+                .await
+                .map_err(|e| ServeError::Io {
+                    path: PathBuf::from(format!("foxglove {address}")),
+                    source: std::io::Error::other(e.to_string()),
+                })?;
+            if !address.ip().is_loopback() {
+                eprintln!(
+                    "warning: the Foxglove server on {address} has no access control: anyone who reaches it sees the cameras"
+                );
+            }
+            Some(server)
+        }
+        _ => None,
+    };
+    let recording = match (&config.record, &context) {
+        (Some(dir), Some(context)) => {
+            std::fs::create_dir_all(dir).map_err(|source| ServeError::Io { path: dir.clone(), source })?;
+            let path = dir.join(format!("live-{}.mcap", now_ns() / 1_000_000_000));
+            let writer = context
+                .mcap_writer()
+                .create_new_buffered_file(&path)
+                .map_err(|e| ServeError::Io { path: path.clone(), source: std::io::Error::other(e.to_string()) })?;
+            eprintln!("recording the live channels to {}", path.display());
+            Some((path, writer))
+        }
+        _ => None,
+    };
+    let app = app_with_viewer(config, context)?;
     println!("listening on http://{local}");
-    axum::serve(listener, app)
+    if let (Some(server), Some(address)) = (&foxglove, config_foxglove) {
+        // On stderr: stdout's first line is the HTTP address, which scripts read.
+        eprintln!("foxglove on ws://{}:{}", address.ip(), server.port());
+    }
+    let served = axum::serve(listener, app)
         .with_graceful_shutdown(async {
             let _ = tokio::signal::ctrl_c().await;
         })
         .await
-        .map_err(|source| ServeError::Io { path: PathBuf::from(local.to_string()), source })
+        .map_err(|source| ServeError::Io { path: PathBuf::from(local.to_string()), source });
+    if let Some(server) = foxglove {
+        server.stop().wait().await;
+    }
+    if let Some((path, writer)) = recording
+        && let Err(e) = writer.close()
+    {
+        eprintln!("warning: {}: {e}", path.display());
+    }
+    served
 }
 
 #[cfg(test)]

@@ -21,6 +21,7 @@
 //! - [`import`]: calibrations from other tools placed in the world (`ispace cameras import`);
 //! - [`onboard`]: the JSON formats of onboard-camera tracking (`ispace onboard`);
 //! - [`manipulator`]: the arm sessions, fixture writer and bench of seed 002;
+//! - [`viewer`]: the space on Foxglove's channels (`serve --foxglove`, MCAP recordings);
 //! - [`lenient`]: JSON written by others, read with its unknown fields ignored and named
 //!   (refused in strict mode);
 //! - the command line (`src/main.rs`).
@@ -39,3 +40,4 @@ pub mod offline;
 pub mod onboard;
 pub mod replay;
 pub mod store;
+pub mod viewer;

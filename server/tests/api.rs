@@ -830,3 +830,118 @@ fn live_cameras_of_masks_beside_cameras_of_images() {
         .hypot(robots[0]["position"][1].as_f64().unwrap() - row.position_m[1]);
     assert!(error < 0.03, "live position {error} m off");
 }
+
+/// `ispace serve --foxglove`: a real WebSocket client speaking the Foxglove protocol
+/// (`foxglove.sdk.v1`, the SDK's name for `foxglove.websocket.v1`: the subprotocol header,
+/// the server's `serverInfo` and `advertise`, a `subscribe`, binary message data) gets
+/// the live robots' poses as the SDK's protobuf `foxglove.PosesInFrame`, the same as
+/// `/robots` serves, and the cameras' transforms.
+#[test]
+fn foxglove_viewers_get_the_live_robots_over_websocket() {
+    use foxglove::messages::{FrameTransforms, PosesInFrame};
+    use prost::Message as _;
+    use tungstenite::Message;
+    use tungstenite::client::IntoClientRequest;
+    let dir = tempfile::tempdir().unwrap();
+    let seq = fixture(dir.path(), 30);
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let address = format!("127.0.0.1:{port}");
+    let record = dir.path().join("recorded");
+    let mut server =
+        Server::start(&dir.path().join("data"), &["--foxglove", &address, "--record", record.to_str().unwrap()]);
+    let client = server.client(None);
+    let sequence = formats::Sequence::open(&seq).unwrap();
+    client.put_json("/cameras", &ispace::replay::cameras_json(&sequence)).unwrap();
+    client.post_json("/background", &serde_json::json!({"frame_sets": EMPTY_FRAMES})).unwrap();
+
+    let mut request = format!("ws://{address}").into_client_request().unwrap();
+    request.headers_mut().insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
+    let stream = std::net::TcpStream::connect(&address).unwrap();
+    stream.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
+    let (mut socket, response) = tungstenite::client(request, stream).unwrap();
+    assert_eq!(response.headers()["sec-websocket-protocol"], "foxglove.sdk.v1");
+    let mut channels: Vec<serde_json::Value> = Vec::new();
+    let mut server_info = None;
+    while channels.iter().all(|c| c["topic"] != "/robots/poses") {
+        if let Message::Text(text) = socket.read().unwrap() {
+            let message: serde_json::Value = serde_json::from_str(&text).unwrap();
+            match message["op"].as_str() {
+                Some("serverInfo") => server_info = Some(message),
+                Some("advertise") => channels.extend(message["channels"].as_array().unwrap().iter().cloned()),
+                _ => {}
+            }
+        }
+    }
+    assert_eq!(server_info.unwrap()["name"], "ispace");
+    let channel = |topic: &str| channels.iter().find(|c| c["topic"] == topic).unwrap().clone();
+    let (poses, tf) = (channel("/robots/poses"), channel("/tf"));
+    assert_eq!(
+        (poses["schemaName"].as_str(), poses["encoding"].as_str()),
+        (Some("foxglove.PosesInFrame"), Some("protobuf"))
+    );
+    for topic in ["/robots", "/cam0/image", "/cam3/calibration", "/occupancy"] {
+        channel(topic);
+    }
+    let subscribe = serde_json::json!({"op": "subscribe", "subscriptions": [
+        {"id": 1, "channelId": poses["id"]}, {"id": 2, "channelId": tf["id"]}]});
+    socket.send(Message::Text(subscribe.to_string().into())).unwrap();
+
+    let feeder = std::thread::spawn({
+        let client = server.client(None);
+        let sequence = sequence.clone();
+        move || feed_live(&client, &sequence)
+    });
+    // Binary message data: opcode 1, subscription id (u32), log time (u64), payload.
+    let mut received: Vec<(u64, PosesInFrame)> = Vec::new();
+    let mut camera_frames = std::collections::BTreeSet::new();
+    let started = Instant::now();
+    while received.iter().filter(|(_, p)| !p.poses.is_empty()).count() < 5 {
+        assert!(started.elapsed() < Duration::from_secs(120), "{} pose messages", received.len());
+        let Message::Binary(data) = socket.read().unwrap() else { continue };
+        assert_eq!(data[0], 1, "message data");
+        let subscription = u32::from_le_bytes(data[1..5].try_into().unwrap());
+        let log_time = u64::from_le_bytes(data[5..13].try_into().unwrap());
+        match subscription {
+            1 => received.push((log_time, PosesInFrame::decode(&data[13..]).unwrap())),
+            2 => camera_frames
+                .extend(FrameTransforms::decode(&data[13..]).unwrap().transforms.into_iter().map(|t| t.child_frame_id)),
+            other => panic!("subscription {other}"),
+        }
+    }
+    feeder.join().unwrap();
+    assert!(["cam0", "cam1", "cam2", "cam3", "robot1"].iter().all(|f| camera_frames.contains(*f)), "{camera_frames:?}");
+    // The same robot states as /robots keeps, at the same times.
+    let history = client.get("/robots/1/trajectory").unwrap();
+    let states = history.as_array().unwrap();
+    let mut compared = 0;
+    for (log_time, message) in received.iter().filter(|(_, p)| !p.poses.is_empty()) {
+        assert_eq!(message.frame_id, "world");
+        let Some(state) = states.iter().find(|s| s["timestamp_ns"].as_u64() == Some(*log_time)) else { continue };
+        let p = message.poses[0].position.as_ref().unwrap();
+        let q = message.poses[0].orientation.as_ref().unwrap();
+        let (x, y, qz) = (
+            state["position"][0].as_f64().unwrap(),
+            state["position"][1].as_f64().unwrap(),
+            state["orientation"][2].as_f64().unwrap(),
+        );
+        assert!(
+            (p.x - x).abs() < 1e-12 && (p.y - y).abs() < 1e-12 && (q.z - qz).abs() < 1e-12,
+            "{p:?} {q:?} vs {state}"
+        );
+        compared += 1;
+    }
+    assert!(compared >= 3, "{compared} poses compared with /robots");
+    // `--record`: the same channels in an MCAP file, indexed once the server stops.
+    assert!(server.interrupt().success());
+    let files: Vec<_> = std::fs::read_dir(&record).unwrap().map(|e| e.unwrap().path()).collect();
+    assert_eq!(files.len(), 1, "{files:?}");
+    let bytes = std::fs::read(&files[0]).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().expect("an indexed recording");
+    let stats = summary.stats.unwrap();
+    let count = |topic: &str| {
+        let id = summary.channels.values().find(|c| c.topic == topic).map(|c| c.id).unwrap();
+        stats.channel_message_counts.get(&id).copied().unwrap_or(0)
+    };
+    assert!(count("/robots/poses") >= received.len() as u64, "{} of {}", count("/robots/poses"), received.len());
+    assert!(count("/cam0/image") >= 5 && count("/occupancy") >= 5);
+}

@@ -81,3 +81,71 @@ fn an_mcap_recording_is_located_as_its_asl_copy() {
     let output = locate(&[seq.as_os_str(), "--calibration".as_ref(), calibration.as_os_str()]);
     assert!(String::from_utf8_lossy(&output.stderr).contains("are for MCAP recordings"));
 }
+
+/// `ispace locate SEQ --out run.mcap`: Foxglove's channels, read back with the `mcap` crate:
+/// indexed, compressed chunks; the schemas and topics the viewer documents; one robot
+/// message per frame-set and one image per camera and frame-set; and the robot's pose in
+/// `/robots/poses` the trajectory JSON's, as the SDK's protobuf decodes it.
+#[test]
+fn a_run_written_as_mcap_holds_foxglove_channels_with_the_trajectory() {
+    use foxglove::messages::{CompressedImage, PosesInFrame};
+    use prost::Message;
+    let dir = tempfile::tempdir().unwrap();
+    let config =
+        SceneConfig { frames: 20, resolution: Resolution { width: 320, height: 240 }, ..SceneConfig::default() };
+    let scene = Scene::preset(Preset::Single, &config).unwrap();
+    let seq = write_fixture(&scene, &dir.path().join("seq"), FrameFormat::JPEG, &|_| {}).unwrap();
+    let (json, run) = (dir.path().join("run.json"), dir.path().join("run.mcap"));
+    for out in [&json, &run] {
+        let output = locate(&[seq.as_os_str(), "--out".as_ref(), out.as_os_str()]);
+        assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    }
+    assert!(!dir.path().join("run.partial").exists());
+    let trajectory: formats::json::TrajectoryJson = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let bytes = std::fs::read(&run).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().expect("a summary section");
+    assert!(!summary.chunk_indexes.is_empty() && summary.chunk_indexes.iter().all(|c| c.compression == "zstd"));
+    let mut topics: Vec<(String, String)> = summary
+        .channels
+        .values()
+        .map(|c| (c.topic.clone(), c.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default()))
+        .collect();
+    topics.sort();
+    let mut expected = vec![
+        ("/robots".to_owned(), "foxglove.SceneUpdate".to_owned()),
+        ("/robots/poses".to_owned(), "foxglove.PosesInFrame".to_owned()),
+        ("/tf".to_owned(), "foxglove.FrameTransforms".to_owned()),
+    ];
+    for camera in ["cam0", "cam1", "cam2", "cam3"] {
+        expected.push((format!("/{camera}/calibration"), "foxglove.CameraCalibration".to_owned()));
+        expected.push((format!("/{camera}/image"), "foxglove.CompressedImage".to_owned()));
+    }
+    expected.sort();
+    assert_eq!(topics, expected);
+    let (mut poses, mut images) = (Vec::new(), 0);
+    for message in mcap::MessageStream::new(&bytes).unwrap() {
+        let message = message.unwrap();
+        assert_eq!(message.channel.message_encoding, "protobuf");
+        match message.channel.topic.as_str() {
+            "/robots/poses" => poses.push((message.log_time, PosesInFrame::decode(&message.data[..]).unwrap())),
+            "/cam2/image" => {
+                let image = CompressedImage::decode(&message.data[..]).unwrap();
+                assert_eq!((image.format.as_str(), image.frame_id.as_str()), ("jpeg", "cam2"));
+                assert_eq!(image::load_from_memory(&image.data).unwrap().width(), 320);
+                images += 1;
+            }
+            _ => {}
+        }
+    }
+    assert_eq!(poses.len(), trajectory.frames.len());
+    assert_eq!(images, trajectory.frames.len());
+    let (frame, (log_time, message)) =
+        trajectory.frames.iter().zip(&poses).find(|(f, _)| !f.robots.is_empty()).unwrap();
+    assert_eq!(*log_time, frame.timestamp_ns);
+    assert_eq!(message.frame_id, "world");
+    let pose = &message.poses[0];
+    let position = pose.position.as_ref().unwrap();
+    assert_eq!([position.x, position.y, position.z], frame.robots[0].position);
+    let q = pose.orientation.as_ref().unwrap();
+    assert_eq!([q.x, q.y, q.z, q.w], frame.robots[0].pose.orientation);
+}

@@ -36,6 +36,27 @@ impl AppState {
     }
 }
 
+impl AppState {
+    /// One located frame-set on the Foxglove channels (with `--foxglove`): the cameras, the
+    /// robots, the occupancy, and the images a viewer subscribed to (drawn as `latest.jpg`
+    /// draws them; encoding costs a few ms per camera, so only those).
+    fn publish_viewer(&self, result: &pipeline::live::LiveResult, located: &TrajectoryFrameJson) {
+        let Some(viewer) = self.viewer.read().ok().and_then(|v| v.clone()) else { return };
+        let timestamp_ns = result.frame.timestamp_ns;
+        viewer.log_cameras(timestamp_ns);
+        viewer.log_robots(timestamp_ns, &located.robots);
+        viewer.log_occupancy(timestamp_ns, &result.frame.floor);
+        let views = self.views.read().map(|v| v.clone()).unwrap_or_default();
+        for (c, view) in views.iter().enumerate() {
+            if let Some(view) = view.as_ref().filter(|v| v.timestamp_ns == timestamp_ns && viewer.wants_image(c))
+                && let Ok(jpeg) = cameras::draw_view(view)
+            {
+                viewer.log_image(c, timestamp_ns, &jpeg);
+            }
+        }
+    }
+}
+
 /// Frame-sets over which the live figures are taken (20 s at 15 Hz).
 const STATS_WINDOW: usize = 300;
 
@@ -188,8 +209,10 @@ pub(super) fn run_live(state: &AppState, messages: &std::sync::mpsc::Receiver<Li
                                 let late = crate::offline::trajectory_frame_json(*timestamp_ns, first, &[]);
                                 state.publish_robots("live", &late);
                             }
-                            state.publish_robots("live", &crate::offline::located_json(&result.frame));
+                            let located = crate::offline::located_json(&result.frame);
+                            state.publish_robots("live", &located);
                             state.publish_views(&result);
+                            state.publish_viewer(&result, &located);
                             // The newest frame-set's early estimates (of a burst, only the last
                             // result's are news).
                             if k + 1 == count

@@ -11,8 +11,9 @@ pub(crate) struct LocateArgs {
     #[command(flatten)]
     training: TrainingArgs,
     /// Where to write the trajectory, in the format of its extension: `.json` (the trajectory
-    /// JSON), `.csv` (one row per robot and frame-set) or `.tum` (TUM, one file per robot:
-    /// `traj.tum` writes `traj.1.tum`, `traj.2.tum`, ...).
+    /// JSON), `.csv` (one row per robot and frame-set), `.tum` (TUM, one file per robot:
+    /// `traj.tum` writes `traj.1.tum`, `traj.2.tum`, ...) or `.mcap` (Foxglove's channels:
+    /// cameras, robots, poses and the camera images).
     #[arg(long, default_value = "trajectory.json")]
     out: PathBuf,
     /// Write per-camera final regions, contours and depth maps as PNG here.
@@ -61,7 +62,7 @@ pub(crate) fn locate(args: LocateArgs, strict: bool) -> Result<()> {
     for warning in &run.warnings {
         eprintln!("warning: {warning}");
     }
-    let written = format.write(&args.out, &run.trajectory)?;
+    let written = format.write(&args.out, &run.trajectory, &recording.sequence)?;
     let elapsed = started.elapsed();
     let robots: usize = run.trajectory.frames.iter().map(|f| f.robots.len()).sum();
     println!(
@@ -123,6 +124,7 @@ enum TrajectoryFormat {
     Json,
     Csv,
     Tum,
+    Mcap,
 }
 
 impl TrajectoryFormat {
@@ -131,15 +133,16 @@ impl TrajectoryFormat {
             Some("json") => Ok(Self::Json),
             Some("csv") => Ok(Self::Csv),
             Some("tum") => Ok(Self::Tum),
-            Some("mcap") => bail!("{}: MCAP output is not built yet; write .json, .csv or .tum", path.display()),
-            _ => bail!("{}: the extension names the format: .json, .csv or .tum", path.display()),
+            Some("mcap") => Ok(Self::Mcap),
+            _ => bail!("{}: the extension names the format: .json, .csv, .tum or .mcap", path.display()),
         }
     }
 
     /// Writes the trajectory (each file whole or not at all); what was written, for the report.
-    fn write(self, path: &Path, trajectory: &formats::json::TrajectoryJson) -> Result<String> {
+    fn write(self, path: &Path, trajectory: &formats::json::TrajectoryJson, sequence: &Sequence) -> Result<String> {
         use formats::trajectory_files::{robot_ids, trajectory_csv, tum};
         match self {
+            Self::Mcap => write_mcap(path, trajectory, sequence)?,
             Self::Json => write_atomically(path, &serde_json::to_vec_pretty(trajectory)?)?,
             Self::Csv => write_atomically(path, trajectory_csv(trajectory).as_bytes())?,
             Self::Tum => {
@@ -159,4 +162,34 @@ impl TrajectoryFormat {
         }
         Ok(path.display().to_string())
     }
+}
+
+/// The run as MCAP with Foxglove's channels ([`ispace::viewer`]): per frame-set the robots
+/// and every camera's image file as it was recorded, the cameras once. Written to a
+/// `.partial` file and renamed, so a failed run leaves no half-written recording.
+fn write_mcap(path: &Path, trajectory: &formats::json::TrajectoryJson, sequence: &Sequence) -> Result<()> {
+    let temporary = path.with_extension("partial");
+    let context = foxglove::Context::new();
+    let writer = context
+        .mcap_writer()
+        .create_new_buffered_file(&temporary)
+        .with_context(|| format!("writing {}", temporary.display()))?;
+    let scene = ispace::viewer::SceneChannels::new(&context, sequence.cameras());
+    let sets = sequence.frame_sets();
+    for (k, frame) in trajectory.frames.iter().enumerate() {
+        if k == 0 {
+            scene.log_cameras(frame.timestamp_ns);
+        }
+        scene.log_robots(frame.timestamp_ns, &frame.robots);
+        let Some(set) = sets.iter().find(|s| s.timestamp_ns == frame.timestamp_ns) else { continue };
+        for (c, index) in set.frames.iter().enumerate() {
+            let Some(file) = index.and_then(|i| sequence.streams().get(c)?.frames.get(i)).map(|f| &f.file) else {
+                continue;
+            };
+            let bytes = std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
+            scene.log_image(c, frame.timestamp_ns, &bytes);
+        }
+    }
+    writer.close().with_context(|| format!("writing {}", temporary.display()))?;
+    std::fs::rename(&temporary, path).with_context(|| format!("writing {}", path.display()))
 }

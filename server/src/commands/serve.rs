@@ -22,6 +22,10 @@ pub(crate) struct DemoArgs {
     /// Stop after this many loops (default: run until Ctrl-C).
     #[arg(long)]
     loops: Option<usize>,
+    /// Also serve the Foxglove WebSocket protocol here (e.g. 127.0.0.1:8765): open Foxglove,
+    /// connect to ws://ADDRESS, and see the room in 3D with the cameras, robots and images.
+    #[arg(long, value_name = "ADDRESS")]
+    foxglove: Option<std::net::SocketAddr>,
 }
 
 #[derive(clap::Args)]
@@ -45,6 +49,15 @@ pub(crate) struct ServeArgs {
     /// frame (ms); 1.5 frame periods by default. Longer for cameras on a network with jitter.
     #[arg(long, value_name = "MS")]
     sync_deadline_ms: Option<u64>,
+    /// Also serve the Foxglove WebSocket protocol (`foxglove.sdk.v1`) here, e.g.
+    /// 127.0.0.1:8765 (port 0: any free port, printed): the live robots, cameras, images and
+    /// occupancy for Foxglove. It has no access control.
+    #[arg(long, value_name = "ADDRESS")]
+    foxglove: Option<std::net::SocketAddr>,
+    /// Record the same channels to an MCAP file in this folder (`live-<unix seconds>.mcap`,
+    /// indexed when the server stops with Ctrl-C).
+    #[arg(long, value_name = "DIR")]
+    record: Option<PathBuf>,
     /// A camera to pull frames from, ID=SOURCE (an RTSP or HTTP MJPEG URL or a recording's
     /// camera folder), repeated per camera; as `ispace feed` does, in this process.
     #[arg(long = "camera", value_name = "ID=SOURCE")]
@@ -157,7 +170,8 @@ pub(crate) fn demo(args: DemoArgs) -> Result<()> {
         &SceneConfig { frames: args.frames, resolution: args.size, cameras: args.cameras, ..SceneConfig::default() },
     )?;
     let data = std::env::temp_dir().join(format!("ispace-demo-{}", std::process::id()));
-    let config = ispace::api::ServerConfig::new(data.clone());
+    let mut config = ispace::api::ServerConfig::new(data.clone());
+    config.foxglove = args.foxglove;
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting the runtime")?;
     let listener = runtime.block_on(ispace::api::bind_checked(args.bind, &config))?;
     let address = listener.local_addr()?;
@@ -190,6 +204,8 @@ pub(crate) fn serve(args: ServeArgs) -> Result<()> {
     config.sequence_limit_bytes = args.max_sequence_mib << 20;
     config.body_limit_bytes = args.max_body_mib << 20;
     config.sync_deadline = args.sync_deadline_ms.map(std::time::Duration::from_millis);
+    config.foxglove = args.foxglove;
+    config.record = args.record;
     let cameras = args.cameras.iter().map(|c| ispace::feed::parse_camera_source(c)).collect::<Result<Vec<_>, _>>()?;
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting the runtime")?;
     if cameras.is_empty() {

@@ -38,6 +38,20 @@ impl Server {
         self.child.wait().unwrap();
     }
 
+    /// SIGINT (Ctrl-C), and wait up to 30 s for it to stop on its own.
+    pub fn interrupt(&mut self) -> std::process::ExitStatus {
+        let pid = self.child.id().to_string();
+        assert!(Command::new("kill").args(["-INT", &pid]).status().unwrap().success());
+        let started = std::time::Instant::now();
+        loop {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                return status;
+            }
+            assert!(started.elapsed() < std::time::Duration::from_secs(30), "the server did not stop on SIGINT");
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+    }
+
     /// A client of it.
     pub fn client(&self, token: Option<&str>) -> Client {
         Client::new(&self.url, token.map(str::to_owned))

@@ -1,0 +1,278 @@
+//! The space as Foxglove shows it: the cameras, the robots and the images on `foxglove.*`
+//! channels (the Foxglove SDK's protobuf schemas), for a live viewer (`ispace serve
+//! --foxglove`: the SDK's `foxglove.sdk.v1` protocol, `foxglove.websocket.v1` renamed) and
+//! for MCAP recordings (`ispace locate --out run.mcap`, `ispace serve --record`), the same
+//! channels in both.
+//!
+//! Channels (frame ids: `world`, the camera ids, `robot<ID>`):
+//! - `/tf` (`foxglove.FrameTransforms`): world -> each camera (its optical frame: x right,
+//!   y down, z forward) and world -> each robot (position and heading);
+//! - `/robots` (`foxglove.SceneUpdate`): a box per robot with its id, replaced each frame-set,
+//!   deleted when the robot is gone;
+//! - `/robots/poses` (`foxglove.PosesInFrame`): every robot's pose in `world`;
+//! - `/<camera>/image` (`foxglove.CompressedImage`, JPEG or PNG) and `/<camera>/calibration`
+//!   (`foxglove.CameraCalibration`: `plumb_bob` or `kannala_brandt`);
+//! - `/occupancy` (`foxglove.Grid`): the occupancy grid's floor cells, one byte each.
+
+use formats::json::RobotJson;
+use foxglove::messages::{
+    CameraCalibration, Color, CompressedImage, CubePrimitive, FrameTransform, FrameTransforms, Grid,
+    PackedElementField, Pose, PosesInFrame, Quaternion, SceneEntity, SceneEntityDeletion, SceneUpdate, TextPrimitive,
+    Timestamp, Vector3, packed_element_field::NumericType, scene_entity_deletion,
+};
+use foxglove::{Channel, Context};
+use ispace_core::{CameraArray, DistortionModel};
+use nalgebra::UnitQuaternion;
+use std::collections::BTreeSet;
+use std::sync::{Arc, Mutex};
+
+/// The frame every pose is in.
+pub const WORLD_FRAME: &str = "world";
+
+/// A robot's own frame.
+pub fn robot_frame(id: u32) -> String {
+    format!("robot{id}")
+}
+
+/// Nanoseconds as a protobuf timestamp.
+fn stamp(timestamp_ns: u64) -> Option<Timestamp> {
+    let sec = u32::try_from(timestamp_ns / 1_000_000_000).unwrap_or(u32::MAX);
+    Some(Timestamp::new(sec, (timestamp_ns % 1_000_000_000) as u32))
+}
+
+fn vector(v: [f64; 3]) -> Option<Vector3> {
+    Some(Vector3 { x: v[0], y: v[1], z: v[2] })
+}
+
+fn quaternion(q: [f64; 4]) -> Option<Quaternion> {
+    Some(Quaternion { x: q[0], y: q[1], z: q[2], w: q[3] })
+}
+
+/// Robot colours of the status page (the same list as `web/app.js`).
+pub const PAGE_COLOURS: [[u8; 3]; 10] = [
+    [0xf0, 0x88, 0x3e],
+    [0x58, 0xa6, 0xff],
+    [0x3f, 0xb9, 0x50],
+    [0xd2, 0xa8, 0xff],
+    [0xf7, 0x78, 0xba],
+    [0xe3, 0xb3, 0x41],
+    [0x56, 0xd4, 0xdd],
+    [0xff, 0x7b, 0x72],
+    [0xa5, 0xd6, 0xff],
+    [0x7e, 0xe7, 0x87],
+];
+
+/// A robot's colour in the viewer: the page's.
+fn robot_colour(id: u32) -> Option<Color> {
+    let [r, g, b] = PAGE_COLOURS[(id.max(1) as usize - 1) % PAGE_COLOURS.len()].map(|c| f64::from(c) / 255.0);
+    Some(Color { r, g, b, a: 0.8 })
+}
+
+/// The channels of one space, bound to one Foxglove context (its sinks: an MCAP file, a
+/// WebSocket server, or both).
+pub struct SceneChannels {
+    context: Arc<Context>,
+    cameras: CameraArray,
+    transforms: Channel<FrameTransforms>,
+    robots: Channel<SceneUpdate>,
+    poses: Channel<PosesInFrame>,
+    images: Vec<Channel<CompressedImage>>,
+    calibrations: Vec<Channel<CameraCalibration>>,
+    occupancy: Channel<Grid>,
+    /// Robots in the last scene update, to delete those that are gone.
+    shown: Mutex<BTreeSet<u32>>,
+}
+
+impl SceneChannels {
+    /// The channels of `cameras`' space on `context`.
+    pub fn new(context: &Arc<Context>, cameras: &CameraArray) -> Self {
+        let channel = |topic: &str| context.channel_builder(topic);
+        Self {
+            context: Arc::clone(context),
+            cameras: cameras.clone(),
+            transforms: channel("/tf").build(),
+            robots: channel("/robots").build(),
+            poses: channel("/robots/poses").build(),
+            images: cameras.ids().iter().map(|id| channel(&format!("/{id}/image")).build()).collect(),
+            calibrations: cameras.ids().iter().map(|id| channel(&format!("/{id}/calibration")).build()).collect(),
+            occupancy: channel("/occupancy").build(),
+            shown: Mutex::new(BTreeSet::new()),
+        }
+    }
+
+    /// The context the channels are on.
+    pub fn context(&self) -> &Arc<Context> {
+        &self.context
+    }
+
+    /// The cameras' poses and calibrations at `timestamp_ns` (static, but a viewer that
+    /// joins later needs them again: the live server sends them with every frame-set).
+    pub fn log_cameras(&self, timestamp_ns: u64) {
+        let mut transforms = Vec::with_capacity(self.cameras.len());
+        for ((camera, id), calibration) in self.cameras.cameras().iter().zip(self.cameras.ids()).zip(&self.calibrations)
+        {
+            let pose = camera.world_from_camera();
+            let rotation = UnitQuaternion::from_rotation_matrix(&pose.rotation);
+            let t = pose.translation.vector;
+            transforms.push(FrameTransform {
+                timestamp: stamp(timestamp_ns),
+                parent_frame_id: WORLD_FRAME.to_owned(),
+                child_frame_id: id.clone(),
+                translation: vector([t.x, t.y, t.z]),
+                rotation: quaternion([rotation.i, rotation.j, rotation.k, rotation.w]),
+            });
+            if calibration.has_sinks() {
+                let k = camera.intrinsics();
+                let d = camera.distortion();
+                let (model, coefficients) = match d.model {
+                    DistortionModel::RadialTangential => ("plumb_bob", vec![d.k1, d.k2, d.p1, d.p2, d.k3]),
+                    DistortionModel::Equidistant => ("kannala_brandt", vec![d.k1, d.k2, d.k3, d.k4]),
+                };
+                let resolution = camera.resolution();
+                calibration.log_with_time(
+                    &CameraCalibration {
+                        timestamp: stamp(timestamp_ns),
+                        frame_id: id.clone(),
+                        width: resolution.width,
+                        height: resolution.height,
+                        distortion_model: model.to_owned(),
+                        d: coefficients,
+                        k: vec![k.fu, 0.0, k.cu, 0.0, k.fv, k.cv, 0.0, 0.0, 1.0],
+                        r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+                        p: vec![k.fu, 0.0, k.cu, 0.0, 0.0, k.fv, k.cv, 0.0, 0.0, 0.0, 1.0, 0.0],
+                    },
+                    timestamp_ns,
+                );
+            }
+        }
+        self.transforms.log_with_time(&FrameTransforms { transforms }, timestamp_ns);
+    }
+
+    /// One frame-set's robots: their frames, boxes (deleting the robots that are gone) and
+    /// poses. A box is 0.4 x 0.3 m and as tall as twice the centre's height, turned by the
+    /// heading.
+    pub fn log_robots(&self, timestamp_ns: u64, robots: &[RobotJson]) {
+        let transforms = robots
+            .iter()
+            .map(|r| FrameTransform {
+                timestamp: stamp(timestamp_ns),
+                parent_frame_id: WORLD_FRAME.to_owned(),
+                child_frame_id: robot_frame(r.id),
+                translation: vector(r.position),
+                rotation: quaternion(r.pose.orientation),
+            })
+            .collect();
+        self.transforms.log_with_time(&FrameTransforms { transforms }, timestamp_ns);
+        let pose = |r: &RobotJson| Pose { position: vector(r.position), orientation: quaternion(r.pose.orientation) };
+        let now: BTreeSet<u32> = robots.iter().map(|r| r.id).collect();
+        let gone: Vec<u32> = match self.shown.lock() {
+            Ok(mut shown) => {
+                let gone = shown.difference(&now).copied().collect();
+                *shown = now;
+                gone
+            }
+            Err(_) => Vec::new(),
+        };
+        let entities = robots
+            .iter()
+            .map(|r| SceneEntity {
+                timestamp: stamp(timestamp_ns),
+                frame_id: WORLD_FRAME.to_owned(),
+                id: robot_frame(r.id),
+                cubes: vec![CubePrimitive {
+                    pose: Some(pose(r)),
+                    size: vector([0.4, 0.3, (2.0 * r.position[2]).max(0.05)]),
+                    color: robot_colour(r.id),
+                }],
+                texts: vec![TextPrimitive {
+                    pose: Some(Pose {
+                        position: vector([r.position[0], r.position[1], 2.0 * r.position[2] + 0.15]),
+                        orientation: quaternion([0.0, 0.0, 0.0, 1.0]),
+                    }),
+                    billboard: true,
+                    font_size: 14.0,
+                    scale_invariant: true,
+                    color: Some(Color { r: 1.0, g: 1.0, b: 1.0, a: 1.0 }),
+                    text: r.id.to_string(),
+                }],
+                metadata: vec![foxglove::messages::KeyValuePair {
+                    key: "heading_resolved".to_owned(),
+                    value: r.pose.heading_resolved.to_string(),
+                }],
+                ..SceneEntity::default()
+            })
+            .collect();
+        let deletions = gone
+            .iter()
+            .map(|id| SceneEntityDeletion {
+                timestamp: stamp(timestamp_ns),
+                r#type: scene_entity_deletion::Type::MatchingId as i32,
+                id: robot_frame(*id),
+            })
+            .collect();
+        self.robots.log_with_time(&SceneUpdate { deletions, entities }, timestamp_ns);
+        self.poses.log_with_time(
+            &PosesInFrame {
+                timestamp: stamp(timestamp_ns),
+                frame_id: WORLD_FRAME.to_owned(),
+                poses: robots.iter().map(pose).collect(),
+            },
+            timestamp_ns,
+        );
+    }
+
+    /// Whether anyone takes camera `c`'s images (encoding them costs a few ms each).
+    pub fn wants_image(&self, c: usize) -> bool {
+        self.images.get(c).is_some_and(Channel::has_sinks)
+    }
+
+    /// Camera `c`'s image at `timestamp_ns`, as JPEG or PNG bytes.
+    pub fn log_image(&self, c: usize, timestamp_ns: u64, bytes: &[u8]) {
+        let Some(channel) = self.images.get(c) else { return };
+        let format = if bytes.starts_with(&[0xff, 0xd8]) { "jpeg" } else { "png" };
+        channel.log_with_time(
+            &CompressedImage {
+                timestamp: stamp(timestamp_ns),
+                frame_id: self.cameras.ids()[c].clone(),
+                data: bytes.to_vec().into(),
+                format: format.to_owned(),
+            },
+            timestamp_ns,
+        );
+    }
+
+    /// The occupancy grid's floor cells (1 occupied, 0 free).
+    pub fn log_occupancy(&self, timestamp_ns: u64, floor: &pipeline::locate::FloorOccupancy) {
+        if !self.occupancy.has_sinks() {
+            return;
+        }
+        let [nx, ny] = floor.size;
+        let mut data = vec![0u8; nx * ny];
+        for &[ix, iy] in &floor.cells {
+            if ix < nx && iy < ny {
+                data[iy * nx + ix] = 1;
+            }
+        }
+        self.occupancy.log_with_time(
+            &Grid {
+                timestamp: stamp(timestamp_ns),
+                frame_id: WORLD_FRAME.to_owned(),
+                pose: Some(Pose {
+                    position: vector([floor.origin_m[0], floor.origin_m[1], 0.0]),
+                    orientation: quaternion([0.0, 0.0, 0.0, 1.0]),
+                }),
+                column_count: nx as u32,
+                cell_size: Some(foxglove::messages::Vector2 { x: floor.cell_m, y: floor.cell_m }),
+                row_stride: nx as u32,
+                cell_stride: 1,
+                fields: vec![PackedElementField {
+                    name: "occupied".to_owned(),
+                    offset: 0,
+                    r#type: NumericType::Uint8 as i32,
+                }],
+                data: data.into(),
+            },
+            timestamp_ns,
+        );
+    }
+}
