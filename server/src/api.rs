@@ -214,6 +214,8 @@ pub struct AppState {
     viewer_context: Option<Arc<foxglove::Context>>,
     /// The channels of the configured cameras' space on it.
     viewer: RwLock<Option<Arc<crate::viewer::SceneChannels>>>,
+    /// The manipulators' joints on it.
+    viewer_joints: Option<crate::viewer::JointChannels>,
 }
 
 /// A decoded frame: luminance, and the chromaticity of a colour frame.
@@ -383,6 +385,7 @@ fn app_with_viewer(config: ServerConfig, viewer_context: Option<Arc<foxglove::Co
         manipulators: RwLock::new(arms),
         sync: Mutex::new(None),
         camera_clocks: RwLock::new(BTreeMap::new()),
+        viewer_joints: viewer_context.as_ref().map(crate::viewer::JointChannels::new),
         viewer_context,
         viewer: RwLock::new(None),
     });

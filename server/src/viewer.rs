@@ -12,7 +12,9 @@
 //! - `/robots/poses` (`foxglove.PosesInFrame`): every robot's pose in `world`;
 //! - `/<camera>/image` (`foxglove.CompressedImage`, JPEG or PNG) and `/<camera>/calibration`
 //!   (`foxglove.CameraCalibration`: `plumb_bob` or `kannala_brandt`);
-//! - `/occupancy` (`foxglove.Grid`): the occupancy grid's floor cells, one byte each.
+//! - `/occupancy` (`foxglove.Grid`): the occupancy grid's floor cells, one byte each;
+//! - `/manipulators/<id>/joints` (JSON, schema `ispace.ManipulatorJoints`): an arm's joint
+//!   angles, gap and standard deviations, as `GET /manipulators/{id}/joints` serves them.
 
 use formats::json::RobotJson;
 use foxglove::messages::{
@@ -82,6 +84,20 @@ pub struct SceneChannels {
     /// Robots in the last scene update, to delete those that are gone.
     shown: Mutex<BTreeSet<u32>>,
 }
+
+/// The manipulators' joints channels (an arm needs no camera array configured).
+pub struct JointChannels {
+    context: Arc<Context>,
+    /// Per manipulator id its joints channel, opened when it first reports.
+    arms: Mutex<std::collections::BTreeMap<String, Option<Arc<foxglove::RawChannel>>>>,
+}
+
+/// The JSON schema of a manipulator's joints message (`pose`'s `JointsFrameJson`).
+const JOINTS_SCHEMA: &str = r#"{"type": "object", "title": "ispace.ManipulatorJoints", "properties": {
+"timestamp_ns": {"type": "integer", "description": "time (ns)"},
+"theta": {"type": "array", "items": {"type": "number"}, "description": "joint angles (rad)"},
+"gap": {"type": "number", "description": "gripper gap (m)"},
+"std": {"type": "array", "items": {"type": ["number", "null"]}, "description": "standard deviations of theta (rad) then the gap (m); null: not determined"}}}"#;
 
 impl SceneChannels {
     /// The channels of `cameras`' space on `context`.
@@ -274,5 +290,31 @@ impl SceneChannels {
             },
             timestamp_ns,
         );
+    }
+}
+
+impl JointChannels {
+    /// No arm yet, on `context`.
+    pub fn new(context: &Arc<Context>) -> Self {
+        Self { context: Arc::clone(context), arms: Mutex::new(std::collections::BTreeMap::new()) }
+    }
+
+    /// Manipulator `id`'s joints (any serialisable frame of them, as the API answers).
+    pub fn log_joints<T: serde::Serialize>(&self, id: &str, timestamp_ns: u64, joints: &T) {
+        let Ok(mut arms) = self.arms.lock() else { return };
+        let channel = arms.entry(id.to_owned()).or_insert_with(|| {
+            let schema = foxglove::Schema::new("ispace.ManipulatorJoints", "jsonschema", JOINTS_SCHEMA.as_bytes());
+            // Building fails only without a message encoding, which is given.
+            self.context
+                .channel_builder(format!("/manipulators/{id}/joints"))
+                .message_encoding("json")
+                .schema(schema)
+                .build_raw()
+                .ok()
+        });
+        let Some(channel) = channel else { return };
+        if let Ok(bytes) = serde_json::to_vec(joints) {
+            channel.log_with_meta(&bytes, foxglove::PartialMetadata::with_log_time(timestamp_ns));
+        }
     }
 }

@@ -342,3 +342,65 @@ fn the_server_registers_arms_and_serves_their_joints() {
     let ids: Vec<&str> = list.as_array().unwrap().iter().map(|a| a["id"].as_str().unwrap()).collect();
     assert_eq!(ids, ["arm1", "seen"]);
 }
+
+/// With `--foxglove`, an arm's joints go to `/manipulators/<id>/joints` (JSON with its JSON
+/// schema), advertised when the arm first reports: a real WebSocket client subscribed to it
+/// gets the joints the observation's answer gave.
+#[test]
+fn a_manipulators_joints_reach_a_foxglove_viewer() {
+    use tungstenite::Message;
+    use tungstenite::client::IntoClientRequest;
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    ok(&["fixture", path(&d.join("im")), "--scene", "manipulator-ex1-images", "--frames", "4"]);
+    let input: serde_json::Value = serde_json::from_slice(&std::fs::read(d.join("im/input.json")).unwrap()).unwrap();
+    let truth: TruthJson = serde_json::from_slice(&std::fs::read(d.join("im/truth.json")).unwrap()).unwrap();
+    let mut setup = input.clone();
+    setup.as_object_mut().unwrap().remove("frames");
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let address = format!("127.0.0.1:{port}");
+    let server = Server::start(&d.join("data"), &["--foxglove", &address]);
+    let client = Client::new(&server.url, None);
+    client.put_json("/manipulators/arm", &setup).unwrap();
+    let frames: Vec<_> = input["frames"].as_array().unwrap().iter().zip(&truth.frames).collect();
+    let post = |k: usize| {
+        let (frame, t) = frames[k];
+        let png = std::fs::read(d.join("im").join(frame["image"].as_str().unwrap())).unwrap();
+        client
+            .post_bytes(&format!("/manipulators/arm/observations?timestamp_ns={}", t.timestamp_ns), "image/png", &png)
+            .unwrap()
+    };
+    let mut request = format!("ws://{address}").into_client_request().unwrap();
+    request.headers_mut().insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
+    let stream = std::net::TcpStream::connect(&address).unwrap();
+    stream.set_read_timeout(Some(std::time::Duration::from_secs(60))).unwrap();
+    let (mut socket, _) = tungstenite::client(request, stream).unwrap();
+    post(0);
+    let channel = loop {
+        if let Message::Text(text) = socket.read().unwrap() {
+            let message: serde_json::Value = serde_json::from_str(&text).unwrap();
+            if message["op"] == "advertise"
+                && let Some(c) =
+                    message["channels"].as_array().unwrap().iter().find(|c| c["topic"] == "/manipulators/arm/joints")
+            {
+                break c.clone();
+            }
+        }
+    };
+    assert_eq!((channel["encoding"].as_str(), channel["schemaEncoding"].as_str()), (Some("json"), Some("jsonschema")));
+    let subscribe = serde_json::json!({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": channel["id"]}]});
+    socket.send(Message::Text(subscribe.to_string().into())).unwrap();
+    // Subscribed before the next observation is posted (the server handles the subscribe
+    // before it reads the post's joints, give it a moment).
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let answer = post(1);
+    let data = loop {
+        if let Message::Binary(data) = socket.read().unwrap() {
+            break data;
+        }
+    };
+    assert_eq!((data[0], u32::from_le_bytes(data[1..5].try_into().unwrap())), (1, 7));
+    let joints: serde_json::Value = serde_json::from_slice(&data[13..]).unwrap();
+    assert_eq!(joints["theta"], answer["theta"], "{joints} vs {answer}");
+    assert_eq!(u64::from_le_bytes(data[5..13].try_into().unwrap()), frames[1].1.timestamp_ns as u64);
+}

@@ -229,6 +229,9 @@ pub(super) async fn post_observation(
         // Too few markers, or none found: reported, not guessed.
         return Err(Problem::new(StatusCode::UNPROCESSABLE_ENTITY, frame.error.unwrap_or_else(|| "no pose".into())));
     }
+    if let Some(joints) = &state.viewer_joints {
+        joints.log_joints(&id, u64::try_from(frame.timestamp_ns).unwrap_or(0), &frame);
+    }
     let _ = state.events.send(ServerEvent::Manipulator { id, frame: frame.clone() });
     let answer = with_warnings(serde_json::to_value(&frame).map_err(Problem::internal)?, warnings);
     Ok((StatusCode::OK, Json(answer)).into_response())
