@@ -349,10 +349,11 @@ fn trajectories_for_evaluation_tools_are_read_by_evo() {
     let robots: Vec<_> =
         csv.frames.iter().flat_map(|f| f.robots.iter().map(move |r| (f.timestamp_ns, r.clone()))).collect();
     assert_eq!(tum.len(), robots.len());
+    // Two runs: equal to the last bits but for the order of parallel sums.
+    let close = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-9);
     for ((t, pose), (ts, r)) in tum.iter().zip(&robots) {
         assert_eq!(*t, *ts);
-        assert_eq!(&pose[..3], &r.position[..]);
-        assert_eq!(&pose[3..], &r.pose.orientation[..]);
+        assert!(close(&pose[..3], &r.position) && close(&pose[3..], &r.pose.orientation), "{pose:?} vs {r:?}");
     }
     // Our own figures against the truth, matched by timestamp (one robot).
     let truth = Sequence::open(&path).unwrap().ground_truth().unwrap().unwrap();

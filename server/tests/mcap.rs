@@ -143,9 +143,11 @@ fn a_run_written_as_mcap_holds_foxglove_channels_with_the_trajectory() {
         trajectory.frames.iter().zip(&poses).find(|(f, _)| !f.robots.is_empty()).unwrap();
     assert_eq!(*log_time, frame.timestamp_ns);
     assert_eq!(message.frame_id, "world");
+    // Two runs: equal to the last bits but for the order of parallel sums.
+    let close = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-9);
     let pose = &message.poses[0];
     let position = pose.position.as_ref().unwrap();
-    assert_eq!([position.x, position.y, position.z], frame.robots[0].position);
+    assert!(close(&[position.x, position.y, position.z], &frame.robots[0].position), "{position:?}");
     let q = pose.orientation.as_ref().unwrap();
-    assert_eq!([q.x, q.y, q.z, q.w], frame.robots[0].pose.orientation);
+    assert!(close(&[q.x, q.y, q.z, q.w], &frame.robots[0].pose.orientation), "{q:?}");
 }
