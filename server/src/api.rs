@@ -520,6 +520,19 @@ pub async fn bind_checked(bind: SocketAddr, config: &ServerConfig) -> Result<tok
 
 /// Serves on a bound listener until Ctrl-C, printing its address first.
 pub async fn serve_on(listener: tokio::net::TcpListener, config: ServerConfig) -> Result<(), ServeError> {
+    serve_until(listener, config, async {
+        let _ = tokio::signal::ctrl_c().await;
+    })
+    .await
+}
+
+/// [`serve_on`] until `shutdown` completes (then the requests in flight finish, the
+/// Foxglove server stops and a recording is closed).
+pub async fn serve_until(
+    listener: tokio::net::TcpListener,
+    config: ServerConfig,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> Result<(), ServeError> {
     let local = listener.local_addr().map_err(|source| ServeError::Io { path: PathBuf::from("listener"), source })?;
     let config_foxglove = config.foxglove;
     let context = (config.foxglove.is_some() || config.record.is_some()).then(foxglove::Context::new);
@@ -564,9 +577,7 @@ pub async fn serve_on(listener: tokio::net::TcpListener, config: ServerConfig) -
         eprintln!("foxglove on ws://{}:{}", address.ip(), server.port());
     }
     let served = axum::serve(listener, app)
-        .with_graceful_shutdown(async {
-            let _ = tokio::signal::ctrl_c().await;
-        })
+        .with_graceful_shutdown(shutdown)
         .await
         .map_err(|source| ServeError::Io { path: PathBuf::from(local.to_string()), source });
     if let Some(server) = foxglove {

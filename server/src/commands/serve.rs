@@ -26,6 +26,9 @@ pub(crate) struct DemoArgs {
     /// connect to ws://ADDRESS, and see the room in 3D with the cameras, robots and images.
     #[arg(long, value_name = "ADDRESS")]
     foxglove: Option<std::net::SocketAddr>,
+    /// Record the Foxglove channels to an MCAP file in this folder, as `serve --record`.
+    #[arg(long, value_name = "DIR")]
+    record: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -172,10 +175,15 @@ pub(crate) fn demo(args: DemoArgs) -> Result<()> {
     let data = std::env::temp_dir().join(format!("ispace-demo-{}", std::process::id()));
     let mut config = ispace::api::ServerConfig::new(data.clone());
     config.foxglove = args.foxglove;
+    config.record = args.record;
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting the runtime")?;
     let listener = runtime.block_on(ispace::api::bind_checked(args.bind, &config))?;
     let address = listener.local_addr()?;
-    let server = runtime.spawn(ispace::api::serve_on(listener, config));
+    // Stopped through this, not aborted: a recording is closed (indexed) on the way out.
+    let (shutdown, stopped) = tokio::sync::oneshot::channel::<()>();
+    let server = runtime.spawn(ispace::api::serve_until(listener, config, async {
+        let _ = stopped.await;
+    }));
     println!("open http://{address}/ (Ctrl-C to stop)");
     let client = ispace::client::Client::new(&format!("http://{address}"), None);
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
@@ -193,7 +201,10 @@ pub(crate) fn demo(args: DemoArgs) -> Result<()> {
         }
     });
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
-    server.abort();
+    let _ = shutdown.send(());
+    if runtime.block_on(async { tokio::time::timeout(std::time::Duration::from_secs(10), server).await }).is_err() {
+        eprintln!("warning: the server did not stop within 10 s");
+    }
     let _ = std::fs::remove_dir_all(&data);
     result
 }
