@@ -895,11 +895,10 @@ pub fn backfill_first_frames(frame: &mut LocatedFrame, next: &LocatedFrame) {
 /// later) is: a front the track has learnt since (see [`crate::track`]) turns the first
 /// frame's heading too, as the track turns its own past steps.
 pub fn first_frame_state(tentative: &TrackState, confirmed: &TrackState) -> TrackState {
-    use std::f64::consts::{FRAC_PI_2, PI, TAU};
+    use std::f64::consts::{FRAC_PI_2, PI};
     let mut state = *tentative;
     if confirmed.heading_resolved && !state.heading_resolved {
-        let turned = (confirmed.yaw_rad - state.yaw_rad).rem_euclid(TAU);
-        if (FRAC_PI_2..3.0 * FRAC_PI_2).contains(&turned) {
+        if crate::evaluate::angle_difference(confirmed.yaw_rad, state.yaw_rad).abs() > FRAC_PI_2 {
             state.yaw_rad += PI;
         }
         state.heading_resolved = true;

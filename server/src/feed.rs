@@ -319,20 +319,31 @@ pub fn mjpeg_boundary(content_type: &str) -> Option<String> {
     })
 }
 
-/// A decoded frame (`width * height * channels` bytes, RGB or grey, rows tight) as a file
-/// the server reads: PPM/PGM for a server on this machine (`raw`), JPEG at
-/// [`rtsp::REENCODE_QUALITY`] elsewhere.
-fn frame_file(pixels: Vec<u8>, width: usize, height: usize, channels: usize, raw: bool) -> Result<Vec<u8>, String> {
-    if pixels.len() != width * height * channels || !matches!(channels, 1 | 3) {
-        return Err(format!("{} bytes are not a {width}x{height} frame of {channels} channels", pixels.len()));
+/// A decoded frame as a file the server reads: PPM/PGM for a server on this machine
+/// (`raw`), JPEG at [`rtsp::REENCODE_QUALITY`] elsewhere. `fill` writes the frame's
+/// `width * height * channels` bytes (RGB or grey, rows tight) into the slice it is given:
+/// for a raw frame that is the file's own pixel block, so the frame is written once, behind
+/// its header, with no copy.
+fn frame_file(
+    width: usize,
+    height: usize,
+    channels: usize,
+    raw: bool,
+    fill: impl FnOnce(&mut [u8]),
+) -> Result<Vec<u8>, String> {
+    if !matches!(channels, 1 | 3) {
+        return Err(format!("a frame of {channels} channels: RGB or grey"));
     }
+    let size = width * height * channels;
     if raw {
         let header = format!("P{}\n{width} {height}\n255\n", if channels == 3 { 6 } else { 5 });
-        let mut out = Vec::with_capacity(header.len() + pixels.len());
-        out.extend_from_slice(header.as_bytes());
-        out.extend_from_slice(&pixels);
+        let mut out = vec![0; header.len() + size];
+        out[..header.len()].copy_from_slice(header.as_bytes());
+        fill(&mut out[header.len()..]);
         return Ok(out);
     }
+    let mut pixels = vec![0; size];
+    fill(&mut pixels);
     let rgb = if channels == 3 { pixels } else { pixels.iter().flat_map(|&v| [v, v, v]).collect() };
     let image = image::RgbImage::from_raw(width as u32, height as u32, rgb)
         .ok_or_else(|| format!("a {width}x{height} frame that does not fit"))?;

@@ -73,8 +73,11 @@ fn robot_colour(id: u32) -> Option<Color> {
 /// The channels of one space, bound to one Foxglove context (its sinks: an MCAP file, a
 /// WebSocket server, or both).
 pub struct SceneChannels {
-    context: Arc<Context>,
-    cameras: CameraArray,
+    camera_ids: Vec<String>,
+    /// World -> each camera, and each camera's calibration: fixed, made once (their
+    /// timestamps set when sent).
+    camera_transforms: Vec<FrameTransform>,
+    camera_calibrations: Vec<CameraCalibration>,
     transforms: Channel<FrameTransforms>,
     robots: Channel<SceneUpdate>,
     poses: Channel<PosesInFrame>,
@@ -99,13 +102,50 @@ const JOINTS_SCHEMA: &str = r#"{"type": "object", "title": "ispace.ManipulatorJo
 "gap": {"type": "number", "description": "gripper gap (m)"},
 "std": {"type": "array", "items": {"type": ["number", "null"]}, "description": "standard deviations of theta (rad) then the gap (m); null: not determined"}}}"#;
 
+/// A camera's pose in the world (its optical frame) and its calibration, as Foxglove has
+/// them, without timestamps.
+fn camera_messages(camera: &ispace_core::Camera, id: &str) -> (FrameTransform, CameraCalibration) {
+    let pose = camera.world_from_camera();
+    let rotation = UnitQuaternion::from_rotation_matrix(&pose.rotation);
+    let t = pose.translation.vector;
+    let transform = FrameTransform {
+        timestamp: None,
+        parent_frame_id: WORLD_FRAME.to_owned(),
+        child_frame_id: id.to_owned(),
+        translation: vector([t.x, t.y, t.z]),
+        rotation: quaternion([rotation.i, rotation.j, rotation.k, rotation.w]),
+    };
+    let k = camera.intrinsics();
+    let d = camera.distortion();
+    let (model, coefficients) = match d.model {
+        DistortionModel::RadialTangential => ("plumb_bob", vec![d.k1, d.k2, d.p1, d.p2, d.k3]),
+        DistortionModel::Equidistant => ("kannala_brandt", vec![d.k1, d.k2, d.k3, d.k4]),
+    };
+    let resolution = camera.resolution();
+    let calibration = CameraCalibration {
+        timestamp: None,
+        frame_id: id.to_owned(),
+        width: resolution.width,
+        height: resolution.height,
+        distortion_model: model.to_owned(),
+        d: coefficients,
+        k: vec![k.fu, 0.0, k.cu, 0.0, k.fv, k.cv, 0.0, 0.0, 1.0],
+        r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        p: vec![k.fu, 0.0, k.cu, 0.0, 0.0, k.fv, k.cv, 0.0, 0.0, 0.0, 1.0, 0.0],
+    };
+    (transform, calibration)
+}
+
 impl SceneChannels {
     /// The channels of `cameras`' space on `context`.
     pub fn new(context: &Arc<Context>, cameras: &CameraArray) -> Self {
         let channel = |topic: &str| context.channel_builder(topic);
+        let (camera_transforms, camera_calibrations) =
+            cameras.cameras().iter().zip(cameras.ids()).map(|(camera, id)| camera_messages(camera, id)).unzip();
         Self {
-            context: Arc::clone(context),
-            cameras: cameras.clone(),
+            camera_ids: cameras.ids().to_vec(),
+            camera_transforms,
+            camera_calibrations,
             transforms: channel("/tf").build(),
             robots: channel("/robots").build(),
             poses: channel("/robots/poses").build(),
@@ -116,51 +156,20 @@ impl SceneChannels {
         }
     }
 
-    /// The context the channels are on.
-    pub fn context(&self) -> &Arc<Context> {
-        &self.context
-    }
-
     /// The cameras' poses and calibrations at `timestamp_ns` (static, but a viewer that
     /// joins later needs them again: the live server sends them with every frame-set).
     pub fn log_cameras(&self, timestamp_ns: u64) {
-        let mut transforms = Vec::with_capacity(self.cameras.len());
-        for ((camera, id), calibration) in self.cameras.cameras().iter().zip(self.cameras.ids()).zip(&self.calibrations)
-        {
-            let pose = camera.world_from_camera();
-            let rotation = UnitQuaternion::from_rotation_matrix(&pose.rotation);
-            let t = pose.translation.vector;
-            transforms.push(FrameTransform {
-                timestamp: stamp(timestamp_ns),
-                parent_frame_id: WORLD_FRAME.to_owned(),
-                child_frame_id: id.clone(),
-                translation: vector([t.x, t.y, t.z]),
-                rotation: quaternion([rotation.i, rotation.j, rotation.k, rotation.w]),
-            });
-            if calibration.has_sinks() {
-                let k = camera.intrinsics();
-                let d = camera.distortion();
-                let (model, coefficients) = match d.model {
-                    DistortionModel::RadialTangential => ("plumb_bob", vec![d.k1, d.k2, d.p1, d.p2, d.k3]),
-                    DistortionModel::Equidistant => ("kannala_brandt", vec![d.k1, d.k2, d.k3, d.k4]),
-                };
-                let resolution = camera.resolution();
-                calibration.log_with_time(
-                    &CameraCalibration {
-                        timestamp: stamp(timestamp_ns),
-                        frame_id: id.clone(),
-                        width: resolution.width,
-                        height: resolution.height,
-                        distortion_model: model.to_owned(),
-                        d: coefficients,
-                        k: vec![k.fu, 0.0, k.cu, 0.0, k.fv, k.cv, 0.0, 0.0, 1.0],
-                        r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-                        p: vec![k.fu, 0.0, k.cu, 0.0, 0.0, k.fv, k.cv, 0.0, 0.0, 0.0, 1.0, 0.0],
-                    },
-                    timestamp_ns,
-                );
+        for (calibration, channel) in self.camera_calibrations.iter().zip(&self.calibrations) {
+            if channel.has_sinks() {
+                let message = CameraCalibration { timestamp: stamp(timestamp_ns), ..calibration.clone() };
+                channel.log_with_time(&message, timestamp_ns);
             }
         }
+        let transforms = self
+            .camera_transforms
+            .iter()
+            .map(|t| FrameTransform { timestamp: stamp(timestamp_ns), ..t.clone() })
+            .collect();
         self.transforms.log_with_time(&FrameTransforms { transforms }, timestamp_ns);
     }
 
@@ -249,7 +258,7 @@ impl SceneChannels {
         channel.log_with_time(
             &CompressedImage {
                 timestamp: stamp(timestamp_ns),
-                frame_id: self.cameras.ids()[c].clone(),
+                frame_id: self.camera_ids[c].clone(),
                 data: bytes.to_vec().into(),
                 format: format.to_owned(),
             },

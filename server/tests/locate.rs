@@ -340,6 +340,13 @@ fn trajectories_for_evaluation_tools_are_read_by_evo() {
         assert!(output.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&output.stderr));
         stdout
     };
+    // An extension that names no format is refused before the run, with the formats.
+    let refused = std::process::Command::new(env!("CARGO_BIN_EXE_ispace"))
+        .args(["locate", path.to_str().unwrap(), "--out", dir.path().join("traj.txt").to_str().unwrap()])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success() && stderr.contains(".json, .csv, .tum or .mcap"), "{stderr}");
     let stdout = locate(&dir.path().join("traj.tum"));
     assert!(stdout.contains("traj.1.tum"), "{stdout}");
     locate(&dir.path().join("traj.csv"));

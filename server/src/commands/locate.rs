@@ -175,14 +175,15 @@ fn write_mcap(path: &Path, trajectory: &formats::json::TrajectoryJson, sequence:
         .create_new_buffered_file(&temporary)
         .with_context(|| format!("writing {}", temporary.display()))?;
     let scene = ispace::viewer::SceneChannels::new(&context, sequence.cameras());
-    let sets = sequence.frame_sets();
+    let sets: std::collections::HashMap<u64, Vec<Option<usize>>> =
+        sequence.frame_sets().into_iter().map(|s| (s.timestamp_ns, s.frames)).collect();
     for (k, frame) in trajectory.frames.iter().enumerate() {
         if k == 0 {
             scene.log_cameras(frame.timestamp_ns);
         }
         scene.log_robots(frame.timestamp_ns, &frame.robots);
-        let Some(set) = sets.iter().find(|s| s.timestamp_ns == frame.timestamp_ns) else { continue };
-        for (c, index) in set.frames.iter().enumerate() {
+        let Some(members) = sets.get(&frame.timestamp_ns) else { continue };
+        for (c, index) in members.iter().enumerate() {
             let Some(file) = index.and_then(|i| sequence.streams().get(c)?.frames.get(i)).map(|f| &f.file) else {
                 continue;
             };

@@ -61,6 +61,15 @@ fn bus_error(error: &gst::message::Error) -> String {
     format!("GStreamer: {} ({source}){hint}", error.error())
 }
 
+/// The first error waiting on the bus, for the user.
+fn pending_error(bus: &gst::Bus) -> Option<String> {
+    let message = bus.pop_filtered(&[gst::MessageType::Error])?;
+    match message.view() {
+        gst::MessageView::Error(e) => Some(bus_error(e)),
+        _ => None,
+    }
+}
+
 /// A sample as an image file the server reads, and whether its colour is coded coarser
 /// than its brightness (raw video from a camera almost always is: YUY2, I420, NV12).
 fn sample_file(sample: &gst::Sample, raw: bool) -> Result<(Vec<u8>, bool), String> {
@@ -86,11 +95,12 @@ fn sample_file(sample: &gst::Sample, raw: bool) -> Result<(Vec<u8>, bool), Strin
         return Err(format!("a {width}x{height} frame of {} bytes with stride {stride}", data.len()));
     }
     // Rows are padded to 4 bytes in GStreamer's layout; the server wants them tight.
-    let mut pixels = Vec::with_capacity(row * height);
-    for y in 0..height {
-        pixels.extend_from_slice(&data[y * stride..y * stride + row]);
-    }
-    Ok((frame_file(pixels, width, height, channels, raw)?, channels == 3))
+    let file = frame_file(width, height, channels, raw, |pixels| {
+        for (y, out) in pixels.chunks_exact_mut(row).enumerate() {
+            out.copy_from_slice(&data[y * stride..y * stride + row]);
+        }
+    })?;
+    Ok((file, channels == 3))
 }
 
 /// The sample's capture time on this machine's wall clock: its presentation time on the
@@ -136,13 +146,7 @@ pub(super) fn stream_gstreamer(feed: &CameraFeed<'_>) -> Result<bool, String> {
     let running = Running(pipeline);
     running.0.set_state(gst::State::Playing).map_err(|_| {
         // The reason is on the bus.
-        bus.pop_filtered(&[gst::MessageType::Error]).map_or_else(
-            || format!("pipeline {description:?} does not start"),
-            |m| match m.view() {
-                gst::MessageView::Error(e) => bus_error(e),
-                _ => format!("pipeline {description:?} does not start"),
-            },
-        )
+        pending_error(&bus).unwrap_or_else(|| format!("pipeline {description:?} does not start"))
     })?;
     let mut last_frame = Instant::now();
     let mut said_arrival = false;
@@ -150,18 +154,14 @@ pub(super) fn stream_gstreamer(feed: &CameraFeed<'_>) -> Result<bool, String> {
         if stop.load(Ordering::Relaxed) {
             return Ok(true);
         }
-        if let Some(message) = bus.pop_filtered(&[gst::MessageType::Error])
-            && let gst::MessageView::Error(e) = message.view()
-        {
-            return Err(bus_error(e));
+        if let Some(error) = pending_error(&bus) {
+            return Err(error);
         }
         let Some(sample) = sink.try_pull_sample(gst::ClockTime::from_mseconds(200)) else {
             if sink.is_eos() {
                 // A stream cut by an error also ends in EOS: the error is the news.
-                if let Some(message) = bus.pop_filtered(&[gst::MessageType::Error])
-                    && let gst::MessageView::Error(e) = message.view()
-                {
-                    return Err(bus_error(e));
+                if let Some(error) = pending_error(&bus) {
+                    return Err(error);
                 }
                 eprintln!("{id}: the pipeline reached its end");
                 return Ok(true);

@@ -158,9 +158,7 @@ impl Decoder {
                     return Ok(None);
                 };
                 let (width, height) = yuv.dimensions();
-                let mut rgb = vec![0; width * height * 3];
-                yuv.write_rgb8(&mut rgb);
-                super::frame_file(rgb, width, height, 3, *raw).map(Some)
+                super::frame_file(width, height, 3, *raw, |rgb| yuv.write_rgb8(rgb)).map(Some)
             }
         }
     }
