@@ -83,8 +83,14 @@ pub struct GridSpec {
 }
 
 impl GridSpec {
-    /// The grid over the floor area seen by at least `min_views` cameras (the default
-    /// bounds), from the floor up to `height_m`.
+    /// The grid over the floor area that at least `min_views` cameras see and that two of
+    /// them pin down horizontally ([`pair_observability`] at least
+    /// [`MIN_PAIR_OBSERVABILITY`]), from the floor up to `height_m`. Where cameras look
+    /// across a room, the floor beyond its far side is seen by several cameras, all from one
+    /// side: their silhouettes intersect in long wedges there, a hull too elongated to place
+    /// a robot, and that floor grows with every camera added (a ring of 16 cameras sees 440
+    /// m² by 3 or more where its room has 36). A rig whose cameras pin down no floor point
+    /// (cameras side by side) gets the floor that `min_views` see.
     pub fn covering(cameras: &CameraArray, params: &HullParams) -> Option<Self> {
         let centres: Vec<Point3<f64>> = cameras.cameras().iter().map(Camera::centre_in_world).collect();
         let (mut lo, mut hi) =
@@ -99,28 +105,30 @@ impl GridSpec {
         let reach = (hi - lo).norm().max(height * 5.7).max(1.0);
         let (lo, hi) = (lo - Vector3::repeat(reach).xy(), hi + Vector3::repeat(reach).xy());
         let needed = params.min_views.min(cameras.len()).max(1);
-        let (mut found_lo, mut found_hi) = (lo, lo);
-        let mut any = false;
         let steps_x = ((hi.x - lo.x) / COVERAGE_STEP_M).ceil() as usize;
         let steps_y = ((hi.y - lo.y) / COVERAGE_STEP_M).ceil() as usize;
-        for i in 0..=steps_x {
-            for j in 0..=steps_y {
-                let p = Point3::new(lo.x + i as f64 * COVERAGE_STEP_M, lo.y + j as f64 * COVERAGE_STEP_M, 0.0);
-                let views =
-                    cameras.cameras().iter().filter(|c| c.project(&p).is_some_and(|px| c.contains(&px))).count();
-                if views >= needed {
-                    if any {
-                        found_lo = found_lo.inf(&p.xy());
-                        found_hi = found_hi.sup(&p.xy());
-                    } else {
-                        (found_lo, found_hi, any) = (p.xy(), p.xy(), true);
+        // Per row: the bounds of the floor seen by enough cameras, and of the part of it
+        // that a pair of them pins down.
+        let (seen, pinned) = (0..=steps_y)
+            .into_par_iter()
+            .map(|j| {
+                let (mut seen, mut pinned) = (FloorBounds::default(), FloorBounds::default());
+                let mut views = Vec::with_capacity(centres.len());
+                for i in 0..=steps_x {
+                    let p = Point2::new(lo.x + i as f64 * COVERAGE_STEP_M, lo.y + j as f64 * COVERAGE_STEP_M);
+                    match floor_coverage(cameras, &centres, p, needed, &mut views) {
+                        FloorCoverage::Pinned => {
+                            seen.add(p);
+                            pinned.add(p);
+                        }
+                        FloorCoverage::Seen => seen.add(p),
+                        FloorCoverage::Unseen => {}
                     }
                 }
-            }
-        }
-        if !any {
-            return None;
-        }
+                (seen, pinned)
+            })
+            .reduce(|| (FloorBounds::default(), FloorBounds::default()), |(a, b), (c, d)| (a.union(c), b.union(d)));
+        let (found_lo, found_hi) = pinned.0.or(seen.0)?;
         Some(Self::from_bounds(
             Point3::new(found_lo.x, found_lo.y, 0.0),
             Point3::new(found_hi.x, found_hi.y, params.height_m),
@@ -169,6 +177,124 @@ impl GridSpec {
     }
 }
 
+/// The smallest horizontal observability of a floor point from two of the cameras that
+/// see it that still counts as pinned down: that of two level rays 60 degrees apart (1 -
+/// cos 60°). Their silhouettes then intersect in a hull at most about 1/tan 30° = 1.7 times
+/// as long as the robot is wide.
+pub const MIN_PAIR_OBSERVABILITY: f64 = 0.5;
+
+/// How well two cameras pin down a floor point horizontally: the smaller eigenvalue of
+/// `P_u + P_v`, where `P = I - d_xy d_xy^T` for the unit ray `d` from the point to a camera
+/// (`u`, `v`: point to camera centre, any length). A camera's silhouette leaves a point
+/// free along its ray: horizontally, along the ray's floor direction, by its elevation's
+/// cosine. Two cameras straight above give 2, two level rays alpha apart 1 - |cos alpha|,
+/// cameras on one line through the point 0.
+pub fn pair_observability(u: &Vector3<f64>, v: &Vector3<f64>) -> f64 {
+    let free = |w: &Vector3<f64>| {
+        let d = w.xy() / w.norm().max(f64::MIN_POSITIVE);
+        nalgebra::Matrix2::identity() - d * d.transpose()
+    };
+    let m = free(u) + free(v);
+    let (trace, det) = (m.trace(), m.determinant());
+    0.5 * (trace - (trace * trace - 4.0 * det).max(0.0).sqrt())
+}
+
+/// How the cameras see one floor point.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum FloorCoverage {
+    /// By fewer than the views needed.
+    Unseen,
+    /// By enough cameras, but no pair of them pins it down.
+    Seen,
+    /// By enough cameras, two of which pin it down (or by the one camera needed).
+    Pinned,
+}
+
+/// The coverage of floor point `p` (z = 0) by `cameras` (centres `centres`), needing
+/// `needed` views; `views` is scratch space.
+fn floor_coverage(
+    cameras: &CameraArray,
+    centres: &[Point3<f64>],
+    p: Point2<f64>,
+    needed: usize,
+    views: &mut Vec<Vector3<f64>>,
+) -> FloorCoverage {
+    let p = Point3::new(p.x, p.y, 0.0);
+    views.clear();
+    views.extend(
+        cameras
+            .cameras()
+            .iter()
+            .zip(centres)
+            .filter(|(c, _)| c.project(&p).is_some_and(|px| c.contains(&px)))
+            .map(|(_, centre)| centre - p),
+    );
+    if views.len() < needed {
+        return FloorCoverage::Unseen;
+    }
+    let pins = views
+        .iter()
+        .enumerate()
+        .any(|(a, u)| views[a + 1..].iter().any(|v| pair_observability(u, v) >= MIN_PAIR_OBSERVABILITY));
+    if pins || views.len() < 2 { FloorCoverage::Pinned } else { FloorCoverage::Seen }
+}
+
+/// Per block column of `spec` (x fastest), whether it is carved: it touches the floor
+/// that enough cameras see and a pair of them pins down (see [`GridSpec::covering`]; within
+/// one column of it, so that a robot at its edge keeps its whole hull). Where no floor point
+/// is pinned down, the floor enough cameras see; where none is, every column.
+fn carved_columns(cameras: &CameraArray, spec: &GridSpec, params: &HullParams) -> Vec<bool> {
+    let [bx, by, _] = spec.blocks;
+    let block_m = spec.cell_m * BLOCK as f64;
+    let centres: Vec<Point3<f64>> = cameras.cameras().iter().map(Camera::centre_in_world).collect();
+    let needed = params.min_views.min(cameras.len()).max(1);
+    // Coverage of the columns' corners, (bx + 1) x (by + 1).
+    let corners: Vec<FloorCoverage> = (0..(bx + 1) * (by + 1))
+        .into_par_iter()
+        .map_init(Vec::new, |views, k| {
+            let p = spec.origin_m.xy() + Vector3::new((k % (bx + 1)) as f64, (k / (bx + 1)) as f64, 0.0).xy() * block_m;
+            floor_coverage(cameras, &centres, p, needed, views)
+        })
+        .collect();
+    let wanted = if corners.contains(&FloorCoverage::Pinned) {
+        FloorCoverage::Pinned
+    } else if corners.contains(&FloorCoverage::Seen) {
+        FloorCoverage::Seen
+    } else {
+        return vec![true; bx * by];
+    };
+    let covered = |x: usize, y: usize| {
+        [(0, 0), (1, 0), (0, 1), (1, 1)].iter().any(|(dx, dy)| {
+            let c = corners[(y + dy) * (bx + 1) + x + dx];
+            c == wanted || c == FloorCoverage::Pinned
+        })
+    };
+    (0..bx * by)
+        .map(|c| {
+            let (x, y) = (c % bx, c / bx);
+            (x.saturating_sub(1)..=(x + 1).min(bx - 1))
+                .any(|nx| (y.saturating_sub(1)..=(y + 1).min(by - 1)).any(|ny| covered(nx, ny)))
+        })
+        .collect()
+}
+
+/// The bounding box of floor points, empty at first.
+#[derive(Debug, Clone, Copy, Default)]
+struct FloorBounds(Option<(Point2<f64>, Point2<f64>)>);
+
+impl FloorBounds {
+    fn add(&mut self, p: Point2<f64>) {
+        self.0 = Some(self.0.map_or((p, p), |(lo, hi)| (lo.inf(&p), hi.sup(&p))));
+    }
+
+    fn union(self, other: Self) -> Self {
+        match (self.0, other.0) {
+            (Some((a, b)), Some((c, d))) => Self(Some((a.inf(&c), b.sup(&d)))),
+            (a, b) => Self(a.or(b)),
+        }
+    }
+}
+
 /// Inclusive pixel rectangle covering a block's image in one camera, clipped to the image;
 /// `x0 > x1` when the camera does not see the block at all. `whole` when the entire block
 /// is inside the image.
@@ -203,70 +329,26 @@ pub struct VoxelTables {
 }
 
 impl VoxelTables {
-    /// Precomputes every block's image rectangle and every pixel's ray (parallel); the
-    /// voxels' pixels follow block by block on first use (4 bytes per voxel and camera).
+    /// Precomputes every pixel's ray and the image rectangle of every block a camera can see
+    /// (parallel); the voxels' pixels follow block by block on first use (4 bytes per voxel
+    /// and camera). A camera's work is in proportion to the blocks in its field of view, and
+    /// only blocks over the carved floor ([`GridSpec::covering`]) are considered.
     pub fn new(cameras: &CameraArray, spec: GridSpec, params: HullParams) -> Self {
         let blocks = spec.blocks.iter().product::<usize>();
-        let per_camera = |camera: &Camera| -> Vec<BlockRect> {
-            // The block's image from its corners, edge and face midpoints (edges bow under
-            // distortion), clipped to the image. Neighbouring blocks share those points: they
-            // form a lattice at half-block steps, projected once (an eighth of 27 per block).
-            let [bx, by, bz] = spec.blocks;
-            let lattice = [2 * bx + 1, 2 * by + 1, 2 * bz + 1];
-            let half_block = 0.5 * spec.cell_m * BLOCK as f64;
-            let projected: Vec<Option<Point2<f64>>> = (0..lattice.iter().product::<usize>())
-                .into_par_iter()
-                .map(|l| {
-                    let (lx, ly, lz) = (l % lattice[0], (l / lattice[0]) % lattice[1], l / (lattice[0] * lattice[1]));
-                    camera.project(&(spec.origin_m + Vector3::new(lx as f64, ly as f64, lz as f64) * half_block))
-                })
-                .collect();
-            (0..blocks)
-                .into_par_iter()
-                .map(|b| {
-                    let (bxi, byi, bzi) = (b % bx, (b / bx) % by, b / (bx * by));
-                    let (mut lo, mut hi) = ((f64::INFINITY, f64::INFINITY), (f64::NEG_INFINITY, f64::NEG_INFINITY));
-                    let (mut whole, mut behind) = (true, false);
-                    for i in 0..27 {
-                        let (lx, ly, lz) = (2 * bxi + i % 3, 2 * byi + (i / 3) % 3, 2 * bzi + i / 9);
-                        match projected[(lz * lattice[1] + ly) * lattice[0] + lx] {
-                            Some(px) => {
-                                whole &= camera.contains(&px);
-                                lo = (lo.0.min(px.x), lo.1.min(px.y));
-                                hi = (hi.0.max(px.x), hi.1.max(px.y));
-                            }
-                            None => behind = true,
-                        }
-                    }
-                    let r = camera.resolution();
-                    let (max_x, max_y) = (f64::from(r.width - 1), f64::from(r.height - 1));
-                    let off_image = hi.0 + 1.0 < 0.0 || hi.1 + 1.0 < 0.0 || lo.0 - 1.0 > max_x || lo.1 - 1.0 > max_y;
-                    if behind {
-                        // Part of the block is behind the camera: no safe rectangle; its
-                        // voxels are decided one by one.
-                        BlockRect { x0: 0, y0: 0, x1: max_x as u16, y1: max_y as u16, whole: false }
-                    } else if off_image {
-                        UNSEEN_RECT
-                    } else {
-                        let clamp = |v: f64, max: f64| v.clamp(0.0, max) as u16;
-                        BlockRect {
-                            x0: clamp((lo.0 - 1.0).floor(), max_x),
-                            y0: clamp((lo.1 - 1.0).floor(), max_y),
-                            x1: clamp((hi.0 + 1.0).ceil(), max_x),
-                            y1: clamp((hi.1 + 1.0).ceil(), max_y),
-                            whole,
-                        }
-                    }
-                })
-                .collect()
-        };
-        let rects: Vec<Vec<BlockRect>> = cameras.cameras().iter().map(per_camera).collect();
+        let columns = carved_columns(cameras, &spec, &params);
+        let rays: Vec<Vec<[f32; 2]>> = cameras.cameras().iter().map(pixel_rays).collect();
+        let rects: Vec<Vec<BlockRect>> = cameras
+            .cameras()
+            .iter()
+            .zip(&rays)
+            .map(|(camera, rays)| camera_block_rects(camera, rays, &spec, &columns))
+            .collect();
+        debug_assert!(rects.iter().all(|r| r.len() == blocks));
         // The voxels' pixels are projected block by block on first use: robots visit a small
         // part of the floor, and projecting all of it (17 million voxel-cameras for a 6 m room
         // at 2 cm) was a third of the set-up.
         let pixels = rects.iter().map(|r| (0..r.len()).map(|_| OnceLock::new()).collect()).collect();
         let super_rects = rects.iter().map(|r| super_block_rects(&spec, r)).collect();
-        let rays = cameras.cameras().iter().map(pixel_rays).collect();
         Self { spec, params, cameras: cameras.clone(), pixels, rects, super_rects, rays }
     }
 
@@ -329,14 +411,15 @@ impl VoxelTables {
         let silhouettes = &silhouettes;
         let band = i64::from(self.params.miss_band_px);
         let present = integrals.iter().filter(|i| i.is_some()).count();
-        let max_misses = self.params.allowed_misses(present);
         // With cameras left out, carve with those that remain (two at least: one view cannot
         // localise anything) rather than return an empty grid.
         let needed = self.params.min_views.min(present).max(2).min(self.cameras.len());
         let integrals = &integrals;
         // Conservative test of a block or super-block from its rectangles: enough cameras may
-        // see foreground in it, and not too many see it whole without any. A super-block's
-        // rectangle holds its blocks', so a super-block that fails holds no block that passes.
+        // see foreground in it (a voxel's views, misses within the band included, all have
+        // foreground in the grown rectangle), and none sees it whole without any (that camera
+        // carves every voxel away). A super-block's rectangle holds its blocks', so a
+        // super-block that fails holds no block that passes.
         let viable = |rects: &[Vec<BlockRect>], b: usize| {
             let (mut possible, mut certain_misses) = (0, 0);
             for (c, integral) in integrals.iter().enumerate() {
@@ -353,7 +436,7 @@ impl VoxelTables {
                 // A partly visible block without foreground in view: its visible voxels
                 // miss this camera, the others are not seen by it; neither counts here.
             }
-            possible >= needed.saturating_sub(max_misses) && certain_misses <= max_misses
+            possible >= needed && certain_misses == 0
         };
         let [bx, by, bz] = self.spec.blocks;
         let supers = super_dims(self.spec.blocks);
@@ -422,6 +505,140 @@ pub fn pixel_rays(camera: &Camera) -> Vec<[f32; 2]> {
             camera.unproject(&pixel).map_or([f32::NAN; 2], |d| [(d.x / d.z) as f32, (d.y / d.z) as f32])
         })
         .collect()
+}
+
+/// The normalised image-plane box `[x_min, x_max, y_min, y_max]` (of `x/z`, `y/z`) that
+/// holds every pixel's ray, from the rays of the image's border (`rays` as [`pixel_rays`]),
+/// widened by two pixels; `None` where a border pixel has no ray (a lens seeing 180 degrees
+/// or more), when no box bounds the view.
+fn field_of_view(camera: &Camera, rays: &[[f32; 2]]) -> Option<[f64; 4]> {
+    let r = camera.resolution();
+    let (w, h) = (r.width as usize, r.height as usize);
+    let border = (0..w).flat_map(|x| [x, (h - 1) * w + x]).chain((0..h).flat_map(|y| [y * w, y * w + w - 1]));
+    let mut fov = [f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY];
+    for i in border {
+        let [x, y] = rays.get(i)?.map(f64::from);
+        if !(x.is_finite() && y.is_finite()) {
+            return None;
+        }
+        fov = [fov[0].min(x), fov[1].max(x), fov[2].min(y), fov[3].max(y)];
+    }
+    let pad = 2.0 / camera.intrinsics().fu.min(camera.intrinsics().fv).max(1e-9);
+    Some([fov[0] - pad, fov[1] + pad, fov[2] - pad, fov[3] + pad])
+}
+
+/// Whether the box `[lo, hi]` (world) lies wholly outside the camera's field of view
+/// (`fov` as [`field_of_view`]): all eight corners beyond one of the four planes through
+/// the camera centre and the box's edges, `x <= x_max z` and the like. The view is a cone
+/// within those planes, so a box outside one of them holds no visible point (behind the
+/// camera included).
+fn outside_view(camera: &Camera, fov: &[f64; 4], lo: &Point3<f64>, hi: &Point3<f64>) -> bool {
+    let corners = (0..8).map(|i| {
+        camera.camera_from_world()
+            * Point3::new(
+                if i & 1 == 0 { lo.x } else { hi.x },
+                if i & 2 == 0 { lo.y } else { hi.y },
+                if i & 4 == 0 { lo.z } else { hi.z },
+            )
+    });
+    let mut beyond = [true; 4];
+    for q in corners {
+        beyond[0] &= q.x < fov[0] * q.z;
+        beyond[1] &= q.x > fov[1] * q.z;
+        beyond[2] &= q.y < fov[2] * q.z;
+        beyond[3] &= q.y > fov[3] * q.z;
+    }
+    beyond.iter().any(|b| *b)
+}
+
+/// Every block's image rectangle in one camera: unseen outside the carved `columns` and
+/// outside the camera's view (tested per super-block), else from the block's corners, edge
+/// and face midpoints (edges bow under distortion), clipped to the image. Neighbouring
+/// blocks share those points: within a super-block they form a lattice at half-block steps,
+/// projected once.
+fn camera_block_rects(camera: &Camera, rays: &[[f32; 2]], spec: &GridSpec, columns: &[bool]) -> Vec<BlockRect> {
+    let [bx, by, bz] = spec.blocks;
+    let supers = super_dims(spec.blocks);
+    let fov = field_of_view(camera, rays);
+    let block_m = spec.cell_m * BLOCK as f64;
+    let half_block = 0.5 * block_m;
+    let r = camera.resolution();
+    let (max_x, max_y) = (f64::from(r.width - 1), f64::from(r.height - 1));
+    let seen: Vec<(usize, Vec<BlockRect>)> = (0..supers.iter().product::<usize>())
+        .into_par_iter()
+        .filter_map(|sb| {
+            let (sx, sy, sz) = (sb % supers[0], (sb / supers[0]) % supers[1], sb / (supers[0] * supers[1]));
+            let first = [sx * SUPER, sy * SUPER, sz * SUPER];
+            let len = [SUPER.min(bx - first[0]), SUPER.min(by - first[1]), SUPER.min(bz - first[2])];
+            let any_carved =
+                (first[1]..first[1] + len[1]).any(|y| (first[0]..first[0] + len[0]).any(|x| columns[y * bx + x]));
+            if !any_carved {
+                return None;
+            }
+            let lo = spec.origin_m + Vector3::new(first[0] as f64, first[1] as f64, first[2] as f64) * block_m;
+            let hi = lo + Vector3::new(len[0] as f64, len[1] as f64, len[2] as f64) * block_m;
+            if fov.is_some_and(|fov| outside_view(camera, &fov, &lo, &hi)) {
+                return None;
+            }
+            let lattice = len.map(|l| 2 * l + 1);
+            let projected: Vec<Option<Point2<f64>>> = (0..lattice.iter().product::<usize>())
+                .map(|l| {
+                    let (lx, ly, lz) = (l % lattice[0], (l / lattice[0]) % lattice[1], l / (lattice[0] * lattice[1]));
+                    camera.project(&(lo + Vector3::new(lx as f64, ly as f64, lz as f64) * half_block))
+                })
+                .collect();
+            let rects = (0..len.iter().product::<usize>())
+                .map(|k| {
+                    let (x, y, z) = (k % len[0], (k / len[0]) % len[1], k / (len[0] * len[1]));
+                    if !columns[(first[1] + y) * bx + first[0] + x] {
+                        return UNSEEN_RECT;
+                    }
+                    let (mut lo, mut hi) = ((f64::INFINITY, f64::INFINITY), (f64::NEG_INFINITY, f64::NEG_INFINITY));
+                    let (mut whole, mut behind) = (true, false);
+                    for i in 0..27 {
+                        let (lx, ly, lz) = (2 * x + i % 3, 2 * y + (i / 3) % 3, 2 * z + i / 9);
+                        match projected[(lz * lattice[1] + ly) * lattice[0] + lx] {
+                            Some(px) => {
+                                whole &= camera.contains(&px);
+                                lo = (lo.0.min(px.x), lo.1.min(px.y));
+                                hi = (hi.0.max(px.x), hi.1.max(px.y));
+                            }
+                            None => behind = true,
+                        }
+                    }
+                    let off_image = hi.0 + 1.0 < 0.0 || hi.1 + 1.0 < 0.0 || lo.0 - 1.0 > max_x || lo.1 - 1.0 > max_y;
+                    if behind {
+                        // Part of the block is behind the camera: no safe rectangle; its
+                        // voxels are decided one by one.
+                        BlockRect { x0: 0, y0: 0, x1: max_x as u16, y1: max_y as u16, whole: false }
+                    } else if off_image {
+                        UNSEEN_RECT
+                    } else {
+                        let clamp = |v: f64, max: f64| v.clamp(0.0, max) as u16;
+                        BlockRect {
+                            x0: clamp((lo.0 - 1.0).floor(), max_x),
+                            y0: clamp((lo.1 - 1.0).floor(), max_y),
+                            x1: clamp((hi.0 + 1.0).ceil(), max_x),
+                            y1: clamp((hi.1 + 1.0).ceil(), max_y),
+                            whole,
+                        }
+                    }
+                })
+                .collect();
+            Some((sb, rects))
+        })
+        .collect();
+    let mut rects = vec![UNSEEN_RECT; bx * by * bz];
+    for (sb, block_rects) in seen {
+        let (sx, sy, sz) = (sb % supers[0], (sb / supers[0]) % supers[1], sb / (supers[0] * supers[1]));
+        let first = [sx * SUPER, sy * SUPER, sz * SUPER];
+        let len = [SUPER.min(bx - first[0]), SUPER.min(by - first[1]), SUPER.min(bz - first[2])];
+        for (k, rect) in block_rects.into_iter().enumerate() {
+            let (x, y, z) = (k % len[0], (k / len[0]) % len[1], k / (len[0] * len[1]));
+            rects[((first[2] + z) * by + first[1] + y) * bx + first[0] + x] = rect;
+        }
+    }
+    rects
 }
 
 /// Per super-block, the union of its blocks' rectangles in one camera: unseen when no block
@@ -1123,47 +1340,69 @@ mod tests {
 
     #[test]
     fn voxel_pixels_projected_on_first_use_are_the_voxel_centres_images() {
-        // Blocks are projected lazily (stepping voxel centres in the camera frame): every
-        // voxel's pixel equals the direct projection of its centre, rounded, or none where
-        // the centre falls off the image; asking twice (cached) gives the same answer.
-        let cameras = ring(4);
+        // Blocks are projected lazily (stepping voxel centres in the camera frame), and only
+        // those in a camera's view: every voxel's pixel equals the direct projection of its
+        // centre, rounded, or none where the centre falls off the image; asking twice
+        // (cached) gives the same answer. Besides the ring: a strongly distorted lens, a
+        // fisheye, and a camera inside the grid with half of it behind.
         let params = HullParams::default();
         let spec = GridSpec::from_bounds(Point3::new(-2.5, -2.5, 0.0), Point3::new(2.5, 2.5, 1.0), params.cell_m);
-        let tables = VoxelTables::new(&cameras, spec.clone(), params);
-        assert_eq!(
-            tables.memory_bytes(),
-            tables.rays.iter().map(|r| r.len() * 8).sum::<usize>()
-                + tables.rects.iter().chain(&tables.super_rects).map(|r| r.len() * 8).sum::<usize>(),
-            "nothing projected yet"
-        );
-        let (mut seen, mut unseen) = (0, 0);
-        let width = cameras.cameras()[0].resolution().width;
-        for id in (0..spec.voxel_count() as u32).step_by(101) {
-            for (c, camera) in cameras.cameras().iter().enumerate() {
-                let direct = camera.project(&spec.centre(id)).filter(|px| camera.contains(px));
-                let cached = tables.voxel_pixel(c, id);
-                assert_eq!(tables.voxel_pixel(c, id), cached);
-                match (direct, cached) {
-                    (Some(px), Some(pixel)) => {
-                        let (u, v) = (f64::from(pixel % width), f64::from(pixel / width));
-                        // Rounding may differ only where the centre's image lies on a pixel
-                        // boundary (the stepped centre is off by rounding error, 1e-15 m).
-                        let on_boundary = |t: f64| (t.fract() - 0.5).abs() < 1e-6;
-                        let du = (u - px.x.round()).abs();
-                        let dv = (v - px.y.round()).abs();
-                        assert!(
-                            (du == 0.0 || (du == 1.0 && on_boundary(px.x)))
-                                && (dv == 0.0 || (dv == 1.0 && on_boundary(px.y))),
-                            "voxel {id}, camera {c}: ({u}, {v}) for {px}"
-                        );
-                        seen += 1;
+        let resolution = Resolution { width: 320, height: 240 };
+        let mut mixed: Vec<(String, Camera)> =
+            ring(4).ids().iter().cloned().zip(ring(4).cameras().iter().cloned()).collect();
+        let intrinsics = Intrinsics { fu: 200.0, fv: 200.0, cu: 159.5, cv: 119.5 };
+        for (i, (eye, target, distortion)) in [
+            (Point3::new(0.0, -3.5, 2.5), Point3::new(0.3, 0.0, 0.0), Distortion { k1: -0.3, ..Distortion::none() }),
+            (Point3::new(3.0, 3.0, 2.0), Point3::new(0.0, 0.0, 0.0), Distortion::equidistant(0.01, 0.0, 0.0, 0.0)),
+            (Point3::new(0.0, 0.0, 0.5), Point3::new(2.0, 0.5, 0.3), Distortion::none()),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let pose = look_at(&eye, &target, &Vector3::z()).unwrap();
+            mixed.push((format!("extra{i}"), Camera::new(intrinsics, distortion, resolution, pose).unwrap()));
+        }
+        for cameras in [ring(4), CameraArray::new(mixed).unwrap()] {
+            let tables = VoxelTables::new(&cameras, spec.clone(), params.clone());
+            assert_eq!(
+                tables.memory_bytes(),
+                tables.rays.iter().map(|r| r.len() * 8).sum::<usize>()
+                    + tables.rects.iter().chain(&tables.super_rects).map(|r| r.len() * 8).sum::<usize>(),
+                "nothing projected yet"
+            );
+            let columns = carved_columns(&cameras, &spec, &params);
+            let (mut seen, mut unseen, mut left_out) = (0, 0, 0);
+            let width = resolution.width;
+            for id in (0..spec.voxel_count() as u32).step_by(37) {
+                let [x, y, _] = spec.coords(id);
+                let carved = columns[(y / BLOCK) * spec.blocks[0] + x / BLOCK];
+                for (c, camera) in cameras.cameras().iter().enumerate() {
+                    let direct = camera.project(&spec.centre(id)).filter(|px| camera.contains(px));
+                    let cached = tables.voxel_pixel(c, id);
+                    assert_eq!(tables.voxel_pixel(c, id), cached);
+                    match (direct, cached) {
+                        (_, None) if !carved => left_out += 1,
+                        (Some(px), Some(pixel)) => {
+                            let (u, v) = (f64::from(pixel % width), f64::from(pixel / width));
+                            // Rounding may differ only where the centre's image lies on a
+                            // pixel boundary (the stepped centre is off by rounding error).
+                            let on_boundary = |t: f64| (t.fract() - 0.5).abs() < 1e-6;
+                            let du = (u - px.x.round()).abs();
+                            let dv = (v - px.y.round()).abs();
+                            assert!(
+                                (du == 0.0 || (du == 1.0 && on_boundary(px.x)))
+                                    && (dv == 0.0 || (dv == 1.0 && on_boundary(px.y))),
+                                "voxel {id}, camera {c}: ({u}, {v}) for {px}"
+                            );
+                            seen += 1;
+                        }
+                        (None, None) => unseen += 1,
+                        _ => panic!("voxel {id}, camera {c}: {direct:?} directly, {cached:?} from the table"),
                     }
-                    (None, None) => unseen += 1,
-                    _ => panic!("voxel {id}, camera {c}: {direct:?} directly, {cached:?} from the table"),
                 }
             }
+            assert!(seen > 1000 && unseen > 100, "{seen} seen, {unseen} unseen, {left_out} left out");
         }
-        assert!(seen > 1000 && unseen > 100, "{seen} seen, {unseen} unseen");
     }
 
     #[test]
@@ -1310,6 +1549,97 @@ mod tests {
         let masks = box_silhouettes(&cameras, Point3::new(-0.2, -0.2, 0.0), Point3::new(0.2, 0.2, 0.3));
         let three: Vec<Option<&GrayImage>> = vec![Some(&masks[0]), None, Some(&masks[2]), Some(&masks[3])];
         assert_eq!(tables.carve(&three).components(0.004).len(), 1);
+    }
+
+    #[test]
+    fn pair_observability_is_the_weakest_horizontal_constraint() {
+        // Brute force: the smallest, over horizontal unit displacements, of the squared
+        // components perpendicular to the two rays (what their silhouettes see move).
+        let brute = |u: &Vector3<f64>, v: &Vector3<f64>| {
+            (0..3600)
+                .map(|k| {
+                    let a = k as f64 * std::f64::consts::PI / 3600.0;
+                    let delta = Vector3::new(a.cos(), a.sin(), 0.0);
+                    [u, v].iter().map(|w| (delta - w.normalize() * delta.dot(&w.normalize())).norm_squared()).sum()
+                })
+                .fold(f64::INFINITY, f64::min)
+        };
+        let directions = [
+            Vector3::new(3.0, 0.0, 2.8),
+            Vector3::new(-1.0, 2.5, 2.8),
+            Vector3::new(0.0, 0.0, 3.0),
+            Vector3::new(6.0, 1.0, 0.5),
+            Vector3::new(-6.0, -1.0, 1.0),
+            Vector3::new(0.2, -4.0, 2.0),
+        ];
+        for u in &directions {
+            for v in &directions {
+                let (closed, brute) = (pair_observability(u, v), brute(u, v));
+                assert!((closed - brute).abs() < 1e-5, "{u:?} {v:?}: {closed} against {brute}");
+            }
+        }
+        // Two level rays alpha apart: 1 - |cos alpha| (2 sin²(alpha/2) up to a right angle);
+        // 60 degrees is the threshold.
+        for alpha in [0.3f64, 1.0, std::f64::consts::FRAC_PI_3, 2.0] {
+            let (u, v) = (Vector3::new(1.0, 0.0, 0.0), Vector3::new(alpha.cos(), alpha.sin(), 0.0));
+            assert!((pair_observability(&u, &v) - (1.0 - alpha.cos().abs())).abs() < 1e-12);
+        }
+        let sixty = Vector3::new(0.5, 0.75f64.sqrt(), 0.0);
+        assert!((pair_observability(&Vector3::x(), &sixty) - MIN_PAIR_OBSERVABILITY).abs() < 1e-12);
+        let level = Vector3::new(1.0, 0.0, 0.0);
+        assert!(pair_observability(&level, &(level * 3.0)) < 1e-12, "one line through the point");
+        let above = Vector3::new(0.0, 0.0, 2.0);
+        assert!((pair_observability(&above, &above) - 2.0).abs() < 1e-12, "straight above pins both axes");
+    }
+
+    /// `n` cameras on a ring of `radius_m` at 2.8 m, looking at the middle, 72 degrees wide.
+    fn ring_of(n: usize, radius_m: f64) -> CameraArray {
+        CameraArray::new((0..n).map(|i| {
+            let a = std::f64::consts::FRAC_PI_4 + std::f64::consts::TAU * i as f64 / n as f64;
+            let eye = Point3::new(radius_m * a.cos(), radius_m * a.sin(), 2.8);
+            let pose = look_at(&eye, &Point3::new(0.0, 0.0, 0.2), &Vector3::z()).unwrap();
+            let camera = Camera::new(
+                Intrinsics { fu: 220.0, fv: 220.0, cu: 159.5, cv: 119.5 },
+                Distortion::none(),
+                Resolution { width: 320, height: 240 },
+                pose,
+            )
+            .unwrap();
+            (format!("cam{i}"), camera)
+        }))
+        .unwrap()
+    }
+
+    #[test]
+    fn the_grid_leaves_out_floor_that_cameras_see_from_one_side_only() {
+        // Sixteen cameras on a ring of 2.9 m see the floor far beyond the ring, three or more
+        // of them at once, all from the far side: not in the grid. Inside the ring every
+        // point the four-camera ring's grid held is still in.
+        let params = HullParams::default();
+        let (four, sixteen) = (ring_of(4, 2.9), ring_of(16, 2.9));
+        let small = GridSpec::covering(&four, &params).unwrap();
+        let large = GridSpec::covering(&sixteen, &params).unwrap();
+        let extent = |s: &GridSpec| {
+            let d = s.dims();
+            (s.origin_m.xy(), s.origin_m.xy() + Vector3::new(d[0] as f64, d[1] as f64, 0.0).xy() * s.cell_m)
+        };
+        let ((lo4, hi4), (lo16, hi16)) = (extent(&small), extent(&large));
+        assert!(lo16.x <= lo4.x + 1e-9 && lo16.y <= lo4.y + 1e-9 && hi16.x >= hi4.x - 1e-9 && hi16.y >= hi4.y - 1e-9);
+        let centres: Vec<Point3<f64>> = sixteen.cameras().iter().map(Camera::centre_in_world).collect();
+        let mut views = Vec::new();
+        let far = Point2::new(0.0, 6.5);
+        let seen_by = sixteen
+            .cameras()
+            .iter()
+            .filter(|c| c.project(&Point3::new(far.x, far.y, 0.0)).is_some_and(|px| c.contains(&px)))
+            .count();
+        assert!(seen_by >= 3, "{seen_by} cameras see the far floor");
+        assert_eq!(floor_coverage(&sixteen, &centres, far, 3, &mut views), FloorCoverage::Seen);
+        assert!(hi16.y < far.y, "the grid reaches {hi16} m");
+        // The carved columns leave out what of the grid's box no pair pins down.
+        let columns = carved_columns(&sixteen, &large, &params);
+        let carved = columns.iter().filter(|c| **c).count();
+        assert!(carved < columns.len() && carved > columns.len() / 4, "{carved} of {} columns", columns.len());
     }
 
     #[test]
