@@ -107,16 +107,88 @@ pub struct HullFrame {
     pub times: StageTimes,
 }
 
-/// Trained state of the stage: one background model per camera and the voxel tables.
+/// One camera's share of the hull stage: its background model and the memory of its last
+/// frame. Per frame-set a frame goes in and a [`CameraSegment`] comes out, then the
+/// camera's own update; nothing of another camera is read. This is the unit that can run
+/// beside its camera (what crosses that boundary, and its size: ARCHITECTURE.md).
+#[derive(Debug, Clone)]
+pub struct CameraUnit {
+    /// `None`: the camera's frames are silhouettes already.
+    model: Option<BackgroundModel>,
+    resolution: ispace_core::Resolution,
+    /// A pixel sample of the previous frame (frozen-camera test).
+    previous: Option<Vec<f32>>,
+    scratch: SegmentScratch,
+}
+
+/// What a [`CameraUnit`] sends for one frame-set: its silhouette (none without a usable
+/// frame) and whether the hull should use it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraSegment {
+    /// The silhouette, when the frame could be segmented.
+    pub silhouette: Option<Silhouette>,
+    /// The camera's contribution.
+    pub status: CameraStatus,
+}
+
+impl CameraUnit {
+    /// A unit for a camera of `resolution` with its trained `model` (`None`: masks).
+    pub fn new(model: Option<BackgroundModel>, resolution: ispace_core::Resolution) -> Self {
+        Self { model, resolution, previous: None, scratch: SegmentScratch::default() }
+    }
+
+    /// The background model (`None` for a camera of masks).
+    pub fn model(&self) -> Option<&BackgroundModel> {
+        self.model.as_ref()
+    }
+
+    /// Segments one frame (`None`: the camera sent none): the silhouette, and the camera
+    /// left out when its frame froze or its silhouette is degenerate.
+    pub fn segment(&mut self, image: Option<&LumaImage>, chroma: Option<&ChromaImage>) -> CameraSegment {
+        let missing = CameraSegment { silhouette: None, status: CameraStatus::Missing };
+        let Some(image) = image else { return missing };
+        let Some(model) = &self.model else {
+            if image.dimensions() != (self.resolution.width, self.resolution.height) {
+                return missing;
+            }
+            // Another segmenter's verdict is taken as it is: a mask of an empty room is
+            // constant, which is not a frozen camera, and a large object is no fault.
+            return CameraSegment { silhouette: Some(mask_silhouette(image)), status: CameraStatus::Used };
+        };
+        let Ok(silhouette) = model.segment_colour(image, chroma, &mut self.scratch) else { return missing };
+        let frozen =
+            self.previous.as_ref().is_some_and(|p| is_frozen(p, &frozen_sample(image.as_raw()), model.noise_sigma()));
+        let implausible = !(PLAUSIBLE_GAIN.0..=PLAUSIBLE_GAIN.1).contains(&silhouette.gain);
+        let status = if frozen {
+            CameraStatus::Frozen
+        } else if silhouette.foreground_fraction > DEGENERATE_FRACTION || implausible {
+            CameraStatus::Degenerate { fraction: silhouette.foreground_fraction, gain: silhouette.gain }
+        } else {
+            CameraStatus::Used
+        };
+        CameraSegment { silhouette: Some(silhouette), status }
+    }
+
+    /// After the frame-set: the background's slow update where the camera was used, and
+    /// the frame remembered for the frozen-camera test (nothing for a camera of masks).
+    pub fn update(&mut self, image: Option<&LumaImage>, segment: &CameraSegment) {
+        let Some(model) = &mut self.model else { return };
+        if let (Some(image), Some(silhouette), CameraStatus::Used) = (image, &segment.silhouette, segment.status) {
+            model.update(image, silhouette);
+        }
+        if let Some(image) = image {
+            self.previous = Some(frozen_sample(image.as_raw()));
+        }
+    }
+}
+
+/// Trained state of the stage: one [`CameraUnit`] per camera and the voxel tables.
 pub struct HullStage {
-    models: Vec<Option<BackgroundModel>>,
-    scratch: Vec<SegmentScratch>,
+    units: Vec<CameraUnit>,
     /// Shared so that a frame-set's greedy loop can read them while the next one is carved.
     tables: Arc<VoxelTables>,
     /// The candidates' voxel labels, kept from frame-set to frame-set (a grid-sized buffer).
     volume: CandidateVolume,
-    /// Per camera, a pixel sample of its previous frame (frozen-camera test).
-    previous: Vec<Option<Vec<f32>>>,
     /// Problems met while training.
     warnings: Vec<String>,
     /// Where robots were last tracked (m): a small component there is the robot, not a piece
@@ -277,12 +349,12 @@ impl HullStage {
 
     /// Whether every camera's frames are taken as silhouettes (no background model).
     pub fn takes_masks(&self) -> bool {
-        self.models.iter().all(Option::is_none)
+        self.units.iter().all(|u| u.model.is_none())
     }
 
     /// Whether camera `c`'s frames are taken as silhouettes (it has no background model).
     pub fn takes_masks_from(&self, c: usize) -> bool {
-        self.models.get(c).is_some_and(Option::is_none)
+        self.units.get(c).is_some_and(|u| u.model.is_none())
     }
 
     /// Where the tracker last saw its robots (m), for the next frame-sets.
@@ -326,24 +398,24 @@ impl HullStage {
         let min_views = hull.min_views;
         let spec = GridSpec::covering(&cameras, &hull).ok_or(HullError::NoCoverage(min_views))?;
         let tables = Arc::new(VoxelTables::new(&cameras, spec, hull));
-        let previous = vec![None; cameras.len()];
-        let scratch = vec![SegmentScratch::default(); cameras.len()];
         let mut models = models;
         models.resize_with(cameras.len(), || None);
-        Ok(Self {
-            models,
-            scratch,
-            tables,
-            volume: CandidateVolume::default(),
-            previous,
-            warnings,
-            tracked_m: Vec::new(),
-        })
+        let units = models
+            .into_iter()
+            .zip(cameras.cameras())
+            .map(|(model, c)| CameraUnit::new(model, c.resolution()))
+            .collect();
+        Ok(Self { units, tables, volume: CandidateVolume::default(), warnings, tracked_m: Vec::new() })
     }
 
     /// The background models, per camera (`None` for a camera whose frames are silhouettes).
-    pub fn models(&self) -> &[Option<BackgroundModel>] {
-        &self.models
+    pub fn models(&self) -> impl Iterator<Item = Option<&BackgroundModel>> {
+        self.units.iter().map(CameraUnit::model)
+    }
+
+    /// The per-camera units, in camera order.
+    pub fn units(&self) -> &[CameraUnit] {
+        &self.units
     }
 
     /// The voxel tables.
@@ -359,44 +431,21 @@ impl HullStage {
     /// Processes one frame-set: silhouettes, carving, candidates, initial masks and depth.
     pub fn process(&mut self, set: &FrameSet) -> HullFrame {
         let started = Instant::now();
-        let (models, tables) = (&self.models, &self.tables);
-        let results: Vec<(Option<Silhouette>, CameraStatus)> = set
-            .images
-            .par_iter()
+        let segments: Vec<CameraSegment> = self
+            .units
+            .par_iter_mut()
             .enumerate()
-            .zip(self.previous.par_iter())
-            .zip(self.scratch.par_iter_mut())
-            .map(|(((c, image), previous), scratch)| {
-                let Some(image) = image else { return (None, CameraStatus::Missing) };
-                let Some(model) = models.get(c) else { return (None, CameraStatus::Missing) };
-                let Some(model) = model else {
-                    let size = tables.cameras().cameras().get(c).map(|camera| camera.resolution());
-                    if size.is_none_or(|r| image.dimensions() != (r.width, r.height)) {
-                        return (None, CameraStatus::Missing);
-                    }
-                    // Another segmenter's verdict is taken as it is: a mask of an empty room is
-                    // constant, which is not a frozen camera, and a large object is no fault.
-                    return (Some(mask_silhouette(image)), CameraStatus::Used);
-                };
-                let chroma = set.chroma.get(c).and_then(Option::as_ref);
-                let Ok(silhouette) = model.segment_colour(image, chroma, scratch) else {
-                    return (None, CameraStatus::Missing);
-                };
-                let frozen = previous
-                    .as_ref()
-                    .is_some_and(|p| is_frozen(p, &frozen_sample(image.as_raw()), model.noise_sigma()));
-                let implausible = !(PLAUSIBLE_GAIN.0..=PLAUSIBLE_GAIN.1).contains(&silhouette.gain);
-                let status = if frozen {
-                    CameraStatus::Frozen
-                } else if silhouette.foreground_fraction > DEGENERATE_FRACTION || implausible {
-                    CameraStatus::Degenerate { fraction: silhouette.foreground_fraction, gain: silhouette.gain }
-                } else {
-                    CameraStatus::Used
-                };
-                (Some(silhouette), status)
+            .map(|(c, unit)| {
+                let image = set.images.get(c).and_then(Option::as_ref);
+                let segment = unit.segment(image, set.chroma.get(c).and_then(Option::as_ref));
+                // The slow background update where the camera was used, and the frame kept
+                // for the frozen-camera test: the unit's own state, for the next frame-set.
+                unit.update(image, &segment);
+                segment
             })
             .collect();
-        let (silhouettes, status): (Vec<Option<Silhouette>>, Vec<CameraStatus>) = results.into_iter().unzip();
+        let results = segments.into_iter().map(|s| (s.silhouette, s.status));
+        let (silhouettes, status): (Vec<Option<Silhouette>>, Vec<CameraStatus>) = results.unzip();
         let background_done = Instant::now();
 
         let used: Vec<Option<&image::GrayImage>> = silhouettes
@@ -444,24 +493,7 @@ impl HullStage {
         }
         let depth_done = Instant::now();
 
-        // Slow background update on the cameras that were used, and the frames remembered
-        // for the frozen-camera test: part of the background model's cost (none for a
-        // camera of masks: no model).
-        self.models
-            .par_iter_mut()
-            .zip(self.previous.par_iter_mut())
-            .zip(set.images.par_iter())
-            .zip(silhouettes.par_iter().zip(status.par_iter()))
-            .for_each(|(((model, previous), image), (silhouette, st))| {
-                let Some(model) = model else { return };
-                if let (Some(image), Some(silhouette), CameraStatus::Used) = (image, silhouette, st) {
-                    model.update(image, silhouette);
-                }
-                if let Some(image) = image {
-                    *previous = Some(frozen_sample(image.as_raw()));
-                }
-            });
-        // Taken out of the silhouettes only now: the slow update above must not learn them.
+        // Taken out of the silhouettes only now: the units' slow update must not learn them.
         let mut silhouettes = silhouettes;
         for (silhouette, pixels) in silhouettes.iter_mut().zip(&other_pixels) {
             if let (Some(s), false) = (silhouette, pixels.is_empty()) {
@@ -473,7 +505,7 @@ impl HullStage {
                 }
             }
         }
-        let update_time = depth_done.elapsed();
+        let cleanup_time = depth_done.elapsed();
         HullFrame {
             timestamp_ns: set.timestamp_ns,
             candidates,
@@ -483,7 +515,7 @@ impl HullStage {
             silhouettes,
             projections,
             times: StageTimes {
-                background: background_done - started + update_time,
+                background: background_done - started + cleanup_time,
                 hull: hull_done - background_done,
                 depth: depth_done - hull_done,
             },

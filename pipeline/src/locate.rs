@@ -321,7 +321,7 @@ impl Locator {
             spare: vec![None; cameras.len()],
             last_boxes: vec![None; cameras.len()],
         };
-        let noise_sigma = stage.models().iter().map(|m| m.as_ref().map_or(0.0, |m| m.noise_sigma())).collect();
+        let noise_sigma = stage.models().map(|m| m.map_or(0.0, |m| m.noise_sigma())).collect();
         let period_s = 1.0 / rate_hz.max(1e-3);
         let solver = Solver {
             budget: Budget::Full,

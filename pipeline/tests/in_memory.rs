@@ -211,3 +211,31 @@ fn headings_follow_the_truth_without_flipping() {
         assert!(unresolved * 5 <= total, "{preset:?}: {unresolved} of {total} robot-frames without a front");
     }
 }
+
+/// The per-camera unit (background model, frozen test, slow update) gives the same
+/// silhouettes and statuses run alone on its camera's frames as inside the hull stage, frame
+/// after frame: it reads nothing of the other cameras, so it can run beside its camera.
+#[test]
+fn a_camera_unit_alone_gives_what_it_gives_in_the_stage() {
+    let (scene, sets) = rendered(Preset::TwoRobots, 24);
+    let need = pipeline::live::LIVE_TRAINING_FRAME_SETS;
+    let first = MemoryFrames::new(scene.cameras.clone(), sets[..need].to_vec());
+    let params = LocateParams::default();
+    let mut stage = pipeline::hull::HullStage::train(&first, &params.background, params.hull.clone()).unwrap();
+    let mut alone: Vec<pipeline::hull::CameraUnit> = stage.units().to_vec();
+    let mut robots_seen = 0;
+    for set in &sets[need..] {
+        let frame = stage.process(set);
+        robots_seen += frame.candidates.len();
+        for (c, unit) in alone.iter_mut().enumerate() {
+            let image = set.images[c].as_ref();
+            let segment = unit.segment(image, set.chroma[c].as_ref());
+            unit.update(image, &segment);
+            assert_eq!(segment.status, frame.status[c], "camera {c} at {} ns", set.timestamp_ns);
+            // No other objects in this scene: the stage takes nothing out of the masks.
+            assert!(frame.other_pixels[c].is_empty());
+            assert_eq!(segment.silhouette, frame.silhouettes[c], "camera {c} at {} ns", set.timestamp_ns);
+        }
+    }
+    assert!(robots_seen >= 2 * (sets.len() - need) - 2, "{robots_seen} candidates");
+}

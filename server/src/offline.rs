@@ -451,7 +451,7 @@ fn hull_recording(
         times.push((decode, frame.times));
         progress(k + 1);
     }
-    let training = stage.models().iter().map(|m| m.as_ref().map(BackgroundModel::training)).collect();
+    let training = stage.models().map(|m| m.map(BackgroundModel::training)).collect();
     // Every third frame-set is plenty for a median.
     let depth_floor_errors = if fixture_truth {
         true_mask_hull_depth_errors(sequence, stage.tables(), 3)?
@@ -588,7 +588,7 @@ fn locate_recording(
         setup,
         levels: locator.levels(),
         warnings: Vec::new(),
-        training: locator.stage().models().iter().map(|m| m.as_ref().map(BackgroundModel::training)).collect(),
+        training: locator.stage().models().map(|m| m.map(BackgroundModel::training)).collect(),
     };
     let cameras = sequence.cameras().clone();
     let mut kept: Vec<KeptFrame> = Vec::new();
