@@ -354,6 +354,23 @@ impl HullRun {
     }
 }
 
+/// The voxel grid and its tables' memory so far, in a line.
+pub fn grid_summary(tables: &visualhull::VoxelTables) -> String {
+    let spec = tables.spec();
+    let dims = spec.dims();
+    format!(
+        "{}x{}x{} voxels of {:.0} mm from ({:.2}, {:.2}, {:.2}) m, tables {:.0} MB",
+        dims[0],
+        dims[1],
+        dims[2],
+        spec.cell_m * 1e3,
+        spec.origin_m.x,
+        spec.origin_m.y,
+        spec.origin_m.z,
+        tables.memory_bytes() as f64 / 1e6
+    )
+}
+
 /// Runs the hull stage over a whole recording. `progress` is called after every frame-set.
 /// Like [`run_locate`], as one task on rayon's pool.
 pub fn run_hull(
@@ -384,19 +401,7 @@ fn hull_recording(
         hull.clone(),
     )?;
     let setup = setup_started.elapsed();
-    let spec = stage.tables().spec();
-    let dims = spec.dims();
-    let grid = Some(format!(
-        "{}x{}x{} voxels of {:.0} mm from ({:.2}, {:.2}, {:.2}) m, tables {:.0} MB",
-        dims[0],
-        dims[1],
-        dims[2],
-        spec.cell_m * 1e3,
-        spec.origin_m.x,
-        spec.origin_m.y,
-        spec.origin_m.z,
-        stage.tables().memory_bytes() as f64 / 1e6
-    ));
+    let grid = Some(grid_summary(stage.tables()));
     let mut driver = Driver::new(sequence, stage.training_warnings())?;
     let fixture_truth = truth_dir(sequence.root()).is_dir();
     let cameras = sequence.cameras().clone();
@@ -534,6 +539,8 @@ pub struct LocateRun {
     pub warnings: Vec<String>,
     /// How each camera's background was trained (`None`: its frames are masks).
     pub training: Vec<Option<segmentation::TrainingMode>>,
+    /// The voxel grid and its tables at the end of the run ([`grid_summary`]).
+    pub grid: String,
 }
 
 /// Runs the whole pipeline over a recording. `progress` is called after every frame-set.
@@ -589,6 +596,7 @@ fn locate_recording(
         levels: locator.levels(),
         warnings: Vec::new(),
         training: locator.stage().models().map(|m| m.map(BackgroundModel::training)).collect(),
+        grid: String::new(),
     };
     let cameras = sequence.cameras().clone();
     let mut kept: Vec<KeptFrame> = Vec::new();
@@ -666,5 +674,6 @@ fn locate_recording(
     }
     run.trajectory.frames = kept.iter().map(|f| trajectory_frame_json(f.timestamp_ns, &f.robots, &f.others)).collect();
     run.warnings = driver.warnings;
+    run.grid = grid_summary(locator.stage().tables());
     Ok(run)
 }

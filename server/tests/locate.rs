@@ -404,3 +404,75 @@ fn trajectories_for_evaluation_tools_are_read_by_evo() {
     assert!((evo_position - position_rmse).abs() < 1e-5, "evo {evo_position} m vs {position_rmse} m");
     assert!((evo_heading - heading_rmse_deg).abs() < 1e-3, "evo {evo_heading} deg vs {heading_rmse_deg} deg");
 }
+
+/// Locates `preset` rendered at 320x240 with `cameras` cameras over `frames` frames.
+fn scores_with(preset: Preset, cameras: usize, frames: usize) -> pipeline::evaluate::TrajectoryScores {
+    let dir = tempfile::tempdir().unwrap();
+    let config =
+        SceneConfig { frames, cameras, resolution: Resolution { width: 320, height: 240 }, ..SceneConfig::default() };
+    let scene = Scene::preset(preset, &config).unwrap();
+    let path = write_fixture(&scene, &dir.path().join("seq"), FrameFormat::Png, &|_| {}).unwrap();
+    let run =
+        run_locate(&Recording::new(Sequence::open(&path).unwrap()), LocateParams::default(), None, &|_| {}).unwrap();
+    run.scores.unwrap()
+}
+
+/// Eight cameras (the four of the corners and four at the walls' middles): every robot-frame,
+/// no false robot, and positions no worse than with the four corner cameras alone.
+#[test]
+fn eight_cameras_locate_at_least_as_well_as_four() {
+    let (four, eight) = (scores_with(Preset::Single, 4, 24), scores_with(Preset::Single, 8, 24));
+    assert_eq!((eight.id_switches, eight.missed, eight.false_positives), (0, 0, 0), "{eight:?}");
+    let (xy4, xy8) = (four.rmse_xy_m().unwrap(), eight.rmse_xy_m().unwrap());
+    assert!(xy8 <= MAX_RMSE_XY_M, "eight cameras: XY RMSE {xy8} m");
+    assert!(xy8 <= 1.1 * xy4, "eight cameras {xy8} m against four {xy4} m");
+}
+
+/// Four robots crossing in two pairs at once (`four-robots`, through the crossing at two
+/// thirds of 70 frames): every robot every frame, no id switch, no false robot.
+#[test]
+fn four_robots_crossing_in_pairs_keep_their_ids() {
+    let scores = scores_with(Preset::FourRobots, 4, 52);
+    assert_eq!(scores.truth_count, 4 * (52 - EMPTY_FRAMES));
+    assert_eq!((scores.id_switches, scores.missed, scores.false_positives), (0, 0, 0), "{scores:?}");
+    let xy = scores.rmse_xy_m().unwrap();
+    assert!(xy <= MAX_RMSE_XY_M, "XY RMSE {xy} m");
+}
+
+/// `ispace bench --scaling` renders each configuration, times it in its own process and
+/// prints one table row per camera and robot count, with the errors of each run.
+#[test]
+fn the_scaling_bench_prints_a_row_per_configuration() {
+    let dir = tempfile::tempdir().unwrap();
+    let fixtures = dir.path().join("fixtures");
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_ispace"))
+        .args(["bench", "--scaling", "--cameras", "3,4", "--robots", "1,2", "--frames", "14", "--size", "160x120"])
+        .args(["--runs", "1", "--fixtures", fixtures.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(output.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&output.stderr));
+    let rows: Vec<Vec<&str>> = stdout
+        .lines()
+        .filter(|l| l.starts_with("| ") && l.chars().nth(2).is_some_and(|c| c.is_ascii_digit()))
+        .map(|l| l.split('|').map(str::trim).collect())
+        .collect();
+    assert_eq!(rows.len(), 4, "{stdout}");
+    let configurations: Vec<(&str, &str)> = rows.iter().map(|r| (r[1], r[2])).collect();
+    assert_eq!(configurations, [("3", "1"), ("4", "1"), ("3", "2"), ("4", "2")]);
+    for row in &rows {
+        // Every robot found, under one id, nothing false: "0 / 0 / 0".
+        assert_eq!(row[10], "0 / 0 / 0", "{stdout}");
+        let rmse: f64 = row[9].parse().unwrap();
+        assert!(rmse < 60.0, "{rmse} mm at 160x120");
+    }
+    // The renders are kept for the next run.
+    assert_eq!(std::fs::read_dir(&fixtures).unwrap().count(), 4);
+    // A robot count without a preset is refused before anything is rendered.
+    let refused = std::process::Command::new(env!("CARGO_BIN_EXE_ispace"))
+        .args(["bench", "--scaling", "--robots", "3", "--fixtures", fixtures.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("1, 2 or 4"));
+}

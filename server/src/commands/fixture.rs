@@ -14,7 +14,7 @@ pub(crate) struct FixtureArgs {
     /// Folder to create (must not exist, or be empty).
     out_dir: PathBuf,
     /// Scene preset: single, two-robots, lighting, no-empty-start, fast, distorted,
-    /// real-camera, robot-stops, people; or
+    /// real-camera, robot-stops, people, four-robots; or
     /// onboard-exp1, onboard-exp2, onboard-exp3 (seed 000's experiments as input.json and
     /// truth.json); or manipulator-ex1, manipulator-ex2 (marker pixels, --cameras 1 or 2),
     /// manipulator-ex1-images, manipulator-ex2-images (at most --frames rendered images),
