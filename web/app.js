@@ -1,4 +1,5 @@
-// The ispace status page: reads only the public API (/api/v1) and follows /events.
+// The ispace status page: reads only the public API (/api/v1) and follows /events; logs in
+// with the server's token where it has one.
 "use strict";
 
 const API = "/api/v1";
@@ -389,6 +390,29 @@ function connect() {
   events.addEventListener("manipulator", (e) => { const f = JSON.parse(e.data); upsertArm(f.id, null, f); render(); });
 }
 
-loadSnapshot().catch(() => setConnection(false, "server unreachable"));
-connect();
-setInterval(() => { if (state.connected) loadSnapshot(); }, 5000);
+// A server with a token answers 401 until the page logs in: the login sets an HttpOnly
+// session cookie that the fetches, the camera images and the event stream then carry.
+function showLogin() {
+  setConnection(false, "log in to see the space");
+  const form = document.getElementById("login");
+  form.hidden = false;
+  form.addEventListener("submit", async (e) => {
+    e.preventDefault();
+    const token = document.getElementById("login-token").value;
+    const response = await fetch(API + "/login", {
+      method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify({ token }),
+    }).catch(() => null);
+    if (response && response.ok) { location.reload(); return; }
+    document.getElementById("login-error").textContent = !response ? "server unreachable"
+      : response.status === 429 ? "too many refused tokens: wait a minute" : "not this server's token";
+  });
+}
+
+async function start() {
+  const probe = await fetch(API + "/robots").catch(() => null);
+  if (probe && probe.status === 401) { showLogin(); return; }
+  loadSnapshot().catch(() => setConnection(false, "server unreachable"));
+  connect();
+  setInterval(() => { if (state.connected) loadSnapshot(); }, 5000);
+}
+start();

@@ -5,8 +5,9 @@
 //! ([`crate::archive`]) and queued; one worker thread runs the pipeline off the async runtime
 //! (rayon inside), so the API stays responsive while frames are crunched. Jobs and
 //! trajectories live in SQLite ([`crate::store`]); a restart resumes queued and interrupted
-//! jobs. Mutating requests need the bearer token when one is configured, and a non-loopback
-//! bind is refused without one.
+//! jobs. With a token configured every request but `/health` and `/login` needs a credential
+//! ([`access`]: the token, a read-only token, or the page's session cookie), and a
+//! non-loopback bind is refused without one.
 
 use crate::offline::{Recording, run_locate};
 use crate::store::{JobRecord, JobState, Store, StoreError};
@@ -34,6 +35,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use tokio::io::AsyncWriteExt;
 use tokio::sync::broadcast;
 
+mod access;
 mod cameras;
 mod live;
 mod manipulators;
@@ -54,8 +56,11 @@ use sequences::*;
 pub struct ServerConfig {
     /// Data directory: the database, uploads and extracted sequences.
     pub data_dir: PathBuf,
-    /// Bearer token every mutating request needs (when set).
+    /// The full token (`Authorization: Bearer`): when a token is set, every endpoint but
+    /// `/health`, `/login` and the page's files needs it, the read-only token or a session.
     pub token: Option<String>,
+    /// A token that may only read (GET and HEAD).
+    pub read_token: Option<String>,
     /// Largest sequence upload (bytes).
     pub sequence_limit_bytes: u64,
     /// Largest JSON or frame-set body (bytes).
@@ -79,6 +84,7 @@ impl ServerConfig {
         Self {
             data_dir,
             token: None,
+            read_token: None,
             sequence_limit_bytes: 4 << 30,
             body_limit_bytes: 64 << 20,
             request_timeout: Duration::from_secs(30),
@@ -216,6 +222,10 @@ pub struct AppState {
     viewer: RwLock<Option<Arc<crate::viewer::SceneChannels>>>,
     /// The manipulators' joints on it.
     viewer_joints: Option<crate::viewer::JointChannels>,
+    /// Page sessions and refused attempts.
+    access: access::Access,
+    /// True once the server stops.
+    stopping: tokio::sync::watch::Receiver<bool>,
 }
 
 /// A decoded frame: luminance, and the chromaticity of a colour frame.
@@ -351,12 +361,18 @@ fn now_ns() -> u64 {
 /// Opens the data directory, starts the worker (resuming queued and interrupted jobs) and
 /// returns the router.
 pub fn app(config: ServerConfig) -> Result<Router, ServeError> {
-    app_with_viewer(config, None)
+    app_with_viewer(config, None, tokio::sync::watch::channel(false).1)
 }
 
 /// [`app`] publishing the live space on `viewer_context` too (its sinks: the Foxglove
 /// WebSocket server of [`serve_on`]).
-fn app_with_viewer(config: ServerConfig, viewer_context: Option<Arc<foxglove::Context>>) -> Result<Router, ServeError> {
+/// `stopping` turns true when the server begins to stop: the event streams end then, so that
+/// the graceful shutdown does not wait for subscribers that never leave.
+fn app_with_viewer(
+    config: ServerConfig,
+    viewer_context: Option<Arc<foxglove::Context>>,
+    stopping: tokio::sync::watch::Receiver<bool>,
+) -> Result<Router, ServeError> {
     for dir in [config.data_dir.clone(), config.data_dir.join("jobs"), config.data_dir.join("uploads")] {
         std::fs::create_dir_all(&dir).map_err(|source| ServeError::Io { path: dir.clone(), source })?;
     }
@@ -388,6 +404,8 @@ fn app_with_viewer(config: ServerConfig, viewer_context: Option<Arc<foxglove::Co
         viewer_joints: viewer_context.as_ref().map(crate::viewer::JointChannels::new),
         viewer_context,
         viewer: RwLock::new(None),
+        access: access::Access::default(),
+        stopping,
     });
     for id in pending {
         let _ = state.queue.send(id);
@@ -421,6 +439,7 @@ fn router(state: Arc<AppState>) -> Router {
     let limit = state.config.body_limit_bytes;
     let api = Router::new()
         .route("/health", get(health))
+        .route("/login", axum::routing::post(access::login))
         .route("/cameras", get(get_cameras).put(put_cameras))
         .route("/cameras/{id}/calibrate", axum::routing::post(calibrate_camera))
         .route("/cameras/{id}/latest.jpg", get(latest_jpeg))
@@ -463,19 +482,11 @@ fn static_file(content_type: &'static str, body: &'static str) -> Response {
     ([(header::CONTENT_TYPE, content_type), (header::CACHE_CONTROL, "no-cache")], body).into_response()
 }
 
-/// Token check on mutating requests, and the time limit on ordinary requests.
+/// Credentials (see [`access`]), and the time limit on ordinary requests.
 async fn guard(State(state): State<Arc<AppState>>, request: Request, next: Next) -> Response {
-    let mutating = !matches!(*request.method(), Method::GET | Method::HEAD | Method::OPTIONS);
-    if mutating && let Some(token) = &state.config.token {
-        let given = request
-            .headers()
-            .get(header::AUTHORIZATION)
-            .and_then(|v| v.to_str().ok())
-            .and_then(|v| v.strip_prefix("Bearer "));
-        if given != Some(token.as_str()) {
-            discard_rest(&mut request.into_body().into_data_stream()).await;
-            return closing(Problem::new(StatusCode::UNAUTHORIZED, "this request needs the server's bearer token"));
-        }
+    if let access::Verdict::Refused(problem) = access::check(&state, &request) {
+        discard_rest(&mut request.into_body().into_data_stream()).await;
+        return closing(problem);
     }
     let path = request.uri().path().to_owned();
     let upload = path.ends_with("/sequences") && request.method() == Method::POST;
@@ -502,7 +513,7 @@ async fn health(State(state): State<Arc<AppState>>) -> Result<Json<serde_json::V
     Ok(Json(serde_json::json!({"status": "ok", "version": env!("CARGO_PKG_VERSION"), "jobs_pending": queued})))
 }
 
-/// Binds and serves until Ctrl-C. Prints the address it listens on (the port when `:0`).
+/// Binds and serves until Ctrl-C or SIGTERM. Prints the address it listens on (the port when `:0`).
 pub async fn serve(bind: SocketAddr, config: ServerConfig) -> Result<(), ServeError> {
     let listener = bind_checked(bind, &config).await?;
     serve_on(listener, config).await
@@ -518,12 +529,29 @@ pub async fn bind_checked(bind: SocketAddr, config: &ServerConfig) -> Result<tok
         .map_err(|source| ServeError::Io { path: PathBuf::from(bind.to_string()), source })
 }
 
-/// Serves on a bound listener until Ctrl-C, printing its address first.
+/// Serves on a bound listener until Ctrl-C or SIGTERM (what systemd and Docker send),
+/// printing its address first.
 pub async fn serve_on(listener: tokio::net::TcpListener, config: ServerConfig) -> Result<(), ServeError> {
-    serve_until(listener, config, async {
-        let _ = tokio::signal::ctrl_c().await;
-    })
-    .await
+    serve_until(listener, config, stop_signal()).await
+}
+
+/// How long the requests in flight may take once the server stops.
+const SHUTDOWN_GRACE: Duration = Duration::from_secs(10);
+
+/// Completes on Ctrl-C (SIGINT) or, on Unix, SIGTERM.
+pub async fn stop_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{SignalKind, signal};
+        if let Ok(mut terminate) = signal(SignalKind::terminate()) {
+            tokio::select! {
+                _ = tokio::signal::ctrl_c() => {}
+                _ = terminate.recv() => {}
+            }
+            return;
+        }
+    }
+    let _ = tokio::signal::ctrl_c().await;
 }
 
 /// [`serve_on`] until `shutdown` completes (then the requests in flight finish, the
@@ -570,16 +598,35 @@ pub async fn serve_until(
         }
         _ => None,
     };
-    let app = app_with_viewer(config, context)?;
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let app = app_with_viewer(config, context, stop_rx)?;
     println!("listening on http://{local}");
     if let (Some(server), Some(address)) = (&foxglove, config_foxglove) {
         // On stderr: stdout's first line is the HTTP address, which scripts read.
         eprintln!("foxglove on ws://{}:{}", address.ip(), server.port());
     }
-    let served = axum::serve(listener, app)
-        .with_graceful_shutdown(shutdown)
-        .await
-        .map_err(|source| ServeError::Io { path: PathBuf::from(local.to_string()), source });
+    let (stopped_tx, stopped_rx) = tokio::sync::oneshot::channel::<()>();
+    let graceful = async move {
+        shutdown.await;
+        // The event streams end, then the requests in flight get SHUTDOWN_GRACE to finish.
+        let _ = stop_tx.send(true);
+        let _ = stopped_tx.send(());
+    };
+    let serving = axum::serve(listener, app.into_make_service_with_connect_info::<SocketAddr>())
+        .with_graceful_shutdown(graceful)
+        .into_future();
+    tokio::pin!(serving);
+    let served = tokio::select! {
+        result = &mut serving => result,
+        () = async {
+            let _ = stopped_rx.await;
+            tokio::time::sleep(SHUTDOWN_GRACE).await;
+        } => {
+            eprintln!("warning: requests still open {} s after the stop signal: closed", SHUTDOWN_GRACE.as_secs());
+            Ok(())
+        }
+    }
+    .map_err(|source| ServeError::Io { path: PathBuf::from(local.to_string()), source });
     if let Some(server) = foxglove {
         server.stop().wait().await;
     }

@@ -43,7 +43,7 @@ pub struct Client {
 }
 
 impl Client {
-    /// A client of `base` (`http://host:port`), with the bearer token for mutating calls.
+    /// A client of `base` (`http://host:port`), with the bearer token for every call.
     pub fn new(base: &str, token: Option<String>) -> Self {
         let agent: ureq::Agent = ureq::Agent::config_builder()
             .http_status_as_error(false)
@@ -79,17 +79,31 @@ impl Client {
         Ok(text)
     }
 
+    /// The bearer token, if any.
+    pub fn token(&self) -> Option<&str> {
+        self.token.as_deref()
+    }
+
+    /// `GET url`, with the token.
+    fn get_request(&self, url: &str) -> Result<ureq::http::Response<ureq::Body>, ureq::Error> {
+        let mut request = self.agent.get(url);
+        if let Some(token) = &self.token {
+            request = request.header("Authorization", format!("Bearer {token}"));
+        }
+        request.call()
+    }
+
     /// `GET path` as JSON.
     pub fn get(&self, path: &str) -> Result<serde_json::Value, ClientError> {
         let url = self.url(path);
-        let text = Self::finish(url.clone(), self.agent.get(&url).call())?;
+        let text = Self::finish(url.clone(), self.get_request(&url))?;
         serde_json::from_str(&text).map_err(|e| ClientError::Body { url, detail: e.to_string() })
     }
 
     /// `GET path` as text (a CSV or TUM trajectory).
     pub fn get_text(&self, path: &str) -> Result<String, ClientError> {
         let url = self.url(path);
-        Self::finish(url.clone(), self.agent.get(&url).call())
+        Self::finish(url.clone(), self.get_request(&url))
     }
 
     /// `POST path` with a streamed body of `content_type`.
@@ -314,6 +328,7 @@ pub struct LoadReport {
 /// runs (for instance a sequence being processed). Returns the figures and `during`'s value.
 pub fn load<T>(
     base: &str,
+    token: Option<&str>,
     clients: usize,
     subscribers: usize,
     interval: Duration,
@@ -326,10 +341,15 @@ pub fn load<T>(
     for _ in 0..subscribers {
         let (stop, events, connected) = (stop.clone(), events.clone(), connected.clone());
         let url = format!("{}/api/v1/events", base.trim_end_matches('/'));
+        let bearer = token.map(|t| format!("Bearer {t}"));
         // Detached: a subscriber blocks on its stream and ends with the process.
         std::thread::spawn(move || {
             let agent: ureq::Agent = ureq::Agent::config_builder().timeout_global(None).build().into();
-            let response = agent.get(&url).call();
+            let mut request = agent.get(&url);
+            if let Some(bearer) = &bearer {
+                request = request.header("Authorization", bearer);
+            }
+            let response = request.call();
             connected.wait();
             let Ok(response) = response else { return };
             let mut reader = std::io::BufReader::new(response.into_body().into_reader());
@@ -350,7 +370,7 @@ pub fn load<T>(
     let started = std::time::Instant::now();
     let pollers: Vec<_> = (0..clients)
         .map(|_| {
-            let (stop, client) = (stop.clone(), Client::new(base, None));
+            let (stop, client) = (stop.clone(), Client::new(base, token.map(str::to_owned)));
             std::thread::spawn(move || {
                 let (mut latencies, mut errors) = (Vec::new(), 0u64);
                 while !stop.load(Ordering::Relaxed) {

@@ -167,10 +167,14 @@ enum Heard {
 
 /// Follows `/events` on a thread of its own (detached: it blocks on the stream and ends with
 /// the process or the server).
-fn follow_events(url: String, out: mpsc::Sender<Heard>) {
+fn follow_events(url: String, token: Option<String>, out: mpsc::Sender<Heard>) {
     std::thread::spawn(move || {
         let agent: ureq::Agent = ureq::Agent::config_builder().timeout_global(None).build().into();
-        let Ok(response) = agent.get(&url).call() else { return };
+        let mut request = agent.get(&url);
+        if let Some(token) = &token {
+            request = request.header("Authorization", format!("Bearer {token}"));
+        }
+        let Ok(response) = request.call() else { return };
         if out.send(Heard::Connected).is_err() {
             return;
         }
@@ -237,7 +241,7 @@ pub fn replay(
     let sets = sequence.frame_sets();
     let (heard_tx, heard) = mpsc::channel();
     let url = format!("{}/api/v1/events", base.trim_end_matches('/'));
-    follow_events(url.clone(), heard_tx);
+    follow_events(url.clone(), client.token().map(str::to_owned), heard_tx);
     match heard.recv_timeout(Duration::from_secs(10)) {
         Ok(Heard::Connected) => {}
         _ => return Err(ReplayError::Events { url, reason: "no answer within 10 s".to_owned() }),

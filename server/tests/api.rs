@@ -258,11 +258,13 @@ fn oversized_bodies_are_refused() {
 }
 
 #[test]
-fn mutating_requests_need_the_token_and_open_binds_need_one() {
+fn requests_need_the_token_and_open_binds_need_one() {
     let dir = tempfile::tempdir().unwrap();
     let server = Server::start(&dir.path().join("data"), &["--token", "s3cret"]);
     let anonymous = server.client(None);
     assert_eq!(anonymous.get("/health").unwrap()["status"], "ok");
+    assert_eq!(status_of(anonymous.get("/robots")), 401);
+    assert_eq!(server.client(Some("s3cret")).get("/robots").unwrap().as_array().map(Vec::len), Some(0));
     assert_eq!(status_of(anonymous.post_stream("/sequences", "application/x-tar", &mut &b"x"[..])), 401);
     assert_eq!(
         status_of(server.client(Some("wrong")).post_stream("/sequences", "application/x-tar", &mut &b"x"[..])),
@@ -593,6 +595,134 @@ fn every_documented_endpoint_is_routed() {
     }
 }
 
+/// With a token, every endpoint of the table but `/health` and `/login` refuses a request
+/// with no credentials or a wrong token (401); the read-only token reads (GET) and is
+/// refused anything else (403); the full token passes. Wrong tokens past ten a minute from
+/// one address are answered 429, the right one included, and `/health` stays open.
+#[test]
+fn every_endpoint_needs_the_token_and_the_read_only_token_only_reads() {
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(&dir.path().join("data"), &["--token", "full-token", "--read-token", "read-token"]);
+    let agent: ureq::Agent = ureq::Agent::config_builder()
+        .http_status_as_error(false)
+        .timeout_global(Some(Duration::from_secs(20)))
+        .build()
+        .into();
+    let call = |method: &str, path: &str, token: Option<&str>| -> u16 {
+        let url = format!("{}/api/v1{}", server.url, path.replace("{id}", "x"));
+        let auth = token.map(|t| format!("Bearer {t}"));
+        let response = match method {
+            "get" => {
+                let mut request = agent.get(&url);
+                if let Some(auth) = &auth {
+                    request = request.header("Authorization", auth);
+                }
+                request.call()
+            }
+            other => {
+                let mut request = match other {
+                    "delete" => agent.delete(&url).force_send_body(),
+                    "put" => agent.put(&url),
+                    _ => agent.post(&url),
+                };
+                if let Some(auth) = &auth {
+                    request = request.header("Authorization", auth);
+                }
+                request.send("{}")
+            }
+        }
+        .unwrap();
+        // The event stream does not end: its status is enough.
+        response.status().as_u16()
+    };
+    let mut wrong_tokens = 0;
+    for endpoint in ispace::api::ENDPOINTS {
+        let (method, path) = (endpoint.method, endpoint.path);
+        if path == "/health" || path == "/login" {
+            assert_ne!(call(method, path, None), 401, "{method} {path} is open");
+            continue;
+        }
+        assert_eq!(call(method, path, None), 401, "{method} {path} without a token");
+        if wrong_tokens < 8 {
+            assert_eq!(call(method, path, Some("full-tokeN")), 401, "{method} {path} with a wrong token");
+            wrong_tokens += 1;
+        }
+        let read = call(method, path, Some("read-token"));
+        if method == "get" {
+            assert!(![401, 403].contains(&read), "{method} {path} with the read-only token: {read}");
+        } else {
+            assert_eq!(read, 403, "{method} {path} with the read-only token");
+        }
+        let full = call(method, path, Some("full-token"));
+        assert!(![401, 403].contains(&full), "{method} {path} with the token: {full}");
+    }
+    // The login gives the page a session cookie of the token's role.
+    let login = agent.post(&format!("{}/api/v1/login", server.url)).send(r#"{"token": "read-token"}"#).unwrap();
+    assert_eq!(login.status().as_u16(), 200);
+    let cookie = login.headers().get("set-cookie").unwrap().to_str().unwrap().to_owned();
+    assert!(cookie.contains("HttpOnly") && cookie.contains("SameSite=Strict"), "{cookie}");
+    let session = cookie.split(';').next().unwrap().to_owned();
+    let with_cookie = |method: &str| {
+        let url = format!("{}/api/v1/robots", server.url);
+        let response = match method {
+            "get" => agent.get(&url).header("Cookie", &session).call(),
+            _ => agent.post(&format!("{}/api/v1/framesets", server.url)).header("Cookie", &session).send("{}"),
+        };
+        response.unwrap().status().as_u16()
+    };
+    assert_eq!(with_cookie("get"), 200);
+    assert_eq!(with_cookie("post"), 403, "a read-only session cannot post");
+    // Past ten refused tokens a minute, the address is answered 429, the right token too.
+    for _ in wrong_tokens..10 {
+        assert_eq!(call("get", "/robots", Some("guess")), 401);
+    }
+    assert_eq!(call("get", "/robots", Some("guess")), 429);
+    assert_eq!(call("get", "/robots", Some("full-token")), 429);
+    assert_eq!(call("get", "/health", None), 200);
+}
+
+/// SIGTERM (what systemd and Docker send) while a job runs and a subscriber follows the
+/// events: the server ends the event stream, stops within seconds with status 0, and the
+/// next start finishes the interrupted job with the earlier results intact.
+#[test]
+fn sigterm_during_a_job_stops_cleanly_and_the_restart_finishes_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let short = fixture(&dir.path().join("a"), 14);
+    let long = fixture(&dir.path().join("b"), 40);
+    let (first_id, second_id);
+    {
+        let mut server = Server::start(&data, &["--token", "t"]);
+        let client = server.client(Some("t"));
+        first_id = client.post_sequence(&short, &|_| {}).unwrap()["id"].as_str().unwrap().to_owned();
+        wait_for(&client, &first_id, &|j| j["state"] == "done");
+        // A subscriber that never leaves by itself.
+        let events = ureq::Agent::config_builder()
+            .timeout_global(None)
+            .build()
+            .new_agent()
+            .get(&format!("{}/api/v1/events", server.url))
+            .header("Authorization", "Bearer t")
+            .call()
+            .unwrap();
+        second_id = client.post_sequence(&long, &|_| {}).unwrap()["id"].as_str().unwrap().to_owned();
+        wait_for(&client, &second_id, &|j| j["state"] == "running" && j["frames_done"].as_u64().unwrap() >= 3);
+        let started = Instant::now();
+        let status = server.signal("TERM");
+        assert!(status.success(), "{status:?}");
+        assert!(started.elapsed() < Duration::from_secs(15), "stopped after {:?}", started.elapsed());
+        // The stream was ended by the server, not cut: reading it reaches its end.
+        let mut rest = String::new();
+        let _ = std::io::Read::read_to_string(&mut events.into_body().into_reader(), &mut rest);
+    }
+    let server = Server::start(&data, &["--token", "t"]);
+    let client = server.client(Some("t"));
+    wait_for(&client, &second_id, &|j| j["state"] == "done");
+    assert_eq!(client.get(&format!("/sequences/{first_id}")).unwrap()["state"], "done");
+    let trajectory = client.get(&format!("/sequences/{second_id}/trajectory")).unwrap();
+    assert_eq!(trajectory["frames"].as_array().unwrap().len(), 40);
+}
+
 #[test]
 fn a_camera_is_calibrated_from_landmarks_over_http() {
     let dir = tempfile::tempdir().unwrap();
@@ -747,7 +877,7 @@ fn the_post_command_uploads_follows_the_job_and_prints_the_errors() {
         .unwrap();
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(!output.status.success() && stderr.contains("camera_name") && stderr.contains("cam0"), "{stderr}");
-    assert_eq!(server.client(None).get("/sequences").unwrap().as_array().unwrap().len(), 1);
+    assert_eq!(server.client(Some("t0k")).get("/sequences").unwrap().as_array().unwrap().len(), 1);
 }
 
 /// A recording whose robot is there from the start, posted with a clip of the empty room in

@@ -208,3 +208,46 @@ async fn the_page_says_when_the_server_is_gone() {
     .await;
     page.close().await.unwrap();
 }
+
+/// A server with a token: the page asks for it, refuses a wrong one, and after the login
+/// (an HttpOnly session cookie, which the page's script cannot read) follows the events.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_page_logs_in_to_a_server_with_a_token() {
+    let Some(driver) = chromedriver() else { return };
+    let dir = tempfile::tempdir().unwrap();
+    let server = Server::start(&dir.path().join("data"), &["--token", "s3cret-token"]);
+    let (_driver, page) = browser(&driver).await;
+    page.goto(&format!("{}/", server.url)).await.unwrap();
+    wait_for(&page, "the login form", "!document.getElementById('login').hidden", Duration::from_secs(20)).await;
+    let submit = |token: &'static str| {
+        let page = page.clone();
+        async move {
+            page.execute(
+                "document.getElementById('login-token').value = arguments[0];\
+                 document.querySelector('#login button').click();",
+                vec![serde_json::json!(token)],
+            )
+            .await
+            .unwrap();
+        }
+    };
+    submit("wrong").await;
+    wait_for(
+        &page,
+        "the refusal",
+        "document.getElementById('login-error').textContent.includes('not this server')",
+        Duration::from_secs(10),
+    )
+    .await;
+    submit("s3cret-token").await;
+    wait_for(
+        &page,
+        "the connection after the login",
+        "document.getElementById('connection').textContent === 'connected'",
+        Duration::from_secs(20),
+    )
+    .await;
+    let cookie_visible = page.execute("return document.cookie.includes('ispace_session');", vec![]).await.unwrap();
+    assert_eq!(cookie_visible, serde_json::Value::Bool(false), "the session cookie is HttpOnly");
+    page.close().await.unwrap();
+}

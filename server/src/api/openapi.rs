@@ -20,6 +20,27 @@ pub struct Endpoint {
 /// checks each is routed).
 pub const ENDPOINTS: &[Endpoint] = &[
     Endpoint { method: "get", path: "/health", summary: "Liveness and pending jobs", body: None, responses: &[200] },
+    Endpoint {
+        method: "post",
+        path: "/login",
+        summary: "A session cookie (HttpOnly) of a token's role, for the page and its event stream",
+        body: Some("application/json"),
+        responses: &[200, 400, 401, 429],
+    },
+    Endpoint {
+        method: "post",
+        path: "/cameras/{id}/calibrate",
+        summary: "A camera's pose from landmarks with known world positions",
+        body: Some("application/json"),
+        responses: &[200, 400, 404, 422],
+    },
+    Endpoint {
+        method: "get",
+        path: "/cameras/{id}/latest.jpg",
+        summary: "A camera's latest live frame with the robots' regions drawn",
+        body: None,
+        responses: &[200, 404],
+    },
     Endpoint { method: "get", path: "/cameras", summary: "The camera array", body: None, responses: &[200, 404] },
     Endpoint {
         method: "put",

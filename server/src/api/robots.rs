@@ -119,8 +119,12 @@ pub(super) async fn get_robot_trajectory(
 pub(super) async fn events(
     State(state): State<Arc<AppState>>,
 ) -> Sse<impl futures_util::Stream<Item = Result<Event, std::convert::Infallible>>> {
-    let stream =
-        tokio_stream::wrappers::BroadcastStream::new(state.events.subscribe()).filter_map(|event| async move {
+    let mut stopping = state.stopping.clone();
+    let stopped = async move {
+        let _ = stopping.wait_for(|stopping| *stopping).await;
+    };
+    let stream = tokio_stream::wrappers::BroadcastStream::new(state.events.subscribe()).take_until(stopped).filter_map(
+        |event| async move {
             // A subscriber that falls behind skips what it missed rather than stalling the rest.
             let event = event.ok()?;
             let kind = match &event {
@@ -130,6 +134,7 @@ pub(super) async fn events(
                 ServerEvent::Manipulator { .. } => "manipulator",
             };
             Event::default().event(kind).json_data(&event).ok().map(Ok)
-        });
+        },
+    );
     Sse::new(stream).keep_alive(KeepAlive::default())
 }

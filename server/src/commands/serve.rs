@@ -39,9 +39,13 @@ pub(crate) struct ServeArgs {
     /// Data directory (database, uploads, sequences).
     #[arg(long, default_value = "ispace-data")]
     data: PathBuf,
-    /// Bearer token required by every mutating request.
+    /// Token every request but /health and the page's files needs (Authorization: Bearer,
+    /// or the page's login).
     #[arg(long, env = "ISPACE_TOKEN", hide_env_values = true)]
     token: Option<String>,
+    /// A second token that may only read (GET): for dashboards and viewers.
+    #[arg(long, env = "ISPACE_READ_TOKEN", hide_env_values = true)]
+    read_token: Option<String>,
     /// Largest sequence upload (MiB).
     #[arg(long, default_value_t = 4096)]
     max_sequence_mib: u64,
@@ -212,6 +216,10 @@ pub(crate) fn demo(args: DemoArgs) -> Result<()> {
 pub(crate) fn serve(args: ServeArgs) -> Result<()> {
     let mut config = ispace::api::ServerConfig::new(args.data);
     config.token = args.token.filter(|t| !t.is_empty());
+    config.read_token = args.read_token.filter(|t| !t.is_empty());
+    if config.read_token.is_some() && config.read_token == config.token {
+        bail!("--read-token must differ from --token");
+    }
     config.sequence_limit_bytes = args.max_sequence_mib << 20;
     config.body_limit_bytes = args.max_body_mib << 20;
     config.sync_deadline = args.sync_deadline_ms.map(std::time::Duration::from_millis);
@@ -261,6 +269,7 @@ pub(crate) fn load(args: LoadArgs) -> Result<()> {
     println!("sequence alone: {quiet:.2} s");
     let (report, loaded) = ispace::client::load(
         &args.server,
+        args.token.as_deref(),
         args.clients,
         args.subscribers,
         Duration::from_millis(args.interval_ms),

@@ -40,14 +40,20 @@ impl Server {
 
     /// SIGINT (Ctrl-C), and wait up to 30 s for it to stop on its own.
     pub fn interrupt(&mut self) -> std::process::ExitStatus {
+        self.signal("INT")
+    }
+
+    /// Sends signal `name` (`INT`, `TERM`), and waits up to 30 s for it to stop on its own.
+    #[allow(dead_code)] // not every test binary sends SIGTERM
+    pub fn signal(&mut self, name: &str) -> std::process::ExitStatus {
         let pid = self.child.id().to_string();
-        assert!(Command::new("kill").args(["-INT", &pid]).status().unwrap().success());
+        assert!(Command::new("kill").args([&format!("-{name}"), &pid]).status().unwrap().success());
         let started = std::time::Instant::now();
         loop {
             if let Some(status) = self.child.try_wait().unwrap() {
                 return status;
             }
-            assert!(started.elapsed() < std::time::Duration::from_secs(30), "the server did not stop on SIGINT");
+            assert!(started.elapsed() < std::time::Duration::from_secs(30), "the server did not stop on SIG{name}");
             std::thread::sleep(std::time::Duration::from_millis(50));
         }
     }
