@@ -484,7 +484,7 @@ fn static_file(content_type: &'static str, body: &'static str) -> Response {
 
 /// Credentials (see [`access`]), and the time limit on ordinary requests.
 async fn guard(State(state): State<Arc<AppState>>, request: Request, next: Next) -> Response {
-    if let access::Verdict::Refused(problem) = access::check(&state, &request) {
+    if let Err(problem) = access::check(&state, &request) {
         discard_rest(&mut request.into_body().into_data_stream()).await;
         return closing(problem);
     }
@@ -599,18 +599,17 @@ pub async fn serve_until(
         _ => None,
     };
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let mut stopped = stop_rx.clone();
     let app = app_with_viewer(config, context, stop_rx)?;
     println!("listening on http://{local}");
     if let (Some(server), Some(address)) = (&foxglove, config_foxglove) {
         // On stderr: stdout's first line is the HTTP address, which scripts read.
         eprintln!("foxglove on ws://{}:{}", address.ip(), server.port());
     }
-    let (stopped_tx, stopped_rx) = tokio::sync::oneshot::channel::<()>();
     let graceful = async move {
         shutdown.await;
         // The event streams end, then the requests in flight get SHUTDOWN_GRACE to finish.
         let _ = stop_tx.send(true);
-        let _ = stopped_tx.send(());
     };
     let serving = axum::serve(listener, app.into_make_service_with_connect_info::<SocketAddr>())
         .with_graceful_shutdown(graceful)
@@ -619,7 +618,7 @@ pub async fn serve_until(
     let served = tokio::select! {
         result = &mut serving => result,
         () = async {
-            let _ = stopped_rx.await;
+            let _ = stopped.wait_for(|stopping| *stopping).await;
             tokio::time::sleep(SHUTDOWN_GRACE).await;
         } => {
             eprintln!("warning: requests still open {} s after the stop signal: closed", SHUTDOWN_GRACE.as_secs());

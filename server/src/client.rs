@@ -42,6 +42,14 @@ pub struct Client {
     agent: ureq::Agent,
 }
 
+/// `request` with `Authorization: Bearer TOKEN` when there is a token.
+pub fn with_token<B>(request: ureq::RequestBuilder<B>, token: Option<&str>) -> ureq::RequestBuilder<B> {
+    match token {
+        Some(token) => request.header("Authorization", format!("Bearer {token}")),
+        None => request,
+    }
+}
+
 impl Client {
     /// A client of `base` (`http://host:port`), with the bearer token for every call.
     pub fn new(base: &str, token: Option<String>) -> Self {
@@ -86,11 +94,7 @@ impl Client {
 
     /// `GET url`, with the token.
     fn get_request(&self, url: &str) -> Result<ureq::http::Response<ureq::Body>, ureq::Error> {
-        let mut request = self.agent.get(url);
-        if let Some(token) = &self.token {
-            request = request.header("Authorization", format!("Bearer {token}"));
-        }
-        request.call()
+        with_token(self.agent.get(url), self.token.as_deref()).call()
     }
 
     /// `GET path` as JSON.
@@ -114,10 +118,7 @@ impl Client {
         body: &mut dyn Read,
     ) -> Result<serde_json::Value, ClientError> {
         let url = self.url(path);
-        let mut request = self.agent.post(&url).header("Content-Type", content_type);
-        if let Some(token) = &self.token {
-            request = request.header("Authorization", format!("Bearer {token}"));
-        }
+        let request = with_token(self.agent.post(&url).header("Content-Type", content_type), self.token.as_deref());
         let text = Self::finish(url.clone(), request.send(ureq::SendBody::from_reader(body)))?;
         serde_json::from_str(&text).map_err(|e| ClientError::Body { url, detail: e.to_string() })
     }
@@ -125,10 +126,8 @@ impl Client {
     /// `PUT path` with a JSON body.
     pub fn put_json(&self, path: &str, body: &serde_json::Value) -> Result<serde_json::Value, ClientError> {
         let url = self.url(path);
-        let mut request = self.agent.put(&url).header("Content-Type", "application/json");
-        if let Some(token) = &self.token {
-            request = request.header("Authorization", format!("Bearer {token}"));
-        }
+        let request =
+            with_token(self.agent.put(&url).header("Content-Type", "application/json"), self.token.as_deref());
         let text = Self::finish(url.clone(), request.send(body.to_string()))?;
         serde_json::from_str(&text).map_err(|e| ClientError::Body { url, detail: e.to_string() })
     }
@@ -141,10 +140,7 @@ impl Client {
     /// Posts a body of the given content type (an image, say).
     pub fn post_bytes(&self, path: &str, content_type: &str, body: &[u8]) -> Result<serde_json::Value, ClientError> {
         let url = self.url(path);
-        let mut request = self.agent.post(&url).header("Content-Type", content_type);
-        if let Some(token) = &self.token {
-            request = request.header("Authorization", format!("Bearer {token}"));
-        }
+        let request = with_token(self.agent.post(&url).header("Content-Type", content_type), self.token.as_deref());
         let text = Self::finish(url.clone(), request.send(body))?;
         serde_json::from_str(&text).map_err(|e| ClientError::Body { url, detail: e.to_string() })
     }
@@ -341,15 +337,11 @@ pub fn load<T>(
     for _ in 0..subscribers {
         let (stop, events, connected) = (stop.clone(), events.clone(), connected.clone());
         let url = format!("{}/api/v1/events", base.trim_end_matches('/'));
-        let bearer = token.map(|t| format!("Bearer {t}"));
+        let token = token.map(str::to_owned);
         // Detached: a subscriber blocks on its stream and ends with the process.
         std::thread::spawn(move || {
             let agent: ureq::Agent = ureq::Agent::config_builder().timeout_global(None).build().into();
-            let mut request = agent.get(&url);
-            if let Some(bearer) = &bearer {
-                request = request.header("Authorization", bearer);
-            }
-            let response = request.call();
+            let response = with_token(agent.get(&url), token.as_deref()).call();
             connected.wait();
             let Ok(response) = response else { return };
             let mut reader = std::io::BufReader::new(response.into_body().into_reader());

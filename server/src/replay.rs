@@ -170,11 +170,7 @@ enum Heard {
 fn follow_events(url: String, token: Option<String>, out: mpsc::Sender<Heard>) {
     std::thread::spawn(move || {
         let agent: ureq::Agent = ureq::Agent::config_builder().timeout_global(None).build().into();
-        let mut request = agent.get(&url);
-        if let Some(token) = &token {
-            request = request.header("Authorization", format!("Bearer {token}"));
-        }
-        let Ok(response) = request.call() else { return };
+        let Ok(response) = crate::client::with_token(agent.get(&url), token.as_deref()).call() else { return };
         if out.send(Heard::Connected).is_err() {
             return;
         }

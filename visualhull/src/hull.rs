@@ -66,6 +66,11 @@ impl Default for HullParams {
 }
 
 impl HullParams {
+    /// The views a floor point needs to be in the grid, with `cameras` cameras.
+    fn coverage_views(&self, cameras: usize) -> usize {
+        self.min_views.min(cameras).max(1)
+    }
+
     fn allowed_misses(&self, views: usize) -> usize {
         usize::from(views >= self.tolerate_miss_from)
     }
@@ -104,7 +109,7 @@ impl GridSpec {
         let height = centres.iter().map(|c| c.z).fold(0.0f64, f64::max);
         let reach = (hi - lo).norm().max(height * 5.7).max(1.0);
         let (lo, hi) = (lo - Vector3::repeat(reach).xy(), hi + Vector3::repeat(reach).xy());
-        let needed = params.min_views.min(cameras.len()).max(1);
+        let needed = params.coverage_views(cameras.len());
         let steps_x = ((hi.x - lo.x) / COVERAGE_STEP_M).ceil() as usize;
         let steps_y = ((hi.y - lo.y) / COVERAGE_STEP_M).ceil() as usize;
         // Per row: the bounds of the floor seen by enough cameras, and of the part of it
@@ -247,7 +252,7 @@ fn carved_columns(cameras: &CameraArray, spec: &GridSpec, params: &HullParams) -
     let [bx, by, _] = spec.blocks;
     let block_m = spec.cell_m * BLOCK as f64;
     let centres: Vec<Point3<f64>> = cameras.cameras().iter().map(Camera::centre_in_world).collect();
-    let needed = params.min_views.min(cameras.len()).max(1);
+    let needed = params.coverage_views(cameras.len());
     // Coverage of the columns' corners, (bx + 1) x (by + 1).
     let corners: Vec<FloorCoverage> = (0..(bx + 1) * (by + 1))
         .into_par_iter()
@@ -264,10 +269,7 @@ fn carved_columns(cameras: &CameraArray, spec: &GridSpec, params: &HullParams) -
         return vec![true; bx * by];
     };
     let covered = |x: usize, y: usize| {
-        [(0, 0), (1, 0), (0, 1), (1, 1)].iter().any(|(dx, dy)| {
-            let c = corners[(y + dy) * (bx + 1) + x + dx];
-            c == wanted || c == FloorCoverage::Pinned
-        })
+        [(0, 0), (1, 0), (0, 1), (1, 1)].iter().any(|(dx, dy)| corners[(y + dy) * (bx + 1) + x + dx] == wanted)
     };
     (0..bx * by)
         .map(|c| {
@@ -421,7 +423,7 @@ impl VoxelTables {
         // carves every voxel away). A super-block's rectangle holds its blocks', so a
         // super-block that fails holds no block that passes.
         let viable = |rects: &[Vec<BlockRect>], b: usize| {
-            let (mut possible, mut certain_misses) = (0, 0);
+            let mut possible = 0;
             for (c, integral) in integrals.iter().enumerate() {
                 let Some(integral) = integral else { continue };
                 let rect = rects[c][b];
@@ -431,12 +433,12 @@ impl VoxelTables {
                 if integral.sum(rect.grown(band as u16, integral)) > 0 {
                     possible += 1;
                 } else if rect.whole {
-                    certain_misses += 1;
+                    return false; // this camera carves every voxel of it away
                 }
                 // A partly visible block without foreground in view: its visible voxels
                 // miss this camera, the others are not seen by it; neither counts here.
             }
-            possible >= needed && certain_misses == 0
+            possible >= needed
         };
         let [bx, by, bz] = self.spec.blocks;
         let supers = super_dims(self.spec.blocks);
@@ -564,7 +566,7 @@ fn camera_block_rects(camera: &Camera, rays: &[[f32; 2]], spec: &GridSpec, colum
     let half_block = 0.5 * block_m;
     let r = camera.resolution();
     let (max_x, max_y) = (f64::from(r.width - 1), f64::from(r.height - 1));
-    let seen: Vec<(usize, Vec<BlockRect>)> = (0..supers.iter().product::<usize>())
+    let seen: Vec<Vec<(usize, BlockRect)>> = (0..supers.iter().product::<usize>())
         .into_par_iter()
         .filter_map(|sb| {
             let (sx, sy, sz) = (sb % supers[0], (sb / supers[0]) % supers[1], sb / (supers[0] * supers[1]));
@@ -590,8 +592,9 @@ fn camera_block_rects(camera: &Camera, rays: &[[f32; 2]], spec: &GridSpec, colum
             let rects = (0..len.iter().product::<usize>())
                 .map(|k| {
                     let (x, y, z) = (k % len[0], (k / len[0]) % len[1], k / (len[0] * len[1]));
+                    let block = ((first[2] + z) * by + first[1] + y) * bx + first[0] + x;
                     if !columns[(first[1] + y) * bx + first[0] + x] {
-                        return UNSEEN_RECT;
+                        return (block, UNSEEN_RECT);
                     }
                     let (mut lo, mut hi) = ((f64::INFINITY, f64::INFINITY), (f64::NEG_INFINITY, f64::NEG_INFINITY));
                     let (mut whole, mut behind) = (true, false);
@@ -607,7 +610,7 @@ fn camera_block_rects(camera: &Camera, rays: &[[f32; 2]], spec: &GridSpec, colum
                         }
                     }
                     let off_image = hi.0 + 1.0 < 0.0 || hi.1 + 1.0 < 0.0 || lo.0 - 1.0 > max_x || lo.1 - 1.0 > max_y;
-                    if behind {
+                    let rect = if behind {
                         // Part of the block is behind the camera: no safe rectangle; its
                         // voxels are decided one by one.
                         BlockRect { x0: 0, y0: 0, x1: max_x as u16, y1: max_y as u16, whole: false }
@@ -622,21 +625,16 @@ fn camera_block_rects(camera: &Camera, rays: &[[f32; 2]], spec: &GridSpec, colum
                             y1: clamp((hi.1 + 1.0).ceil(), max_y),
                             whole,
                         }
-                    }
+                    };
+                    (block, rect)
                 })
                 .collect();
-            Some((sb, rects))
+            Some(rects)
         })
         .collect();
     let mut rects = vec![UNSEEN_RECT; bx * by * bz];
-    for (sb, block_rects) in seen {
-        let (sx, sy, sz) = (sb % supers[0], (sb / supers[0]) % supers[1], sb / (supers[0] * supers[1]));
-        let first = [sx * SUPER, sy * SUPER, sz * SUPER];
-        let len = [SUPER.min(bx - first[0]), SUPER.min(by - first[1]), SUPER.min(bz - first[2])];
-        for (k, rect) in block_rects.into_iter().enumerate() {
-            let (x, y, z) = (k % len[0], (k / len[0]) % len[1], k / (len[0] * len[1]));
-            rects[((first[2] + z) * by + first[1] + y) * bx + first[0] + x] = rect;
-        }
+    for (block, rect) in seen.into_iter().flatten() {
+        rects[block] = rect;
     }
     rects
 }

@@ -1,7 +1,7 @@
 //! Who may call what. With a token configured every endpoint but `/health`, `/login` and
 //! the page's static files needs a credential: the full token (`Authorization: Bearer`), the
 //! read-only token (GET and HEAD only), or the session cookie `POST /login` sets for the page
-//! and its `EventSource`. Tokens are compared in constant time; failed attempts are logged
+//! and its `EventSource`. Tokens are compared in constant time; refused tokens are logged
 //! and, past [`MAX_FAILURES`] a minute from one address, answered 429 until the minute is out.
 
 use super::*;
@@ -113,24 +113,17 @@ fn public(path: &str) -> bool {
     matches!(path, "/" | "/app.js" | "/style.css" | "/api/v1/health" | "/api/v1/login")
 }
 
-/// What the guard decided.
-pub(super) enum Verdict {
-    /// Go on.
-    Allowed,
-    /// Answer this instead.
-    Refused(Problem),
-}
-
-/// Checks a request's credentials against the configured tokens.
-pub(super) fn check(state: &AppState, request: &Request) -> Verdict {
+/// Checks a request's credentials against the configured tokens: `Err` is the answer to
+/// give instead.
+pub(super) fn check(state: &AppState, request: &Request) -> Result<(), Problem> {
     let config = &state.config;
     let path = request.uri().path();
     if (config.token.is_none() && config.read_token.is_none()) || public(path) {
-        return Verdict::Allowed;
+        return Ok(());
     }
     let address = client_address(request.extensions());
     if state.access.blocked(address) {
-        return Verdict::Refused(Problem::new(
+        return Err(Problem::new(
             StatusCode::TOO_MANY_REQUESTS,
             "too many refused credentials from this address: try again in a minute",
         ));
@@ -140,25 +133,32 @@ pub(super) fn check(state: &AppState, request: &Request) -> Verdict {
         .get(header::AUTHORIZATION)
         .and_then(|v| v.to_str().ok())
         .and_then(|v| v.strip_prefix("Bearer "));
-    let role = match (bearer, session_cookie(request)) {
-        (Some(token), _) => Access::role_of_token(config, token),
-        (None, Some(session)) => state.access.role_of_session(session),
-        (None, None) => {
-            return Verdict::Refused(Problem::new(
-                StatusCode::UNAUTHORIZED,
-                "this server needs a token: Authorization: Bearer TOKEN, or log in on the page",
-            ));
+    match (bearer, session_cookie(request)) {
+        (Some(token), _) => {
+            let role = Access::role_of_token(config, token);
+            if role.is_none() {
+                // Only a presented token counts as a guess: a session id is 256 random bits,
+                // and a page whose session ran out must not lock its address out.
+                state.access.failed(address, path);
+            }
+            allowed(role, request.method())
         }
-    };
+        (None, Some(session)) => allowed(state.access.role_of_session(session), request.method()),
+        (None, None) => Err(Problem::new(
+            StatusCode::UNAUTHORIZED,
+            "this server needs a token: Authorization: Bearer TOKEN, or log in on the page",
+        )),
+    }
+}
+
+/// What a credential of `role` (`None`: not this server's) may do with `method`.
+fn allowed(role: Option<Role>, method: &Method) -> Result<(), Problem> {
     match role {
-        None => {
-            state.access.failed(address, path);
-            Verdict::Refused(Problem::new(StatusCode::UNAUTHORIZED, "the token or session is not this server's"))
+        None => Err(Problem::new(StatusCode::UNAUTHORIZED, "the token or session is not this server's")),
+        Some(Role::Read) if !matches!(*method, Method::GET | Method::HEAD) => {
+            Err(Problem::new(StatusCode::FORBIDDEN, "the read-only token cannot change anything"))
         }
-        Some(Role::Read) if !matches!(*request.method(), Method::GET | Method::HEAD) => {
-            Verdict::Refused(Problem::new(StatusCode::FORBIDDEN, "the read-only token cannot change anything"))
-        }
-        Some(_) => Verdict::Allowed,
+        Some(_) => Ok(()),
     }
 }
 

@@ -60,7 +60,7 @@ struct PipelineFigures {
     greedy_ms: f64,
     tracking_ms: f64,
     /// The voxel grid and its tables.
-    grid: Option<String>,
+    grid: String,
     /// Peak resident memory (MB), where the system tells.
     peak_mb: Option<f64>,
     truth_robot_frames: Option<usize>,
@@ -158,7 +158,7 @@ fn bench_locate(sequence_dir: &Path, args: &BenchArgs, strict: bool) -> Result<(
         pyramids_ms: mean(&|t| t.1.pyramids),
         greedy_ms: mean(&|t| t.1.greedy),
         tracking_ms: mean(&|t| t.1.tracking),
-        grid: Some(run.grid.clone()),
+        grid: run.grid.clone(),
         peak_mb: peak_resident_mb(),
         truth_robot_frames: scores.map(|s| s.truth_count),
         rmse_xy_mm: scores.and_then(|s| s.rmse_xy_m()).map(|m| m * 1e3),
@@ -180,9 +180,7 @@ fn bench_locate(sequence_dir: &Path, args: &BenchArgs, strict: bool) -> Result<(
         std::thread::available_parallelism().map_or(1, |p| p.get())
     );
     println!("set-up (training + voxel tables): {:.2} s", f.setup_s);
-    if let Some(grid) = &f.grid {
-        println!("voxel grid: {grid}");
-    }
+    println!("voxel grid: {}", f.grid);
     println!(
         "per frame-set, mean wall time of each stage (ms; a frame-set's greedy loop and tracking run beside a later one's decoding, hull stage and pyramids): decode {:.1}, hull stage {:.1}, pyramids {:.1}, greedy {:.1}, tracking {:.1}",
         f.decode_ms, f.hull_ms, f.pyramids_ms, f.greedy_ms, f.tracking_ms
@@ -220,17 +218,17 @@ fn scaling(args: &BenchArgs) -> Result<()> {
     if args.cameras.is_empty() || args.cameras.iter().any(|&n| n == 0 || n > 64) {
         bail!("--cameras: counts from 1 to 64");
     }
-    let (root, temporary) = match &args.fixtures {
-        Some(dir) => (dir.clone(), false),
-        None => (std::env::temp_dir().join(format!("ispace-scaling-{}", std::process::id())), true),
-    };
-    std::fs::create_dir_all(&root).with_context(|| format!("creating {}", root.display()))?;
-    let result = scaling_in(args, &presets, &root);
-    if temporary {
-        // Gigabytes of frames: removed whatever the outcome.
-        let _ = std::fs::remove_dir_all(&root);
+    match &args.fixtures {
+        Some(dir) => {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+            scaling_in(args, &presets, dir)
+        }
+        None => {
+            // Gigabytes of frames: removed whatever the outcome, when `dir` is dropped.
+            let dir = tempfile::Builder::new().prefix("ispace-scaling-").tempdir()?;
+            scaling_in(args, &presets, dir.path())
+        }
     }
-    result
 }
 
 fn scaling_in(args: &BenchArgs, presets: &[(usize, Preset)], root: &Path) -> Result<()> {
