@@ -39,6 +39,7 @@ mod access;
 mod cameras;
 mod live;
 mod manipulators;
+mod metrics;
 mod openapi;
 mod robots;
 mod sequences;
@@ -224,6 +225,8 @@ pub struct AppState {
     viewer_joints: Option<crate::viewer::JointChannels>,
     /// Page sessions and refused attempts.
     access: access::Access,
+    /// The figures `/metrics` serves.
+    metrics: metrics::Metrics,
     /// True once the server stops.
     stopping: tokio::sync::watch::Receiver<bool>,
 }
@@ -405,6 +408,7 @@ fn app_with_viewer(
         viewer_context,
         viewer: RwLock::new(None),
         access: access::Access::default(),
+        metrics: metrics::Metrics::default(),
         stopping,
     });
     for id in pending {
@@ -471,9 +475,12 @@ fn router(state: Arc<AppState>) -> Router {
             "/style.css",
             get(|| async { static_file("text/css; charset=utf-8", include_str!("../../web/style.css")) }),
         )
+        .route("/metrics", get(metrics::get_metrics))
         .nest("/api/v1", api)
+        .route_layer(axum::middleware::from_fn(metrics::tag_route))
         .layer(DefaultBodyLimit::max(limit))
         .layer(axum::middleware::from_fn_with_state(Arc::clone(&state), guard))
+        .layer(axum::middleware::from_fn_with_state(Arc::clone(&state), metrics::count_requests))
         .with_state(state)
 }
 
@@ -577,9 +584,7 @@ pub async fn serve_until(
                     source: std::io::Error::other(e.to_string()),
                 })?;
             if !address.ip().is_loopback() {
-                eprintln!(
-                    "warning: the Foxglove server on {address} has no access control: anyone who reaches it sees the cameras"
-                );
+                tracing::warn!(%address, "the Foxglove server has no access control: anyone who reaches it sees the cameras");
             }
             Some(server)
         }
@@ -593,15 +598,17 @@ pub async fn serve_until(
                 .mcap_writer()
                 .create_new_buffered_file(&path)
                 .map_err(|e| ServeError::Io { path: path.clone(), source: std::io::Error::other(e.to_string()) })?;
-            eprintln!("recording the live channels to {}", path.display());
+            tracing::info!(path = %path.display(), "recording the live channels");
             Some((path, writer))
         }
         _ => None,
     };
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let mut stopped = stop_rx.clone();
+    let data_dir = config.data_dir.clone();
     let app = app_with_viewer(config, context, stop_rx)?;
     println!("listening on http://{local}");
+    tracing::info!(address = %local, data = %data_dir.display(), "listening");
     if let (Some(server), Some(address)) = (&foxglove, config_foxglove) {
         // On stderr: stdout's first line is the HTTP address, which scripts read.
         eprintln!("foxglove on ws://{}:{}", address.ip(), server.port());
@@ -621,7 +628,7 @@ pub async fn serve_until(
             let _ = stopped.wait_for(|stopping| *stopping).await;
             tokio::time::sleep(SHUTDOWN_GRACE).await;
         } => {
-            eprintln!("warning: requests still open {} s after the stop signal: closed", SHUTDOWN_GRACE.as_secs());
+            tracing::warn!("requests still open {} s after the stop signal: closed", SHUTDOWN_GRACE.as_secs());
             Ok(())
         }
     }
@@ -632,7 +639,7 @@ pub async fn serve_until(
     if let Some((path, writer)) = recording
         && let Err(e) = writer.close()
     {
-        eprintln!("warning: {}: {e}", path.display());
+        tracing::warn!(path = %path.display(), "closing the recording: {e}");
     }
     served
 }

@@ -426,7 +426,7 @@ fn reconnecting(feed: &CameraFeed<'_>, session: fn(&CameraFeed<'_>) -> Result<bo
                 if posted > before {
                     backoff = FIRST_BACKOFF;
                 }
-                eprintln!("{id}: {url}: {error}; reopening in {:.1} s", backoff.as_secs_f64());
+                tracing::warn!("{id}: {url}: {error}; reopening in {:.1} s", backoff.as_secs_f64());
                 if let Ok(mut s) = stats.lock() {
                     s.reconnects += 1;
                     s.last_error = Some(error);

@@ -24,17 +24,21 @@
 //! - [`viewer`]: the space on Foxglove's channels (`serve --foxglove`, MCAP recordings);
 //! - [`lenient`]: JSON written by others, read with its unknown fields ignored and named
 //!   (refused in strict mode);
+//! - [`config`]: `ispace serve`'s settings (flags, `ISPACE_*` variables, a TOML file);
+//! - [`logging`]: the log subscriber (`RUST_LOG`, human or JSON lines);
 //! - the command line (`src/main.rs`).
 
 pub mod api;
 pub mod archive;
 pub mod calibrate;
 pub mod client;
+pub mod config;
 pub mod demo;
 pub mod feed;
 pub mod fixture;
 pub mod import;
 pub mod lenient;
+pub mod logging;
 pub mod manipulator;
 pub mod offline;
 pub mod onboard;

@@ -29,6 +29,10 @@ struct Cli {
     /// with one warning per field name.
     #[arg(long, global = true)]
     strict: bool,
+    /// Log lines on stderr: human (default) or json, one object per line. `RUST_LOG` filters
+    /// them (default `info`).
+    #[arg(long, global = true, env = "ISPACE_LOG_FORMAT", value_enum)]
+    log_format: Option<ispace::logging::LogFormat>,
 }
 
 #[derive(Subcommand)]
@@ -197,11 +201,15 @@ fn warn_ignored(path: &Path, ignored: &ispace::lenient::IgnoredFields) {
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
+    // `serve` installs its own, once its config file is read (it may set the format).
+    if !matches!(cli.command, Command::Serve(_)) {
+        ispace::logging::init(cli.log_format.unwrap_or_default(), None);
+    }
     let result = match cli.command {
         Command::Fixture(args) => fixture(args),
         Command::Hull(args) => hull(args, cli.strict),
         Command::Locate(args) => locate(args, cli.strict),
-        Command::Serve(args) => serve(args),
+        Command::Serve(args) => serve(args, cli.log_format),
         Command::Demo(args) => demo(args),
         Command::Post(args) => post(args, cli.strict),
         Command::Feed(args) => feed(args),

@@ -89,7 +89,7 @@ impl Access {
             *entry = (0, Instant::now());
         }
         entry.0 += 1;
-        eprintln!("warning: refused credentials from {address} for {path} ({} in the last minute)", entry.0);
+        tracing::warn!(client = %address, path, refused_last_minute = entry.0, "refused credentials");
     }
 }
 

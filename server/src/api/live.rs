@@ -156,6 +156,7 @@ pub(super) fn run_live(state: &AppState, messages: &std::sync::mpsc::Receiver<Li
             if let Ok(mut stats) = state.live_stats.write() {
                 stats.arrived(*at);
             }
+            state.metrics.frameset_received();
         }
         waiting.push_back(message);
     };
@@ -199,7 +200,7 @@ pub(super) fn run_live(state: &AppState, messages: &std::sync::mpsc::Receiver<Li
                     Err(panic) => {
                         // A frame-set that crashes the pipeline costs the tracks, not the
                         // server: start over with the same cameras.
-                        eprintln!("error: live tracking crashed, starting over: {}", panic_message(&*panic));
+                        tracing::error!("live tracking crashed, starting over: {}", panic_message(&*panic));
                         tracker = Some(LiveTracker::new(live.cameras().clone(), params.clone()));
                     }
                     Ok(Ok(results)) => {
@@ -225,12 +226,17 @@ pub(super) fn run_live(state: &AppState, messages: &std::sync::mpsc::Receiver<Li
                             if let Ok(mut stats) = state.live_stats.write() {
                                 let latency = received.map_or(0.0, |r| r.elapsed().as_secs_f64());
                                 stats.located(latency, result.frame.greedy.is_some());
+                                state.metrics.frameset_located(
+                                    latency,
+                                    result.frame.greedy.is_some(),
+                                    &result.frame.times,
+                                );
                             }
                         }
                     }
                     Ok(Err(e)) => {
                         // Training failed (for instance a camera never sent a frame): start over.
-                        eprintln!("warning: live tracking: {e}");
+                        tracing::warn!("live tracking starts over: {e}");
                         tracker = Some(LiveTracker::new(live.cameras().clone(), params.clone()));
                     }
                 }
@@ -349,12 +355,15 @@ pub(super) async fn post_frameset(
         return Err(Problem::new(StatusCode::BAD_REQUEST, "the frame-set has no images"));
     }
     let decoding_cameras = cameras.clone();
+    let decoding_state = Arc::clone(&state);
     type Decoded = (Vec<Option<LumaImage>>, Vec<Option<ispace_core::ChromaImage>>);
     let (images, chroma) = tokio::task::spawn_blocking(move || -> Result<Decoded, Problem> {
         let mut images: Vec<Option<LumaImage>> = vec![None; decoding_cameras.len()];
         let mut chroma = vec![None; decoding_cameras.len()];
         for (index, data) in parts {
+            let started = std::time::Instant::now();
             let (image, colour) = decode_camera_frame(&decoding_cameras, index, &data)?;
+            decoding_state.metrics.stage("decode", started.elapsed());
             images[index] = Some(image);
             chroma[index] = colour;
         }
@@ -491,9 +500,15 @@ pub(super) async fn post_camera_frame(
         .ok_or_else(|| Problem::not_found(format!("no camera {id:?} in the array ({})", cameras.ids().join(", "))))?;
     let decoding = cameras.clone();
     let coarse_colour = query.coarse_colour.unwrap_or(false);
-    let (luma, colour) = tokio::task::spawn_blocking(move || decode_camera_frame(&decoding, index, &data))
-        .await
-        .map_err(Problem::internal)??;
+    let decoding_state = Arc::clone(&state);
+    let (luma, colour) = tokio::task::spawn_blocking(move || {
+        let started = std::time::Instant::now();
+        let decoded = decode_camera_frame(&decoding, index, &data);
+        decoding_state.metrics.stage("decode", started.elapsed());
+        decoded
+    })
+    .await
+    .map_err(Problem::internal)??;
     let frame = (luma, if coarse_colour { colour.map(ispace_core::ChromaImage::with_coarse_colour) } else { colour });
     // A frame counts as arrived once it is decoded: a frame-set's deadline for its missing
     // cameras starts when its first frame is ready, so cameras whose frames came together

@@ -53,7 +53,7 @@ pub(super) fn load(stored: Vec<(String, String)>) -> Manipulators {
             Ok(arm) => {
                 out.insert(id, Arc::new(Mutex::new(arm)));
             }
-            Err(e) => eprintln!("warning: stored manipulator {id:?} skipped: {e}"),
+            Err(e) => tracing::warn!(manipulator = %id, "stored manipulator skipped: {e}"),
         }
     }
     out

@@ -211,7 +211,7 @@ pub fn openapi() -> serde_json::Value {
             operation["parameters"] =
                 serde_json::json!([{"name": "id", "in": "path", "required": true, "schema": {"type": "string"}}]);
         }
-        if e.method != "get" {
+        if !matches!(e.path, "/health" | "/login") {
             operation["security"] = serde_json::json!([{"bearer": []}]);
         }
         let entry = paths.entry(e.path.to_owned()).or_insert_with(|| serde_json::json!({}));

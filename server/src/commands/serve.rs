@@ -33,12 +33,20 @@ pub(crate) struct DemoArgs {
 
 #[derive(clap::Args)]
 pub(crate) struct ServeArgs {
-    /// Address to listen on (a non-loopback address needs a token).
-    #[arg(long, default_value = "127.0.0.1:8080")]
-    bind: std::net::SocketAddr,
-    /// Data directory (database, uploads, sequences).
-    #[arg(long, default_value = "ispace-data")]
-    data: PathBuf,
+    /// A TOML file of settings (the keys are these flags' names with `_` for `-`; cameras as
+    /// a `[cameras]` table of id = source). A flag beats its ISPACE_* variable, which beats
+    /// the file, which beats the default.
+    #[arg(long, env = "ISPACE_CONFIG", value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Print the settings in force, as a file `--config` reads, and exit.
+    #[arg(long)]
+    print_config: bool,
+    /// Address to listen on (a non-loopback address needs a token) [default: 127.0.0.1:8080].
+    #[arg(long, env = "ISPACE_BIND")]
+    bind: Option<std::net::SocketAddr>,
+    /// Data directory (database, uploads, sequences) [default: ispace-data].
+    #[arg(long, env = "ISPACE_DATA")]
+    data: Option<PathBuf>,
     /// Token every request but /health and the page's files needs (Authorization: Bearer,
     /// or the page's login).
     #[arg(long, env = "ISPACE_TOKEN", hide_env_values = true)]
@@ -46,29 +54,66 @@ pub(crate) struct ServeArgs {
     /// A second token that may only read (GET): for dashboards and viewers.
     #[arg(long, env = "ISPACE_READ_TOKEN", hide_env_values = true)]
     read_token: Option<String>,
-    /// Largest sequence upload (MiB).
-    #[arg(long, default_value_t = 4096)]
-    max_sequence_mib: u64,
-    /// Largest other request body, such as a frame-set (MiB).
-    #[arg(long, default_value_t = 64)]
-    max_body_mib: usize,
+    /// Largest sequence upload (MiB) [default: 4096].
+    #[arg(long, env = "ISPACE_MAX_SEQUENCE_MIB")]
+    max_sequence_mib: Option<u64>,
+    /// Largest other request body, such as a frame-set (MiB) [default: 64].
+    #[arg(long, env = "ISPACE_MAX_BODY_MIB")]
+    max_body_mib: Option<u64>,
     /// How long a frame-set of per-camera frames waits for a missing camera after its first
     /// frame (ms); 1.5 frame periods by default. Longer for cameras on a network with jitter.
-    #[arg(long, value_name = "MS")]
+    #[arg(long, env = "ISPACE_SYNC_DEADLINE_MS", value_name = "MS")]
     sync_deadline_ms: Option<u64>,
     /// Also serve the Foxglove WebSocket protocol (`foxglove.sdk.v1`) here, e.g.
     /// 127.0.0.1:8765 (port 0: any free port, printed): the live robots, cameras, images and
     /// occupancy for Foxglove. It has no access control.
-    #[arg(long, value_name = "ADDRESS")]
+    #[arg(long, env = "ISPACE_FOXGLOVE", value_name = "ADDRESS")]
     foxglove: Option<std::net::SocketAddr>,
     /// Record the same channels to an MCAP file in this folder (`live-<unix seconds>.mcap`,
     /// indexed when the server stops with Ctrl-C).
-    #[arg(long, value_name = "DIR")]
+    #[arg(long, env = "ISPACE_RECORD", value_name = "DIR")]
     record: Option<PathBuf>,
     /// A camera to pull frames from, ID=SOURCE (an RTSP or HTTP MJPEG URL or a recording's
-    /// camera folder), repeated per camera; as `ispace feed` does, in this process.
-    #[arg(long = "camera", value_name = "ID=SOURCE")]
+    /// camera folder), repeated per camera; as `ispace feed` does, in this process. In
+    /// ISPACE_CAMERAS, comma-separated.
+    #[arg(long = "camera", env = "ISPACE_CAMERAS", value_delimiter = ',', value_name = "ID=SOURCE")]
     cameras: Vec<String>,
+}
+
+impl ServeArgs {
+    /// The settings these flags and variables give (what they leave out is `None`).
+    fn settings(&self) -> Result<ispace::config::ServeSettings> {
+        let cameras = if self.cameras.is_empty() {
+            None
+        } else {
+            let mut table = std::collections::BTreeMap::new();
+            for camera in &self.cameras {
+                // Kept as written; the sources are opened (and checked) when the server starts.
+                let Some((id, source)) = camera.split_once('=').filter(|(id, s)| !id.is_empty() && !s.is_empty())
+                else {
+                    bail!("--camera {camera:?}: expected ID=SOURCE, e.g. cam0=rtsp://192.168.1.21/stream1");
+                };
+                if table.insert(id.to_owned(), source.to_owned()).is_some() {
+                    bail!("--camera {camera}: camera {id} is given twice");
+                }
+            }
+            Some(table)
+        };
+        Ok(ispace::config::ServeSettings {
+            bind: self.bind,
+            data: self.data.clone(),
+            token: self.token.clone(),
+            read_token: self.read_token.clone(),
+            max_sequence_mib: self.max_sequence_mib,
+            max_body_mib: self.max_body_mib,
+            sync_deadline_ms: self.sync_deadline_ms,
+            foxglove: self.foxglove,
+            record: self.record.clone(),
+            cameras,
+            log_format: None,
+            log: None,
+        })
+    }
 }
 
 #[derive(clap::Args)]
@@ -213,26 +258,33 @@ pub(crate) fn demo(args: DemoArgs) -> Result<()> {
     result
 }
 
-pub(crate) fn serve(args: ServeArgs) -> Result<()> {
-    let mut config = ispace::api::ServerConfig::new(args.data);
-    config.token = args.token.filter(|t| !t.is_empty());
-    config.read_token = args.read_token.filter(|t| !t.is_empty());
-    if config.read_token.is_some() && config.read_token == config.token {
-        bail!("--read-token must differ from --token");
+pub(crate) fn serve(args: ServeArgs, log_format: Option<ispace::logging::LogFormat>) -> Result<()> {
+    let file = match &args.config {
+        Some(path) => ispace::config::ServeSettings::read(path)?,
+        None => ispace::config::ServeSettings::default(),
+    };
+    let mut settings = args.settings()?.over(file);
+    settings.log_format = log_format.or(settings.log_format);
+    let effective = settings.effective()?;
+    if args.print_config {
+        print!("{}", effective.to_toml());
+        return Ok(());
     }
-    config.sequence_limit_bytes = args.max_sequence_mib << 20;
-    config.body_limit_bytes = args.max_body_mib << 20;
-    config.sync_deadline = args.sync_deadline_ms.map(std::time::Duration::from_millis);
-    config.foxglove = args.foxglove;
-    config.record = args.record;
-    let cameras = args.cameras.iter().map(|c| ispace::feed::parse_camera_source(c)).collect::<Result<Vec<_>, _>>()?;
+    ispace::logging::init(effective.log_format, Some(&effective.log));
+    let config = effective.server_config();
+    let cameras = effective
+        .camera_sources()
+        .iter()
+        .map(|c| ispace::feed::parse_camera_source(c))
+        .collect::<Result<Vec<_>, _>>()?;
+    let bind = effective.bind;
     let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build().context("starting the runtime")?;
     if cameras.is_empty() {
-        runtime.block_on(ispace::api::serve(args.bind, config))?;
+        runtime.block_on(ispace::api::serve(bind, config))?;
         return Ok(());
     }
     // The cameras post to this server's own address, as a feed beside it would.
-    let listener = runtime.block_on(ispace::api::bind_checked(args.bind, &config))?;
+    let listener = runtime.block_on(ispace::api::bind_checked(bind, &config))?;
     let address = listener.local_addr()?;
     let client = ispace::client::Client::new(&format!("http://{address}"), config.token.clone());
     let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));

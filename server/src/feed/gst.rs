@@ -163,7 +163,7 @@ pub(super) fn stream_gstreamer(feed: &CameraFeed<'_>) -> Result<bool, String> {
                 if let Some(error) = pending_error(&bus) {
                     return Err(error);
                 }
-                eprintln!("{id}: the pipeline reached its end");
+                tracing::info!("{id}: the pipeline reached its end");
                 return Ok(true);
             }
             if last_frame.elapsed() > IDLE {
@@ -175,7 +175,7 @@ pub(super) fn stream_gstreamer(feed: &CameraFeed<'_>) -> Result<bool, String> {
         let stamp = sample.buffer().and_then(|b| capture_wall_ns(&running.0, b));
         let (timestamp_ns, clock) = stamp.map_or_else(|| (wall_ns(), "arrival"), |t| (t, "pipeline"));
         if stamp.is_none() && !std::mem::replace(&mut said_arrival, true) {
-            eprintln!("{id}: the pipeline's buffers carry no time; stamping its frames by arrival");
+            tracing::warn!("{id}: the pipeline's buffers carry no time; stamping its frames by arrival");
         }
         let answer = sample_file(&sample, raw_frames).and_then(|(image, coarse_colour)| {
             client.post_camera_frame_coded(id, timestamp_ns, &image, clock, coarse_colour).map_err(|e| e.to_string())

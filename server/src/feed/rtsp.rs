@@ -256,14 +256,14 @@ async fn session(feed: &CameraFeed<'_>) -> Result<bool, String> {
                 if let Some((rtp, ntp)) = report
                     && let Some(reason) = clock.sender_report(rtp, ntp, wall_ns())
                 {
-                    eprintln!("{id}: {reason}; stamping its frames by arrival");
+                    tracing::warn!("{id}: {reason}; stamping its frames by arrival");
                 }
             }
             CodecItem::VideoFrame(frame) if frame.stream_id() == index => {
                 last_frame = Instant::now();
                 let (stamp, reason) = clock.stamp(frame.timestamp().timestamp(), wall_ns(), Instant::now());
                 if let Some(reason) = reason {
-                    eprintln!("{id}: {reason}; stamping its frames by arrival");
+                    tracing::warn!("{id}: {reason}; stamping its frames by arrival");
                 }
                 // The decoder sees every frame (later ones depend on earlier ones), posted or not.
                 let image = decoder.image(frame.data());

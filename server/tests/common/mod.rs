@@ -18,18 +18,29 @@ pub struct Server {
 impl Server {
     /// Starts a server on `data` with extra arguments, once it prints its address.
     pub fn start(data: &Path, extra: &[&str]) -> Self {
+        Self::start_with(data, extra, &[], Stdio::inherit())
+    }
+
+    /// [`Server::start`] with environment variables and where its stderr (the log) goes.
+    pub fn start_with(data: &Path, extra: &[&str], env: &[(&str, &str)], stderr: Stdio) -> Self {
         let mut child = Command::new(env!("CARGO_BIN_EXE_ispace"))
             .args(["serve", "--bind", "127.0.0.1:0", "--data", data.to_str().unwrap()])
             .args(extra)
             .env_remove("ISPACE_TOKEN")
+            .envs(env.iter().copied())
             .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
+            .stderr(stderr)
             .spawn()
             .unwrap();
         let mut line = String::new();
         BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).unwrap();
         let url = line.trim().strip_prefix("listening on ").expect(&line).to_owned();
         Self { child, url }
+    }
+
+    /// Its stderr, when started with a pipe there.
+    pub fn take_stderr(&mut self) -> Option<std::process::ChildStderr> {
+        self.child.stderr.take()
     }
 
     /// SIGKILL and reap: no chance to clean up.
