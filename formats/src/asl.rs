@@ -145,9 +145,11 @@ fn read_stream(dir: &Path, id: String) -> Result<CameraStream, SequenceError> {
 
 /// Decodes an image file to luminance in [0, 1] and, for a colour image, its RGB for the
 /// shadow test's chromaticity.
+///
+/// A header that claims more than [`MAX_FRAME_PIXELS`] pixels (or a side over
+/// [`MAX_FRAME_SIDE`]) is refused before anything is allocated for it.
 pub fn decode_frame(bytes: &[u8]) -> Result<(LumaImage, Option<ChromaImage>), String> {
-    let reader =
-        image::ImageReader::new(std::io::Cursor::new(bytes)).with_guessed_format().map_err(|e| e.to_string())?;
+    let reader = frame_reader(bytes)?;
     // JPEG codes Cb and Cr with coarser tables (and mostly at half resolution) than luma.
     let coarse_colour = reader.format() == Some(image::ImageFormat::Jpeg);
     let image = reader.decode().map_err(|e| e.to_string())?;
@@ -163,6 +165,31 @@ pub fn decode_frame(bytes: &[u8]) -> Result<(LumaImage, Option<ChromaImage>), St
     };
     let chroma = if coarse_colour { chroma.map(ChromaImage::with_coarse_colour) } else { chroma };
     Ok((luma, chroma))
+}
+
+/// Most pixels a frame may have (40 MP: above any lab camera's, below what two cores and a
+/// few hundred MB hold).
+pub const MAX_FRAME_PIXELS: u64 = 40_000_000;
+
+/// Longest side a frame may have (px).
+pub const MAX_FRAME_SIDE: u32 = 16_384;
+
+/// A reader of an image file's bytes whose decoder refuses headers over the frame limits.
+fn frame_reader(bytes: &[u8]) -> Result<image::ImageReader<std::io::Cursor<&[u8]>>, String> {
+    let mut reader =
+        image::ImageReader::new(std::io::Cursor::new(bytes)).with_guessed_format().map_err(|e| e.to_string())?;
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(MAX_FRAME_SIDE);
+    limits.max_image_height = Some(MAX_FRAME_SIDE);
+    // 16-bit RGBA, the widest format a camera frame comes in.
+    limits.max_alloc = Some(MAX_FRAME_PIXELS * 8);
+    reader.limits(limits);
+    Ok(reader)
+}
+
+/// An image file's width and height from its header alone (nothing decoded).
+pub fn frame_dimensions(bytes: &[u8]) -> Result<(u32, u32), String> {
+    frame_reader(bytes)?.into_dimensions().map_err(|e| e.to_string())
 }
 
 /// Luminance of any decoded image: BT.601 weights on RGB, grey as it is, alpha ignored.

@@ -28,7 +28,10 @@ pub mod trajectory_files;
 pub mod truth;
 mod writer;
 
-pub use asl::{CameraStream, FrameRef, Sequence, SkippedSensor, decode_frame, to_luma};
+pub use asl::{
+    CameraStream, FrameRef, MAX_FRAME_PIXELS, MAX_FRAME_SIDE, Sequence, SkippedSensor, decode_frame, frame_dimensions,
+    to_luma,
+};
 pub use error::SequenceError;
 pub use groundtruth::{
     GROUND_TRUTH_HEADER, GroundTruthRow, format_ground_truth, parse_ground_truth, read_ground_truth, write_ground_truth,

@@ -348,3 +348,49 @@ mod bad_input {
         assert!(Sequence::open(&path).is_ok(), "the existing sequence is untouched");
     }
 }
+
+/// Mutated `sensor.yaml` files are read or refused with an error, never a panic; what is read
+/// writes back to a file that reads the same.
+#[test]
+fn fuzzed_sensor_yaml_is_read_or_refused() {
+    let scene = small_scene(Preset::Distorted, 1, 2);
+    let seeds: Vec<Vec<u8>> =
+        sensors(&scene).iter().map(|(_, c)| formats::sensor_yaml::to_string(c).into_bytes()).collect();
+    let budget = fixtures::fuzz::budget(std::time::Duration::from_secs(2));
+    let path = Path::new("cam0/sensor.yaml");
+    let report = fixtures::fuzz::fuzz("sensor_yaml", &seeds, budget, |input| {
+        let Ok(config) = formats::sensor_yaml::parse(&String::from_utf8_lossy(input), path) else { return Ok(false) };
+        let again = formats::sensor_yaml::parse(&formats::sensor_yaml::to_string(&config), path)
+            .map_err(|e| format!("read, but its own writing is refused: {e}"))?;
+        if again.camera != config.camera {
+            return Err("read, but its own writing reads as another camera".into());
+        }
+        Ok(true)
+    });
+    eprintln!("{report}");
+    assert!(report.accepted > 0, "{report}");
+}
+
+/// Mutated PNG and JPEG frames decode or give an error; none panics, and none allocates for
+/// more pixels than its header admits to within a bound.
+#[test]
+fn fuzzed_frames_decode_or_are_refused() {
+    let scene = small_scene(Preset::Single, 1, 1);
+    let view = Renderer::new(&scene).render(0, 0);
+    let seeds = vec![formats::encode_jpeg(&view.rgb, 80).unwrap(), {
+        let mut png = Vec::new();
+        view.rgb.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png).unwrap();
+        png
+    }];
+    let budget = fixtures::fuzz::budget(std::time::Duration::from_secs(2));
+    let report = fixtures::fuzz::fuzz("frames", &seeds, budget, |input| match formats::decode_frame(input) {
+        Ok((luma, _)) if u64::from(luma.width()) * u64::from(luma.height()) > formats::MAX_FRAME_PIXELS => {
+            Err(format!("decoded a {}x{} frame", luma.width(), luma.height()))
+        }
+        Ok(_) => Ok(true),
+        Err(e) if e.is_empty() => Err("an error without a message".into()),
+        Err(_) => Ok(false),
+    });
+    eprintln!("{report}");
+    assert!(report.accepted > 0, "{report}");
+}

@@ -94,6 +94,9 @@ fn kalibr_matrix(t: &IsometryMatrix3<f64>) -> String {
     (0..4).map(|r| format!("  - [{}]\n", list(&[m[(r, 0)], m[(r, 1)], m[(r, 2)], m[(r, 3)]]))).collect()
 }
 
+/// EuRoC's `cam0/sensor.yaml` (MH_01_easy).
+const EUROC_SENSOR_YAML: &str = "sensor_type: camera\ncomment: VI-Sensor cam0 (MT9M034)\nT_BS:\n  cols: 4\n  rows: 4\n  data: [0.0148655429818, -0.999880929698, 0.00414029679422, -0.0216401454975,\n         0.999557249008, 0.0149672133247, 0.025715529948, -0.064676986768,\n        -0.0257744366974, 0.00375618835797, 0.999660727178, 0.00981073058949,\n         0.0, 0.0, 0.0, 1.0]\nrate_hz: 20\nresolution: [752, 480]\ncamera_model: pinhole\nintrinsics: [458.654, 457.296, 367.215, 248.375]\ndistortion_model: radial-tangential\ndistortion_coefficients: [-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05]\n";
+
 /// A Kalibr `camchain.yaml` as `kalibr_calibrate_cameras` writes it (keys in its order).
 fn kalibr_camchain() -> String {
     let mut text = String::new();
@@ -253,7 +256,7 @@ fn a_ros_camera_info() {
 
 #[test]
 fn a_euroc_sensor_yaml_is_on_the_body_rig() {
-    let text = "sensor_type: camera\ncomment: VI-Sensor cam0 (MT9M034)\nT_BS:\n  cols: 4\n  rows: 4\n  data: [0.0148655429818, -0.999880929698, 0.00414029679422, -0.0216401454975,\n         0.999557249008, 0.0149672133247, 0.025715529948, -0.064676986768,\n        -0.0257744366974, 0.00375618835797, 0.999660727178, 0.00981073058949,\n         0.0, 0.0, 0.0, 1.0]\nrate_hz: 20\nresolution: [752, 480]\ncamera_model: pinhole\nintrinsics: [458.654, 457.296, 367.215, 248.375]\ndistortion_model: radial-tangential\ndistortion_coefficients: [-0.28340811, 0.07395907, 0.00019359, 1.76187114e-05]\n";
+    let text = EUROC_SENSOR_YAML;
     let file = import(text, "cam0/sensor.yaml", None).unwrap();
     assert_eq!(file.format, CalibrationFormat::Euroc);
     let camera = &file.cameras[0];
@@ -409,4 +412,46 @@ mod refused {
         let err = error("image_width: 640\nimage_height: 480\n", "nothing.yaml");
         assert!(err.contains("cannot tell which tool"), "{err}");
     }
+}
+
+/// Every number of a camera read from a file is finite (a NaN in a calibration is refused).
+fn finite(camera: &Camera) -> bool {
+    let k = camera.intrinsics();
+    let d = camera.distortion();
+    let pose = camera.world_from_camera().to_homogeneous();
+    [k.fu, k.fv, k.cu, k.cv, d.k1, d.k2, d.p1, d.p2, d.k3, d.k4].iter().all(|v| v.is_finite())
+        && pose.iter().all(|v| v.is_finite())
+}
+
+/// Mutated calibrations of every format are read or refused with an error; none panics, and
+/// none read has a number that is not finite. `ISPACE_FUZZ_SECONDS` lengthens the run.
+#[test]
+fn fuzzed_calibrations_are_read_or_refused() {
+    let lens = &LENSES[0];
+    let seeds: Vec<Vec<u8>> = [
+        kalibr_camchain(),
+        opencv_yaml(lens, &lens.d, ""),
+        opencv_xml(lens, &lens.d),
+        ros_yaml(lens, "plumb_bob", &lens.d),
+        EUROC_SENSOR_YAML.to_owned(),
+    ]
+    .into_iter()
+    .map(String::into_bytes)
+    .collect();
+    let names = ["camchain.yaml", "out_camera_data.xml", "left.yaml", "sensor.yaml"];
+    let budget = fixtures::fuzz::budget(std::time::Duration::from_secs(2));
+    let report = fixtures::fuzz::fuzz("calibrations", &seeds, budget, |input| {
+        let text = String::from_utf8_lossy(input);
+        let name = names[input.len() % names.len()];
+        match import(&text, name, None) {
+            Ok(file) => match file.cameras.iter().find(|c| !finite(&c.camera)) {
+                Some(c) => Err(format!("camera {} read with a number that is not finite", c.id)),
+                None => Ok(true),
+            },
+            Err(e) if e.to_string().is_empty() => Err("an error without a message".into()),
+            Err(_) => Ok(false),
+        }
+    });
+    eprintln!("{report}");
+    assert!(report.accepted > 0, "{report}");
 }

@@ -385,21 +385,20 @@ pub(super) async fn post_frameset(
 /// camera's.
 fn decode_camera_frame(cameras: &CameraArray, index: usize, data: &[u8]) -> Result<DecodedFrame, Problem> {
     let id = &cameras.ids()[index];
-    let (image, colour) = formats::decode_frame(data)
-        .map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, format!("camera {id}: {e}")))?;
     let r = cameras.cameras()[index].resolution();
-    if image.dimensions() != (r.width, r.height) {
-        return Err(Problem::new(
-            StatusCode::UNPROCESSABLE_ENTITY,
-            format!(
-                "camera {id}: image is {}x{}, the camera is {}x{}",
-                image.width(),
-                image.height(),
-                r.width,
-                r.height
-            ),
-        ));
-    }
+    let refuse = |detail: String| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, format!("camera {id}: {detail}"));
+    let check = |(w, h): (u32, u32)| {
+        if (w, h) == (r.width, r.height) {
+            Ok(())
+        } else {
+            Err(refuse(format!("image is {w}x{h}, the camera is {}x{}", r.width, r.height)))
+        }
+    };
+    // The header first: a frame of another size is refused before it is decoded (and
+    // before anything is allocated for the size it claims).
+    check(formats::frame_dimensions(data).map_err(&refuse)?)?;
+    let (image, colour) = formats::decode_frame(data).map_err(&refuse)?;
+    check(image.dimensions())?;
     Ok((image, colour))
 }
 
