@@ -33,7 +33,7 @@ EXPOSE 8080
 HEALTHCHECK --interval=30s --timeout=5s --start-period=10s --retries=3 \
     CMD curl -fsS http://127.0.0.1:8080/api/v1/health || exit 1
 # SIGTERM (docker stop) stops it cleanly: the event streams end, requests in flight get 10 s,
-# a running job is resumed by the next start.
+# a job interrupted mid-run is run again by the next start.
 STOPSIGNAL SIGTERM
 ENTRYPOINT ["/usr/local/bin/ispace"]
 CMD ["serve"]

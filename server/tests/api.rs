@@ -723,6 +723,46 @@ fn sigterm_during_a_job_stops_cleanly_and_the_restart_finishes_it() {
     assert_eq!(trajectory["frames"].as_array().unwrap().len(), 40);
 }
 
+/// SIGTERM while frames stream in: the server stops within its bound with status 0, and the
+/// restarted one has the cameras, answers, and tracks again from a fresh training.
+#[test]
+fn sigterm_during_live_tracking_stops_cleanly_and_the_restart_tracks_again() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let config =
+        SceneConfig { frames: 60, resolution: Resolution { width: 320, height: 240 }, ..SceneConfig::default() };
+    let scene = Scene::preset(Preset::Single, &config).unwrap();
+    {
+        let mut server = Server::start(&data, &[]);
+        let client = server.client(None);
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let feeding = {
+            let (client, scene, stop) = (client.clone(), scene.clone(), stop.clone());
+            std::thread::spawn(move || ispace::demo::run_feed(&client, &scene, None, &stop))
+        };
+        let started = Instant::now();
+        while client.get("/live").unwrap()["state"] != "tracking" {
+            assert!(started.elapsed() < Duration::from_secs(60), "never tracking");
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        let stopping = Instant::now();
+        let status = server.signal("TERM");
+        assert!(status.success(), "{status:?}");
+        assert!(stopping.elapsed() < Duration::from_secs(15), "stopped after {:?}", stopping.elapsed());
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        // The feed sees the server go (a refused or cut request), not a hang.
+        assert!(feeding.join().unwrap().is_err());
+    }
+    let server = Server::start(&data, &[]);
+    let client = server.client(None);
+    let cameras = client.get("/cameras").unwrap();
+    assert_eq!(cameras["cameras"].as_array().unwrap().len(), scene.cameras.len(), "{cameras}");
+    assert_eq!(client.get("/live").unwrap()["state"], "training");
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    ispace::demo::run_feed(&client, &scene, Some(1), &stop).unwrap();
+    wait_for_live_robots(&client, &|_| true, "the restarted server tracks the robot");
+}
+
 #[test]
 fn a_camera_is_calibrated_from_landmarks_over_http() {
     let dir = tempfile::tempdir().unwrap();
