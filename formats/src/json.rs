@@ -6,6 +6,7 @@ use serde::{Deserialize, Serialize};
 
 /// One robot in the trajectory JSON.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct RobotJson {
     /// Persistent id.
     pub id: u32,
@@ -24,6 +25,7 @@ pub struct RobotJson {
 /// orientation and uncertainties. Each field has a default, so trajectories written before
 /// these fields existed still read (their heading unknown: `yaw_sigma` pi).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct PoseJson {
     /// The frame the pose is in (`world`: the floor at z = 0, z up).
     #[serde(default = "world_frame")]
@@ -91,6 +93,7 @@ impl Default for PoseJson {
 /// An object that is no robot (`kind: "other"`: a person, furniture). Not tracked; reported
 /// per frame-set.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct OtherJson {
     /// Always `"other"`.
     pub kind: String,
@@ -104,6 +107,7 @@ pub struct OtherJson {
 
 /// One frame-set in the trajectory JSON.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct TrajectoryFrameJson {
     /// Time (ns).
     pub timestamp_ns: u64,
@@ -116,6 +120,7 @@ pub struct TrajectoryFrameJson {
 
 /// The trajectory JSON written by `ispace locate` and served by the API.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct TrajectoryJson {
     /// Per frame-set.
     pub frames: Vec<TrajectoryFrameJson>,

@@ -47,7 +47,7 @@ mod sequences;
 use cameras::*;
 pub use cameras::{CameraJson, CamerasJson};
 use live::*;
-pub use openapi::{ENDPOINTS, Endpoint, openapi};
+pub use openapi::{ProblemJson, openapi, operations};
 use robots::*;
 pub use robots::{Estimate, RobotStatus};
 use sequences::*;
@@ -441,30 +441,9 @@ fn app_with_viewer(
 
 fn router(state: Arc<AppState>) -> Router {
     let limit = state.config.body_limit_bytes;
-    let api = Router::new()
-        .route("/health", get(health))
-        .route("/login", axum::routing::post(access::login))
-        .route("/cameras", get(get_cameras).put(put_cameras))
-        .route("/cameras/{id}/calibrate", axum::routing::post(calibrate_camera))
-        .route("/cameras/{id}/latest.jpg", get(latest_jpeg))
-        .route("/cameras/{id}/frames", axum::routing::post(post_camera_frame))
-        .route("/sequences", get(list_sequences).post(post_sequence).layer(DefaultBodyLimit::disable()))
-        .route("/sequences/{id}", get(get_sequence).delete(delete_sequence))
-        .route("/sequences/{id}/trajectory", get(get_trajectory))
-        .route("/occupancy", get(get_occupancy))
-        .route("/robots", get(list_robots))
-        .route("/robots/{id}", get(get_robot))
-        .route("/robots/{id}/trajectory", get(get_robot_trajectory))
-        .route("/framesets", axum::routing::post(post_frameset))
-        .route("/background", axum::routing::post(post_background))
-        .route("/manipulators", get(manipulators::list_manipulators))
-        .route("/manipulators/{id}", get(manipulators::get_manipulator).put(manipulators::put_manipulator))
-        .route("/manipulators/{id}/observations", axum::routing::post(manipulators::post_observation))
-        .route("/manipulators/{id}/joints", get(manipulators::get_joints))
-        .route("/live", get(get_live))
-        .route("/events", get(events))
-        .route("/openapi.json", get(|| async { Json(openapi()) }))
-        .fallback(|| async { Problem::not_found("no such endpoint") });
+    let (routes, document) = openapi::routes(limit);
+    let document = Arc::new(serde_json::to_value(&document).unwrap_or_default());
+    let routes = routes.route("/api/v1/openapi.json", get(move || async move { Json((*document).clone()) }));
     Router::new()
         .route("/", get(|| async { static_file("text/html; charset=utf-8", include_str!("../../web/index.html")) }))
         .route(
@@ -475,10 +454,9 @@ fn router(state: Arc<AppState>) -> Router {
             "/style.css",
             get(|| async { static_file("text/css; charset=utf-8", include_str!("../../web/style.css")) }),
         )
-        .route("/metrics", get(metrics::get_metrics))
-        .nest("/api/v1", api)
+        .merge(routes)
+        .fallback(|| async { Problem::not_found("no such endpoint") })
         .route_layer(axum::middleware::from_fn(metrics::tag_route))
-        .layer(DefaultBodyLimit::max(limit))
         .layer(axum::middleware::from_fn_with_state(Arc::clone(&state), guard))
         .layer(axum::middleware::from_fn_with_state(Arc::clone(&state), metrics::count_requests))
         .with_state(state)
@@ -514,10 +492,23 @@ async fn guard(State(state): State<Arc<AppState>>, request: Request, next: Next)
     }
 }
 
-async fn health(State(state): State<Arc<AppState>>) -> Result<Json<serde_json::Value>, Problem> {
+/// `GET /health`'s answer.
+#[derive(Debug, serde::Serialize, utoipa::ToSchema)]
+struct Health {
+    /// Always `ok` when it answers.
+    status: &'static str,
+    /// The server's version.
+    version: &'static str,
+    /// Jobs queued or running.
+    jobs_pending: usize,
+}
+
+#[utoipa::path(get, path = "/health", tag = "service", summary = "Liveness, version and pending jobs (no credential needed)",
+    responses((status = 200, body = Health)))]
+async fn health(State(state): State<Arc<AppState>>) -> Result<Json<Health>, Problem> {
     let jobs = state.lock_store()?.jobs()?;
-    let queued = jobs.iter().filter(|j| matches!(j.state, JobState::Queued | JobState::Running)).count();
-    Ok(Json(serde_json::json!({"status": "ok", "version": env!("CARGO_PKG_VERSION"), "jobs_pending": queued})))
+    let jobs_pending = jobs.iter().filter(|j| matches!(j.state, JobState::Queued | JobState::Running)).count();
+    Ok(Json(Health { status: "ok", version: env!("CARGO_PKG_VERSION"), jobs_pending }))
 }
 
 /// Binds and serves until Ctrl-C or SIGTERM. Prints the address it listens on (the port when `:0`).

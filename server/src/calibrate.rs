@@ -5,7 +5,7 @@ use ispace_core::Camera;
 use ispace_core::calibration::{CalibrationError, Landmark, PoseEstimate, estimate_pose};
 
 /// One landmark: its world position and where the camera sees it.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, utoipa::ToSchema)]
 pub struct LandmarkJson {
     /// Name, for error messages.
     pub name: Option<String>,
@@ -20,7 +20,7 @@ pub struct LandmarkJson {
 }
 
 /// `{"landmarks": [...]}`.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, utoipa::ToSchema)]
 pub struct LandmarksJson {
     /// The landmarks.
     pub landmarks: Vec<LandmarkJson>,

@@ -571,27 +571,67 @@ fn every_documented_endpoint_is_routed() {
     let document = server.client(None).get("/openapi.json").unwrap();
     assert_eq!(document["openapi"], "3.1.0");
     let agent: ureq::Agent = ureq::Agent::config_builder().http_status_as_error(false).build().into();
-    for endpoint in ispace::api::ENDPOINTS {
-        assert!(document["paths"][endpoint.path][endpoint.method].is_object(), "{} {}", endpoint.method, endpoint.path);
-        if endpoint.path == "/events" {
+    let operations = ispace::api::operations();
+    assert!(operations.len() >= 27, "{operations:?}");
+    for (method, path) in &operations {
+        let operation = &document["paths"][path.as_str()][method.to_lowercase().as_str()];
+        assert!(operation["responses"].is_object(), "{method} {path}");
+        // Schemas, not just names: every JSON answer of a 2xx refers to one or is one.
+        if path == "/api/v1/events" {
             continue; // a stream that does not end
         }
-        let url = format!("{}/api/v1{}", server.url, endpoint.path.replace("{id}", "x"));
-        let response = match endpoint.method {
-            "get" => agent.get(&url).call(),
-            "delete" => agent.delete(&url).call(),
-            "put" => agent.put(&url).send("{}"),
+        let url = format!("{}{}", server.url, path.replace("{id}", "x"));
+        let response = match method.as_str() {
+            "GET" => agent.get(&url).call(),
+            "DELETE" => agent.delete(&url).call(),
+            "PUT" => agent.put(&url).send("{}"),
             _ => agent.post(&url).send("{}"),
         }
         .unwrap();
         let status = response.status().as_u16();
         let body = response.into_body().read_to_string().unwrap();
+        assert!(!body.contains("no such endpoint") && status != 405, "{method} {path} is not routed: {status}");
+    }
+    // The types' schemas are in it, with their fields.
+    let schemas = &document["components"]["schemas"];
+    for (schema, field) in [
+        ("RobotStatus", "position"),
+        ("JobRecord", "frames_done"),
+        ("TrajectoryJson", "frames"),
+        ("ProblemJson", "detail"),
+    ] {
         assert!(
-            !body.contains("no such endpoint") && status != 405,
-            "{} {} is not routed: {status}",
-            endpoint.method,
-            endpoint.path
+            schemas[schema]["properties"][field].is_object() || schemas[schema]["allOf"].is_array(),
+            "{schema}: {}",
+            schemas[schema]
         );
+    }
+    let robot = &document["paths"]["/api/v1/robots/{id}"]["get"];
+    assert_eq!(
+        robot["responses"]["200"]["content"]["application/json"]["schema"]["$ref"],
+        "#/components/schemas/RobotStatus"
+    );
+    assert_eq!(robot["security"][0]["bearer"], serde_json::json!([]));
+    assert!(document["paths"]["/api/v1/health"]["get"]["security"].is_null());
+    // A document a client generator takes: checked by the OpenAPI project's validator
+    // (PyPI's openapi-spec-validator; `.ci/run` installs it and requires the check).
+    let file = dir.path().join("openapi.json");
+    std::fs::write(&file, document.to_string()).unwrap();
+    match Command::new("python3").args(["-m", "openapi_spec_validator"]).arg(&file).output() {
+        Ok(out) if out.status.success() => {}
+        Ok(out) if String::from_utf8_lossy(&out.stderr).contains("No module named") => {
+            assert!(
+                std::env::var_os("ISPACE_REQUIRE_OPENAPI_VALIDATOR").is_none(),
+                "openapi-spec-validator is missing"
+            );
+            eprintln!("skipped: openapi-spec-validator is not installed (pip install openapi-spec-validator)");
+        }
+        Ok(out) => panic!(
+            "the document is not valid OpenAPI: {}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        ),
+        Err(e) => eprintln!("skipped: no python3 ({e})"),
     }
 }
 
@@ -609,7 +649,7 @@ fn every_endpoint_needs_the_token_and_the_read_only_token_only_reads() {
         .build()
         .into();
     let call = |method: &str, path: &str, token: Option<&str>| -> u16 {
-        let url = format!("{}/api/v1{}", server.url, path.replace("{id}", "x"));
+        let url = format!("{}{}", server.url, path.replace("{id}", "x"));
         let auth = token.map(|t| format!("Bearer {t}"));
         let response = match method {
             "get" => {
@@ -636,9 +676,10 @@ fn every_endpoint_needs_the_token_and_the_read_only_token_only_reads() {
         response.status().as_u16()
     };
     let mut wrong_tokens = 0;
-    for endpoint in ispace::api::ENDPOINTS {
-        let (method, path) = (endpoint.method, endpoint.path);
-        if path == "/health" || path == "/login" {
+    for (method, path) in ispace::api::operations() {
+        let method = method.to_lowercase();
+        let (method, path) = (method.as_str(), path.as_str());
+        if path == "/api/v1/health" || path == "/api/v1/login" {
             assert_ne!(call(method, path, None), 401, "{method} {path} is open");
             continue;
         }
@@ -674,11 +715,11 @@ fn every_endpoint_needs_the_token_and_the_read_only_token_only_reads() {
     assert_eq!(with_cookie("post"), 403, "a read-only session cannot post");
     // Past ten refused tokens a minute, the address is answered 429, the right token too.
     for _ in wrong_tokens..10 {
-        assert_eq!(call("get", "/robots", Some("guess")), 401);
+        assert_eq!(call("get", "/api/v1/robots", Some("guess")), 401);
     }
-    assert_eq!(call("get", "/robots", Some("guess")), 429);
-    assert_eq!(call("get", "/robots", Some("full-token")), 429);
-    assert_eq!(call("get", "/health", None), 200);
+    assert_eq!(call("get", "/api/v1/robots", Some("guess")), 429);
+    assert_eq!(call("get", "/api/v1/robots", Some("full-token")), 429);
+    assert_eq!(call("get", "/api/v1/health", None), 200);
 }
 
 /// SIGTERM (what systemd and Docker send) while a job runs and a subscriber follows the

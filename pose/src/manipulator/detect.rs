@@ -21,6 +21,7 @@ use super::ManipulatorError;
 
 /// An RGB box `[min, max]` per channel, inclusive.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct RgbRange {
     /// Red range.
     pub r: [u8; 2],

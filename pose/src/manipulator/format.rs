@@ -20,6 +20,7 @@ use super::detect::{RgbRange, default_thresholds};
 
 /// One D-H row as written in JSON.
 #[derive(Debug, Clone, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct DhRowJson {
     /// Twist (rad).
     pub alpha: f64,
@@ -37,6 +38,7 @@ pub struct DhRowJson {
 
 /// One marker as written in JSON.
 #[derive(Debug, Clone, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct MarkerJson {
     /// Name used by the observations.
     pub name: String,
@@ -57,6 +59,7 @@ pub struct MarkerJson {
 
 /// The arm description.
 #[derive(Debug, Clone, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema), schema(as = ManipulatorArmJson))]
 pub struct RobotJson {
     /// D-H rows, joint 1 first.
     pub dh: Vec<DhRowJson>,
@@ -69,6 +72,7 @@ pub struct RobotJson {
 
 /// A camera that sees the arm.
 #[derive(Debug, Clone, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema), schema(as = ManipulatorCameraJson))]
 #[serde(tag = "camera_model", rename_all = "lowercase")]
 pub enum CameraJson {
     /// The calibrated pinhole camera with radial-tangential distortion.
@@ -105,6 +109,7 @@ pub enum CameraJson {
 /// Marker pixels of one frame: `{"B": [u, v]}` for one camera, `{"0": {"B": [u, v]}}` keyed
 /// by camera index for several.
 #[derive(Debug, Clone, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[serde(untagged)]
 pub enum MarkersJson {
     /// One camera.
@@ -132,6 +137,7 @@ pub struct FrameJson {
 /// What every manipulator file starts with: the arm, its base, the cameras, detection
 /// thresholds and the pixel noise.
 #[derive(Debug, Clone, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct SetupJson {
     /// The arm.
     pub robot: RobotJson,
@@ -405,6 +411,7 @@ impl Setup {
 
 /// One frame's result as written to `joints.json`.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct JointsFrameJson {
     /// Time stamp (ns).
     pub timestamp_ns: i64,

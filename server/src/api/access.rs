@@ -164,6 +164,11 @@ fn allowed(role: Option<Role>, method: &Method) -> Result<(), Problem> {
 
 /// `POST /login` `{"token": "..."}`: a session cookie (HttpOnly, SameSite=Strict) of the
 /// token's role, for the page and its event stream.
+#[utoipa::path(post, path = "/login", tag = "access",
+    summary = "A session cookie (HttpOnly, SameSite=Strict, 12 h) of a token's role, for the page and its event stream",
+    request_body = super::openapi::LoginRequest,
+    responses((status = 200, body = serde_json::Value, description = "`{role: full | read}` and a Set-Cookie header"),
+        (status = 400, body = super::ProblemJson), (status = 401, body = super::ProblemJson), (status = 429, body = super::ProblemJson)))]
 pub(super) async fn login(
     State(state): State<Arc<AppState>>,
     ConnectInfoOrNot(address): ConnectInfoOrNot,
@@ -173,9 +178,7 @@ pub(super) async fn login(
         return Problem::new(StatusCode::TOO_MANY_REQUESTS, "too many refused credentials from this address")
             .into_response();
     }
-    let token = serde_json::from_slice::<serde_json::Value>(&body)
-        .ok()
-        .and_then(|v| v.get("token").and_then(|t| t.as_str()).map(str::to_owned));
+    let token = serde_json::from_slice::<super::openapi::LoginRequest>(&body).ok().map(|r| r.token);
     let Some(token) = token else {
         return Problem::new(StatusCode::BAD_REQUEST, "the body must be {\"token\": \"...\"}").into_response();
     };

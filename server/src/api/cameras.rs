@@ -6,6 +6,10 @@ use super::*;
 use crate::viewer::PAGE_COLOURS;
 
 /// The latest frame of a camera as JPEG, with each robot's final region outlined in its colour.
+#[utoipa::path(get, path = "/cameras/{id}/latest.jpg", tag = "cameras",
+    summary = "A camera's latest live frame with the robots' regions drawn",
+    params(("id" = String, Path, description = "The camera's id")),
+    responses((status = 200, content_type = "image/jpeg", body = Vec<u8>), (status = 404, body = ProblemJson)))]
 pub(super) async fn latest_jpeg(
     State(state): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
@@ -70,7 +74,7 @@ pub(super) fn draw_view(view: &CameraView) -> Result<Vec<u8>, Problem> {
 }
 
 /// The camera array as JSON: per camera its id and its `sensor.yaml` keys.
-#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, utoipa::ToSchema)]
 pub struct CamerasJson {
     /// Cameras.
     pub cameras: Vec<CameraJson>,
@@ -94,15 +98,19 @@ impl CamerasJson {
 }
 
 /// One camera: its id and the EuRoC `sensor.yaml` keys (design README).
-#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize, utoipa::ToSchema)]
 pub struct CameraJson {
     /// Id (`cam0`).
     pub id: String,
-    /// The `sensor.yaml` keys.
+    /// The `sensor.yaml` keys (`T_BS`, `rate_hz`, `resolution`, `camera_model`,
+    /// `intrinsics`, `distortion_model`, `distortion_coefficients`).
     #[serde(flatten)]
+    #[schema(value_type = std::collections::HashMap<String, serde_json::Value>)]
     pub sensor: serde_json::Map<String, serde_json::Value>,
 }
 
+#[utoipa::path(get, path = "/cameras", tag = "cameras", summary = "The camera array",
+    responses((status = 200, body = CamerasJson), (status = 404, body = ProblemJson)))]
 pub(super) async fn get_cameras(State(state): State<Arc<AppState>>) -> Result<Response, Problem> {
     match state.lock_store()?.cameras()? {
         Some(json) => Ok(([(header::CONTENT_TYPE, "application/json")], json).into_response()),
@@ -110,6 +118,11 @@ pub(super) async fn get_cameras(State(state): State<Arc<AppState>>) -> Result<Re
     }
 }
 
+#[utoipa::path(put, path = "/cameras", tag = "cameras",
+    summary = "Set the camera array (validated as sensor.yaml files; the live path starts over)",
+    request_body = CamerasJson,
+    responses((status = 200, body = CamerasJson, description = "As stored, with `warnings` for ignored keys"),
+        (status = 400, body = ProblemJson), (status = 422, body = ProblemJson)))]
 pub(super) async fn put_cameras(
     State(state): State<Arc<AppState>>,
     body: axum::body::Bytes,
@@ -171,6 +184,12 @@ impl CameraJson {
 }
 
 /// Calibrates one camera of the array from landmarks and stores its new pose.
+#[utoipa::path(post, path = "/cameras/{id}/calibrate", tag = "cameras",
+    summary = "A camera's pose from landmarks with known world positions; stored",
+    params(("id" = String, Path, description = "The camera's id")),
+    request_body = crate::calibrate::LandmarksJson,
+    responses((status = 200, body = serde_json::Value, description = "The estimate: residuals, the new `T_BS`"),
+        (status = 400, body = ProblemJson), (status = 404, body = ProblemJson), (status = 409, body = ProblemJson), (status = 422, body = ProblemJson)))]
 pub(super) async fn calibrate_camera(
     State(state): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,

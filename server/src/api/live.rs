@@ -254,7 +254,7 @@ pub(super) fn run_live(state: &AppState, messages: &std::sync::mpsc::Receiver<Li
 }
 
 /// `POST /background`'s optional body.
-#[derive(Debug, Default, serde::Deserialize)]
+#[derive(Debug, Default, serde::Deserialize, utoipa::ToSchema)]
 #[serde(deny_unknown_fields)]
 pub(super) struct BackgroundRequest {
     /// Frame-sets of the empty room to learn from.
@@ -265,6 +265,10 @@ pub(super) struct BackgroundRequest {
 /// them all in memory.
 pub(super) const MAX_BACKGROUND_FRAME_SETS: usize = 900;
 
+#[utoipa::path(post, path = "/background", tag = "live",
+    summary = "The room is empty now: learn the background from the next frame-sets, then track",
+    request_body(content = Option<BackgroundRequest>, description = "Optional; `frame_sets` 2 to 900 (default 15)"),
+    responses((status = 202, body = serde_json::Value), (status = 400, body = ProblemJson), (status = 409, body = ProblemJson)))]
 pub(super) async fn post_background(
     State(state): State<Arc<AppState>>,
     body: axum::body::Bytes,
@@ -295,6 +299,9 @@ pub(super) async fn post_background(
         .into_response())
 }
 
+#[utoipa::path(get, path = "/live", tag = "live",
+    summary = "The live path: training or tracking, frame-sets received and located, latency, per-camera sync",
+    responses((status = 200, body = serde_json::Value)))]
 pub(super) async fn get_live(State(state): State<Arc<AppState>>) -> Result<Json<serde_json::Value>, Problem> {
     let live = *state.live_state.read().map_err(|_| Problem::internal("live state poisoned"))?;
     let mut body = match live {
@@ -310,6 +317,11 @@ pub(super) async fn get_live(State(state): State<Arc<AppState>>) -> Result<Json<
 
 /// A live frame-set: multipart, one image part per camera named by its id, and a
 /// `timestamp_ns` field. Cameras without a part are missing from the frame-set.
+#[utoipa::path(post, path = "/framesets", tag = "live",
+    summary = "A live frame-set: multipart, one PNG or JPEG part per camera named by its id, and a timestamp_ns field",
+    request_body(content = Vec<u8>, content_type = "multipart/form-data"),
+    responses((status = 202, body = serde_json::Value, description = "`{timestamp_ns, cameras}`"),
+        (status = 400, body = ProblemJson), (status = 409, body = ProblemJson), (status = 422, body = ProblemJson)))]
 pub(super) async fn post_frameset(
     State(state): State<Arc<AppState>>,
     mut multipart: axum::extract::Multipart,
@@ -403,7 +415,8 @@ fn decode_camera_frame(cameras: &CameraArray, index: usize, data: &[u8]) -> Resu
 }
 
 /// `POST /cameras/{id}/frames`' query.
-#[derive(Debug, Default, serde::Deserialize)]
+#[derive(Debug, Default, serde::Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
 pub(super) struct FrameQuery {
     /// The frame's capture time (ns); or the `X-Timestamp-Ns` header, or a multipart field.
@@ -423,6 +436,13 @@ pub(super) struct FrameQuery {
 /// `image` part and a `timestamp_ns` field. The server groups the cameras' frames into
 /// frame-sets ([`FrameSynchroniser`]) and hands each to the live path when no more frames
 /// can join it.
+#[utoipa::path(post, path = "/cameras/{id}/frames", tag = "live",
+    summary = "One camera's live frame (the image as the body, or multipart); the server groups frames into frame-sets",
+    params(("id" = String, Path, description = "The camera's id"), FrameQuery,
+        ("X-Timestamp-Ns" = Option<u64>, Header, description = "The capture time (ns), instead of ?timestamp_ns=")),
+    request_body(content = Vec<u8>, content_type = "image/jpeg"),
+    responses((status = 202, body = serde_json::Value), (status = 400, body = ProblemJson), (status = 404, body = ProblemJson),
+        (status = 409, body = ProblemJson), (status = 422, body = ProblemJson)))]
 pub(super) async fn post_camera_frame(
     State(state): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
@@ -617,6 +637,8 @@ fn sync_json(state: &AppState) -> Option<serde_json::Value> {
     }))
 }
 
+#[utoipa::path(get, path = "/occupancy", tag = "live", summary = "The latest live frame-set's floor occupancy",
+    responses((status = 200, body = serde_json::Value), (status = 404, body = ProblemJson)))]
 pub(super) async fn get_occupancy(State(state): State<Arc<AppState>>) -> Result<Json<serde_json::Value>, Problem> {
     let occupancy = state.occupancy.read().map_err(|_| Problem::internal("occupancy poisoned"))?;
     let (timestamp_ns, floor) =

@@ -3,7 +3,7 @@
 //! the joint history. Each arm keeps its own [`ManipulatorSession`], so every observation
 //! starts from the previous estimate.
 
-use super::{AppState, Problem, ServerEvent, Since, lenient_body, with_warnings};
+use super::{AppState, Problem, ProblemJson, ServerEvent, Since, lenient_body, with_warnings};
 use crate::manipulator::{ManipulatorSession, variable_names};
 use axum::Json;
 use axum::extract::{Path as UrlPath, Query, State};
@@ -67,7 +67,7 @@ fn arm(state: &AppState, id: &str) -> Result<Arc<Mutex<Manipulator>>, Problem> {
 }
 
 /// What `GET /manipulators` lists per arm.
-#[derive(Debug, Clone, Serialize, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct ManipulatorSummary {
     /// Id.
     pub id: String,
@@ -98,6 +98,9 @@ fn summary(id: &str, arm: &Manipulator) -> ManipulatorSummary {
     }
 }
 
+#[utoipa::path(put, path = "/manipulators/{id}", tag = "manipulators", summary = "An arm: D-H rows, markers, base, cameras",
+    params(("id" = String, Path, description = "The arm's id")), request_body = SetupJson,
+    responses((status = 200, body = ManipulatorSummary), (status = 400, body = ProblemJson), (status = 422, body = ProblemJson)))]
 pub(super) async fn put_manipulator(
     State(state): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
@@ -117,6 +120,8 @@ pub(super) async fn put_manipulator(
     Ok(Json(with_warnings(serde_json::to_value(answer).map_err(Problem::internal)?, warnings)))
 }
 
+#[utoipa::path(get, path = "/manipulators", tag = "manipulators", summary = "Every arm",
+    responses((status = 200, body = Vec<ManipulatorSummary>)))]
 pub(super) async fn list_manipulators(
     State(state): State<Arc<AppState>>,
 ) -> Result<Json<Vec<ManipulatorSummary>>, Problem> {
@@ -129,6 +134,9 @@ pub(super) async fn list_manipulators(
     Ok(Json(out))
 }
 
+#[utoipa::path(get, path = "/manipulators/{id}", tag = "manipulators", summary = "An arm and its setup",
+    params(("id" = String, Path, description = "The arm's id")),
+    responses((status = 200, body = ManipulatorSummary, description = "With its `setup`"), (status = 404, body = ProblemJson)))]
 pub(super) async fn get_manipulator(
     State(state): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
@@ -140,6 +148,9 @@ pub(super) async fn get_manipulator(
     Ok(Json(answer))
 }
 
+#[utoipa::path(get, path = "/manipulators/{id}/joints", tag = "manipulators", summary = "An arm's joint estimates",
+    params(("id" = String, Path, description = "The arm's id"), Since),
+    responses((status = 200, body = Vec<JointsFrameJson>), (status = 404, body = ProblemJson)))]
 pub(super) async fn get_joints(
     State(state): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
@@ -152,14 +163,15 @@ pub(super) async fn get_joints(
 }
 
 /// A marker observation posted as JSON.
-#[derive(Debug, Deserialize, Serialize)]
-struct ObservationJson {
+#[derive(Debug, Deserialize, Serialize, utoipa::ToSchema)]
+pub(super) struct ObservationJson {
     timestamp_ns: i64,
     markers: MarkersJson,
 }
 
 /// Query of an image observation.
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
 pub(super) struct ImageQuery {
     timestamp_ns: Option<i64>,
     camera: Option<usize>,
@@ -170,6 +182,12 @@ enum Observation {
     Image { timestamp_ns: i64, camera: usize, bytes: axum::body::Bytes },
 }
 
+#[utoipa::path(post, path = "/manipulators/{id}/observations", tag = "manipulators",
+    summary = "Marker pixels (JSON) or an image (with ?timestamp_ns=) of an arm: its joints",
+    params(("id" = String, Path, description = "The arm's id"), ImageQuery),
+    request_body(content = ObservationJson, description = "Or an image/png or image/jpeg body"),
+    responses((status = 200, body = JointsFrameJson), (status = 400, body = ProblemJson), (status = 404, body = ProblemJson),
+        (status = 415, body = ProblemJson), (status = 422, body = ProblemJson)))]
 pub(super) async fn post_observation(
     State(state): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,

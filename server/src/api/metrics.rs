@@ -199,6 +199,8 @@ pub(super) async fn tag_route(request: Request, next: Next) -> Response {
 }
 
 /// `GET /metrics`.
+#[utoipa::path(get, path = "/metrics", tag = "service", summary = "The server's figures for Prometheus (OpenMetrics text)",
+    responses((status = 200, content_type = "application/openmetrics-text; version=1.0.0; charset=utf-8", body = String)))]
 pub(super) async fn get_metrics(State(state): State<Arc<AppState>>) -> Result<Response, Problem> {
     let snapshot = snapshot(&state)?;
     let mut text = String::new();

@@ -4,7 +4,7 @@
 use super::*;
 
 /// A robot's latest state as served by `/robots`.
-#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize, utoipa::ToSchema)]
 pub struct RobotStatus {
     /// Id.
     pub id: u32,
@@ -31,7 +31,7 @@ pub struct RobotStatus {
 }
 
 /// How a robot state was obtained.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum Estimate {
     /// From the frame-set's own measurements.
@@ -59,6 +59,9 @@ pub(super) fn robot_status(robot: &RobotJson, timestamp_ns: u64, source: &str) -
 /// frame-set (kind `other`: people, furniture; no id), then manipulators (kind
 /// `manipulator`: the latest joints of `POST /manipulators/{id}/observations`, with their
 /// `variables`).
+#[utoipa::path(get, path = "/robots", tag = "live",
+    summary = "Live robots (kind mobile), other objects (kind other) and manipulators",
+    responses((status = 200, description = "`mobile` entries are RobotStatus; `other` entries have a position and a box; `manipulator` entries their latest joints", body = Vec<serde_json::Value>)))]
 pub(super) async fn list_robots(State(state): State<Arc<AppState>>) -> Result<Json<Vec<serde_json::Value>>, Problem> {
     let mut out = Vec::new();
     {
@@ -85,6 +88,9 @@ pub(super) async fn list_robots(State(state): State<Arc<AppState>>) -> Result<Js
     Ok(Json(out))
 }
 
+#[utoipa::path(get, path = "/robots/{id}", tag = "live", summary = "A live robot's latest state",
+    params(("id" = u32, Path, description = "The robot's id")),
+    responses((status = 200, body = RobotStatus), (status = 404, body = ProblemJson)))]
 pub(super) async fn get_robot(
     State(state): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
@@ -99,11 +105,16 @@ pub(super) async fn get_robot(
 }
 
 /// `?since=` (ns): only states after that time.
-#[derive(Debug, serde::Deserialize)]
+#[derive(Debug, serde::Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
 pub(super) struct Since {
+    /// Only states after this time (ns).
     pub(super) since: Option<u64>,
 }
 
+#[utoipa::path(get, path = "/robots/{id}/trajectory", tag = "live",
+    summary = "A live robot's states of the last ten minutes", params(("id" = u32, Path, description = "The robot's id"), Since),
+    responses((status = 200, body = Vec<RobotStatus>), (status = 404, body = ProblemJson)))]
 pub(super) async fn get_robot_trajectory(
     State(state): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
@@ -116,6 +127,9 @@ pub(super) async fn get_robot_trajectory(
     Ok(Json(history.iter().filter(|s| s.timestamp_ns > since).cloned().collect()))
 }
 
+#[utoipa::path(get, path = "/events", tag = "live",
+    summary = "Server-sent events: job, robot, frame, manipulator (the event name is the type)",
+    responses((status = 200, description = "An event stream; each event's data is JSON", content_type = "text/event-stream", body = String)))]
 pub(super) async fn events(
     State(state): State<Arc<AppState>>,
 ) -> Sse<impl futures_util::Stream<Item = Result<Event, std::convert::Infallible>>> {

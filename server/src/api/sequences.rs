@@ -3,10 +3,15 @@
 
 use super::*;
 
+#[utoipa::path(get, path = "/sequences", tag = "jobs", summary = "Every posted recording's job",
+    responses((status = 200, body = Vec<JobRecord>)))]
 pub(super) async fn list_sequences(State(state): State<Arc<AppState>>) -> Result<Json<Vec<JobRecord>>, Problem> {
     Ok(Json(state.lock_store()?.jobs()?))
 }
 
+#[utoipa::path(get, path = "/sequences/{id}", tag = "jobs", summary = "One job: state, progress, result summary",
+    params(("id" = String, Path, description = "The job's id")),
+    responses((status = 200, body = JobRecord), (status = 404, body = ProblemJson)))]
 pub(super) async fn get_sequence(
     State(state): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
@@ -15,13 +20,21 @@ pub(super) async fn get_sequence(
 }
 
 /// `?format=json|csv|tum` and, for TUM (one robot per file), `&robot=ID`.
-#[derive(Debug, serde::Deserialize)]
+#[derive(Debug, serde::Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
 #[serde(deny_unknown_fields)]
 pub(super) struct TrajectoryQuery {
+    /// `json` (default), `csv` or `tum`.
     format: Option<String>,
+    /// For `tum`: the robot (a TUM file holds one).
     robot: Option<u32>,
 }
 
+#[utoipa::path(get, path = "/sequences/{id}/trajectory", tag = "jobs",
+    summary = "A done job's trajectory, tracks smoothed over the recording",
+    params(("id" = String, Path, description = "The job's id"), TrajectoryQuery),
+    responses((status = 200, body = formats::json::TrajectoryJson, description = "JSON; text/csv or TUM text with ?format="),
+        (status = 400, body = ProblemJson), (status = 404, body = ProblemJson), (status = 409, body = ProblemJson, description = "Not done yet")))]
 pub(super) async fn get_trajectory(
     State(state): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
@@ -63,6 +76,9 @@ pub(super) async fn get_trajectory(
     }
 }
 
+#[utoipa::path(delete, path = "/sequences/{id}", tag = "jobs", summary = "Delete a job, its files and trajectory",
+    params(("id" = String, Path, description = "The job's id")),
+    responses((status = 204), (status = 404, body = ProblemJson), (status = 409, body = ProblemJson, description = "It is running")))]
 pub(super) async fn delete_sequence(
     State(state): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
@@ -125,7 +141,8 @@ pub(super) fn too_large(limit: u64) -> Problem {
 }
 
 /// `POST /sequences`'s query.
-#[derive(Debug, Default, serde::Deserialize)]
+#[derive(Debug, Default, serde::Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
 pub(super) struct SequenceQuery {
     /// What the frames are: `frames` (camera images, the default) or `masks` (binary
     /// silhouettes from another segmenter).
@@ -160,6 +177,12 @@ impl SequenceQuery {
     }
 }
 
+#[utoipa::path(post, path = "/sequences", tag = "jobs",
+    summary = "A recording as a job: a tar (or tar.gz) of an ASL folder, or a ROS 2 MCAP recording",
+    params(SequenceQuery),
+    request_body(content = Vec<u8>, content_type = "application/x-tar", description = "Streamed to disk, never held in memory"),
+    responses((status = 202, body = serde_json::Value, description = "Queued: `{id, state, location, warnings}`"), (status = 400, body = ProblemJson),
+        (status = 409, body = ProblemJson), (status = 413, body = ProblemJson), (status = 422, body = ProblemJson)))]
 pub(super) async fn post_sequence(
     State(state): State<Arc<AppState>>,
     Query(query): Query<SequenceQuery>,
