@@ -323,7 +323,8 @@ impl<'a> Fields<'a> {
         let Node::Matrix { rows, cols, data } = self.required(name)? else {
             return Err(self.invalid(name, "not a list or matrix of numbers"));
         };
-        if rows * cols != data.len() {
+        // Sizes come from the file: a product that overflows is as wrong as one that differs.
+        if rows.checked_mul(*cols) != Some(data.len()) {
             return Err(self.invalid(name, format!("says {rows}x{cols} but has {} values", data.len())));
         }
         if let Some(bad) = data.iter().find(|x| !x.is_finite()) {

@@ -414,6 +414,20 @@ mod refused {
     }
 }
 
+/// A matrix whose declared size overflows (found by the fuzzer: the product panicked in
+/// debug builds and wrapped in release ones) is refused with its name.
+#[test]
+fn a_matrix_size_that_overflows_is_refused() {
+    let lens = &LENSES[0];
+    let text = opencv_yaml(lens, &lens.d, "").replacen(
+        "rows: 3\n   cols: 3",
+        "rows: 4294967297\n   cols: 18446744073709551615",
+        1,
+    );
+    let error = import(&text, "out_camera_data.yml", None).unwrap_err().to_string();
+    assert!(error.contains("camera_matrix") && error.contains("values"), "{error}");
+}
+
 /// Every number of a camera read from a file is finite (a NaN in a calibration is refused).
 fn finite(camera: &Camera) -> bool {
     let k = camera.intrinsics();
