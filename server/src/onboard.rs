@@ -212,3 +212,77 @@ pub fn scenario_json(s: &OnboardScenario) -> (OnboardInputJson, PosesJson) {
     };
     (input, truth)
 }
+
+/// Mean position (m) and rotation (rad) error of `poses` against `truth`.
+pub fn mean_errors(poses: &[IsometryMatrix3<f64>], truth: &[IsometryMatrix3<f64>]) -> (f64, f64) {
+    let n = poses.len().min(truth.len()).max(1) as f64;
+    let (mut p, mut r) = (0.0, 0.0);
+    for (pose, t) in poses.iter().zip(truth) {
+        p += (pose.translation.vector - t.translation.vector).norm();
+        r += ispace_core::rotation::angle(&pose.rotation.rotation_to(&t.rotation));
+    }
+    (p / n, r / n)
+}
+
+/// One cell of `ispace onboard-bench --sweep`: an experiment's path with a known pixel
+/// noise and odometry noise (the same figure in m and rad per axis and step), over seeds.
+#[derive(Debug, Clone)]
+pub struct SweepCell {
+    /// The smoothed EKF's mean position error (m), its noise levels estimated, over seeds.
+    pub ekf_m: f64,
+    /// Its mean rotation error (rad).
+    pub ekf_rad: f64,
+    /// The batch optimum given the true noise levels: mean position error (m).
+    pub batch_m: f64,
+    /// Its mean rotation error (rad).
+    pub batch_rad: f64,
+    /// Per seed, the noise levels the EKF estimated.
+    pub estimates: Vec<pose::onboard::NoiseEstimate>,
+}
+
+/// The smallest odometry noise the batch optimum is given where the odometry is exact (m,
+/// rad): a weight of 1/σ² beyond which it is exact to the least-squares solver anyway.
+const EXACT_ODOMETRY_SIGMA: f64 = 2e-5;
+
+/// Runs one sweep cell (see [`SweepCell`]). Exp3's path has its distortion replaced by the
+/// cell's noise, so that every cell's truth is a known Gaussian noise.
+pub fn sweep_cell(
+    which: fixtures::onboard::Experiment,
+    pixel_sigma_px: f64,
+    odometry_sigma: f64,
+    seeds: &[u64],
+) -> Result<SweepCell, pose::onboard::OnboardError> {
+    use fixtures::onboard::{experiment, with_exact_odometry, with_odometry_noise, with_pixel_noise};
+    use pose::onboard::{EkfParams, NoiseFit, batch_optimum, estimate_noise, track_ekf_smoothed};
+    let mut cell = SweepCell { ekf_m: 0.0, ekf_rad: 0.0, batch_m: 0.0, batch_rad: 0.0, estimates: Vec::new() };
+    for &seed in seeds {
+        let exact = with_exact_odometry(&experiment(which, seed));
+        let noisy = if odometry_sigma > 0.0 {
+            with_odometry_noise(&exact, seed, odometry_sigma, odometry_sigma)
+        } else {
+            exact
+        };
+        let s = with_pixel_noise(&noisy, seed, pixel_sigma_px);
+        let (camera, steps) = scenario_steps(&s);
+        let params = EkfParams::default();
+        cell.estimates.push(estimate_noise(&camera, &steps, &params)?);
+        let smoothed: Vec<_> =
+            track_ekf_smoothed(&camera, &steps, &params)?.iter().map(|p| p.world_from_camera).collect();
+        let known = EkfParams {
+            pixel_sigma_px,
+            odometry_sigma_m: odometry_sigma.max(EXACT_ODOMETRY_SIGMA),
+            odometry_sigma_rad: odometry_sigma.max(EXACT_ODOMETRY_SIGMA),
+            estimate: NoiseFit::NONE,
+            ..params
+        };
+        let batch = batch_optimum(&camera, &steps, &known, &smoothed)?;
+        let (ep, er) = mean_errors(&smoothed, &s.truth);
+        let (bp, br) = mean_errors(&batch, &s.truth);
+        let n = seeds.len() as f64;
+        cell.ekf_m += ep / n;
+        cell.ekf_rad += er / n;
+        cell.batch_m += bp / n;
+        cell.batch_rad += br / n;
+    }
+    Ok(cell)
+}

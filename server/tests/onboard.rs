@@ -119,3 +119,40 @@ fn onboard_bench_prints_every_experiment_and_method() {
         }
     }
 }
+
+/// The sweep's cells on a small grid: the smoothed EKF, learning its noise levels, within
+/// 1.15x of the batch optimum that is given the true ones (1.05x where odometry is exact),
+/// and the estimated levels within 25 % of the truth wherever the data determine them.
+#[test]
+fn the_sweep_cells_reach_the_batch_optimum_with_learnt_noise() {
+    use fixtures::onboard::Experiment;
+    for (which, pixel, odometry) in [
+        (Experiment::Accurate, 1.0, 1.5e-3),
+        (Experiment::Sparse, 0.5, 0.0),
+        (Experiment::DistortedOdometry, 2.0, 5e-3),
+    ] {
+        let cell = ispace::onboard::sweep_cell(which, pixel, odometry, &[1]).unwrap();
+        let bound = if odometry == 0.0 { 1.05 } else { 1.15 };
+        println!(
+            "{which:?} px {pixel} odometry {odometry}: EKF {:.3} mm {:.3} mrad, batch {:.3} mm {:.3} mrad",
+            cell.ekf_m * 1e3,
+            cell.ekf_rad * 1e3,
+            cell.batch_m * 1e3,
+            cell.batch_rad * 1e3
+        );
+        assert!(cell.ekf_m <= bound * cell.batch_m && cell.ekf_rad <= bound * cell.batch_rad, "{which:?}: {cell:?}");
+        let estimate = &cell.estimates[0];
+        for (name, e, truth) in [
+            ("pixel", estimate.pixel_sigma_px, pixel),
+            ("translation", estimate.odometry_sigma_m, odometry),
+            ("rotation", estimate.odometry_sigma_rad, odometry),
+        ] {
+            if e.determined {
+                assert!((e.value - truth).abs() <= 0.25 * truth, "{which:?} {name}: {e:?}, truth {truth}");
+            } else {
+                // Undetermined only where the truth gives nothing to find: exact odometry.
+                assert!(truth == 0.0 && e.value < 1e-3, "{which:?} {name}: {e:?}, truth {truth}");
+            }
+        }
+    }
+}
