@@ -9,7 +9,14 @@ const TRAIL_S = 10;
 const state = { cameras: [], robots: new Map(), jobs: new Map(), arms: new Map(), connected: false, occupancy: null };
 const ARM_HISTORY_S = 60;
 
-function colour(id) { return COLOURS[(id - 1) % COLOURS.length]; }
+// Mobile robots have numbers; onboard robots (their own camera) have names.
+function colour(id) {
+  if (typeof id === "number") return COLOURS[(id - 1) % COLOURS.length];
+  let h = 0;
+  for (const ch of String(id)) h = (h * 31 + ch.charCodeAt(0)) >>> 0;
+  return COLOURS[h % COLOURS.length];
+}
+function robotKey(r) { return r.kind === "onboard" ? `onboard:${r.id}` : r.id; }
 function fmt(v, digits = 3) { return Number.isFinite(v) ? v.toFixed(digits) : "–"; }
 
 async function getJson(path) {
@@ -113,8 +120,8 @@ function armPlot(arm, count) {
 function upsertRobot(r) {
   if (r.kind === "manipulator") { upsertArm(r.id, r.variables, r); return; }
   if (r.kind === "other") return; // drawn from the occupancy, which carries them too
-  let robot = state.robots.get(r.id);
-  if (!robot) { robot = { trail: [] }; state.robots.set(r.id, robot); }
+  let robot = state.robots.get(robotKey(r));
+  if (!robot) { robot = { trail: [] }; state.robots.set(robotKey(r), robot); }
   Object.assign(robot, r);
   robot.trail.push({ t: r.timestamp_ns, x: r.position[0], y: r.position[1], speed: Math.hypot(r.velocity[0], r.velocity[1]) });
   const horizon = r.timestamp_ns - TRAIL_S * 1e9;
@@ -123,16 +130,19 @@ function upsertRobot(r) {
 
 function renderRobots() {
   const body = document.querySelector("#robots tbody");
-  const rows = [...state.robots.values()].sort((a, b) => a.id - b.id);
+  const rows = [...state.robots.values()].sort((a, b) =>
+    (a.kind === "onboard") - (b.kind === "onboard") || String(a.id).localeCompare(String(b.id), undefined, { numeric: true }));
   document.getElementById("no-robots").hidden = rows.length > 0;
   body.replaceChildren(...rows.map((r) => {
     const tr = document.createElement("tr");
     tr.dataset.robot = r.id;
+    tr.dataset.kind = r.kind || "mobile";
     const speed = Math.hypot(r.velocity[0], r.velocity[1], r.velocity[2]);
-    tr.innerHTML = `<td><span class="swatch" style="background:${colour(r.id)}"></span>${r.id}</td>` +
+    const name = r.kind === "onboard" ? `${r.id} <small>(own camera)</small>` : r.id;
+    tr.innerHTML = `<td><span class="swatch" style="background:${colour(r.id)}"></span>${name}</td>` +
       `<td class="x">${fmt(r.position[0])}</td><td class="y">${fmt(r.position[1])}</td><td>${fmt(r.position[2])}</td>` +
       `<td class="yaw">${headingText(r)}</td>` +
-      `<td>${fmt(speed, 2)}</td><td>${fmt(r.angular_velocity[2], 2)}</td><td></td>`;
+      `<td>${fmt(speed, 2)}</td><td>${fmt((r.angular_velocity || [0, 0, NaN])[2], 2)}</td><td></td>`;
     tr.lastElementChild.appendChild(sparkline(r.trail.map((p) => p.speed), colour(r.id)));
     return tr;
   }));
@@ -143,7 +153,8 @@ function renderRobots() {
 function headingText(r) {
   if (r.yaw === undefined || !(r.yaw_sigma < Math.PI / 2)) return "–";
   const deg = ((r.yaw * 180 / Math.PI) % 360 + 540) % 360 - 180;
-  return `${deg.toFixed(0)}° ±${(r.yaw_sigma * 180 / Math.PI).toFixed(0)}${r.heading_resolved ? "" : " ?"}`;
+  const resolved = r.heading_resolved || r.kind === "onboard";
+  return `${deg.toFixed(0)}° ±${(r.yaw_sigma * 180 / Math.PI).toFixed(0)}${resolved ? "" : " ?"}`;
 }
 
 function sparkline(values, stroke) {
@@ -302,10 +313,25 @@ function drawMap() {
       ctx.ellipse(px(x), py(y), Math.max(3, 2 * e.major * scale), Math.max(3, 2 * e.minor * scale), -e.angle, 0, 2 * Math.PI);
       ctx.stroke();
     }
-    ctx.fillStyle = col; ctx.beginPath(); ctx.arc(px(x), py(y), Math.max(4, 0.2 * scale), 0, 2 * Math.PI); ctx.fill();
+    const onboard = r.kind === "onboard";
+    ctx.fillStyle = col; ctx.beginPath();
+    // A robot with its own camera is a square (its pose is the camera's), the others discs.
+    if (onboard) { const h = Math.max(4, 0.12 * scale); ctx.rect(px(x) - h, py(y) - h, 2 * h, 2 * h); }
+    else ctx.arc(px(x), py(y), Math.max(4, 0.2 * scale), 0, 2 * Math.PI);
+    ctx.fill();
     if (r.yaw !== undefined && r.yaw_sigma < Math.PI / 2) {
       const reach = 0.35;
-      ctx.strokeStyle = col; ctx.lineWidth = 3; ctx.setLineDash(r.heading_resolved ? [] : [4, 3]);
+      // The heading's 2-sigma wedge, then the arrow.
+      if (onboard) {
+        ctx.fillStyle = col; ctx.globalAlpha = 0.25; ctx.beginPath(); ctx.moveTo(px(x), py(y));
+        const spread = Math.min(Math.PI / 2, 2 * r.yaw_sigma);
+        for (let k = 0; k <= 8; k++) {
+          const a = r.yaw - spread + (2 * spread * k) / 8;
+          ctx.lineTo(px(x + reach * Math.cos(a)), py(y + reach * Math.sin(a)));
+        }
+        ctx.closePath(); ctx.fill(); ctx.globalAlpha = 1;
+      }
+      ctx.strokeStyle = col; ctx.lineWidth = 3; ctx.setLineDash(r.heading_resolved || onboard ? [] : [4, 3]);
       ctx.beginPath(); ctx.moveTo(px(x), py(y));
       ctx.lineTo(px(x + reach * Math.cos(r.yaw)), py(y + reach * Math.sin(r.yaw))); ctx.stroke();
       ctx.setLineDash([]);
@@ -332,7 +358,7 @@ async function loadSnapshot() {
   try {
     const robots = await getJson("/robots");
     // A track that ended is no longer listed: drop it here too.
-    const listed = new Set(robots.filter((r) => r.kind === "mobile").map((r) => r.id));
+    const listed = new Set(robots.filter((r) => r.kind === "mobile" || r.kind === "onboard").map(robotKey));
     for (const id of [...state.robots.keys()]) if (!listed.has(id)) state.robots.delete(id);
     for (const r of robots) upsertRobot(r);
   } catch (e) { /* shown by the connection state */ }
@@ -388,6 +414,7 @@ function connect() {
   events.addEventListener("job", (e) => { const j = JSON.parse(e.data); state.jobs.set(j.id, j); render(); });
   events.addEventListener("frame", (e) => refreshTiles(JSON.parse(e.data).cameras_used));
   events.addEventListener("manipulator", (e) => { const f = JSON.parse(e.data); upsertArm(f.id, null, f); render(); });
+  events.addEventListener("onboard", (e) => { upsertRobot(JSON.parse(e.data)); render(); });
 }
 
 // A server with a token answers 401 until the page logs in: the login sets an HttpOnly

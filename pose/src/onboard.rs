@@ -141,6 +141,14 @@ pub enum OnboardError {
     /// Invalid camera intrinsics.
     #[error("invalid camera: {0}")]
     Camera(String),
+    /// A live step no later than the one before.
+    #[error("step at {timestamp_ns} ns is not after the previous one ({previous_ns} ns)")]
+    OutOfOrder {
+        /// The previous step's time.
+        previous_ns: u64,
+        /// This step's.
+        timestamp_ns: u64,
+    },
     /// A number is NaN or infinite.
     #[error("step {step}: non-finite {what}")]
     NonFinite {
@@ -358,41 +366,44 @@ struct Run {
     log_likelihood: f64,
 }
 
-/// The forward filter, each step `k` with the noise levels `params_at(k)` (checked input).
-fn run(
-    camera: &Intrinsics,
-    steps: &[Step],
-    params_at: &mut dyn FnMut(usize) -> EkfParams,
-) -> Result<Run, OnboardError> {
-    let first = steps.first().ok_or(OnboardError::NoSteps)?;
-    // The one-frame solution needs a camera of the library's type: the same pinhole, any pose.
-    let cam = library_camera(camera)?;
-    let landmarks: Vec<Landmark> = first.observations.iter().map(|(w, p)| Landmark { world: *w, pixel: *p }).collect();
-    let initial = estimate_pose(&cam, &landmarks)?;
-    let mut rotation = initial.world_from_camera.rotation;
-    let mut centre = Point3::from(initial.world_from_camera.translation.vector);
-    // The one-frame solution is only the linearisation point: its covariance is over another
-    // perturbation (left, on camera_from_world, which flips the sign of the rotation-centre
-    // correlation) and scaled by its own residuals, not by the pixel noise the filter
-    // assumes. The first frame's landmarks enter through the filter's own update instead,
-    // from a prior too wide to matter, so its information has the filter's parameterisation
-    // and weights, as every later step's does.
-    let (vague_m, vague_rad) = (VAGUE_PRIOR_SIGMA.0.powi(2), VAGUE_PRIOR_SIGMA.1.powi(2));
-    let mut covariance =
-        Matrix6::from_diagonal(&Vector6::new(vague_rad, vague_rad, vague_rad, vague_m, vague_m, vague_m));
-    let params = params_at(0);
-    update(camera, &params, &mut rotation, &mut centre, &mut covariance, &first.observations);
-    let mut poses = Vec::with_capacity(steps.len());
-    let mut predictions = Vec::with_capacity(steps.len());
-    let mut log_likelihood = 0.0;
-    poses.push(PoseOutput {
-        timestamp_ns: first.timestamp_ns,
-        world_from_camera: IsometryMatrix3::from_parts(Translation3::from(centre.coords), rotation),
-        covariance,
-        landmarks_used: first.observations.len(),
-    });
-    for (k, step) in steps.iter().enumerate().skip(1) {
-        let params = params_at(k);
+/// The filter's state between steps: the pose and the covariance of its error.
+#[derive(Debug, Clone)]
+struct FilterState {
+    rotation: Rotation3<f64>,
+    centre: Point3<f64>,
+    covariance: Matrix6<f64>,
+}
+
+impl FilterState {
+    /// Starts from the first step (at least [`MIN_INITIAL_LANDMARKS`] landmarks).
+    fn start(camera: &Intrinsics, first: &Step, params: &EkfParams) -> Result<(Self, PoseOutput), OnboardError> {
+        // The one-frame solution needs a camera of the library's type: the same pinhole, any pose.
+        let cam = library_camera(camera)?;
+        let landmarks: Vec<Landmark> =
+            first.observations.iter().map(|(w, p)| Landmark { world: *w, pixel: *p }).collect();
+        let initial = estimate_pose(&cam, &landmarks)?;
+        // The one-frame solution is only the linearisation point: its covariance is over another
+        // perturbation (left, on camera_from_world, which flips the sign of the rotation-centre
+        // correlation) and scaled by its own residuals, not by the pixel noise the filter
+        // assumes. The first frame's landmarks enter through the filter's own update instead,
+        // from a prior too wide to matter, so its information has the filter's parameterisation
+        // and weights, as every later step's does.
+        let (vague_m, vague_rad) = (VAGUE_PRIOR_SIGMA.0.powi(2), VAGUE_PRIOR_SIGMA.1.powi(2));
+        let mut state = Self {
+            rotation: initial.world_from_camera.rotation,
+            centre: Point3::from(initial.world_from_camera.translation.vector),
+            covariance: Matrix6::from_diagonal(&Vector6::new(
+                vague_rad, vague_rad, vague_rad, vague_m, vague_m, vague_m,
+            )),
+        };
+        update(camera, params, &mut state.rotation, &mut state.centre, &mut state.covariance, &first.observations);
+        let pose = state.output(first.timestamp_ns, first.observations.len());
+        Ok((state, pose))
+    }
+
+    /// Predicts with the step's odometry and updates with its landmarks: the pose, what was
+    /// predicted, and the innovation's log-likelihood.
+    fn advance(&mut self, camera: &Intrinsics, step: &Step, params: &EkfParams) -> (PoseOutput, Prediction, f64) {
         let (motion, (sigma_t, sigma_r)) = match &step.odometry {
             Some(o) => (*o, (params.odometry_sigma_m, params.odometry_sigma_rad)),
             None => (IsometryMatrix3::identity(), NO_ODOMETRY_SIGMA),
@@ -400,26 +411,131 @@ fn run(
         let (r_o, t_o) = (motion.rotation, motion.translation.vector);
         let mut f = Matrix6::identity();
         f.fixed_view_mut::<3, 3>(0, 0).copy_from(&r_o.inverse().into_inner());
-        f.fixed_view_mut::<3, 3>(3, 0).copy_from(&(-(rotation.matrix() * t_o.cross_matrix())));
+        f.fixed_view_mut::<3, 3>(3, 0).copy_from(&(-(self.rotation.matrix() * t_o.cross_matrix())));
         let mut noise = Matrix6::zeros();
         noise.fixed_view_mut::<3, 3>(0, 0).copy_from(&(Matrix3::identity() * sigma_r * sigma_r));
-        let r = rotation.matrix();
+        let r = self.rotation.matrix();
         noise.fixed_view_mut::<3, 3>(3, 3).copy_from(&(r * Matrix3::identity() * (sigma_t * sigma_t) * r.transpose()));
-        centre += rotation * t_o;
-        rotation *= r_o;
-        covariance = f * covariance * f.transpose() + noise;
-        predictions.push(Prediction { transition: f, rotation, centre, covariance });
-        let (used, step_likelihood) =
-            update(camera, &params, &mut rotation, &mut centre, &mut covariance, &step.observations);
+        self.centre += self.rotation * t_o;
+        self.rotation *= r_o;
+        self.covariance = f * self.covariance * f.transpose() + noise;
+        let prediction =
+            Prediction { transition: f, rotation: self.rotation, centre: self.centre, covariance: self.covariance };
+        let (used, log_likelihood) =
+            update(camera, params, &mut self.rotation, &mut self.centre, &mut self.covariance, &step.observations);
+        (self.output(step.timestamp_ns, used), prediction, log_likelihood)
+    }
+
+    fn output(&self, timestamp_ns: u64, landmarks_used: usize) -> PoseOutput {
+        PoseOutput {
+            timestamp_ns,
+            world_from_camera: IsometryMatrix3::from_parts(Translation3::from(self.centre.coords), self.rotation),
+            covariance: self.covariance,
+            landmarks_used,
+        }
+    }
+}
+
+/// The forward filter, each step `k` with the noise levels `params_at(k)` (checked input).
+fn run(
+    camera: &Intrinsics,
+    steps: &[Step],
+    params_at: &mut dyn FnMut(usize) -> EkfParams,
+) -> Result<Run, OnboardError> {
+    let first = steps.first().ok_or(OnboardError::NoSteps)?;
+    let (mut state, pose) = FilterState::start(camera, first, &params_at(0))?;
+    let mut poses = Vec::with_capacity(steps.len());
+    let mut predictions = Vec::with_capacity(steps.len());
+    let mut log_likelihood = 0.0;
+    poses.push(pose);
+    for (k, step) in steps.iter().enumerate().skip(1) {
+        let (pose, prediction, step_likelihood) = state.advance(camera, step, &params_at(k));
+        poses.push(pose);
+        predictions.push(prediction);
         log_likelihood += step_likelihood;
-        poses.push(PoseOutput {
-            timestamp_ns: step.timestamp_ns,
-            world_from_camera: IsometryMatrix3::from_parts(Translation3::from(centre.coords), rotation),
-            covariance,
-            landmarks_used: used,
-        });
     }
     Ok(Run { poses, predictions, log_likelihood })
+}
+
+/// Steps a live tracker keeps to re-estimate its noise levels from.
+pub const LIVE_NOISE_WINDOW_STEPS: usize = 256;
+
+/// A live onboard tracker: steps arrive one at a time and each is answered at once by the
+/// causal filter, whose noise levels are re-estimated from the recent steps as in
+/// [`track_ekf`] (over at most [`LIVE_NOISE_WINDOW_STEPS`], so a robot running for weeks
+/// costs the same per step).
+#[derive(Debug, Clone)]
+pub struct OnboardTracker {
+    camera: Intrinsics,
+    params: EkfParams,
+    state: Option<FilterState>,
+    recent: std::collections::VecDeque<Step>,
+    pushed: usize,
+}
+
+impl OnboardTracker {
+    /// A tracker of a camera with these intrinsics; `params` start (and, where
+    /// `params.estimate` says, seed the estimate of) the noise levels.
+    pub fn new(camera: Intrinsics, params: EkfParams) -> Result<Self, OnboardError> {
+        library_camera(&camera)?;
+        Ok(Self { camera, params, state: None, recent: std::collections::VecDeque::new(), pushed: 0 })
+    }
+
+    /// The noise levels in use.
+    pub fn params(&self) -> &EkfParams {
+        &self.params
+    }
+
+    /// Steps taken in so far.
+    pub fn steps(&self) -> usize {
+        self.pushed
+    }
+
+    /// Takes one step in and gives its pose. A step that cannot be used (not finite, older
+    /// than the last, or a first step with fewer than [`MIN_INITIAL_LANDMARKS`] landmarks)
+    /// is refused and changes nothing.
+    pub fn push(&mut self, step: Step) -> Result<PoseOutput, OnboardError> {
+        check_steps(std::slice::from_ref(&step)).or_else(|e| match e {
+            OnboardError::TooFewToStart { .. } if self.state.is_some() => Ok(()),
+            other => Err(other),
+        })?;
+        if let Some(last) = self.recent.back()
+            && step.timestamp_ns <= last.timestamp_ns
+        {
+            return Err(OnboardError::OutOfOrder { previous_ns: last.timestamp_ns, timestamp_ns: step.timestamp_ns });
+        }
+        let pose = match &mut self.state {
+            None => {
+                let (state, pose) = FilterState::start(&self.camera, &step, &self.params)?;
+                self.state = Some(state);
+                pose
+            }
+            Some(state) => {
+                let k = self.pushed;
+                if self.params.estimate.any()
+                    && k >= 2
+                    && (k < CAUSAL_REESTIMATE_STEPS || k.is_multiple_of(CAUSAL_REESTIMATE_STEPS))
+                {
+                    // From the oldest kept step the filter can start from, to this one.
+                    let mut window: Vec<Step> = self.recent.iter().cloned().collect();
+                    window.push(step.clone());
+                    if let Some(from) = window.iter().position(|s| s.observations.len() >= MIN_INITIAL_LANDMARKS)
+                        && window.len() - from > 2
+                        && let Ok(estimate) = estimate_noise(&self.camera, &window[from..], &self.params)
+                    {
+                        self.params = estimate.params(&self.params);
+                    }
+                }
+                state.advance(&self.camera, &step, &self.params).0
+            }
+        };
+        self.recent.push_back(step);
+        if self.recent.len() > LIVE_NOISE_WINDOW_STEPS {
+            self.recent.pop_front();
+        }
+        self.pushed += 1;
+        Ok(pose)
+    }
 }
 
 /// The innovation log-likelihood of `steps` under the noise levels of `params` (the steps
@@ -927,6 +1043,32 @@ mod tests {
         let log_det = 2.0 * chol.l().diagonal().iter().map(|d| d.ln()).sum::<f64>();
         let direct = -0.5 * (r.dot(&chol.solve(&r)) + log_det + m as f64 * (2.0 * std::f64::consts::PI).ln());
         assert!((two - direct).abs() < 1e-6 * direct.abs().max(1.0), "{two} against {direct}");
+    }
+
+    /// Steps pushed one at a time give the causal filter's poses, and a bad step changes
+    /// nothing.
+    #[test]
+    fn the_live_tracker_is_the_causal_filter() {
+        let s = fixtures::onboard::with_odometry_noise(&experiment(Experiment::Accurate, 5), 5, 1e-3, 1e-3);
+        let (k, steps) = steps_of(&s);
+        let batch = track_ekf(&k, &steps, &EkfParams::default()).unwrap();
+        let mut live = OnboardTracker::new(k, EkfParams::default()).unwrap();
+        let mut few = steps[0].clone();
+        few.observations.truncate(5);
+        assert_eq!(live.push(few).unwrap_err(), OnboardError::TooFewToStart { found: 5 });
+        for (step, expected) in steps.iter().zip(&batch) {
+            let pose = live.push(step.clone()).unwrap();
+            assert_eq!(pose, *expected);
+            // A repeated step and a NaN pixel are refused; the next step still matches.
+            assert!(matches!(live.push(step.clone()), Err(OnboardError::OutOfOrder { .. })));
+            let mut bad = step.clone();
+            bad.timestamp_ns += 1;
+            if let Some(o) = bad.observations.first_mut() {
+                o.1.x = f64::NAN;
+                assert!(matches!(live.push(bad), Err(OnboardError::NonFinite { .. })));
+            }
+        }
+        assert_eq!(live.steps(), steps.len());
     }
 
     #[test]

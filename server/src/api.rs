@@ -40,6 +40,7 @@ mod cameras;
 mod live;
 mod manipulators;
 mod metrics;
+mod onboard;
 mod openapi;
 mod robots;
 mod sequences;
@@ -134,6 +135,16 @@ impl Problem {
     }
 }
 
+/// A robot's or arm's id in a path: 1-64 letters, digits, `-` or `_`.
+fn valid_id(what: &str, id: &str) -> Result<(), Problem> {
+    let ok = !id.is_empty() && id.len() <= 64 && id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+    if ok {
+        Ok(())
+    } else {
+        Err(Problem::new(StatusCode::BAD_REQUEST, format!("{what} id {id:?}: use 1-64 letters, digits, - or _")))
+    }
+}
+
 /// A JSON body read as exchange formats are read (see [`crate::lenient`]): fields its type
 /// does not have are ignored, and named in the answer's `warnings` (one per field name); a
 /// body that is not JSON of the type is a 400 whose detail starts with `what`.
@@ -190,6 +201,8 @@ pub enum ServerEvent {
         #[serde(flatten)]
         frame: pose::manipulator::format::JointsFrameJson,
     },
+    /// A robot carrying its own camera took a step.
+    Onboard(onboard::OnboardPoseJson),
     /// A live frame-set was processed: the cameras' latest images changed.
     Frame {
         /// Its time (ns).
@@ -213,6 +226,8 @@ pub struct AppState {
     views: RwLock<Vec<Option<CameraView>>>,
     occupancy: RwLock<Option<(u64, pipeline::locate::FloorOccupancy)>>,
     manipulators: RwLock<manipulators::Manipulators>,
+    /// Robots carrying their own camera (seed 000).
+    onboard: RwLock<onboard::OnboardRobots>,
     /// Frames posted camera by camera, grouped into frame-sets (`POST /cameras/{id}/frames`).
     sync: Mutex<Option<FrameSynchroniser<DecodedFrame>>>,
     /// Per camera id, whose clock its posted timestamps are (`sender` or `arrival`).
@@ -386,6 +401,7 @@ fn app_with_viewer(
         .and_then(|json| serde_json::from_str::<CamerasJson>(&json).ok())
         .and_then(|parsed| cameras::live_cameras(&parsed).ok());
     let arms = manipulators::load(store.manipulators()?);
+    let onboard_robots = onboard::load(store.onboard()?);
     let (queue, jobs) = std::sync::mpsc::channel::<String>();
     let (live, live_messages) = std::sync::mpsc::channel::<LiveMessage>();
     let (events, _) = broadcast::channel(4096);
@@ -402,6 +418,7 @@ fn app_with_viewer(
         views: RwLock::new(Vec::new()),
         occupancy: RwLock::new(None),
         manipulators: RwLock::new(arms),
+        onboard: RwLock::new(onboard_robots),
         sync: Mutex::new(None),
         camera_clocks: RwLock::new(BTreeMap::new()),
         viewer_joints: viewer_context.as_ref().map(crate::viewer::JointChannels::new),

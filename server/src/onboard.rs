@@ -29,7 +29,8 @@ pub enum OnboardInputError {
 }
 
 /// The camera of the input.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[schema(as = OnboardCameraJson)]
 pub struct CameraJson {
     /// Focal lengths and principal point (px).
     pub fx: f64,
@@ -42,7 +43,7 @@ pub struct CameraJson {
 }
 
 /// Odometry of a step: `T_prev_curr = [Rodrigues(rotation) | translation]`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct OdometryJson {
     /// Translation (m) in the previous camera frame.
     pub translation: [f64; 3],
@@ -51,7 +52,8 @@ pub struct OdometryJson {
 }
 
 /// A landmark sighting.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[schema(as = OnboardObservationJson)]
 pub struct ObservationJson {
     /// The landmark's name.
     pub landmark: String,
@@ -60,7 +62,8 @@ pub struct ObservationJson {
 }
 
 /// One step.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+#[schema(as = OnboardStepJson)]
 pub struct StepJson {
     /// Time (ns).
     pub timestamp_ns: u64,

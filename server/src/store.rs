@@ -141,6 +141,8 @@ const MIGRATIONS: &[&str] = &[
     // 3: how the background is learnt: the empty room up to a time, or an empty-room clip
     // posted in the same archive.
     "ALTER TABLE jobs ADD COLUMN empty_until_ns INTEGER; ALTER TABLE jobs ADD COLUMN background TEXT;",
+    // 4: robots that carry their own camera: each one's camera and landmark map.
+    "CREATE TABLE IF NOT EXISTS onboard (id TEXT PRIMARY KEY, json TEXT NOT NULL);",
 ];
 
 /// The schema version this binary writes.
@@ -320,6 +322,19 @@ impl Store {
     pub fn put_manipulator(&self, id: &str, json: &str) -> Result<(), StoreError> {
         self.conn.execute("INSERT OR REPLACE INTO manipulators (id, json) VALUES (?1, ?2)", params![id, json])?;
         Ok(())
+    }
+
+    /// Stores (or replaces) an onboard robot's camera and landmark map.
+    pub fn put_onboard(&self, id: &str, json: &str) -> Result<(), StoreError> {
+        self.conn.execute("INSERT OR REPLACE INTO onboard (id, json) VALUES (?1, ?2)", params![id, json])?;
+        Ok(())
+    }
+
+    /// Every stored onboard robot's setup, by id.
+    pub fn onboard(&self) -> Result<Vec<(String, String)>, StoreError> {
+        let mut statement = self.conn.prepare("SELECT id, json FROM onboard ORDER BY id")?;
+        let rows = statement.query_map([], |r| Ok((r.get(0)?, r.get(1)?)))?;
+        Ok(rows.collect::<Result<_, _>>()?)
     }
 
     /// Every stored manipulator setup, by id.

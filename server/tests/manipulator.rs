@@ -334,7 +334,7 @@ fn the_server_registers_arms_and_serves_their_joints() {
         assert_eq!(joints["markers_used"].as_array().unwrap().len(), 4, "{joints}");
         assert!((joints["theta"][0].as_f64().unwrap() - theta[0]).abs().to_degrees() < 1.0, "{joints}");
         let openapi = client.get("/openapi.json").unwrap();
-        assert!(openapi["paths"]["/manipulators/{id}/observations"]["post"].is_object());
+        assert!(openapi["paths"]["/api/v1/manipulators/{id}/observations"]["post"].is_object());
     }
     // The registration survives a restart (the history does not).
     let server = Server::start(&data, &[]);

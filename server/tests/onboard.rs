@@ -2,6 +2,8 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)] // tests fail loudly by design
 
+mod common;
+
 use ispace::onboard::{OnboardInputJson, PosesJson};
 use std::path::Path;
 use std::process::{Command, Output};
@@ -155,4 +157,74 @@ fn the_sweep_cells_reach_the_batch_optimum_with_learnt_noise() {
             }
         }
     }
+}
+
+/// An onboard robot through the server: its map put, its steps posted one by one and
+/// answered with the causal filter's poses (as `ispace onboard --causal` gives them), listed
+/// in /robots as `kind: onboard`; bad steps are 4xx and change nothing.
+#[test]
+fn onboard_robots_are_tracked_by_the_server() {
+    use fixtures::onboard::{Experiment, experiment, with_odometry_noise};
+    let dir = tempfile::tempdir().unwrap();
+    let server = common::Server::start(&dir.path().join("data"), &[]);
+    let client = server.client(None);
+    let scenario = with_odometry_noise(&experiment(Experiment::Accurate, 2), 2, 1e-3, 1e-3);
+    let (input, _) = ispace::onboard::scenario_json(&scenario);
+    let (camera, steps) = ispace::onboard::scenario_steps(&scenario);
+    let expected = pose::onboard::track_ekf(&camera, &steps, &pose::onboard::EkfParams::default()).unwrap();
+    let setup = serde_json::json!({"camera": input.camera, "landmarks": input.landmarks, "colour": "red"});
+    let answer = client.put_json("/onboard/scout", &setup).unwrap();
+    assert_eq!(answer["landmarks"], input.landmarks.len());
+    assert!(answer["warnings"][0].as_str().unwrap().contains("colour"), "{answer}");
+    let agent: ureq::Agent = ureq::Agent::config_builder().http_status_as_error(false).build().into();
+    let post = |path: &str, body: &str| -> (u16, serde_json::Value) {
+        let response = agent
+            .post(&format!("{}/api/v1{path}", server.url))
+            .header("Content-Type", "application/json")
+            .send(body)
+            .unwrap();
+        let status = response.status().as_u16();
+        (status, serde_json::from_str(&response.into_body().read_to_string().unwrap()).unwrap())
+    };
+    for (k, (step, truth)) in input.steps.iter().zip(&expected).enumerate() {
+        let (status, pose) = post("/onboard/scout/steps", &serde_json::to_string(step).unwrap());
+        assert_eq!(status, 200, "step {k}: {pose}");
+        let c = truth.world_from_camera.translation.vector;
+        for (i, v) in [c.x, c.y, c.z].iter().enumerate() {
+            assert!((pose["position"][i].as_f64().unwrap() - v).abs() < 1e-9, "step {k}: {pose} against {c:?}");
+        }
+        assert_eq!(pose["kind"], "onboard");
+        if k == 5 {
+            // Bad steps: 4xx, and the next good step is as if they had not come.
+            let mut unknown = step.clone();
+            unknown.timestamp_ns += 1;
+            unknown.observations[0].landmark = "nowhere".into();
+            let (status, problem) = post("/onboard/scout/steps", &serde_json::to_string(&unknown).unwrap());
+            assert!(status == 422 && problem["detail"].as_str().unwrap().contains("nowhere"), "{problem}");
+            let nan = format!(
+                "{{\"timestamp_ns\": {}, \"odometry\": null, \"observations\": [{{\"landmark\": \"L1\", \"pixel\": [NaN, 3]}}]}}",
+                step.timestamp_ns + 1
+            );
+            assert_eq!(post("/onboard/scout/steps", &nan).0, 400);
+            let huge = nan.replace("NaN", "1e999");
+            assert_eq!(post("/onboard/scout/steps", &huge).0, 400);
+            let (status, problem) = post("/onboard/scout/steps", &serde_json::to_string(step).unwrap());
+            assert!(status == 422 && problem["detail"].as_str().unwrap().contains("not after"), "{problem}");
+            assert_eq!(post("/onboard/nobody/steps", &serde_json::to_string(step).unwrap()).0, 404);
+        }
+    }
+    let listed = client.get("/onboard").unwrap();
+    assert_eq!(listed[0]["steps"], input.steps.len(), "{listed}");
+    let robots = client.get("/robots").unwrap();
+    let entry =
+        robots.as_array().unwrap().iter().find(|r| r["kind"] == "onboard").expect("an onboard robot in /robots");
+    assert_eq!(entry["id"], "scout");
+    assert!(entry["yaw_sigma"].as_f64().unwrap() < 0.01, "{entry}");
+    let since = input.steps[30].timestamp_ns;
+    let poses = client.get(&format!("/onboard/scout/poses?since={since}")).unwrap();
+    assert_eq!(poses.as_array().unwrap().len(), input.steps.len() - 31);
+    // Its heading is the optical axis's on the floor: against the truth's.
+    let truth = scenario.truth.last().unwrap().rotation.matrix().column(2).into_owned();
+    let yaw = poses.as_array().unwrap().last().unwrap()["yaw"].as_f64().unwrap();
+    assert!((yaw - truth.y.atan2(truth.x)).abs() < 0.01, "{yaw}");
 }

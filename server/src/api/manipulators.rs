@@ -30,15 +30,6 @@ pub(super) struct Manipulator {
 /// The registered arms.
 pub(super) type Manipulators = BTreeMap<String, Arc<Mutex<Manipulator>>>;
 
-fn valid_id(id: &str) -> Result<(), Problem> {
-    let ok = !id.is_empty() && id.len() <= 64 && id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
-    if ok {
-        Ok(())
-    } else {
-        Err(Problem::new(StatusCode::BAD_REQUEST, format!("manipulator id {id:?}: use 1-64 letters, digits, - or _")))
-    }
-}
-
 fn build(setup: SetupJson) -> Result<Manipulator, String> {
     let checked = setup.setup().map_err(|e| e.to_string())?;
     Ok(Manipulator { setup, session: ManipulatorSession::new(checked), history: std::collections::VecDeque::new() })
@@ -106,7 +97,7 @@ pub(super) async fn put_manipulator(
     UrlPath(id): UrlPath<String>,
     body: axum::body::Bytes,
 ) -> Result<Json<serde_json::Value>, Problem> {
-    valid_id(&id)?;
+    super::valid_id("manipulator", &id)?;
     let (setup, warnings): (SetupJson, _) = lenient_body(&body, "not a manipulator setup")?;
     let arm = build(setup).map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, e))?;
     let json = serde_json::to_string(&arm.setup).map_err(Problem::internal)?;

@@ -139,6 +139,10 @@ pub(super) fn routes(limit: usize) -> (Router<Arc<AppState>>, Document) {
         .routes(routes!(manipulators::get_manipulator, manipulators::put_manipulator))
         .routes(routes!(manipulators::post_observation))
         .routes(routes!(manipulators::get_joints))
+        .routes(routes!(onboard::list_onboard))
+        .routes(routes!(onboard::put_onboard))
+        .routes(routes!(onboard::post_step))
+        .routes(routes!(onboard::get_poses))
         .routes(routes!(get_live))
         .routes(routes!(events))
         .layer(DefaultBodyLimit::max(limit));

@@ -85,6 +85,7 @@ pub(super) async fn list_robots(State(state): State<Arc<AppState>>) -> Result<Js
         }
     }
     out.extend(manipulators::robot_entries(&state));
+    out.extend(onboard::robot_entries(&state));
     Ok(Json(out))
 }
 
@@ -146,6 +147,7 @@ pub(super) async fn events(
                 ServerEvent::Robot(_) => "robot",
                 ServerEvent::Frame { .. } => "frame",
                 ServerEvent::Manipulator { .. } => "manipulator",
+                ServerEvent::Onboard(_) => "onboard",
             };
             Event::default().event(kind).json_data(&event).ok().map(Ok)
         },
