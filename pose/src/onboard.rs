@@ -312,7 +312,31 @@ pub fn track_ekf_smoothed(
     params: &EkfParams,
 ) -> Result<Vec<PoseOutput>, OnboardError> {
     check_steps(steps)?;
-    let params = if params.estimate.any() { estimate_noise(camera, steps, params)?.params(params) } else { *params };
+    let params =
+        if params.estimate.any() { estimate_noise_offline(camera, steps, params)?.params(params) } else { *params };
+    let mut smoothed = rts(camera, steps, &params)?;
+    // The filter froze each step's information at its own linearisation point; relinearising
+    // every residual about the smoothed poses to convergence is the iterated smoother
+    // (Gauss-Newton on all steps at once).
+    let start: Vec<IsometryMatrix3<f64>> = smoothed.iter().map(|p| p.world_from_camera).collect();
+    for (pose, relinearised) in smoothed.iter_mut().zip(relinearise(camera, steps, &params, start)) {
+        pose.world_from_camera = relinearised;
+    }
+    Ok(smoothed)
+}
+
+/// The smoothed poses of the filter and RTS pass alone (no relinearisation).
+fn smoothed_poses(
+    camera: &Intrinsics,
+    steps: &[Step],
+    params: &EkfParams,
+) -> Result<Vec<IsometryMatrix3<f64>>, OnboardError> {
+    Ok(rts(camera, steps, params)?.into_iter().map(|p| p.world_from_camera).collect())
+}
+
+/// The forward filter and the Rauch-Tung-Striebel backward pass with fixed noise levels.
+fn rts(camera: &Intrinsics, steps: &[Step], params: &EkfParams) -> Result<Vec<PoseOutput>, OnboardError> {
+    let params = *params;
     let Run { poses: filtered, predictions, .. } = run(camera, steps, &mut |_| params)?;
     let mut smoothed = filtered.clone();
     for k in (0..filtered.len().saturating_sub(1)).rev() {
@@ -334,6 +358,237 @@ pub fn track_ekf_smoothed(
         smoothed[k].covariance = 0.5 * (covariance + covariance.transpose());
     }
     Ok(smoothed)
+}
+
+/// The residuals of one step's landmarks at `pose` (px / σ), and their Jacobian in the
+/// pose's (φ, δc) error.
+fn landmark_block(
+    camera: &Intrinsics,
+    step: &Step,
+    pose: &IsometryMatrix3<f64>,
+    sigma_px: f64,
+) -> (nalgebra::DVector<f64>, nalgebra::DMatrix<f64>) {
+    let m = step.observations.len();
+    let mut r = nalgebra::DVector::zeros(2 * m);
+    let mut j = nalgebra::DMatrix::zeros(2 * m, 6);
+    let rotation = pose.rotation;
+    let centre = Point3::from(pose.translation.vector);
+    for (i, (world, pixel)) in step.observations.iter().enumerate() {
+        let p_camera = Point3::from(rotation.inverse() * (world - centre));
+        if p_camera.z <= 1e-3 {
+            continue;
+        }
+        let (predicted, d_pixel) = pixel_jacobian(camera, &p_camera);
+        let dr = d_pixel * p_camera.coords.cross_matrix() / sigma_px;
+        let dc = d_pixel * -rotation.inverse().matrix() / sigma_px;
+        for row in 0..2 {
+            for col in 0..3 {
+                j[(2 * i + row, col)] = dr[(row, col)];
+                j[(2 * i + row, 3 + col)] = dc[(row, col)];
+            }
+        }
+        r[2 * i] = (predicted.x - pixel.x) / sigma_px;
+        r[2 * i + 1] = (predicted.y - pixel.y) / sigma_px;
+    }
+    (r, j)
+}
+
+/// A pose moved by `d` = (φ, δc): the rotation on the right, the centre added.
+fn moved(pose: &IsometryMatrix3<f64>, d: &[f64]) -> IsometryMatrix3<f64> {
+    IsometryMatrix3::from_parts(
+        Translation3::from(pose.translation.vector + Vector3::new(d[3], d[4], d[5])),
+        pose.rotation * Rotation3::new(Vector3::new(d[0], d[1], d[2])),
+    )
+}
+
+/// The odometry residual of a step between two poses (rotation / σ_r, translation / σ_t):
+/// the relative motion against the reported one, as [`batch_optimum`] weighs it.
+fn odometry_residual(
+    step: &Step,
+    previous: &IsometryMatrix3<f64>,
+    pose: &IsometryMatrix3<f64>,
+    params: &EkfParams,
+) -> Vector6<f64> {
+    let (sigma_t, sigma_r) = match &step.odometry {
+        Some(_) => (params.odometry_sigma_m, params.odometry_sigma_rad),
+        None => NO_ODOMETRY_SIGMA,
+    };
+    let reported = step.odometry.unwrap_or_else(IsometryMatrix3::identity);
+    let error = reported.inverse() * (previous.inverse() * pose);
+    let phi = rotation_log(&error.rotation) / sigma_r;
+    let t = error.translation.vector / sigma_t;
+    Vector6::new(phi.x, phi.y, phi.z, t.x, t.y, t.z)
+}
+
+/// The Gauss-Newton normal equations of every landmark and odometry residual at `poses`
+/// (whitened by their σ): diagonal blocks, super-diagonal blocks, the right side (minus the
+/// gradient), and the cost `Σ r²`. The odometry blocks' Jacobians by central differences.
+struct NormalEquations {
+    diagonal: Vec<Matrix6<f64>>,
+    upper: Vec<Matrix6<f64>>,
+    rhs: Vec<Vector6<f64>>,
+    cost: f64,
+}
+
+fn normal_equations(
+    camera: &Intrinsics,
+    steps: &[Step],
+    params: &EkfParams,
+    poses: &[IsometryMatrix3<f64>],
+) -> NormalEquations {
+    let n = steps.len().min(poses.len());
+    let mut eq = NormalEquations {
+        diagonal: vec![Matrix6::zeros(); n],
+        upper: vec![Matrix6::zeros(); n],
+        rhs: vec![Vector6::zeros(); n],
+        cost: 0.0,
+    };
+    for k in 0..n {
+        let (r, j) = landmark_block(camera, &steps[k], &poses[k], params.pixel_sigma_px);
+        let jt_j = j.transpose() * &j;
+        let jt_r = j.transpose() * &r;
+        eq.diagonal[k] += Matrix6::from_iterator(jt_j.iter().copied());
+        eq.rhs[k] -= Vector6::from_iterator(jt_r.iter().copied());
+        eq.cost += r.norm_squared();
+        if k > 0 {
+            let r0 = odometry_residual(&steps[k], &poses[k - 1], &poses[k], params);
+            let h = 1e-6;
+            let mut ja = Matrix6::zeros();
+            let mut jb = Matrix6::zeros();
+            for c in 0..6 {
+                let mut d = [0.0; 6];
+                d[c] = h;
+                let plus_a = odometry_residual(&steps[k], &moved(&poses[k - 1], &d), &poses[k], params);
+                let plus_b = odometry_residual(&steps[k], &poses[k - 1], &moved(&poses[k], &d), params);
+                d[c] = -h;
+                let minus_a = odometry_residual(&steps[k], &moved(&poses[k - 1], &d), &poses[k], params);
+                let minus_b = odometry_residual(&steps[k], &poses[k - 1], &moved(&poses[k], &d), params);
+                ja.set_column(c, &((plus_a - minus_a) / (2.0 * h)));
+                jb.set_column(c, &((plus_b - minus_b) / (2.0 * h)));
+            }
+            eq.diagonal[k - 1] += ja.transpose() * ja;
+            eq.diagonal[k] += jb.transpose() * jb;
+            eq.upper[k - 1] += ja.transpose() * jb;
+            eq.rhs[k - 1] -= ja.transpose() * r0;
+            eq.rhs[k] -= jb.transpose() * r0;
+            eq.cost += r0.norm_squared();
+        }
+    }
+    eq
+}
+
+/// The cost `Σ r²` of every whitened residual at `poses`.
+fn batch_cost(camera: &Intrinsics, steps: &[Step], params: &EkfParams, poses: &[IsometryMatrix3<f64>]) -> f64 {
+    let mut c = 0.0;
+    for k in 0..steps.len().min(poses.len()) {
+        c += landmark_block(camera, &steps[k], &poses[k], params.pixel_sigma_px).0.norm_squared();
+        if k > 0 {
+            c += odometry_residual(&steps[k], &poses[k - 1], &poses[k], params).norm_squared();
+        }
+    }
+    c
+}
+
+/// Gauss-Newton (Levenberg-damped) on every landmark and odometry residual of the
+/// recording, from `start`: the normal equations of a chain are block tridiagonal, solved
+/// in O(n) by block elimination (what a Kalman smoother does, here about the current poses).
+fn relinearise(
+    camera: &Intrinsics,
+    steps: &[Step],
+    params: &EkfParams,
+    start: Vec<IsometryMatrix3<f64>>,
+) -> Vec<IsometryMatrix3<f64>> {
+    let mut poses = start;
+    let mut current = batch_cost(camera, steps, params, &poses);
+    let mut damping = 1e-6;
+    for _ in 0..20 {
+        let eq = normal_equations(camera, steps, params, &poses);
+        let Some((step, _)) = solve_block_tridiagonal(&eq.diagonal, &eq.upper, &eq.rhs, damping) else { break };
+        let candidate: Vec<IsometryMatrix3<f64>> =
+            poses.iter().zip(&step).map(|(p, d)| moved(p, d.as_slice())).collect();
+        let next = batch_cost(camera, steps, params, &candidate);
+        if next < current {
+            let change = step.iter().map(|d| d.norm_squared()).sum::<f64>().sqrt();
+            poses = candidate;
+            let improvement = current - next;
+            current = next;
+            damping = (damping * 0.3).max(1e-9);
+            if change < 1e-10 || improvement < 1e-12 * current.max(1.0) {
+                break;
+            }
+        } else {
+            damping *= 10.0;
+            if damping > 1e6 {
+                break;
+            }
+        }
+    }
+    poses
+}
+
+/// The batch problem's marginal likelihood of the noise levels (Laplace's approximation
+/// about the optimum `x*`): `log p(z | σ) ≈ −½ Σ r_i² − Σ log σ_i − ½ log det(JᵀJ)` up to a
+/// constant, with `r` the whitened residuals. Unlike the filter's innovation likelihood it
+/// does not inherit the filter's frozen linearisations, which with exact odometry make a
+/// small odometry noise look likelier than none. The optimum is sought from `start` and
+/// returned.
+fn batch_log_likelihood(
+    camera: &Intrinsics,
+    steps: &[Step],
+    params: &EkfParams,
+    start: &[IsometryMatrix3<f64>],
+) -> (f64, Vec<IsometryMatrix3<f64>>) {
+    let poses = relinearise(camera, steps, params, start.to_vec());
+    let eq = normal_equations(camera, steps, params, &poses);
+    let Some((_, log_det)) = solve_block_tridiagonal(&eq.diagonal, &eq.upper, &eq.rhs, 0.0) else {
+        return (f64::NEG_INFINITY, poses);
+    };
+    let mut log_sigmas = 0.0;
+    for (k, step) in steps.iter().enumerate() {
+        log_sigmas += 2.0 * step.observations.len() as f64 * params.pixel_sigma_px.ln();
+        if k > 0 {
+            let (sigma_t, sigma_r) = match &step.odometry {
+                Some(_) => (params.odometry_sigma_m, params.odometry_sigma_rad),
+                None => NO_ODOMETRY_SIGMA,
+            };
+            log_sigmas += 3.0 * (sigma_t.ln() + sigma_r.ln());
+        }
+    }
+    (-0.5 * eq.cost - log_sigmas - 0.5 * log_det, poses)
+}
+
+/// Solves the block-tridiagonal system (diagonal blocks `d`, super-diagonal `u`, `u_kᵀ`
+/// below) plus `damping` times each diagonal's own diagonal, by block forward elimination
+/// and back substitution; also the log-determinant of the (damped) matrix, the sum of its
+/// eliminated blocks'. `None` when a block is singular.
+fn solve_block_tridiagonal(
+    d: &[Matrix6<f64>],
+    u: &[Matrix6<f64>],
+    b: &[Vector6<f64>],
+    damping: f64,
+) -> Option<(Vec<Vector6<f64>>, f64)> {
+    let mut log_det = 0.0;
+    let n = d.len();
+    let mut c_prime = vec![Matrix6::<f64>::zeros(); n];
+    let mut d_prime = vec![Vector6::<f64>::zeros(); n];
+    for k in 0..n {
+        let mut m = d[k] + Matrix6::from_diagonal(&d[k].diagonal()) * damping;
+        let mut rhs = b[k];
+        if k > 0 {
+            let lower = u[k - 1].transpose();
+            m -= lower * c_prime[k - 1];
+            rhs -= lower * d_prime[k - 1];
+        }
+        let cholesky = m.cholesky()?;
+        log_det += 2.0 * cholesky.l().diagonal().iter().map(|v| v.ln()).sum::<f64>();
+        c_prime[k] = if k + 1 < n { cholesky.solve(&u[k]) } else { Matrix6::zeros() };
+        d_prime[k] = cholesky.solve(&rhs);
+    }
+    let mut x = vec![Vector6::<f64>::zeros(); n];
+    for k in (0..n).rev() {
+        x[k] = if k + 1 < n { d_prime[k] - c_prime[k] * x[k + 1] } else { d_prime[k] };
+    }
+    Some((x, log_det))
 }
 
 /// Refuses what no filter can start from: no steps, non-finite numbers, too few landmarks
@@ -594,16 +849,42 @@ const SIGMA_BOUNDS: [(f64, f64); 3] = [(0.02, 50.0), (1e-5, 0.1), (1e-5, 0.5)];
 /// numerical Hessian of the log-likelihood in `log σ` over the estimated ones.
 pub fn estimate_noise(camera: &Intrinsics, steps: &[Step], params: &EkfParams) -> Result<NoiseEstimate, OnboardError> {
     check_steps(steps)?;
-    let fit = [params.estimate.pixel, params.estimate.odometry_m, params.estimate.odometry_rad];
-    let with = |theta: &[f64; 3]| EkfParams {
+    let likelihood = |theta: &[f64; 3]| -> f64 {
+        run(camera, steps, &mut |_| with_sigmas(params, theta)).map_or(f64::NEG_INFINITY, |r| r.log_likelihood)
+    };
+    Ok(maximise(steps, params, &likelihood))
+}
+
+/// The noise levels of a whole recording, for the offline (smoothed) estimate: the maximum
+/// of the batch problem's marginal likelihood (see [`batch_log_likelihood`]), searched from
+/// the innovation likelihood's estimate, each evaluation's optimum sought from the smoothed
+/// poses of that estimate.
+pub fn estimate_noise_offline(
+    camera: &Intrinsics,
+    steps: &[Step],
+    params: &EkfParams,
+) -> Result<NoiseEstimate, OnboardError> {
+    let first = estimate_noise(camera, steps, params)?.params(params);
+    let start = smoothed_poses(camera, steps, &first)?;
+    let likelihood =
+        |theta: &[f64; 3]| -> f64 { batch_log_likelihood(camera, steps, &with_sigmas(&first, theta), &start).0 };
+    Ok(maximise(steps, &first, &likelihood))
+}
+
+/// `params` with the noise levels `exp(theta)`.
+fn with_sigmas(params: &EkfParams, theta: &[f64; 3]) -> EkfParams {
+    EkfParams {
         pixel_sigma_px: theta[0].exp(),
         odometry_sigma_m: theta[1].exp(),
         odometry_sigma_rad: theta[2].exp(),
         ..*params
-    };
-    let likelihood = |theta: &[f64; 3]| -> f64 {
-        run(camera, steps, &mut |_| with(theta)).map_or(f64::NEG_INFINITY, |r| r.log_likelihood)
-    };
+    }
+}
+
+/// The noise levels flagged in `params.estimate` that maximise `likelihood` (a function of
+/// `log σ`), the others as given (see [`estimate_noise`]).
+fn maximise(steps: &[Step], params: &EkfParams, likelihood: &dyn Fn(&[f64; 3]) -> f64) -> NoiseEstimate {
+    let fit = [params.estimate.pixel, params.estimate.odometry_m, params.estimate.odometry_rad];
     let bounds = SIGMA_BOUNDS.map(|(lo, hi)| (f64::ln(lo), f64::ln(hi)));
     let given = [params.pixel_sigma_px, params.odometry_sigma_m, params.odometry_sigma_rad];
     let mut theta = [0, 1, 2].map(|i| {
@@ -620,6 +901,17 @@ pub fn estimate_noise(camera: &Intrinsics, steps: &[Step], params: &EkfParams) -
                 t[i] = x;
                 likelihood(&t)
             });
+        }
+    }
+    // Exact odometry leaves the likelihood flat towards σ = 0, and its maximum drifts to
+    // wherever the filter's linearisation errors are best absorbed: a σ the data cannot tell
+    // from the floor (a likelihood-ratio test at 5 %: 2 ΔL < 3.84, one degree of freedom)
+    // is taken at the floor, where the batch optimum of exact odometry is.
+    for i in [1, 2].into_iter().filter(|&i| estimated[i]) {
+        let mut floor = theta;
+        floor[i] = bounds[i].0;
+        if 2.0 * (likelihood(&theta) - likelihood(&floor)) < LIKELIHOOD_RATIO_5_PERCENT {
+            theta = floor;
         }
     }
     // Curvature in log σ: central differences, h = 0.05 (5 % in σ).
@@ -660,13 +952,16 @@ pub fn estimate_noise(camera: &Intrinsics, steps: &[Step], params: &EkfParams) -
             determined: interior && se_log.is_some_and(|s| s < 0.4),
         }
     };
-    Ok(NoiseEstimate {
+    NoiseEstimate {
         pixel_sigma_px: sigma(0),
         odometry_sigma_m: sigma(1),
         odometry_sigma_rad: sigma(2),
         log_likelihood: centre,
-    })
+    }
 }
+
+/// The chi-square quantile of one degree of freedom at 95 %.
+const LIKELIHOOD_RATIO_5_PERCENT: f64 = 3.841;
 
 /// The maximiser of `f` over `[lo, hi]` by golden-section search (f unimodal there; the
 /// innovation likelihood is, in each log σ), to 1e-4 of the interval.
@@ -709,7 +1004,8 @@ pub fn batch_optimum(
     if steps.is_empty() || start.len() != steps.len() {
         return Err(OnboardError::NoSteps);
     }
-    let params = if params.estimate.any() { estimate_noise(camera, steps, params)?.params(params) } else { *params };
+    let params =
+        if params.estimate.any() { estimate_noise_offline(camera, steps, params)?.params(params) } else { *params };
     struct Batch<'a> {
         camera: &'a Intrinsics,
         steps: &'a [Step],
@@ -1069,6 +1365,40 @@ mod tests {
             }
         }
         assert_eq!(live.steps(), steps.len());
+    }
+
+    /// The block elimination against a dense solve of the same system.
+    #[test]
+    fn the_block_tridiagonal_solve_is_the_dense_one() {
+        let n = 5;
+        let value = |k: usize, i: usize, j: usize| ((k * 37 + i * 11 + j * 5) % 17) as f64 / 17.0 - 0.5;
+        let mut d = Vec::new();
+        let mut u = Vec::new();
+        let mut b = Vec::new();
+        for k in 0..n {
+            let a = Matrix6::from_fn(|i, j| value(k, i, j));
+            d.push(a * a.transpose() + Matrix6::identity() * 8.0);
+            u.push(Matrix6::from_fn(|i, j| value(k + 9, i, j)));
+            b.push(Vector6::from_fn(|i, _| value(k + 20, i, 0)));
+        }
+        let mut dense = nalgebra::DMatrix::<f64>::zeros(6 * n, 6 * n);
+        for k in 0..n {
+            dense.view_mut((6 * k, 6 * k), (6, 6)).copy_from(&d[k]);
+            if k + 1 < n {
+                dense.view_mut((6 * k, 6 * k + 6), (6, 6)).copy_from(&u[k]);
+                dense.view_mut((6 * k + 6, 6 * k), (6, 6)).copy_from(&u[k].transpose());
+            }
+        }
+        let rhs = nalgebra::DVector::from_iterator(6 * n, b.iter().flat_map(|v| v.iter().copied()));
+        let expected = dense.clone().lu().solve(&rhs).unwrap();
+        let (x, log_det) = solve_block_tridiagonal(&d, &u, &b, 0.0).unwrap();
+        let dense_log_det = dense.cholesky().unwrap().l().diagonal().iter().map(|v| 2.0 * v.ln()).sum::<f64>();
+        assert!((log_det - dense_log_det).abs() < 1e-9, "{log_det} against {dense_log_det}");
+        for k in 0..n {
+            for i in 0..6 {
+                assert!((x[k][i] - expected[6 * k + i]).abs() < 1e-10);
+            }
+        }
     }
 
     #[test]

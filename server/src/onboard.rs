@@ -256,7 +256,7 @@ pub fn sweep_cell(
     seeds: &[u64],
 ) -> Result<SweepCell, pose::onboard::OnboardError> {
     use fixtures::onboard::{experiment, with_exact_odometry, with_odometry_noise, with_pixel_noise};
-    use pose::onboard::{EkfParams, NoiseFit, batch_optimum, estimate_noise, track_ekf_smoothed};
+    use pose::onboard::{EkfParams, NoiseFit, batch_optimum, estimate_noise_offline, track_ekf_smoothed};
     let mut cell = SweepCell { ekf_m: 0.0, ekf_rad: 0.0, batch_m: 0.0, batch_rad: 0.0, estimates: Vec::new() };
     for &seed in seeds {
         let exact = with_exact_odometry(&experiment(which, seed));
@@ -268,7 +268,7 @@ pub fn sweep_cell(
         let s = with_pixel_noise(&noisy, seed, pixel_sigma_px);
         let (camera, steps) = scenario_steps(&s);
         let params = EkfParams::default();
-        cell.estimates.push(estimate_noise(&camera, &steps, &params)?);
+        cell.estimates.push(estimate_noise_offline(&camera, &steps, &params)?);
         let smoothed: Vec<_> =
             track_ekf_smoothed(&camera, &steps, &params)?.iter().map(|p| p.world_from_camera).collect();
         let known = EkfParams {

@@ -99,8 +99,14 @@ pub(crate) fn onboard(args: OnboardArgs, strict: bool) -> Result<()> {
     let poses = match args.method {
         OnboardMethod::Ekf => {
             let params = ekf_params(&args)?;
-            let estimate = pose::onboard::estimate_noise(&camera, &steps, &params)
-                .with_context(|| format!("{}", args.input.display()))?;
+            // What each filter uses: the whole recording's marginal likelihood for the
+            // smoothed one; the causal one starts from the innovation likelihood's.
+            let estimate = if args.causal {
+                pose::onboard::estimate_noise(&camera, &steps, &params)
+            } else {
+                pose::onboard::estimate_noise_offline(&camera, &steps, &params)
+            }
+            .with_context(|| format!("{}", args.input.display()))?;
             print_noise(&estimate, &params);
             if args.causal {
                 println!("(the causal filter re-estimates them from the steps so far as it goes)");
