@@ -429,6 +429,33 @@ mod tests {
         INSERT INTO jobs (id, state, created_ns) VALUES ('waiting', 'running', 8);
     ";
 
+    /// The previous release's schema (version 3, before onboard robots) opens in this one,
+    /// keeping its jobs, cameras and arms, and gains the onboard table.
+    #[test]
+    fn the_previous_releases_database_opens() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("ispace.db");
+        {
+            let conn = Connection::open(&path).unwrap();
+            conn.execute_batch(VERSION_0).unwrap();
+            for migration in &MIGRATIONS[..3] {
+                conn.execute_batch(migration).unwrap();
+            }
+            conn.execute_batch(
+                "INSERT INTO cameras VALUES (1, '{\"cameras\": []}'); INSERT INTO manipulators VALUES ('arm', '{}');",
+            )
+            .unwrap();
+            conn.pragma_update(None, "user_version", 3).unwrap();
+        }
+        let store = Store::open(&path).unwrap();
+        assert_eq!(store.job("old").unwrap().unwrap().state, JobState::Done);
+        assert_eq!(store.cameras().unwrap().as_deref(), Some("{\"cameras\": []}"));
+        assert_eq!(store.manipulators().unwrap().len(), 1);
+        assert!(store.onboard().unwrap().is_empty());
+        store.put_onboard("scout", "{}").unwrap();
+        assert_eq!(store.onboard().unwrap(), vec![("scout".to_owned(), "{}".to_owned())]);
+    }
+
     #[test]
     fn an_older_database_is_migrated_and_a_newer_one_refused() {
         let dir = tempfile::tempdir().unwrap();
