@@ -1,5 +1,6 @@
 //! `ispace demo`: a rendered fixture fed to the server's live path at its real frame rate,
-//! looping, so that the status page shows robots moving.
+//! looping, so that the status page shows robots moving (with seed 002's arm and seed 000's
+//! robot carrying its own camera beside them).
 
 use crate::client::{Client, ClientError};
 use fixtures::{Renderer, Scene};
@@ -71,6 +72,11 @@ pub fn run_feed(client: &Client, scene: &Scene, loops: Option<usize>, stop: &Ato
     let (arm, _) = crate::manipulator::example_input(fixtures::manipulator::Example::One, 1, 1);
     let setup = serde_json::to_value(&arm.setup)?;
     client.put_json("/manipulators/scorbot", &setup)?;
+    // And a robot carrying its own camera (seed 000, experiment 1) at 7.5 Hz: its map put
+    // again at each lap (its track starts over), one step every other frame-set.
+    let scout = fixtures::onboard::experiment(fixtures::onboard::Experiment::Accurate, 1);
+    let (scout_input, _) = crate::onboard::scenario_json(&scout);
+    let scout_setup = serde_json::json!({"camera": scout_input.camera, "landmarks": scout_input.landmarks});
     let renderer = Renderer::new(scene);
     let period_ns = (1e9 / scene.rate_hz) as u64;
     let mut frames: Vec<Vec<(String, Vec<u8>)>> = Vec::with_capacity(scene.frames);
@@ -80,6 +86,7 @@ pub fn run_feed(client: &Client, scene: &Scene, loops: Option<usize>, stop: &Ato
         if loops.is_some_and(|n| lap >= n) {
             break;
         }
+        client.put_json("/onboard/scout", &scout_setup)?;
         for k in 0..scene.frames {
             if stop.load(Ordering::Relaxed) {
                 return Ok(sent);
@@ -106,6 +113,12 @@ pub fn run_feed(client: &Client, scene: &Scene, loops: Option<usize>, stop: &Ato
             {
                 let body = serde_json::json!({"timestamp_ns": timestamp_ns, "markers": markers});
                 client.post_json("/manipulators/scorbot/observations", &body)?;
+            }
+            if k % 2 == 1
+                && let Some(step) = scout_input.steps.get(k / 2)
+            {
+                let step = crate::onboard::StepJson { timestamp_ns, ..step.clone() };
+                client.post_json("/onboard/scout/steps", &serde_json::to_value(&step)?)?;
             }
             sent += 1;
         }

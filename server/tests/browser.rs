@@ -118,7 +118,7 @@ async fn the_page_shows_robots_tiles_and_jobs_while_the_demo_feed_runs() {
     wait_for(
         &page,
         "two robots in the table",
-        "document.querySelectorAll('#robots tbody tr').length >= 2",
+        "document.querySelectorAll('#robots tbody tr[data-kind=mobile]').length >= 2",
         Duration::from_secs(60),
     )
     .await;
@@ -150,10 +150,18 @@ async fn the_page_shows_robots_tiles_and_jobs_while_the_demo_feed_runs() {
         .await
         .unwrap();
     assert!(theta1.as_str().unwrap().contains('°'), "{theta1}");
-    // The table's ids are positive integers and its positions lie in the room.
+    // The demo's robot with its own camera (seed 000): a row of its own, with a heading.
+    wait_for(
+        &page,
+        "the onboard robot with its heading",
+        "[...document.querySelectorAll('#robots tbody tr[data-kind=onboard]')].some(r => r.dataset.robot === 'scout' && /°/.test(r.querySelector('.yaw').textContent))",
+        Duration::from_secs(30),
+    )
+    .await;
+    // The mobile robots' ids are positive integers and its positions lie in the room.
     let rows = page
         .execute(
-            "return [...document.querySelectorAll('#robots tbody tr')].map(r => [Number(r.dataset.robot), Number(r.querySelector('.x').textContent), Number(r.querySelector('.y').textContent)]);",
+            "return [...document.querySelectorAll('#robots tbody tr[data-kind=mobile]')].map(r => [Number(r.dataset.robot), Number(r.querySelector('.x').textContent), Number(r.querySelector('.y').textContent)]);",
             vec![],
         )
         .await
