@@ -123,6 +123,10 @@ function upsertRobot(r) {
   let robot = state.robots.get(robotKey(r));
   if (!robot) { robot = { trail: [] }; state.robots.set(robotKey(r), robot); }
   Object.assign(robot, r);
+  // A jump of over a metre between two states is a restart (an onboard robot's map put
+  // again, a demo lap), not a path: the trail starts over.
+  const last = robot.trail[robot.trail.length - 1];
+  if (last && Math.hypot(r.position[0] - last.x, r.position[1] - last.y) > 1.0) robot.trail = [];
   robot.trail.push({ t: r.timestamp_ns, x: r.position[0], y: r.position[1], speed: Math.hypot(r.velocity[0], r.velocity[1]) });
   const horizon = r.timestamp_ns - TRAIL_S * 1e9;
   while (robot.trail.length && (robot.trail[0].t < horizon || robot.trail[0].t > r.timestamp_ns)) robot.trail.shift();
