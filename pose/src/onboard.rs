@@ -841,7 +841,11 @@ impl NoiseEstimate {
 
 /// Where the search for each σ looks (px, m, rad): from far below any sensor's noise to
 /// far above.
-const SIGMA_BOUNDS: [(f64, f64); 3] = [(0.02, 50.0), (1e-5, 0.1), (1e-5, 0.5)];
+const SIGMA_BOUNDS: [(f64, f64); 3] = [(0.02, 50.0), (ODOMETRY_SIGMA_FLOOR, 0.1), (ODOMETRY_SIGMA_FLOOR, 0.5)];
+
+/// The smallest odometry noise the estimate reports (m and rad per axis and step): exact
+/// odometry, as far as any data can tell.
+pub const ODOMETRY_SIGMA_FLOOR: f64 = 1e-5;
 
 /// The noise levels flagged in `params.estimate` by maximum likelihood of the filter's
 /// innovations (see the module documentation), the others as given. Rounds of golden-section

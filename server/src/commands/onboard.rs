@@ -85,7 +85,10 @@ fn print_noise(estimate: &pose::onboard::NoiseEstimate, params: &pose::onboard::
         let how = match (estimated, e.determined, e.standard_error) {
             (false, _, _) => "given".to_owned(),
             (true, true, Some(se)) => format!("+- {:.3} {unit}, maximum likelihood", se * scale),
-            (true, _, _) => "not determined by the data (at the search's bound, or flat): small, or unknown".to_owned(),
+            (true, _, _) if scale > 1.0 && e.value <= 1.001 * pose::onboard::ODOMETRY_SIGMA_FLOOR => {
+                "at the search's floor: the data show no such noise (exact odometry)".to_owned()
+            }
+            (true, _, _) => "not determined by the data: the likelihood is flat there".to_owned(),
         };
         println!("{name}: {:.4} {unit} ({how})", e.value * scale);
     }
