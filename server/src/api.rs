@@ -238,6 +238,8 @@ pub struct AppState {
     viewer: RwLock<Option<Arc<crate::viewer::SceneChannels>>>,
     /// The manipulators' joints on it.
     viewer_joints: Option<crate::viewer::JointChannels>,
+    /// The onboard robots' poses on it.
+    viewer_onboard: Option<crate::viewer::OnboardChannels>,
     /// Page sessions and refused attempts.
     access: access::Access,
     /// The figures `/metrics` serves.
@@ -422,6 +424,7 @@ fn app_with_viewer(
         sync: Mutex::new(None),
         camera_clocks: RwLock::new(BTreeMap::new()),
         viewer_joints: viewer_context.as_ref().map(crate::viewer::JointChannels::new),
+        viewer_onboard: viewer_context.as_ref().map(crate::viewer::OnboardChannels::new),
         viewer_context,
         viewer: RwLock::new(None),
         access: access::Access::default(),

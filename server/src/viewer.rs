@@ -14,13 +14,16 @@
 //!   (`foxglove.CameraCalibration`: `plumb_bob` or `kannala_brandt`);
 //! - `/occupancy` (`foxglove.Grid`): the occupancy grid's floor cells, one byte each;
 //! - `/manipulators/<id>/joints` (JSON, schema `ispace.ManipulatorJoints`): an arm's joint
-//!   angles, gap and standard deviations, as `GET /manipulators/{id}/joints` serves them.
+//!   angles, gap and standard deviations, as `GET /manipulators/{id}/joints` serves them;
+//! - `/onboard/<id>/pose` (`foxglove.PoseInFrame`): a robot carrying its own camera, its
+//!   camera's full pose in `world` (OpenCV optical axes), as `POST /onboard/{id}/steps`
+//!   answers it.
 
 use formats::json::RobotJson;
 use foxglove::messages::{
     CameraCalibration, Color, CompressedImage, CubePrimitive, FrameTransform, FrameTransforms, Grid,
-    PackedElementField, Pose, PosesInFrame, Quaternion, SceneEntity, SceneEntityDeletion, SceneUpdate, TextPrimitive,
-    Timestamp, Vector3, packed_element_field::NumericType, scene_entity_deletion,
+    PackedElementField, Pose, PoseInFrame, PosesInFrame, Quaternion, SceneEntity, SceneEntityDeletion, SceneUpdate,
+    TextPrimitive, Timestamp, Vector3, packed_element_field::NumericType, scene_entity_deletion,
 };
 use foxglove::{Channel, Context};
 use ispace_core::{CameraArray, DistortionModel};
@@ -299,6 +302,36 @@ impl SceneChannels {
             },
             timestamp_ns,
         );
+    }
+}
+
+/// The onboard robots' pose channels (they need no camera array configured either).
+pub struct OnboardChannels {
+    context: Arc<Context>,
+    /// Per onboard robot id its pose channel, opened when it first reports.
+    robots: Mutex<std::collections::BTreeMap<String, Channel<PoseInFrame>>>,
+}
+
+impl OnboardChannels {
+    /// No robot yet, on `context`.
+    pub fn new(context: &Arc<Context>) -> Self {
+        Self { context: Arc::clone(context), robots: Mutex::new(std::collections::BTreeMap::new()) }
+    }
+
+    /// Onboard robot `id`'s camera at `world_from_camera` (position, rotation rows).
+    pub fn log_pose(&self, id: &str, timestamp_ns: u64, position: [f64; 3], rotation: &[[f64; 3]; 3]) {
+        let Ok(mut robots) = self.robots.lock() else { return };
+        let channel = robots
+            .entry(id.to_owned())
+            .or_insert_with(|| self.context.channel_builder(format!("/onboard/{id}/pose")).build());
+        let matrix = nalgebra::Matrix3::from_fn(|r, c| rotation[r][c]);
+        let q = UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(matrix));
+        let message = PoseInFrame {
+            timestamp: stamp(timestamp_ns),
+            frame_id: WORLD_FRAME.to_owned(),
+            pose: Some(Pose { position: vector(position), orientation: quaternion([q.i, q.j, q.k, q.w]) }),
+        };
+        channel.log_with_time(&message, timestamp_ns);
     }
 }
 

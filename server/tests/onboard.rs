@@ -166,7 +166,8 @@ fn the_sweep_cells_reach_the_batch_optimum_with_learnt_noise() {
 fn onboard_robots_are_tracked_by_the_server() {
     use fixtures::onboard::{Experiment, experiment, with_odometry_noise};
     let dir = tempfile::tempdir().unwrap();
-    let server = common::Server::start(&dir.path().join("data"), &[]);
+    let record = dir.path().join("recorded");
+    let mut server = common::Server::start(&dir.path().join("data"), &["--record", record.to_str().unwrap()]);
     let client = server.client(None);
     let scenario = with_odometry_noise(&experiment(Experiment::Accurate, 2), 2, 1e-3, 1e-3);
     let (input, _) = ispace::onboard::scenario_json(&scenario);
@@ -227,4 +228,21 @@ fn onboard_robots_are_tracked_by_the_server() {
     let truth = scenario.truth.last().unwrap().rotation.matrix().column(2).into_owned();
     let yaw = poses.as_array().unwrap().last().unwrap()["yaw"].as_f64().unwrap();
     assert!((yaw - truth.y.atan2(truth.x)).abs() < 0.01, "{yaw}");
+    // `--record`: every pose on the robot's Foxglove channel, the last one the API's.
+    assert!(server.interrupt().success());
+    let files: Vec<_> = std::fs::read_dir(&record).unwrap().map(|e| e.unwrap().path()).collect();
+    let bytes = std::fs::read(&files[0]).unwrap();
+    let mut last = None;
+    for message in mcap::MessageStream::new(&bytes).unwrap() {
+        let message = message.unwrap();
+        if message.channel.topic == "/onboard/scout/pose" {
+            assert_eq!(message.channel.schema.as_ref().unwrap().name, "foxglove.PoseInFrame");
+            last = Some(message.data.into_owned());
+        }
+    }
+    use prost::Message as _;
+    let pose = foxglove::messages::PoseInFrame::decode(last.expect("onboard poses recorded").as_slice()).unwrap();
+    let position = pose.pose.unwrap().position.unwrap();
+    let latest = &poses.as_array().unwrap().last().unwrap()["position"];
+    assert!((position.x - latest[0].as_f64().unwrap()).abs() < 1e-12, "{position:?} against {latest}");
 }

@@ -224,6 +224,9 @@ pub(super) async fn post_step(
     })
     .await
     .map_err(Problem::internal)??;
+    if let Some(viewer) = &state.viewer_onboard {
+        viewer.log_pose(&pose.id, pose.timestamp_ns, pose.position, &pose.rotation);
+    }
     let _ = state.events.send(ServerEvent::Onboard(pose.clone()));
     Ok(Json(with_warnings(serde_json::to_value(pose).map_err(Problem::internal)?, warnings)))
 }
