@@ -228,6 +228,13 @@ fn onboard_robots_are_tracked_by_the_server() {
     let truth = scenario.truth.last().unwrap().rotation.matrix().column(2).into_owned();
     let yaw = poses.as_array().unwrap().last().unwrap()["yaw"].as_f64().unwrap();
     assert!((yaw - truth.y.atan2(truth.x)).abs() < 0.01, "{yaw}");
+    // The server keeps at most 64 onboard robots: a 65th is refused, a known one put again.
+    for n in 1..64 {
+        client.put_json(&format!("/onboard/extra{n}"), &setup).unwrap();
+    }
+    let refused = client.put_json("/onboard/one-too-many", &setup).unwrap_err().to_string();
+    assert!(refused.contains("at most 64"), "{refused}");
+    client.put_json("/onboard/extra1", &setup).unwrap();
     // `--record`: every pose on the robot's Foxglove channel, the last one the API's.
     assert!(server.interrupt().success());
     let files: Vec<_> = std::fs::read_dir(&record).unwrap().map(|e| e.unwrap().path()).collect();

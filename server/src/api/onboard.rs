@@ -77,6 +77,10 @@ pub(super) type OnboardRobots = BTreeMap<String, Arc<Mutex<OnboardRobot>>>;
 /// Most poses kept per robot (besides [`super::HISTORY_NS`]).
 const HISTORY: usize = 20_000;
 
+/// Most onboard robots a server keeps: each holds a filter, its recent steps and ten
+/// minutes of poses, so the count is what bounds their memory.
+pub(super) const MAX_ONBOARD_ROBOTS: usize = 64;
+
 fn build(setup: &OnboardSetupJson) -> Result<OnboardRobot, String> {
     let c = setup.camera;
     if ![c.fx, c.fy, c.cx, c.cy].iter().all(|v| v.is_finite()) || c.fx <= 0.0 || c.fy <= 0.0 {
@@ -150,13 +154,16 @@ pub(super) async fn put_onboard(
     super::valid_id("onboard robot", &id)?;
     let (setup, warnings): (OnboardSetupJson, _) = lenient_body(&body, "not an onboard setup ({camera, landmarks})")?;
     let robot = build(&setup).map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, e))?;
+    let mut robots = state.onboard.write().map_err(|_| Problem::internal("onboard table poisoned"))?;
+    if !robots.contains_key(&id) && robots.len() >= MAX_ONBOARD_ROBOTS {
+        return Err(Problem::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            format!("at most {MAX_ONBOARD_ROBOTS} onboard robots: put a known id again to start it over"),
+        ));
+    }
     state.lock_store()?.put_onboard(&id, &serde_json::to_string(&setup).map_err(Problem::internal)?)?;
     let answer = serde_json::to_value(summary(&id, &robot)).map_err(Problem::internal)?;
-    state
-        .onboard
-        .write()
-        .map_err(|_| Problem::internal("onboard table poisoned"))?
-        .insert(id, Arc::new(Mutex::new(robot)));
+    robots.insert(id, Arc::new(Mutex::new(robot)));
     Ok(Json(with_warnings(answer, warnings)))
 }
 
