@@ -324,6 +324,16 @@ impl Store {
         Ok(())
     }
 
+    /// Forgets a manipulator; whether it was there.
+    pub fn delete_manipulator(&self, id: &str) -> Result<bool, StoreError> {
+        Ok(self.conn.execute("DELETE FROM manipulators WHERE id = ?1", params![id])? > 0)
+    }
+
+    /// Forgets an onboard robot; whether it was there.
+    pub fn delete_onboard(&self, id: &str) -> Result<bool, StoreError> {
+        Ok(self.conn.execute("DELETE FROM onboard WHERE id = ?1", params![id])? > 0)
+    }
+
     /// Stores (or replaces) an onboard robot's camera and landmark map.
     pub fn put_onboard(&self, id: &str, json: &str) -> Result<(), StoreError> {
         self.conn.execute("INSERT OR REPLACE INTO onboard (id, json) VALUES (?1, ?2)", params![id, json])?;

@@ -341,6 +341,16 @@ fn the_server_registers_arms_and_serves_their_joints() {
     let list = Client::new(&server.url, None).get("/manipulators").unwrap();
     let ids: Vec<&str> = list.as_array().unwrap().iter().map(|a| a["id"].as_str().unwrap()).collect();
     assert_eq!(ids, ["arm1", "seen"]);
+    // DELETE forgets an arm, in the database too: gone after the next restart.
+    let agent: ureq::Agent = ureq::Agent::config_builder().http_status_as_error(false).build().into();
+    let delete = |path: &str| agent.delete(&format!("{}/api/v1{path}", server.url)).call().unwrap().status().as_u16();
+    assert_eq!(delete("/manipulators/seen"), 204);
+    assert_eq!(delete("/manipulators/seen"), 404);
+    drop(server);
+    let server = Server::start(&data, &[]);
+    let list = Client::new(&server.url, None).get("/manipulators").unwrap();
+    let ids: Vec<&str> = list.as_array().unwrap().iter().map(|a| a["id"].as_str().unwrap()).collect();
+    assert_eq!(ids, ["arm1"]);
 }
 
 /// With `--foxglove`, an arm's joints go to `/manipulators/<id>/joints` (JSON with its JSON

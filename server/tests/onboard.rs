@@ -235,6 +235,16 @@ fn onboard_robots_are_tracked_by_the_server() {
     let refused = client.put_json("/onboard/one-too-many", &setup).unwrap_err().to_string();
     assert!(refused.contains("at most 64"), "{refused}");
     client.put_json("/onboard/extra1", &setup).unwrap();
+    // DELETE forgets one (its map too), which makes room; a second DELETE is a 404.
+    let delete = |path: &str| {
+        let agent: ureq::Agent = ureq::Agent::config_builder().http_status_as_error(false).build().into();
+        agent.delete(&format!("{}/api/v1{path}", server.url)).call().unwrap().status().as_u16()
+    };
+    assert_eq!(delete("/onboard/extra2"), 204);
+    assert_eq!(delete("/onboard/extra2"), 404);
+    let missing = client.get("/onboard/extra2/poses").unwrap_err().to_string();
+    assert!(missing.contains("no onboard robot"), "{missing}");
+    client.put_json("/onboard/one-more", &setup).unwrap();
     // `--record`: every pose on the robot's Foxglove channel, the last one the API's.
     assert!(server.interrupt().success());
     let files: Vec<_> = std::fs::read_dir(&record).unwrap().map(|e| e.unwrap().path()).collect();

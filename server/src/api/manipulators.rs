@@ -111,6 +111,21 @@ pub(super) async fn put_manipulator(
     Ok(Json(with_warnings(serde_json::to_value(answer).map_err(Problem::internal)?, warnings)))
 }
 
+#[utoipa::path(delete, path = "/manipulators/{id}", tag = "manipulators", summary = "Forget an arm: its setup and joints",
+    params(("id" = String, Path, description = "The arm's id")),
+    responses((status = 204), (status = 404, body = ProblemJson)))]
+pub(super) async fn delete_manipulator(
+    State(state): State<Arc<AppState>>,
+    UrlPath(id): UrlPath<String>,
+) -> Result<StatusCode, Problem> {
+    let mut arms = state.manipulators.write().map_err(|_| Problem::internal("manipulator table poisoned"))?;
+    let stored = state.lock_store()?.delete_manipulator(&id)?;
+    if arms.remove(&id).is_none() && !stored {
+        return Err(Problem::not_found(format!("no manipulator {id:?}")));
+    }
+    Ok(StatusCode::NO_CONTENT)
+}
+
 #[utoipa::path(get, path = "/manipulators", tag = "manipulators", summary = "Every arm",
     responses((status = 200, body = Vec<ManipulatorSummary>)))]
 pub(super) async fn list_manipulators(

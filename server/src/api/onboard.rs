@@ -167,6 +167,21 @@ pub(super) async fn put_onboard(
     Ok(Json(with_warnings(answer, warnings)))
 }
 
+#[utoipa::path(delete, path = "/onboard/{id}", tag = "onboard", summary = "Forget an onboard robot: its map and poses",
+    params(("id" = String, Path, description = "The robot's id")),
+    responses((status = 204), (status = 404, body = ProblemJson)))]
+pub(super) async fn delete_onboard(
+    State(state): State<Arc<AppState>>,
+    UrlPath(id): UrlPath<String>,
+) -> Result<StatusCode, Problem> {
+    let mut robots = state.onboard.write().map_err(|_| Problem::internal("onboard table poisoned"))?;
+    let stored = state.lock_store()?.delete_onboard(&id)?;
+    if robots.remove(&id).is_none() && !stored {
+        return Err(Problem::not_found(format!("no onboard robot {id:?}")));
+    }
+    Ok(StatusCode::NO_CONTENT)
+}
+
 #[utoipa::path(get, path = "/onboard", tag = "onboard", summary = "Every onboard robot",
     responses((status = 200, body = Vec<OnboardSummary>)))]
 pub(super) async fn list_onboard(State(state): State<Arc<AppState>>) -> Result<Json<Vec<OnboardSummary>>, Problem> {
