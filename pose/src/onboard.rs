@@ -911,11 +911,14 @@ fn maximise(steps: &[Step], params: &EkfParams, likelihood: &dyn Fn(&[f64; 3]) -
     // wherever the filter's linearisation errors are best absorbed: a σ the data cannot tell
     // from the floor (a likelihood-ratio test at 5 %: 2 ΔL < 3.84, one degree of freedom)
     // is taken at the floor, where the batch optimum of exact odometry is.
+    // (Each evaluation is a whole filter run, or a batch solve offline: each once.)
+    let mut centre = likelihood(&theta);
     for i in [1, 2].into_iter().filter(|&i| estimated[i]) {
         let mut floor = theta;
         floor[i] = bounds[i].0;
-        if 2.0 * (likelihood(&theta) - likelihood(&floor)) < LIKELIHOOD_RATIO_5_PERCENT {
-            theta = floor;
+        let at_floor = likelihood(&floor);
+        if 2.0 * (centre - at_floor) < LIKELIHOOD_RATIO_5_PERCENT {
+            (theta, centre) = (floor, at_floor);
         }
     }
     // Curvature in log σ: central differences, h = 0.05 (5 % in σ).
@@ -928,7 +931,6 @@ fn maximise(steps: &[Step], params: &EkfParams, likelihood: &dyn Fn(&[f64; 3]) -
         }
         likelihood(&t)
     };
-    let centre = likelihood(&theta);
     let n = free.len();
     let mut hessian = nalgebra::DMatrix::<f64>::zeros(n, n);
     for (a, &i) in free.iter().enumerate() {

@@ -493,8 +493,7 @@ async fn guard(State(state): State<Arc<AppState>>, request: Request, next: Next)
         discard_rest(&mut request.into_body().into_data_stream()).await;
         return closing(problem);
     }
-    let path = request.uri().path().to_owned();
-    let upload = path.ends_with("/sequences") && request.method() == Method::POST;
+    let upload = is_upload(&request);
     // A declared length over the ordinary cap is refused here, where the body can still be
     // read out, rather than by the extractor, which leaves the client a broken pipe.
     let limit = state.config.body_limit_bytes as u64;
@@ -502,14 +501,24 @@ async fn guard(State(state): State<Arc<AppState>>, request: Request, next: Next)
         discard_rest(&mut request.into_body().into_data_stream()).await;
         return closing(too_large(limit));
     }
-    let long = path.ends_with("/events") || upload;
-    if long {
+    if unbounded(&request) {
         return next.run(request).await;
     }
     match tokio::time::timeout(state.config.request_timeout, next.run(request)).await {
         Ok(response) => response,
         Err(_) => Problem::new(StatusCode::SERVICE_UNAVAILABLE, "the request took too long").into_response(),
     }
+}
+
+/// A sequence upload: streamed to disk, with its own size limit.
+fn is_upload(request: &Request) -> bool {
+    request.uri().path().ends_with("/sequences") && request.method() == Method::POST
+}
+
+/// A request with no time limit (the event stream, an upload): not timed by the guard, nor
+/// in the request-duration histogram.
+fn unbounded(request: &Request) -> bool {
+    request.uri().path().ends_with("/events") || is_upload(request)
 }
 
 /// `GET /health`'s answer.

@@ -167,7 +167,7 @@ impl Metrics {
 /// Outermost, so that refused requests count too.
 pub(super) async fn count_requests(State(state): State<Arc<AppState>>, request: Request, next: Next) -> Response {
     let method = request.method().as_str().to_owned();
-    let long = request.uri().path().ends_with("/events") || request.uri().path().ends_with("/sequences");
+    let long = super::unbounded(&request);
     let started = std::time::Instant::now();
     let response = next.run(request).await;
     let route = response.extensions().get::<RoutePattern>().map_or("other", |r| r.0.as_str()).to_owned();
