@@ -202,13 +202,16 @@ const RIM_PX: i64 = 2;
 /// A binary region's centroid moves wherever the background behind the rim differs around it
 /// (a shaded link, a dark backdrop on one side): a mixed pixel passes the threshold at a
 /// coverage that depends on what it is mixed with. Here each rim pixel's coverage is read off
-/// the line from its own local background (the first pixel outward beyond the region, along
-/// the ray from the centroid) to the sticker's colour (the interior's mean):
-/// `a = (p - bg)·(c - bg) / |c - bg|²`, clamped to [0, 1]. Where that model does not hold the
+/// the line from its own local background to the sticker's colour (the interior's mean):
+/// `a = (p - bg)·(c - bg) / |c - bg|²`, clamped to [0, 1]. The background is whichever pixel
+/// outside the region nearby (or the one outward along the ray from the centroid,
+/// extrapolated) puts the pixel closest to that line. Where that model does not hold the
 /// pixel is read against the rim's mean background instead, and where that fails too it
 /// counts as the colour threshold says; both with the variance of a coverage known only to
-/// lie in [0, 1]. Also returns the centroid's standard deviation per axis: each rim pixel's
-/// coverage variance times its squared distance from the centroid, over the squared area.
+/// lie in [0, 1]. Each weight sits at the centroid of the part of its pixel the sticker
+/// covers ([`covered_offset`]). Also returns the centroid's standard deviation per axis: each
+/// rim pixel's coverage variance times its squared distance from the centroid, over the
+/// squared area.
 fn coverage_centroid(
     image: &RgbImage,
     range: &RgbRange,
@@ -259,6 +262,12 @@ fn coverage_centroid(
         return None;
     }
     let sticker = sticker.map(|v| v / count as f64);
+    // How far from a rim pixel its background is looked for: three quarters of the
+    // sticker's radius (the region's equivalent disc), so that the background of a rim
+    // pixel on a link is found on the same link beside the sticker, not only beyond its
+    // edge; at least the rim's own width.
+    let area = (0..h).flat_map(|y| (0..w).map(move |x| (x, y))).filter(|&(x, y)| inside(x, y)).count();
+    let reach = ((0.75 * (area as f64 / std::f64::consts::PI).sqrt()).round() as i64).clamp(RIM_PX, 4 * RIM_PX);
     // The interior's colour scatter: the pixel noise, which says when a rim pixel is not a
     // mix of the sticker and its background (a neighbouring sticker or edge in the rim).
     let mut scatter = 0.0;
@@ -286,17 +295,45 @@ fn coverage_centroid(
         }
         let (ux, uy) = (dx / len, dy / len);
         let mut t = 0.5;
-        let background = loop {
+        let outward = loop {
             let (u, v) = ((x as f64 + ux * t).round() as i64, (y as f64 + uy * t).round() as i64);
             if !inside(u, v) {
-                break colour(u, v)?;
+                break Some((u, v));
             }
             t += 0.5;
             if t >= 4.0 * RIM_PX as f64 {
-                return None;
+                break None;
             }
         };
-        let (a, contrast) = mix_coverage(p, background, sticker, off_line)?;
+        // Candidates: the pixel outward along the ray, that background extrapolated along
+        // the ray, and every pixel outside the region within `reach`; the one that explains
+        // the pixel best. A link's edge running under the rim leaves the first pixel
+        // outward on the other side of it, and a cylinder's shading falls off fastest at
+        // its edge, so the pixel outward is darker than the one under the rim; the same
+        // link beside the sticker has its colour.
+        let near = (-reach..=reach)
+            .flat_map(|dy| (-reach..=reach).map(move |dx| (x + dx, y + dy)))
+            .filter(|&(u, v)| !inside(u, v));
+        let extrapolated = outward.and_then(|(u1, v1)| {
+            let (u2, v2) = ((x as f64 + ux * (t + 1.0)).round() as i64, (y as f64 + uy * (t + 1.0)).round() as i64);
+            if inside(u2, v2) || (u2, v2) == (u1, v1) {
+                return None;
+            }
+            let (b1, b2) = (colour(u1, v1)?, colour(u2, v2)?);
+            let near_d = ((u1 - x) as f64).hypot((v1 - y) as f64);
+            let far_d = ((u2 - u1) as f64).hypot((v2 - v1) as f64);
+            Some(std::array::from_fn::<f64, 3, _>(|k| b1[k] + (b1[k] - b2[k]) * near_d / far_d))
+        });
+        let candidates = outward.into_iter().chain(near).filter_map(|(u, v)| colour(u, v)).chain(extrapolated);
+        let mut best: Option<(f64, f64, f64, [f64; 3])> = None;
+        for background in candidates {
+            if let Some((a, contrast, residual)) = mix_coverage(p, background, sticker, off_line)
+                && best.is_none_or(|b| residual < b.2)
+            {
+                best = Some((a, contrast, residual, background));
+            }
+        }
+        let (a, contrast, _, background) = best?;
         // The coverage's variance: the pixel's and the background's noise along the line.
         Some((a, 2.0 * noise * noise / contrast, background))
     };
@@ -333,11 +370,11 @@ fn coverage_centroid(
     for (x, y, p, found) in pixels {
         let (a, variance) = found
             .or_else(|| {
-                let (a, _) = mix_coverage(p, mean_bg, sticker, off_line).filter(|_| backgrounds > 0)?;
+                let (a, _, _) = mix_coverage(p, mean_bg, sticker, off_line).filter(|_| backgrounds > 0)?;
                 Some((a, 1.0 / 12.0))
             })
             .unwrap_or((if range.contains(p.map(|v| v as u8)) { 1.0 } else { 0.0 }, 1.0 / 12.0));
-        rim.push((x as f64, y as f64, variance));
+        rim.push((x as f64, y as f64, a, variance));
         sa += a;
         sx += a * x as f64;
         sy += a * y as f64;
@@ -346,16 +383,93 @@ fn coverage_centroid(
         return None;
     }
     let (cx, cy) = (sx / sa, sy / sa);
+    // A mixed pixel's covered part does not sit at the pixel's centre but on the sticker's
+    // side of it: with the edge's normal from the region's second moments (an ellipse's
+    // normal at x is along its inverse moment matrix times x - c), each rim pixel's weight
+    // moves to the centroid of the part of it the sticker covers. Without this the centroid
+    // is that of the pixelated disc, 0.005-0.01 px from the disc's own.
+    let (mut mxx, mut mxy, mut myy) = (0.0, 0.0, 0.0);
+    let mut moment = |x: f64, y: f64, w: f64| {
+        mxx += w * (x - cx) * (x - cx);
+        mxy += w * (x - cx) * (y - cy);
+        myy += w * (y - cy) * (y - cy);
+    };
+    for y in 0..h {
+        for x in 0..w {
+            if interior[index(x, y)] && inside(x, y) {
+                moment(x as f64, y as f64, 1.0);
+            }
+        }
+    }
+    for &(x, y, a, _) in &rim {
+        moment(x, y, a);
+    }
+    let (mxx, mxy, myy) = (mxx / sa + 1.0 / 12.0, mxy / sa, myy / sa + 1.0 / 12.0);
+    let det = mxx * myy - mxy * mxy;
+    let (mut qx, mut qy) = (cx, cy);
+    if det > 1e-12 {
+        let (mut dx, mut dy) = (0.0, 0.0);
+        for &(x, y, a, _) in &rim {
+            if a <= 0.0 || a >= 1.0 {
+                continue;
+            }
+            // Inverse moment matrix times (x - c): the outward normal.
+            let (rx, ry) = (x - cx, y - cy);
+            let (gx, gy) = (myy * rx - mxy * ry, mxx * ry - mxy * rx);
+            let norm = gx.hypot(gy);
+            if norm <= 0.0 {
+                continue;
+            }
+            let (nx, ny) = (gx / norm, gy / norm);
+            let along = covered_offset([nx, ny], a);
+            dx += a * along * nx;
+            dy += a * along * ny;
+        }
+        (qx, qy) = (cx + dx / sa, cy + dy / sa);
+    }
     let variance: f64 =
-        rim.iter().map(|&(x, y, v)| v * 0.5 * ((x - cx).powi(2) + (y - cy).powi(2))).sum::<f64>() / (sa * sa);
-    Some(([cx + ox as f64, cy + oy as f64], variance.sqrt()))
+        rim.iter().map(|&(x, y, _, v)| v * 0.5 * ((x - cx).powi(2) + (y - cy).powi(2))).sum::<f64>() / (sa * sa);
+    Some(([qx + ox as f64, qy + oy as f64], variance.sqrt()))
+}
+
+/// Where the covered part of a pixel lies: a straight edge with outward unit normal `n`
+/// covering the fraction `a` of the pixel (the unit square about its centre) leaves the
+/// covered part's centroid at this distance along `n` from the pixel's centre (negative:
+/// inwards). The edge's offset `s = n·q` of a point `q` uniform in the square has a
+/// trapezoidal density (the sum of two uniforms of widths |n_x| and |n_y|); the edge sits
+/// where its distribution reaches `a`, and the answer is the mean of `s` below it.
+fn covered_offset(n: [f64; 2], a: f64) -> f64 {
+    let a = a.clamp(0.0, 1.0);
+    let (big, small) = if n[0].abs() >= n[1].abs() { (n[0].abs(), n[1].abs()) } else { (n[1].abs(), n[0].abs()) };
+    if big <= 0.0 || a <= 0.0 {
+        return 0.0;
+    }
+    let (h, k) = (0.5 * (big + small), 0.5 * (big - small));
+    if small < 1e-9 {
+        // A uniform of width `big`: the covered part is the inner `a` of it.
+        return -0.5 * big * (1.0 - a);
+    }
+    let ab = big * small;
+    // The mean of s over s <= d, times the probability: the first moment up to d.
+    let low = |d: f64| (d * d * d / 3.0 + h * d * d / 2.0 - h * h * h / 6.0) / ab;
+    let corner = small / (2.0 * big);
+    let moment = if a <= corner {
+        low(-h + (2.0 * ab * a).sqrt())
+    } else if a >= 1.0 - corner {
+        let d = h - (2.0 * ab * (1.0 - a)).sqrt();
+        low(-k) + ((h * d * d / 2.0 - d * d * d / 3.0) - (h * k * k / 2.0 - k * k * k / 3.0)) / ab
+    } else {
+        let d = big * (a - 0.5);
+        low(-k) + (d * d - k * k) / (2.0 * big)
+    };
+    moment / a
 }
 
 /// A pixel `p` as a mix of a sticker's colour and a background: its coverage (the position
 /// along the line from `background` to `sticker`, clamped to [0, 1]) and the squared
 /// contrast; `None` with too little contrast (10 levels) or a colour farther than
 /// `off_line` (squared) from the line.
-fn mix_coverage(p: [f64; 3], background: [f64; 3], sticker: [f64; 3], off_line: f64) -> Option<(f64, f64)> {
+fn mix_coverage(p: [f64; 3], background: [f64; 3], sticker: [f64; 3], off_line: f64) -> Option<(f64, f64, f64)> {
     let d: [f64; 3] = std::array::from_fn(|k| sticker[k] - background[k]);
     let contrast = d.iter().map(|v| v * v).sum::<f64>();
     if contrast < 100.0 {
@@ -363,7 +477,7 @@ fn mix_coverage(p: [f64; 3], background: [f64; 3], sticker: [f64; 3], off_line: 
     }
     let a = (0..3).map(|k| (p[k] - background[k]) * d[k]).sum::<f64>() / contrast;
     let residual = (0..3).map(|k| (p[k] - background[k] - a * d[k]).powi(2)).sum::<f64>();
-    (residual <= off_line).then_some((a.clamp(0.0, 1.0), contrast))
+    (residual <= off_line).then_some((a.clamp(0.0, 1.0), contrast, residual))
 }
 
 /// The connected regions of a binary mask with their labels and moments.
@@ -457,7 +571,15 @@ pub fn detect_marker(image: &RgbImage, range: &RgbRange, params: &DetectParams) 
         let mut crop = GrayImage::from_fn(cx1 + 1 - cx0, cy1 + 1 - cy0, |x, y| {
             Luma([if labels.get_pixel(x + cx0, y + cy0).0[0] as usize == label { 255 } else { 0 }])
         });
-        crop = imageproc::morphology::open(&crop, Norm::LInf, open_radius);
+        // The opening decides what survives; the region keeps the component's own pixels
+        // near what survived (the opening's square nibbles the ends of a sticker seen at a
+        // slant, unevenly when it is tilted: up to a quarter of a pixel of centroid), so only
+        // thin parts farther from the opened shape than the square's size are cut.
+        let opened = imageproc::morphology::open(&crop, Norm::LInf, open_radius);
+        let reach = imageproc::morphology::dilate(&opened, Norm::LInf, 2 * open_radius);
+        for (p, r) in crop.pixels_mut().zip(reach.pixels()) {
+            p.0[0] = p.0[0].min(r.0[0]);
+        }
         fill_holes(&mut crop);
         // The paper's dilation: restores the rim the thresholds and the opening nibbled,
         // without moving a symmetric region's centroid.
@@ -567,6 +689,27 @@ mod tests {
         }
     }
 
+    /// Pixel (x, y) of a disc `[cx, cy, r]` of `colour` over `background`, 4x4 supersampled,
+    /// with uniform noise of 2.5 levels rms per channel (a hash of the pixel and `seed`).
+    fn noisy_disc_pixel(x: u32, y: u32, seed: u32, disc: [f64; 3], background: [f64; 3], colour: [f64; 3]) -> Rgb<u8> {
+        let (fx, fy) = (f64::from(x), f64::from(y));
+        let mut hits = 0.0;
+        for sy in 0..4 {
+            for sx in 0..4 {
+                let (u, v) = (fx + (f64::from(sx) + 0.5) / 4.0 - 0.5, fy + (f64::from(sy) + 0.5) / 4.0 - 0.5);
+                if (u - disc[0]).hypot(v - disc[1]) <= disc[2] {
+                    hits += 1.0 / 16.0;
+                }
+            }
+        }
+        let h = (u64::from(x) * 7919 + u64::from(y) * 104729 + u64::from(seed) * 1299709)
+            .wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        Rgb(std::array::from_fn(|k| {
+            let noise = 2.5 * 3.0f64.sqrt() * (((h >> (8 * k)) & 0xff) as f64 / 255.0 * 2.0 - 1.0);
+            ((1.0 - hits) * background[k] + hits * colour[k] + noise).round().clamp(0.0, 255.0) as u8
+        }))
+    }
+
     #[test]
     fn finds_a_disc_and_rejects_lookalikes() {
         let mut image = RgbImage::from_pixel(200, 160, Rgb([90, 90, 90]));
@@ -607,23 +750,8 @@ mod tests {
         for seed in 0..runs {
             let (cx, cy) = (40.0 + 0.37 * f64::from(seed % 5), 35.0 + 0.23 * f64::from(seed % 7));
             let image = RgbImage::from_fn(80, 70, |x, y| {
-                let (fx, fy) = (f64::from(x), f64::from(y));
-                let shade = 75.0 + 50.0 * ((fx - 25.0) / 30.0).clamp(0.0, 1.0);
-                let mut hits = 0.0;
-                for sy in 0..4 {
-                    for sx in 0..4 {
-                        let (u, v) = (fx + (f64::from(sx) + 0.5) / 4.0 - 0.5, fy + (f64::from(sy) + 0.5) / 4.0 - 0.5);
-                        if (u - cx).hypot(v - cy) <= r {
-                            hits += 1.0 / 16.0;
-                        }
-                    }
-                }
-                let h = (u64::from(x) * 7919 + u64::from(y) * 104729 + u64::from(seed) * 1299709)
-                    .wrapping_mul(0x9E37_79B9_7F4A_7C15);
-                Rgb(std::array::from_fn(|k| {
-                    let noise = 2.5 * 3.0f64.sqrt() * (((h >> (8 * k)) & 0xff) as f64 / 255.0 * 2.0 - 1.0);
-                    ((1.0 - hits) * shade + hits * colour[k] + noise).round().clamp(0.0, 255.0) as u8
-                }))
+                let shade = 75.0 + 50.0 * ((f64::from(x) - 25.0) / 30.0).clamp(0.0, 1.0);
+                noisy_disc_pixel(x, y, seed, [cx, cy, r], [shade; 3], colour)
             });
             let range = default_thresholds()["R"];
             let params = DetectParams { expected_radius_px: Some(r), ..DetectParams::default() };
@@ -645,6 +773,75 @@ mod tests {
         assert!(mean[0].hypot(mean[1]) < 0.03, "bias {mean:?}");
         assert!(rms < 0.04 && rms < 0.5 * binary_rms, "rms {rms:.3} px, binary {binary_rms:.3} px");
         assert!(stated > 0.3 * rms && stated < 3.0 * rms.max(0.005), "stated {stated:.4} px, measured {rms:.4} px");
+    }
+
+    /// A sticker at the end of a link (a cylinder-shaded band, darker towards its edges, not
+    /// anti-aliased, on a darker backdrop) whose edge runs under the sticker's rim, as the
+    /// finger's sticker sits on the tool: the pixel first outward is then darker than the link
+    /// under the rim, or the backdrop beyond the link's edge. The coverage is read against
+    /// the background that explains each rim pixel best, extrapolated along the shading.
+    #[test]
+    fn a_sticker_across_a_shaded_links_edge_keeps_its_centre() {
+        let colour = [185.0, 80.0, 94.0];
+        let (r, half_width) = (7.5, 8.0);
+        let (mut mean, mut sq) = ([0.0; 2], 0.0);
+        let runs = 24u32;
+        for seed in 0..runs {
+            let (cx, cy) = (40.0 + 0.29 * f64::from(seed % 6), 36.0 + 0.17 * f64::from(seed % 5));
+            // The band's axis a little off the sticker's centre, so that its lower edge
+            // crosses the rim.
+            let axis_y = cy - 1.0;
+            let image = RgbImage::from_fn(80, 72, |x, y| {
+                let (fx, fy) = (f64::from(x), f64::from(y));
+                let d = (fy - axis_y).abs();
+                let background = if d <= half_width && fx <= cx + 12.0 {
+                    let shade = 0.75 + 0.35 * (1.0 - (d / half_width).powi(2)).sqrt();
+                    [96.0 * shade, 98.0 * shade, 104.0 * shade]
+                } else {
+                    [72.0, 80.0, 92.0]
+                };
+                noisy_disc_pixel(x, y, seed, [cx, cy, r], background, colour)
+            });
+            let range = default_thresholds()["S"];
+            let params = DetectParams { expected_radius_px: Some(r), ..DetectParams::default() };
+            let MarkerDetection::Found { blob } = detect_marker(&image, &range, &params) else {
+                panic!("seed {seed}: not found");
+            };
+            let e = [blob.centroid[0] - cx, blob.centroid[1] - cy];
+            mean[0] += e[0] / f64::from(runs);
+            mean[1] += e[1] / f64::from(runs);
+            sq += e[0] * e[0] + e[1] * e[1];
+        }
+        let rms = (sq / f64::from(2 * runs)).sqrt();
+        assert!(mean[0].hypot(mean[1]) < 0.01 && rms < 0.015, "bias {mean:?} px, rms {rms:.4} px");
+    }
+
+    /// The covered part's centroid against brute force: a 400x400 grid of the pixel, the
+    /// edge placed to cover the fraction `a`.
+    #[test]
+    fn covered_offset_matches_integration() {
+        for angle_deg in [0.0f64, 10.0, 30.0, 45.0, 60.0, 80.0, 90.0, 135.0, 200.0, 300.0] {
+            let n = [angle_deg.to_radians().cos(), angle_deg.to_radians().sin()];
+            let grid = 400;
+            let mut s: Vec<f64> = (0..grid * grid)
+                .map(|i| {
+                    let (u, v) = (
+                        (f64::from(i % grid) + 0.5) / f64::from(grid) - 0.5,
+                        (f64::from(i / grid) + 0.5) / f64::from(grid) - 0.5,
+                    );
+                    n[0] * u + n[1] * v
+                })
+                .collect();
+            s.sort_by(f64::total_cmp);
+            for a in [0.02, 0.1, 0.25, 0.5, 0.75, 0.9, 0.98] {
+                let count = (a * s.len() as f64).round() as usize;
+                let brute = s[..count].iter().sum::<f64>() / count as f64;
+                let closed = covered_offset(n, a);
+                assert!((closed - brute).abs() < 2e-3, "angle {angle_deg}, a {a}: {closed} against {brute}");
+            }
+        }
+        assert_eq!(covered_offset([1.0, 0.0], 1.0), 0.0);
+        assert!((covered_offset([1.0, 0.0], 0.5) + 0.25).abs() < 1e-12);
     }
 
     proptest::proptest! {
