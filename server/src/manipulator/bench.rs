@@ -6,6 +6,7 @@ use super::*;
 use pose::manipulator::evaluate::{SequenceReport, TruthFrame, evaluate};
 use pose::manipulator::identify::{identify, identify_errors_in_variables};
 use pose::manipulator::scale::fit_scale;
+use pose::manipulator::solve::projected_disc_centroid;
 use std::fmt::Write as _;
 use std::time::Instant;
 
@@ -223,7 +224,8 @@ struct ImageRun {
     /// scatter) over the determined variables of the image frames.
     worst_z: f64,
     ambiguous: usize,
-    /// Detected centroids against the rendered stickers' centroids, per axis, pooled over
+    /// Detected centroids against the stickers' projected discs' centroids at the true pose
+    /// (what the solver predicts), per axis, pooled over
     /// the markers (px).
     scatter_px: f64,
     /// Stickers in view that the detector did not find (or took from a distractor).
@@ -290,12 +292,27 @@ fn image_run(
                 .collect();
             let timestamp_ns = (t * 1e9).round() as i64;
             let centres: Vec<_> = views.iter().map(|v| v.centres).collect();
-            let measurable: Vec<_> = views.iter().map(|v| v.centroids).collect();
+            // What the solver predicts for a sticker (the projected disc's centroid), at the
+            // true pose: the image path's error is the detected centroid's distance from it.
+            let discs = fx::sticker_discs(&g, &theta, gap);
+            let measurable: Vec<Vec<Option<nalgebra::Point2<f64>>>> = cameras
+                .iter()
+                .zip(&centres)
+                .map(|(camera, seen)| {
+                    discs
+                        .iter()
+                        .zip(seen)
+                        .map(|((c, n), seen)| {
+                            seen.and_then(|_| projected_disc_centroid(camera, c, n, fx::STICKER_RADIUS_M))
+                        })
+                        .collect()
+                })
+                .collect();
             let pairs: Vec<(usize, RgbImage)> = views.into_iter().map(|v| v.image).enumerate().collect();
             let (observations, notes) = images.detect(&pairs)?;
             let mut found = vec![[None; 4]; cameras.len()];
             for o in &observations {
-                if let Some(Some(centroid)) = measurable.get(o.camera).map(|v| v[o.marker]) {
+                if let Some(Some(centroid)) = measurable.get(o.camera).and_then(|v| v.get(o.marker).copied()) {
                     let error = [o.pixel[0] - centroid.x, o.pixel[1] - centroid.y];
                     // A centroid taken from a distractor is the detector's failure, not scatter.
                     if error[0].hypot(error[1]) < 3.0
@@ -404,7 +421,7 @@ pub fn image_report(seed: u64) -> Result<String, ManipulatorError> {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "images -> joints against marker pixels with the detector's scatter per camera, marker and axis (RMSE deg, gap mm; ratio images / markers, the markers' RMSE over {MARKER_DRAWS} noise draws); the marker path gets the stickers the detector found (missed: in view, not found); every frame scored once, solved `step` frames after the one before; theta5 and the gap scored while the gap >= 20 mm; scatter: the detector against the rendered stickers' centroids"
+        "images -> joints against marker pixels with the detector's scatter per camera, marker and axis (RMSE deg, gap mm; ratio images / markers, the markers' RMSE over {MARKER_DRAWS} noise draws); the marker path gets the stickers the detector found (missed: in view, not found); every frame scored once, solved `step` frames after the one before; theta5 and the gap scored while the gap >= 20 mm; scatter: the detected centroids against the projected discs' centroids at the true pose (what the solver predicts)"
     );
     let _ = writeln!(
         out,
@@ -443,4 +460,30 @@ pub fn image_report(seed: u64) -> Result<String, ManipulatorError> {
         }
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Issue 26's figure on rendered images sampled sparsely (every 10th frame of example 1,
+    /// 36 of example 2's, one camera): every joint, theta5 on the open-gripper frames and the
+    /// gap within 1.2x of the marker-pixel path at the image path's own pixel error, every
+    /// frame solved, none ambiguous, none more than 5 reported deviations off.
+    #[test]
+    fn images_reach_the_marker_pixels_accuracy() {
+        for which in [Example::One, Example::Two] {
+            let run = image_run(which, &[fx::paper_camera(0.25)], 10, 1).expect("image run");
+            assert_eq!(run.solved, run.frames, "{which:?}: every frame solved");
+            assert_eq!((run.ambiguous, run.missed), (0, 0), "{which:?}");
+            assert!(run.worst_z < 5.0, "{which:?}: a frame {:.1} deviations off", run.worst_z);
+            assert!(run.scatter_px < 0.05, "{which:?}: detector {:.3} px", run.scatter_px);
+            for (v, &(images, markers)) in run.rmse.iter().enumerate() {
+                assert!(
+                    images <= 1.2 * markers,
+                    "{which:?} variable {v}: {images:.2e} from images, {markers:.2e} from markers"
+                );
+            }
+        }
+    }
 }

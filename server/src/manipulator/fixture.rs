@@ -139,7 +139,10 @@ pub fn write_fixture(
             }
             let cameras_json = list.iter().enumerate().map(|(c, camera)| camera_json(camera, c == 0)).collect();
             let mut setup = SetupJson::new(RobotJson::from_arm(&scorbot()), cameras_json);
-            // The detector's centroids scatter by about 0.15-0.2 px on these images (the bench).
+            // The detector is within 0.015 px of the stickers' discs on these clean renders
+            // (`ispace manipulator bench --images`); a real camera's blur and compression cost
+            // more, and this floor keeps the reported deviations and ambiguity tests on the
+            // safe side of them.
             setup.pixel_sigma = Some(0.3);
             let input = ManipulatorJson { setup, frames: input_frames };
             std::fs::write(staging.join("input.json"), pretty(&input)?)?;
