@@ -348,9 +348,22 @@ fn the_server_registers_arms_and_serves_their_joints() {
     assert_eq!(delete("/manipulators/seen"), 404);
     drop(server);
     let server = Server::start(&data, &[]);
-    let list = Client::new(&server.url, None).get("/manipulators").unwrap();
+    let client = Client::new(&server.url, None);
+    let list = client.get("/manipulators").unwrap();
     let ids: Vec<&str> = list.as_array().unwrap().iter().map(|a| a["id"].as_str().unwrap()).collect();
     assert_eq!(ids, ["arm1"]);
+    // At most 64 arms: a new id past them is refused, a known one put again is not, and a
+    // DELETE frees a place.
+    let setup = serde_json::to_value(&input.setup).unwrap();
+    for n in 1..64 {
+        client.put_json(&format!("/manipulators/extra{n}"), &setup).unwrap();
+    }
+    let refused = client.put_json("/manipulators/one-too-many", &setup).unwrap_err().to_string();
+    assert!(refused.contains("at most 64"), "{refused}");
+    client.put_json("/manipulators/extra1", &setup).unwrap();
+    let agent: ureq::Agent = ureq::Agent::config_builder().http_status_as_error(false).build().into();
+    assert_eq!(agent.delete(&format!("{}/api/v1/manipulators/extra2", server.url)).call().unwrap().status(), 204);
+    client.put_json("/manipulators/one-too-many", &setup).unwrap();
 }
 
 /// With `--foxglove`, an arm's joints go to `/manipulators/<id>/joints` (JSON with its JSON

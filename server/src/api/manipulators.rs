@@ -17,6 +17,10 @@ use std::sync::{Arc, Mutex};
 /// Most joint estimates kept per arm.
 const HISTORY: usize = 100_000;
 
+/// Most arms a server keeps: ids come from clients and each arm holds its session and up
+/// to ten minutes of joints, so the count is what bounds their memory.
+pub(super) const MAX_MANIPULATORS: usize = 64;
+
 /// [`super::HISTORY_NS`] in the joints' timestamp type.
 const HISTORY_NS_I64: i64 = super::HISTORY_NS as i64;
 
@@ -101,13 +105,16 @@ pub(super) async fn put_manipulator(
     let (setup, warnings): (SetupJson, _) = lenient_body(&body, "not a manipulator setup")?;
     let arm = build(setup).map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, e))?;
     let json = serde_json::to_string(&arm.setup).map_err(Problem::internal)?;
+    let mut arms = state.manipulators.write().map_err(|_| Problem::internal("manipulator table poisoned"))?;
+    if !arms.contains_key(&id) && arms.len() >= MAX_MANIPULATORS {
+        return Err(Problem::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            format!("at most {MAX_MANIPULATORS} manipulators: put a known id again, or DELETE one"),
+        ));
+    }
     state.lock_store()?.put_manipulator(&id, &json)?;
     let answer = summary(&id, &arm);
-    state
-        .manipulators
-        .write()
-        .map_err(|_| Problem::internal("manipulator table poisoned"))?
-        .insert(id, Arc::new(Mutex::new(arm)));
+    arms.insert(id, Arc::new(Mutex::new(arm)));
     Ok(Json(with_warnings(serde_json::to_value(answer).map_err(Problem::internal)?, warnings)))
 }
 
