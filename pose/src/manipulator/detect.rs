@@ -466,9 +466,9 @@ fn covered_offset(n: [f64; 2], a: f64) -> f64 {
 }
 
 /// A pixel `p` as a mix of a sticker's colour and a background: its coverage (the position
-/// along the line from `background` to `sticker`, clamped to [0, 1]) and the squared
-/// contrast; `None` with too little contrast (10 levels) or a colour farther than
-/// `off_line` (squared) from the line.
+/// along the line from `background` to `sticker`, clamped to [0, 1]), the squared contrast
+/// and the squared distance from the line; `None` with too little contrast (10 levels) or a
+/// colour farther than `off_line` (squared) from the line.
 fn mix_coverage(p: [f64; 3], background: [f64; 3], sticker: [f64; 3], off_line: f64) -> Option<(f64, f64, f64)> {
     let d: [f64; 3] = std::array::from_fn(|k| sticker[k] - background[k]);
     let contrast = d.iter().map(|v| v * v).sum::<f64>();
