@@ -145,6 +145,40 @@ fn valid_id(what: &str, id: &str) -> Result<(), Problem> {
     }
 }
 
+/// Most entries of one kind (arms, onboard robots) a server keeps: their ids come from
+/// clients and each holds state, so the count is what bounds their memory.
+const MAX_CLIENT_ENTRIES: usize = 64;
+
+/// Whether `id` may be put into a table of client-named entries: a known id is put again
+/// (it starts over); a new one past [`MAX_CLIENT_ENTRIES`] is a 422.
+fn room_for<T>(table: &BTreeMap<String, T>, id: &str, what: &str) -> Result<(), Problem> {
+    if table.contains_key(id) || table.len() < MAX_CLIENT_ENTRIES {
+        return Ok(());
+    }
+    Err(Problem::new(
+        StatusCode::UNPROCESSABLE_ENTITY,
+        format!("at most {MAX_CLIENT_ENTRIES} {what}s: put a known id again to start it over, or DELETE one"),
+    ))
+}
+
+/// `DELETE` of a client-named entry: out of its table and out of the database
+/// (`delete_stored`), a 404 when it was in neither. The table stays locked meanwhile, so a
+/// concurrent put cannot land between the two.
+fn forget_entry<T>(
+    state: &AppState,
+    table: &RwLock<BTreeMap<String, T>>,
+    id: &str,
+    what: &str,
+    delete_stored: impl FnOnce(&Store, &str) -> Result<bool, StoreError>,
+) -> Result<StatusCode, Problem> {
+    let mut entries = table.write().map_err(|_| Problem::internal(format!("{what} table poisoned")))?;
+    let stored = delete_stored(&*state.lock_store()?, id)?;
+    if entries.remove(id).is_none() && !stored {
+        return Err(Problem::not_found(format!("no {what} {id:?}")));
+    }
+    Ok(StatusCode::NO_CONTENT)
+}
+
 /// A JSON body read as exchange formats are read (see [`crate::lenient`]): fields its type
 /// does not have are ignored, and named in the answer's `warnings` (one per field name); a
 /// body that is not JSON of the type is a 400 whose detail starts with `what`.

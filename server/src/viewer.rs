@@ -333,6 +333,15 @@ impl OnboardChannels {
         };
         channel.log_with_time(&message, timestamp_ns);
     }
+
+    /// Onboard robot `id` deleted: its channel closed, so viewers no longer list it.
+    pub fn forget(&self, id: &str) {
+        if let Ok(mut robots) = self.robots.lock()
+            && let Some(channel) = robots.remove(id)
+        {
+            channel.close();
+        }
+    }
 }
 
 impl JointChannels {
@@ -357,6 +366,15 @@ impl JointChannels {
         let Some(channel) = channel else { return };
         if let Ok(bytes) = serde_json::to_vec(joints) {
             channel.log_with_meta(&bytes, foxglove::PartialMetadata::with_log_time(timestamp_ns));
+        }
+    }
+
+    /// Manipulator `id` deleted: its channel closed, so viewers no longer list it.
+    pub fn forget(&self, id: &str) {
+        if let Ok(mut arms) = self.arms.lock()
+            && let Some(Some(channel)) = arms.remove(id)
+        {
+            channel.close();
         }
     }
 }

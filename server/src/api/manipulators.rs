@@ -5,6 +5,7 @@
 
 use super::{AppState, Problem, ProblemJson, ServerEvent, Since, lenient_body, with_warnings};
 use crate::manipulator::{ManipulatorSession, variable_names};
+use crate::store::Store;
 use axum::Json;
 use axum::extract::{Path as UrlPath, Query, State};
 use axum::http::{HeaderMap, StatusCode, header};
@@ -16,10 +17,6 @@ use std::sync::{Arc, Mutex};
 
 /// Most joint estimates kept per arm.
 const HISTORY: usize = 100_000;
-
-/// Most arms a server keeps: ids come from clients and each arm holds its session and up
-/// to ten minutes of joints, so the count is what bounds their memory.
-pub(super) const MAX_MANIPULATORS: usize = 64;
 
 /// [`super::HISTORY_NS`] in the joints' timestamp type.
 const HISTORY_NS_I64: i64 = super::HISTORY_NS as i64;
@@ -106,12 +103,7 @@ pub(super) async fn put_manipulator(
     let arm = build(setup).map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, e))?;
     let json = serde_json::to_string(&arm.setup).map_err(Problem::internal)?;
     let mut arms = state.manipulators.write().map_err(|_| Problem::internal("manipulator table poisoned"))?;
-    if !arms.contains_key(&id) && arms.len() >= MAX_MANIPULATORS {
-        return Err(Problem::new(
-            StatusCode::UNPROCESSABLE_ENTITY,
-            format!("at most {MAX_MANIPULATORS} manipulators: put a known id again, or DELETE one"),
-        ));
-    }
+    super::room_for(&arms, &id, "manipulator")?;
     state.lock_store()?.put_manipulator(&id, &json)?;
     let answer = summary(&id, &arm);
     arms.insert(id, Arc::new(Mutex::new(arm)));
@@ -125,12 +117,11 @@ pub(super) async fn delete_manipulator(
     State(state): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
 ) -> Result<StatusCode, Problem> {
-    let mut arms = state.manipulators.write().map_err(|_| Problem::internal("manipulator table poisoned"))?;
-    let stored = state.lock_store()?.delete_manipulator(&id)?;
-    if arms.remove(&id).is_none() && !stored {
-        return Err(Problem::not_found(format!("no manipulator {id:?}")));
+    let answer = super::forget_entry(&state, &state.manipulators, &id, "manipulator", Store::delete_manipulator)?;
+    if let Some(viewer) = &state.viewer_joints {
+        viewer.forget(&id);
     }
-    Ok(StatusCode::NO_CONTENT)
+    Ok(answer)
 }
 
 #[utoipa::path(get, path = "/manipulators", tag = "manipulators", summary = "Every arm",

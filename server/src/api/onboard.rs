@@ -6,6 +6,7 @@
 
 use super::{AppState, Problem, ProblemJson, ServerEvent, Since, lenient_body, with_warnings};
 use crate::onboard::{CameraJson, StepJson};
+use crate::store::Store;
 use axum::Json;
 use axum::extract::{Path as UrlPath, Query, State};
 use axum::http::StatusCode;
@@ -76,10 +77,6 @@ pub(super) type OnboardRobots = BTreeMap<String, Arc<Mutex<OnboardRobot>>>;
 
 /// Most poses kept per robot (besides [`super::HISTORY_NS`]).
 const HISTORY: usize = 20_000;
-
-/// Most onboard robots a server keeps: each holds a filter, its recent steps and ten
-/// minutes of poses, so the count is what bounds their memory.
-pub(super) const MAX_ONBOARD_ROBOTS: usize = 64;
 
 fn build(setup: &OnboardSetupJson) -> Result<OnboardRobot, String> {
     let c = setup.camera;
@@ -155,12 +152,7 @@ pub(super) async fn put_onboard(
     let (setup, warnings): (OnboardSetupJson, _) = lenient_body(&body, "not an onboard setup ({camera, landmarks})")?;
     let robot = build(&setup).map_err(|e| Problem::new(StatusCode::UNPROCESSABLE_ENTITY, e))?;
     let mut robots = state.onboard.write().map_err(|_| Problem::internal("onboard table poisoned"))?;
-    if !robots.contains_key(&id) && robots.len() >= MAX_ONBOARD_ROBOTS {
-        return Err(Problem::new(
-            StatusCode::UNPROCESSABLE_ENTITY,
-            format!("at most {MAX_ONBOARD_ROBOTS} onboard robots: put a known id again to start it over"),
-        ));
-    }
+    super::room_for(&robots, &id, "onboard robot")?;
     state.lock_store()?.put_onboard(&id, &serde_json::to_string(&setup).map_err(Problem::internal)?)?;
     let answer = serde_json::to_value(summary(&id, &robot)).map_err(Problem::internal)?;
     robots.insert(id, Arc::new(Mutex::new(robot)));
@@ -174,12 +166,11 @@ pub(super) async fn delete_onboard(
     State(state): State<Arc<AppState>>,
     UrlPath(id): UrlPath<String>,
 ) -> Result<StatusCode, Problem> {
-    let mut robots = state.onboard.write().map_err(|_| Problem::internal("onboard table poisoned"))?;
-    let stored = state.lock_store()?.delete_onboard(&id)?;
-    if robots.remove(&id).is_none() && !stored {
-        return Err(Problem::not_found(format!("no onboard robot {id:?}")));
+    let answer = super::forget_entry(&state, &state.onboard, &id, "onboard robot", Store::delete_onboard)?;
+    if let Some(viewer) = &state.viewer_onboard {
+        viewer.forget(&id);
     }
-    Ok(StatusCode::NO_CONTENT)
+    Ok(answer)
 }
 
 #[utoipa::path(get, path = "/onboard", tag = "onboard", summary = "Every onboard robot",

@@ -77,15 +77,18 @@ fn ekf_params(args: &OnboardArgs) -> Result<pose::onboard::EkfParams> {
 
 /// One line per noise level: the value, its standard error, or why it is not estimated.
 fn print_noise(estimate: &pose::onboard::NoiseEstimate, params: &pose::onboard::EkfParams) {
-    for (name, e, unit, scale, estimated) in [
-        ("pixel noise", estimate.pixel_sigma_px, "px", 1.0, params.estimate.pixel),
-        ("odometry translation noise", estimate.odometry_sigma_m, "mm", 1e3, params.estimate.odometry_m),
-        ("odometry rotation noise", estimate.odometry_sigma_rad, "mrad", 1e3, params.estimate.odometry_rad),
+    let floor = Some(pose::onboard::ODOMETRY_SIGMA_FLOOR);
+    // Per level: its name, estimate, display unit and scale, whether it was estimated, and
+    // the search's floor where one means "no such noise".
+    for (name, e, unit, scale, estimated, floor) in [
+        ("pixel noise", estimate.pixel_sigma_px, "px", 1.0, params.estimate.pixel, None),
+        ("odometry translation noise", estimate.odometry_sigma_m, "mm", 1e3, params.estimate.odometry_m, floor),
+        ("odometry rotation noise", estimate.odometry_sigma_rad, "mrad", 1e3, params.estimate.odometry_rad, floor),
     ] {
         let how = match (estimated, e.determined, e.standard_error) {
             (false, _, _) => "given".to_owned(),
             (true, true, Some(se)) => format!("+- {:.3} {unit}, maximum likelihood", se * scale),
-            (true, _, _) if scale > 1.0 && e.value <= 1.001 * pose::onboard::ODOMETRY_SIGMA_FLOOR => {
+            (true, _, _) if floor.is_some_and(|f| e.value <= 1.001 * f) => {
                 "at the search's floor: the data show no such noise (exact odometry)".to_owned()
             }
             (true, _, _) => "not determined by the data: the likelihood is flat there".to_owned(),

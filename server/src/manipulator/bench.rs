@@ -225,8 +225,7 @@ struct ImageRun {
     worst_z: f64,
     ambiguous: usize,
     /// Detected centroids against the stickers' projected discs' centroids at the true pose
-    /// (what the solver predicts), per axis, pooled over
-    /// the markers (px).
+    /// (what the solver predicts), per axis, pooled over the markers (px).
     scatter_px: f64,
     /// Stickers in view that the detector did not find (or took from a distractor).
     missed: usize,
